@@ -1,0 +1,427 @@
+"""Scenario files (TOML): loading, `--set` overrides, validation, and building the problem.
+
+Everything a user can get wrong is caught here, before any JAX code runs, as a
+`ScenarioError` whose one-line message names the file, the key and what was expected.
+The format is fixed in `shared/design/interface.md`; `[solver]` is needlejax's extension.
+"""
+
+import copy
+import inspect
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+
+from .kinematics import Needle
+from .rollout import Adaptive, Controls, FixedStep, Solver
+from .tissue import TissueMap, map_parameters, resolve_map
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; `str(error)` is the one-line message for the user."""
+
+
+_NUMBER = "a number"
+_REQUIRED = object()
+
+# section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
+_SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
+    "needle": {"curvature": (_NUMBER, _REQUIRED), "speed": (_NUMBER, _REQUIRED)},
+    "entry": {"x": (_NUMBER, _REQUIRED), "y": (_NUMBER, _REQUIRED), "angle": (_NUMBER, _REQUIRED), "time": (_NUMBER, 0.0)},
+    "insertion": {"segments": ("a list of {bevel, duration} tables", _REQUIRED)},
+    "workspace": {"bounds": ("[xmin, ymin, xmax, ymax]", _REQUIRED), "obstacles": ("a list of polygons", [])},
+    "target": {"center": ("[x, y]", None), "half_size": ("[hx, hy]", None), "polygon": ("a polygon [[x, y], ...]", None)},
+    "planner": {
+        "segment_time": (_NUMBER, 4.0),
+        "iterations": ("an integer", 400),
+        "batch": ("an integer", 16),
+        "goal_bias": (_NUMBER, 0.1),
+        "clearance": (_NUMBER, 0.05),
+        "stop": ('"budget" or "first_solution"', "budget"),
+        "seed": ("an integer", 0),
+    },
+    "solver": {
+        "method": ('"adaptive" or "fixed"', None),
+        "rtol": (_NUMBER, 1e-10),
+        "atol": (_NUMBER, 1e-10),
+        "saves": ("an integer", 200),
+        "max_steps": ("an integer", 65536),
+        "steps": ("an integer", 64),
+    },
+}
+_SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: `data` holds every section present, defaults filled in."""
+
+    data: dict[str, Any]
+    source: str
+    """Where it came from (the file path), for messages."""
+
+    def fail(self, key: str, expected: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {key}: {expected}")
+
+    def require(self, *sections: str) -> None:
+        """Raise unless every named section is present (what a command needs)."""
+        for section in sections:
+            if section not in self.data:
+                raise self.fail(f"[{section}]", f"this command needs the [{section}] section")
+
+    # --- the differentiable scalars -------------------------------------------------
+
+    def parameters(self) -> dict[str, float]:
+        """Every scalar a rollout depends on smoothly, by dotted path: entry.x/y/angle/time,
+        needle.curvature/speed, numeric tissue parameters, insertion.segments.N.duration.
+        These are what `--grad` and `--sweep` may name."""
+        values: dict[str, float] = {}
+        for section in ("entry", "needle"):
+            for key, value in self.data.get(section, {}).items():
+                values[f"{section}.{key}"] = float(value)
+        for key, value in self.data.get("tissue", {}).items():
+            if key != "map" and _is_number(value):
+                values[f"tissue.{key}"] = float(value)
+        for index, segment in enumerate(self.data.get("insertion", {}).get("segments", [])):
+            values[f"insertion.segments.{index}.duration"] = float(segment["duration"])
+        return values
+
+    def check_parameter(self, key: str) -> None:
+        if key not in self.parameters():
+            names = ", ".join(self.parameters())
+            raise self.fail(key, f"not a differentiable scenario scalar (one of: {names})")
+
+    def tissue_map(self, values: Mapping[str, Any] | None = None) -> TissueMap:
+        """The tissue map, its numeric parameters taken from `values` where given (these may
+        be traced, so gradients reach them)."""
+        values = values or {}
+        table = dict(self.data["tissue"])
+        factory = resolve_map(table.pop("map"))
+        kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
+        return factory(**kwargs)
+
+    def problem(self, values: Mapping[str, Any] | None = None):
+        """`(psi, needle, controls, entry, t0)` for the rollout functions, with any scalar of
+        `parameters()` replaced by `values[key]` (traced or not)."""
+        self.require("needle", "tissue", "entry", "insertion")
+        merged = {**self.parameters(), **(values or {})}
+        needle = Needle(curvature=merged["needle.curvature"], speed=merged["needle.speed"])
+        entry = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
+        segments = self.data["insertion"]["segments"]
+        ctrl = Controls(
+            bevel=jnp.asarray([float(s["bevel"]) for s in segments]),
+            duration=jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]),
+        )
+        return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
+
+    def solver(self, batch: bool = False) -> Solver:
+        """The rollout method: `[solver] method`, else adaptive for one trajectory and the
+        fast fixed-step path for batches (`batch=True`)."""
+        table = self.data.get("solver", {})
+        method = table.get("method") or ("fixed" if batch else "adaptive")
+        defaults = {key: default for key, (_, default) in _SCHEMA["solver"].items()}
+        table = {**defaults, **table}
+        if method == "fixed":
+            return FixedStep(steps=table["steps"])
+        return Adaptive(rtol=table["rtol"], atol=table["atol"], saves=table["saves"], max_steps=table["max_steps"])
+
+
+# --- loading -----------------------------------------------------------------------
+
+
+def load(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
+    """Read, override (`KEY=VALUE` strings, as `--set` takes them) and validate a file."""
+    source = str(path)
+    try:
+        with open(path, "rb") as file:
+            raw = tomllib.load(file)
+    except FileNotFoundError:
+        raise ScenarioError(f"{source}: no such file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(f"{source}: not valid TOML: {error}") from None
+    for override in overrides:
+        apply_override(raw, override, source)
+    return validate(raw, source)
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value: TOML syntax (`3`, `0.9`, `"a"`, `[1, 2]`, `true`), else the bare text."""
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(raw: dict, override: str, source: str = "--set") -> None:
+    """Set `a.b.0.c=VALUE` in the raw table: tables by key, lists by index."""
+    key, sep, text = override.partition("=")
+    if not sep or not key:
+        raise ScenarioError(f"--set {override}: expected KEY=VALUE")
+    parts = key.split(".")
+    node: Any = raw
+    for depth, part in enumerate(parts[:-1]):
+        node = _child(node, part, ".".join(parts[: depth + 1]), source, create=depth == 0)
+    last = parts[-1]
+    if isinstance(node, list):
+        _child(node, last, key, source, create=False)
+        node[int(last)] = parse_value(text)
+    elif isinstance(node, dict):
+        node[last] = parse_value(text)
+    else:
+        raise ScenarioError(f"{source}: {key}: cannot set inside a {type(node).__name__}")
+
+
+def _child(node, part, key, source, create):
+    if isinstance(node, dict):
+        if part not in node:
+            if not create:
+                raise ScenarioError(f"{source}: {key}: no such key to set")
+            node[part] = {}
+        return node[part]
+    if isinstance(node, list):
+        if not part.isdigit() or int(part) >= len(node):
+            raise ScenarioError(f"{source}: {key}: expected a list index below {len(node)}")
+        return node[int(part)]
+    raise ScenarioError(f"{source}: {key}: cannot set inside a {type(node).__name__}")
+
+
+def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Check every section present and fill defaults; raise `ScenarioError` on the first
+    problem."""
+
+    def fail(key, expected, value=_REQUIRED):
+        got = "" if value is _REQUIRED else f", got {value!r}"
+        return ScenarioError(f"{source}: {key}: expected {expected}{got}")
+
+    data: dict[str, Any] = {}
+    for section, table in raw.items():
+        if section not in _SECTIONS:
+            raise fail(section, f"a known section ({', '.join(_SECTIONS)})")
+        if not isinstance(table, dict):
+            raise fail(section, "a table", table)
+        data[section] = copy.deepcopy(table)
+
+    for section, schema in _SCHEMA.items():
+        if section not in data:
+            continue
+        table = data[section]
+        for key in table:
+            if key not in schema:
+                raise fail(f"{section}.{key}", f"a known key of [{section}] ({', '.join(schema)})")
+        for key, (_, default) in schema.items():
+            if key not in table:
+                if default is _REQUIRED:
+                    raise fail(f"{section}.{key}", "a value (this key is required)")
+                if default is not None:
+                    table[key] = copy.deepcopy(default)
+        for key, (kind, _) in schema.items():
+            if kind == _NUMBER and key in table and not _is_number(table[key]):
+                raise fail(f"{section}.{key}", kind, table[key])
+
+    if "needle" in data and data["needle"]["speed"] <= 0:
+        raise fail("needle.speed", "a positive speed (cm/s)", data["needle"]["speed"])
+    if "tissue" in data:
+        _validate_tissue(data["tissue"], fail)
+    if "insertion" in data:
+        _validate_segments(data["insertion"]["segments"], fail)
+    if "solver" in data:
+        _validate_solver(data["solver"], fail)
+    if "planner" in data:
+        _validate_planner(data["planner"], fail)
+    if "workspace" in data:
+        _validate_workspace(data, fail)
+    return Scenario(data=data, source=source)
+
+
+def _validate_tissue(table, fail):
+    if "map" not in table:
+        raise fail("tissue.map", "a value (this key is required)")
+    if not isinstance(table["map"], str):
+        raise fail("tissue.map", "a map name or 'module:factory'", table["map"])
+    try:
+        factory = resolve_map(table["map"])
+    except ValueError as error:
+        raise fail("tissue.map", str(error).replace("unknown map", "a known map, not")) from None
+    accepted = map_parameters(factory)
+    takes_any = any(p.kind == p.VAR_KEYWORD for p in inspect.signature(factory).parameters.values())
+    for key, value in table.items():
+        if key == "map":
+            continue
+        if key not in accepted and not takes_any:
+            raise fail(f"tissue.{key}", f"a parameter of map {table['map']!r} ({', '.join(accepted) or 'none'})")
+        if isinstance(value, bool) or (isinstance(value, int | float) and not _is_number(value)):
+            raise fail(f"tissue.{key}", "a finite number", value)
+    missing = [k for k, d in accepted.items() if d is inspect.Parameter.empty and k not in table]
+    if missing:
+        raise fail(f"tissue.{missing[0]}", f"a value (map {table['map']!r} requires it)")
+
+
+def _validate_segments(segments, fail):
+    if not isinstance(segments, list) or not segments:
+        raise fail("insertion.segments", "a non-empty list of {bevel, duration} tables", segments)
+    for index, segment in enumerate(segments):
+        key = f"insertion.segments.{index}"
+        if not isinstance(segment, dict):
+            raise fail(key, "a table {bevel = ±1, duration = seconds}", segment)
+        for name in segment:
+            if name not in ("bevel", "duration"):
+                raise fail(f"{key}.{name}", "a known key of a segment (bevel, duration)")
+        if "bevel" not in segment or segment["bevel"] not in (1, -1) or isinstance(segment["bevel"], bool):
+            raise fail(f"{key}.bevel", "1 or -1", segment.get("bevel"))
+        duration = segment.get("duration")
+        if not _is_number(duration):
+            raise fail(f"{key}.duration", "a number of seconds", duration)
+        if duration <= 0:
+            raise fail(f"{key}.duration", "a positive duration (s)", duration)
+
+
+def _validate_solver(table, fail):
+    if "method" in table and table["method"] not in ("adaptive", "fixed"):
+        raise fail("solver.method", '"adaptive" or "fixed"', table["method"])
+    for key in ("saves", "max_steps", "steps"):
+        if not _is_integer(table[key]) or table[key] < 1:
+            raise fail(f"solver.{key}", "a positive integer", table[key])
+    for key in ("rtol", "atol"):
+        if table[key] <= 0:
+            raise fail(f"solver.{key}", "a positive tolerance", table[key])
+
+
+def _validate_planner(table, fail):
+    for key in ("iterations", "batch"):
+        if not _is_integer(table[key]) or table[key] < 1:
+            raise fail(f"planner.{key}", "a positive integer", table[key])
+    if not _is_integer(table["seed"]):
+        raise fail("planner.seed", "an integer", table["seed"])
+    if table["segment_time"] <= 0:
+        raise fail("planner.segment_time", "a positive time (s)", table["segment_time"])
+    if not 0 <= table["goal_bias"] <= 1:
+        raise fail("planner.goal_bias", "a probability in [0, 1]", table["goal_bias"])
+    if table["clearance"] < 0:
+        raise fail("planner.clearance", "a non-negative distance (cm)", table["clearance"])
+    if table["stop"] not in ("budget", "first_solution"):
+        raise fail("planner.stop", '"budget" or "first_solution"', table["stop"])
+
+
+def _points(value, key, fail, expected):
+    if not isinstance(value, list) or not all(
+        isinstance(v, list) and len(v) == 2 and all(_is_number(c) for c in v) for v in value
+    ):
+        raise fail(key, expected, value)
+    return [(float(x), float(y)) for x, y in value]
+
+
+def _validate_polygon(value, key, fail):
+    points = _points(value, key, fail, "a polygon: a list of [x, y] vertices")
+    if len(points) < 3:
+        raise fail(key, "a polygon with at least 3 vertices", value)
+    if _self_intersects(points):
+        raise fail(key, "a simple polygon (its edges cross)")
+    return points
+
+
+def _validate_workspace(data, fail):
+    workspace = data["workspace"]
+    bounds = workspace["bounds"]
+    if not (isinstance(bounds, list) and len(bounds) == 4 and all(_is_number(b) for b in bounds)):
+        raise fail("workspace.bounds", "[xmin, ymin, xmax, ymax] numbers", bounds)
+    xmin, ymin, xmax, ymax = bounds
+    if not (xmin < xmax and ymin < ymax):
+        raise fail("workspace.bounds", "xmin < xmax and ymin < ymax", bounds)
+    if not isinstance(workspace["obstacles"], list):
+        raise fail("workspace.obstacles", "a list of polygons", workspace["obstacles"])
+    obstacles = [_validate_polygon(o, f"workspace.obstacles.{i}", fail) for i, o in enumerate(workspace["obstacles"])]
+
+    def inside(x, y):
+        return xmin <= x <= xmax and ymin <= y <= ymax
+
+    if "entry" in data:
+        entry = data["entry"]
+        if not inside(entry["x"], entry["y"]):
+            raise fail("entry", f"an entry inside workspace.bounds {bounds}")
+        for i, polygon in enumerate(obstacles):
+            if _point_in_polygon(entry["x"], entry["y"], polygon):
+                raise fail("entry", f"an entry outside obstacle workspace.obstacles.{i}")
+    if "target" in data:
+        target = data["target"]
+        if "polygon" in target:
+            if "center" in target or "half_size" in target:
+                raise fail("target", "either polygon or center and half_size, not both")
+            vertices = _validate_polygon(target["polygon"], "target.polygon", fail)
+        else:
+            for key in ("center", "half_size"):
+                if key not in target:
+                    raise fail(f"target.{key}", "a value (or give target.polygon)")
+            (cx, cy), (hx, hy) = (_points([target[k]], f"target.{k}", fail, "[x, y] numbers")[0] for k in ("center", "half_size"))
+            if hx <= 0 or hy <= 0:
+                raise fail("target.half_size", "positive half sizes", target["half_size"])
+            vertices = [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
+        if not all(inside(x, y) for x, y in vertices):
+            raise fail("target", f"a target inside workspace.bounds {bounds}")
+
+
+def _segments_cross(a, b, c, d) -> bool:
+    def orient(p, q, r):
+        value = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+        return (value > 0) - (value < 0)
+
+    def on_segment(p, q, r):
+        return min(p[0], r[0]) <= q[0] <= max(p[0], r[0]) and min(p[1], r[1]) <= q[1] <= max(p[1], r[1])
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if o1 != o2 and o3 != o4:
+        return True
+    return (
+        (o1 == 0 and on_segment(a, c, b))
+        or (o2 == 0 and on_segment(a, d, b))
+        or (o3 == 0 and on_segment(c, a, d))
+        or (o4 == 0 and on_segment(c, b, d))
+    )
+
+
+def _self_intersects(points) -> bool:
+    """Whether any two non-adjacent edges of the closed polygon touch (or adjacent ones
+    overlap), or a vertex repeats."""
+    n = len(points)
+    if len(set(points)) < n:
+        return True
+    edges = [(points[i], points[(i + 1) % n]) for i in range(n)]
+    for i in range(n):
+        for j in range(i + 1, n):
+            adjacent = j == i + 1 or (i == 0 and j == n - 1)
+            if adjacent:
+                # Adjacent edges share one vertex; they overlap only if collinear and folding back.
+                a, b = edges[i]
+                c, d = edges[j]
+                shared = b if j == i + 1 else a
+                other_i = a if shared == b else b
+                other_j = d if shared == c else c
+                cross = (other_i[0] - shared[0]) * (other_j[1] - shared[1]) - (other_i[1] - shared[1]) * (other_j[0] - shared[0])
+                dot = (other_i[0] - shared[0]) * (other_j[0] - shared[0]) + (other_i[1] - shared[1]) * (other_j[1] - shared[1])
+                if cross == 0 and dot > 0:
+                    return True
+            elif _segments_cross(*edges[i], *edges[j]):
+                return True
+    return False
+
+
+def _point_in_polygon(x, y, polygon) -> bool:
+    """Strictly inside (even-odd rule)."""
+    inside = False
+    n = len(polygon)
+    for i in range(n):
+        (x1, y1), (x2, y2) = polygon[i], polygon[(i + 1) % n]
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside

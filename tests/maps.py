@@ -1,0 +1,51 @@
+"""Hand-made tissue maps for the tests, beside the built-ins: nonlinear, spatially varying,
+static and time-varying. Each is a factory like the built-ins."""
+
+import jax.numpy as jnp
+
+import needlejax as nj
+
+
+def bulge(a=2.0, b=1.5):
+    """Static, nonlinear: (x + a sin(y/6), y + b sin(x/5)); det J ≥ 1 − ab/30 > 0."""
+
+    def psi(p, t):
+        return jnp.stack([p[0] + a * jnp.sin(p[1] / 6), p[1] + b * jnp.sin(p[0] / 5)])
+
+    return psi
+
+
+def breathing_bulge(a=2.0, b=1.5, omega=1.3):
+    """Time-varying, nonlinear: the bulge pulsing with sin(ωt), on a periodic stretch."""
+
+    def psi(p, t):
+        s = jnp.sin(omega * t)
+        return jnp.stack([(1 + 0.2 * s) * p[0] + a * s * jnp.sin(p[1] / 6), p[1] + b * s * jnp.sin(p[0] / 5)])
+
+    return psi
+
+
+def swirl(strength=0.4, omega=0.7, width=15.0):
+    """Time-varying, nonlinear: rotation by an angle decaying with radius (a diffeomorphism
+    for every t: it maps each circle about the origin onto itself)."""
+
+    def psi(p, t):
+        angle = strength * jnp.sin(omega * t) * jnp.exp(-(p[0] ** 2 + p[1] ** 2) / width**2)
+        c, s = jnp.cos(angle), jnp.sin(angle)
+        return jnp.stack([c * p[0] - s * p[1], s * p[0] + c * p[1]])
+
+    return psi
+
+
+STATIC = {
+    "identity": nj.identity(),
+    "scale": nj.scale(sx=2.0, sy=0.7),
+    "bulge": bulge(),
+}
+MOVING = {
+    "linear_stretch": nj.linear_stretch(),
+    "periodic_stretch": nj.periodic_stretch(amplitude=0.2, omega=2.0),
+    "breathing_bulge": breathing_bulge(),
+    "swirl": swirl(),
+}
+ALL = {**STATIC, **MOVING}

@@ -1,0 +1,70 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from maps import ALL, breathing_bulge
+
+import needlejax as nj
+from needlejax.tissue import resolve_map, velocity
+
+
+def test_periodic_stretch_jet_matches_closed_form():
+    A, w = 0.2, 2.0
+    psi = nj.periodic_stretch(amplitude=A, omega=w)
+    p, t = jnp.array([3.0, -2.0]), 0.7
+    jet = nj.jet(psi, p, t)
+    a = 1 + A * np.sin(w * t)
+    np.testing.assert_allclose(jet.position, [a * 3.0, -2.0])
+    np.testing.assert_allclose(jet.jacobian, [[a, 0], [0, 1]])
+    np.testing.assert_allclose(jet.jacobian_rate, [[A * w * np.cos(w * t), 0], [0, 0]])
+    np.testing.assert_allclose(jet.velocity, [A * w * np.cos(w * t) * 3.0, 0])
+
+
+def test_jacobian_derivative_is_directional_derivative_of_jacobian():
+    psi = breathing_bulge()
+    p, t, v = jnp.array([1.0, 2.0]), 0.4, jnp.array([0.3, -0.8])
+    h = 1e-6
+    fd = (nj.jacobian(psi, p + h * v, t) - nj.jacobian(psi, p - h * v, t)) / (2 * h)
+    np.testing.assert_allclose(nj.jacobian_derivative(psi, p, t, v), fd, rtol=1e-7, atol=1e-9)
+
+
+def test_jacobian_rate_is_partial_at_fixed_point():
+    psi = breathing_bulge()
+    p, t, h = jnp.array([1.0, 2.0]), 0.4, 1e-6
+    fd = (nj.jacobian(psi, p, t + h) - nj.jacobian(psi, p, t - h)) / (2 * h)
+    np.testing.assert_allclose(nj.jacobian_rate(psi, p, t), fd, rtol=1e-7, atol=1e-9)
+    fd_velocity = (psi(p, t + h) - psi(p, t - h)) / (2 * h)
+    np.testing.assert_allclose(velocity(psi, p, t), fd_velocity, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(ALL))
+def test_maps_are_orientation_preserving(name):
+    psi = ALL[name]
+    rng = np.random.default_rng(0)
+    points = jnp.asarray(rng.uniform(-40, 40, (500, 2)))
+    times = jnp.asarray(rng.uniform(0, 10, 500))
+    dets = jax.vmap(lambda p, t: nj.determinant(psi, p, t))(points, times)
+    assert np.all(np.asarray(dets) > 0)
+
+
+def test_gradient_flows_through_map_parameters():
+    """Calling the factory inside the differentiated function reaches its parameters."""
+    p, t = jnp.array([3.0, 1.0]), 0.5
+
+    def x_real(amplitude, omega):
+        return nj.periodic_stretch(amplitude=amplitude, omega=omega)(p, t)[0]
+
+    d_amplitude, d_omega = jax.grad(x_real, argnums=(0, 1))(0.2, 2.0)
+    np.testing.assert_allclose(d_amplitude, np.sin(2.0 * t) * 3.0)
+    np.testing.assert_allclose(d_omega, 0.2 * t * np.cos(2.0 * t) * 3.0)
+
+
+def test_resolve_map_builtin_and_module():
+    assert resolve_map("scale") is nj.scale
+    assert resolve_map("maps:swirl").__name__ == "swirl"
+    with pytest.raises(ValueError, match="unknown map 'nope'"):
+        resolve_map("nope")
+    with pytest.raises(ValueError, match="cannot import"):
+        resolve_map("no_such_module_xyz:f")
+    with pytest.raises(ValueError, match="no callable"):
+        resolve_map("maps:nothing_here")
