@@ -147,17 +147,24 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
     term = diffrax.ODETerm(lambda t, q, args: canonical_rate(psi, args[0], args[1], q, t))
 
     def margin(t, y, args, **kwargs):
-        return determinant(psi, y[:2], t) - min_determinant
+        # In the default float dtype: diffrax's event root-find pairs it with a Python 0.0.
+        return (determinant(psi, y[:2], t) - min_determinant).astype(jnp.result_type(float))
 
     def adaptive_segment(q, t, duration, needle_bevel):
+        t_end = t + duration
+        # The last save is t_end itself, bit for bit: diffrax checks ts ≤ t1.
+        ts = jnp.clip(t + duration * fractions, t, t_end).at[-1].set(t_end)
         sol = diffrax.diffeqsolve(
-            term, diffrax.Tsit5(), t, t + duration, None, q, args=needle_bevel,
-            saveat=diffrax.SaveAt(ts=t + duration * fractions, t1=True) if save else diffrax.SaveAt(t1=True),
+            term, diffrax.Tsit5(), t, t_end, None, q, args=needle_bevel,
+            saveat=diffrax.SaveAt(ts=ts, t1=True) if save else diffrax.SaveAt(t1=True),
             stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
             event=diffrax.Event(margin, optx.Newton(rtol=solver.rtol, atol=solver.atol), direction=False),
             max_steps=solver.max_steps, throw=False, adjoint=solver.adjoint,
         )  # fmt: skip
-        return sol.ys[-1], sol.ts[-1], _result_status(sol.result), (sol.ts[:-1], sol.ys[:-1])
+        # After an event diffrax writes the final (t1) save in the next slot, then inf.
+        last = jnp.sum(jnp.isfinite(sol.ts)) - 1
+        ts, ys = sol.ts[:-1], sol.ys[:-1]
+        return sol.ys[last], sol.ts[last], _result_status(sol.result), (ts, ys, jnp.isfinite(ts))
 
     def fixed_segment(q, t, duration, needle_bevel):
         h = duration / solver.steps
@@ -176,7 +183,7 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
             y = jnp.where(moving, y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), y)
             s = jnp.where(moving, t + (i + 1) * h, s)  # from t, not s + h: no drift
             status = jnp.where(moving | (status != OK), status, SINGULAR_MAP)
-            return (y, s, status), (s, y) if save else None
+            return (y, s, status), (s, y, moving) if save else None
 
         carry = (q, t, jnp.int32(OK))
         (q, t, status), saved = jax.lax.scan(rk4, carry, jnp.arange(solver.steps, dtype=dtype))
@@ -189,11 +196,15 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
     def segment(carry, control):
         q, t, status = carry
         bevel, duration = control
-        # After an early stop the remaining segments run for no time.
-        duration = jnp.where(status == OK, duration, 0.0)
-        q, t, segment_status, saved = integrate(q, t, duration, (needle, bevel))
-        status = jnp.where(status == OK, segment_status, status)
-        return (q, t, status), saved if save else None
+        # After an early stop the remaining segments run for no time and change nothing.
+        running = status == OK
+        q_next, t_next, segment_status, saved = integrate(q, t, jnp.where(running, duration, 0.0), (needle, bevel))
+        q, t = jnp.where(running, q_next, q), jnp.where(running, t_next, t)
+        status = jnp.where(running, segment_status, status)
+        if save:
+            ts, ys, ok = saved
+            saved = (ts, ys, ok & running)
+        return (q, t, status), saved
 
     entry_status = jnp.where(margin(t0, entry, None) > 0, OK, SINGULAR_MAP).astype(jnp.int32)
     (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), tuple(ctrl))
@@ -287,12 +298,12 @@ def simulate(
     body at the end; `O(m²)` work for the insertion length, so batch `simulate_endpoint`
     when only ends are needed. The default solver is the accurate adaptive path.
     """
-    q_end, t_end, status, (ts, ys) = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, True)
+    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, True)
     entry = jnp.asarray(entry)
     t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
     canonical = jnp.concatenate([entry[None], ys.reshape(-1, 3)])
     bevel = jnp.concatenate([ctrl.bevel[:1], jnp.repeat(jnp.asarray(ctrl.bevel), solver.saves)]).astype(entry.dtype)
-    valid = (t <= t_end) & jnp.all(jnp.isfinite(canonical), axis=1)
+    valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
     t = jnp.where(valid, t, t_end)
     canonical = jnp.where(valid[:, None], canonical, q_end)
     real = jax.vmap(lambda q, s: to_real(psi, q, s))(canonical, t)

@@ -49,3 +49,13 @@ MOVING = {
     "swirl": swirl(),
 }
 ALL = {**STATIC, **MOVING}
+
+
+def collapsing(rate=0.5):
+    """det J = 1 − rate·t: singular at t = 1/rate, orientation-reversing after. For the
+    command-line tests, as `map = "maps:collapsing"`."""
+
+    def psi(p, t):
+        return jnp.stack([(1 - rate * t) * p[0], p[1]])
+
+    return psi

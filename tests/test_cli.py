@@ -1,0 +1,153 @@
+"""The `needlejax` command as a user runs it: a subprocess on files."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import needlejax as nj
+from needlejax.scenario import load
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.executable, "-m", "needlejax"]
+
+
+def run(*args, cwd=None):
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}  # for "maps:collapsing"
+    return subprocess.run([*COMMAND, *map(str, args)], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+
+
+def run_json(*args):
+    result = run(*args, "--json")
+    return result, json.loads(result.stdout)  # exactly one JSON object on stdout
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_every_shipped_scenario_simulates(path):
+    result, output = run_json("simulate", path)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "ok"
+    scenario = load(path)
+    duration = sum(s["duration"] for s in scenario.data["insertion"]["segments"])
+    assert output["t"] == pytest.approx(scenario.data["entry"]["time"] + duration)
+    assert len(output["canonical"]) == 3 and len(output["real"]) == 3
+    assert output["insertion_length"] >= scenario.data["needle"]["speed"] * duration * (1 - 1e-9) or scenario.data["tissue"]["map"] != "identity"
+
+
+def test_scaled_scenarios_end_where_identity_ends():
+    ends = [run_json("simulate", ROOT / "scenarios" / f"{name}.toml")[1]["real"] for name in ("identity_circle", "scale_stretched", "scale_compressed")]
+    np.testing.assert_allclose(ends[1], ends[0], atol=1e-8)
+    np.testing.assert_allclose(ends[2], ends[0], atol=1e-8)
+
+
+def test_grad_matches_central_differences():
+    scenario = ROOT / "scenarios" / "periodic_bevel.toml"
+    keys = ["entry.angle", "tissue.amplitude", "needle.curvature", "insertion.segments.0.duration"]
+    result, output = run_json("simulate", scenario, *[f"--grad={k}" for k in keys])
+    assert result.returncode == 0, result.stderr
+    values = load(scenario).parameters()
+    for key in keys:
+        h = 1e-4 * (abs(values[key]) or 1.0)
+        _, sweep = run_json("simulate", scenario, "--set", 'solver.method="adaptive"', "--sweep", f"{key}={values[key] - h}:{values[key] + h}:2")
+        fd = (np.array(sweep["real"][1]) - np.array(sweep["real"][0])) / (2 * h)
+        grad = np.array(output["grad"][key]["real"])
+        assert np.linalg.norm(grad - fd) <= 1e-6 * np.linalg.norm(fd), key
+        assert len(output["grad"][key]["canonical"]) == 3
+
+
+def test_sweep_is_the_batched_rollout_in_row_major_order():
+    scenario = ROOT / "scenarios" / "periodic_bevel.toml"
+    result, output = run_json("simulate", scenario, "--sweep", "entry.angle=-0.5:0.5:3", "--sweep", "tissue.amplitude=0.1:0.3:2")
+    assert result.returncode == 0, result.stderr
+    assert output["n"] == 6 and output["status_counts"] == {"ok": 6} and output["seconds"] >= 0
+    loaded = load(scenario)
+    expected = []
+    for angle in np.linspace(-0.5, 0.5, 3):
+        for amplitude in np.linspace(0.1, 0.3, 2):
+            psi, needle, ctrl, entry, t0 = loaded.problem({"entry.angle": angle, "tissue.amplitude": amplitude})
+            expected.append(jax.jit(lambda: nj.simulate_endpoint(psi, needle, ctrl, entry, t0, solver=nj.FixedStep())).__call__().real)
+    np.testing.assert_allclose(output["real"], np.array(expected), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(output["summary"]["real_min"], np.min(expected, axis=0))
+
+
+def test_large_sweep_goes_to_npz(tmp_path):
+    scenario = ROOT / "scenarios" / "periodic_bevel.toml"
+    result, output = run_json("simulate", scenario, "--sweep", "entry.angle=-1:1:10001", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert output["real"] is None and output["n"] == 10001
+    saved = np.load(tmp_path / "sweep.npz")
+    assert saved["real"].shape == (10001, 3) and saved["canonical"].shape == (10001, 3)
+    np.testing.assert_allclose(saved["entry.angle"], np.linspace(-1, 1, 10001))
+    assert set(saved["status"]) == {"ok"}
+    result, output = run_json("simulate", scenario, "--sweep", "entry.angle=-1:1:10001")
+    assert "--out" in result.stderr and output["real"] is None
+
+
+def test_out_writes_figures_and_result(tmp_path):
+    result = run("simulate", ROOT / "scenarios" / "identity_double_bend.toml", "--out", tmp_path / "figs")
+    assert result.returncode == 0, result.stderr
+    names = {p.name for p in (tmp_path / "figs").iterdir()}
+    assert {"tip_trace.png", "angle_curvature.png", "needle_body.png", "insertion_length.png", "result.json"} <= names
+    assert json.loads((tmp_path / "figs" / "result.json").read_text())["status"] == "ok"
+    assert "status: \"ok\"" in result.stdout
+
+
+BROKEN = {
+    "unknown_key": ("[needle]\ncurvature = 0.0468\nspeed = 1.0\nstiffness = 2.0\n", "needle.stiffness"),
+    "wrong_type": ('[needle]\ncurvature = "bent"\nspeed = 1.0\n', "needle.curvature"),
+    "non_positive_duration": ("[needle]\ncurvature = 0.0468\nspeed = 1.0\n", "insertion.segments.0.duration"),
+}
+REST = """
+[tissue]
+map = "identity"
+
+[entry]
+x = 0.0
+y = 0.0
+angle = 0.0
+
+[insertion]
+segments = [{ bevel = 1, duration = DURATION }]
+"""
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_broken_files_exit_2_naming_the_key(case, tmp_path):
+    needle, key = BROKEN[case]
+    path = tmp_path / f"{case}.toml"
+    path.write_text(needle + REST.replace("DURATION", "0.0" if case == "non_positive_duration" else "5.0"))
+    result, output = run_json("simulate", path)
+    assert result.returncode == 2
+    assert output["status"] == "error" and key in output["error"] and str(path) in output["error"]
+    assert key in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_singular_map_exits_2_with_time_and_place(tmp_path):
+    path = tmp_path / "singular.toml"
+    path.write_text(BROKEN["unknown_key"][0].replace("stiffness = 2.0\n", "") + REST.replace("DURATION", "5.0").replace('"identity"', '"maps:collapsing"\nrate = 0.5'))
+    result, output = run_json("simulate", path)
+    assert result.returncode == 2
+    assert output["status"] == "singular_map"
+    assert "tissue" in output["error"] and "t = 2 s" in output["error"] and "canonical point" in output["error"]
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", "needle.curvature=abc"], "needle.curvature"),
+        (["--set", "insertion.segments.3.duration=1"], "insertion.segments.3"),
+        (["--grad", "needle.colour"], "needle.colour"),
+        (["--sweep", "entry.angle=0:1"], "--sweep"),
+    ],
+)
+def test_bad_flags_exit_2(args, key):
+    result, output = run_json("simulate", ROOT / "scenarios" / "identity_circle.toml", *args)
+    assert result.returncode == 2 and key in output["error"]

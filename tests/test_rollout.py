@@ -1,0 +1,245 @@
+"""Rollouts against closed forms (invariants 3 and 5), batching, gradients, dtypes, statuses."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from maps import MOVING, STATIC, breathing_bulge
+
+import needlejax as nj
+
+KAPPA = 0.0468
+RADIUS = 1 / KAPPA
+THESIS = nj.Needle(curvature=KAPPA, speed=1.0)
+
+
+def circle_error(real, bevel=1.0):
+    """Largest relative deviation of a real tip path from the circle of radius 1/κ that its
+    first configuration starts on."""
+    x, y, theta = real[0]
+    center = np.array([x, y]) + bevel * RADIUS * np.array([-np.sin(theta), np.cos(theta)])
+    return np.max(np.abs(np.hypot(*(np.asarray(real)[:, :2] - center).T) - RADIUS)) / RADIUS
+
+
+@jax.jit
+def thesis_identity():
+    return nj.simulate(nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3))
+
+
+def test_identity_path_is_circle_of_radius_one_over_kappa():
+    trajectory = thesis_identity()
+    assert int(trajectory.status) == 0
+    assert circle_error(trajectory.real) < 1e-9
+    np.testing.assert_allclose(trajectory.real_curvature, KAPPA, rtol=1e-9)
+    np.testing.assert_allclose(trajectory.canonical, trajectory.real, atol=1e-12)
+
+
+@pytest.mark.parametrize("sx", [2.0, 0.5])
+def test_scaled_tissue_gives_identity_real_path(sx):
+    """Invariant 3: from (0, 0, 0), a ×2 or ×0.5 scaling in x gives the identity's real path."""
+    trajectory = jax.jit(lambda: nj.simulate(nj.scale(sx=sx), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3)))()
+    np.testing.assert_allclose(trajectory.real, thesis_identity().real, rtol=1e-9, atol=1e-9)
+    assert not np.allclose(trajectory.canonical[:, 0], trajectory.real[:, 0])  # the canonical path is squashed
+
+
+@pytest.mark.parametrize("name", sorted(STATIC))
+@pytest.mark.parametrize("entry", [(0.0, 0.0, 0.3), (5.0, -7.0, 2.0)])
+def test_static_map_real_path_is_circle(name, entry):
+    """Invariant 3: any time-independent diffeomorphism gives a real arc of radius 1/κ."""
+    psi = STATIC[name]
+    trajectory = jax.jit(lambda e: nj.simulate(psi, THESIS, nj.controls([(-1, 25.0)]), e))(jnp.asarray(entry))
+    assert int(trajectory.status) == 0
+    assert circle_error(trajectory.real, bevel=-1.0) < 1e-9
+    np.testing.assert_allclose(trajectory.real_curvature, -KAPPA, rtol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["linear_stretch", "periodic_stretch"])
+def test_rigid_needle_in_linear_map_has_straight_body(name):
+    """Invariant 5: κ = 0 and a linear map: θ_c constant, the body in real space straight —
+    while the real tip trace is not straight."""
+    rigid = nj.Needle(curvature=0.0, speed=10.0)
+    entry = jnp.array([0.0, 0.0, np.pi / 4])
+    trajectory = jax.jit(lambda: nj.simulate(MOVING[name], rigid, nj.controls([(1, 2.0)]), entry))()
+    np.testing.assert_allclose(trajectory.canonical[:, 2], np.pi / 4, atol=1e-12)
+    body = np.asarray(trajectory.body)
+    direction = (body[-1] - body[0]) / np.linalg.norm(body[-1] - body[0])
+    offsets = (body - body[0]) @ np.array([-direction[1], direction[0]])
+    assert np.max(np.abs(offsets)) < 1e-9 * np.linalg.norm(body[-1] - body[0])
+    np.testing.assert_allclose(trajectory.body_curvature, 0.0, atol=1e-10)
+    assert np.max(np.abs(trajectory.real_curvature)) > 1e-3
+
+
+def test_insertion_length():
+    """L(t) = v t in a static tissue; for κ = 0 in a periodic stretch the body is the segment
+    from the entry to the tip, so L(t) = |psi(p_tip(t), t)|."""
+    np.testing.assert_allclose(thesis_identity().insertion_length, thesis_identity().t, rtol=1e-12, atol=1e-12)
+    rigid = nj.Needle(curvature=0.0, speed=10.0)
+    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    trajectory = jax.jit(lambda: nj.simulate(psi, rigid, nj.controls([(1, 8.0)]), jnp.array([0.0, 0.0, np.pi / 4])))()
+    np.testing.assert_allclose(trajectory.insertion_length, np.hypot(*np.asarray(trajectory.real)[:, :2].T), rtol=1e-4)
+    compensation = np.asarray(trajectory.insertion_length - 10.0 * trajectory.t)
+    assert np.ptp(compensation) > 1.0  # the driver pushes and pulls as the tissue breathes
+
+
+@pytest.mark.parametrize("name", sorted(MOVING))
+def test_body_curvature_at_tip_is_needle_curvature(name):
+    """Where it was just inserted, the body is bent at κ in the tissue of the final time."""
+    trajectory = jax.jit(lambda: nj.simulate(MOVING[name], THESIS, nj.controls([(1, 5.0), (-1, 3.0)]), jnp.array([1.0, 2.0, 0.4])))()
+    assert int(trajectory.status) == 0
+    np.testing.assert_allclose(trajectory.body_curvature[-1], -KAPPA, rtol=1e-8)
+
+
+def test_double_bend_flips_curvature_and_needle_body_at_any_time():
+    ctrl = nj.controls([(1, 15.0), (-1, 15.0)])
+    trajectory = jax.jit(lambda: nj.simulate(nj.identity(), THESIS, ctrl, jnp.zeros(3)))()
+    first = np.asarray(trajectory.t) <= 15.0
+    np.testing.assert_allclose(trajectory.real_curvature[first], KAPPA, rtol=1e-9)
+    np.testing.assert_allclose(trajectory.real_curvature[~first], -KAPPA, rtol=1e-9)
+    np.testing.assert_allclose(trajectory.real[-1, 2], 0.0, atol=1e-9)
+    body, inserted = nj.needle_body(nj.identity(), trajectory, 15.0)
+    assert int(inserted.sum()) == int(first.sum())
+    np.testing.assert_allclose(body[first], trajectory.real[first, :2])
+    final_body, _ = nj.needle_body(nj.identity(), trajectory, 30.0)
+    np.testing.assert_allclose(final_body, trajectory.body)
+
+
+def test_fixed_step_error_against_adaptive():
+    """The documented accuracy of the fast path (README): ≤ 1e-6 cm at 64 RK4 steps on the
+    benchmark's periodic stretch (v = 10 cm/s, 4 s)."""
+    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    needle = nj.Needle(curvature=KAPPA, speed=10.0)
+    ctrl = nj.controls([(1, 4.0)])
+    angles = jnp.linspace(-1, 1, 64)
+
+    def ends(solver):
+        run = jax.vmap(lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical)
+        return np.asarray(jax.jit(run)(angles))
+
+    error = np.hypot(*(ends(nj.FixedStep(64)) - ends(nj.Adaptive(rtol=1e-12, atol=1e-12)))[:, :2].T)
+    assert error.max() < 1e-6
+    coarse = np.hypot(*(ends(nj.FixedStep(8)) - ends(nj.Adaptive(rtol=1e-12, atol=1e-12)))[:, :2].T)
+    assert coarse.max() > error.max() * 100  # fourth order: 8× fewer steps, ~4000× the error
+
+
+# --- batching ----------------------------------------------------------------------------
+
+
+def test_vmap_equals_loop_over_entries_controls_and_parameters():
+    rng = np.random.default_rng(0)
+    n = 6
+    entries = jnp.asarray(np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-1, 1, n)]))
+    bevels = jnp.asarray(rng.choice([-1.0, 1.0], (n, 2)))
+    durations = jnp.asarray(rng.uniform(1, 3, (n, 2)))
+    curvatures = jnp.asarray(rng.uniform(0.02, 0.08, n))
+    amplitudes = jnp.asarray(rng.uniform(0.05, 0.3, n))
+    solver = nj.FixedStep(32)
+
+    def one(entry, bevel, duration, curvature, amplitude):
+        psi = nj.periodic_stretch(amplitude=amplitude, omega=0.9)
+        end = nj.simulate_endpoint(psi, nj.Needle(curvature, 2.0), nj.Controls(bevel, duration), entry, solver=solver)
+        return end.real
+
+    batched = jax.jit(jax.vmap(one))(entries, bevels, durations, curvatures, amplitudes)
+    single = jax.jit(one)
+    looped = np.stack([single(entries[i], bevels[i], durations[i], curvatures[i], amplitudes[i]) for i in range(n)])
+    np.testing.assert_allclose(batched, looped, rtol=1e-13, atol=1e-13)
+
+
+def test_vmap_equals_loop_adaptive_trajectory():
+    psi = breathing_bulge()
+    angles = jnp.array([-0.5, 0.1, 0.9])
+    run = jax.jit(lambda a: nj.simulate(psi, THESIS, nj.controls([(1, 6.0)]), jnp.stack([0.0, 0.0, a]), solver=nj.Adaptive(saves=20)))
+    batched = jax.jit(jax.vmap(lambda a: run(a)))(angles)
+    for i, angle in enumerate(angles):
+        single = run(angle)
+        np.testing.assert_allclose(batched.real[i], single.real, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(batched.insertion_length[i], single.insertion_length, rtol=1e-9)
+
+
+# --- gradients ---------------------------------------------------------------------------
+
+
+def _outcome(params, solver):
+    psi = nj.periodic_stretch(amplitude=params["amplitude"], omega=params["omega"])
+    needle = nj.Needle(params["curvature"], params["speed"])
+    entry = jnp.stack([params["x"], 30.0, params["angle"]])
+    ctrl = nj.Controls(jnp.array([1.0, -1.0]), jnp.stack([params["duration"], 1.5]))
+    end = nj.simulate_endpoint(psi, needle, ctrl, entry, solver=solver)
+    return end.real[0] + 0.5 * end.real[1] + 3.0 * end.real[2]
+
+
+PARAMS = {"amplitude": 0.2, "omega": 2.0, "curvature": 0.0468, "speed": 10.0, "x": 0.5, "angle": 0.1, "duration": 2.5}
+
+
+@pytest.mark.parametrize("solver", [nj.FixedStep(64), nj.Adaptive(rtol=1e-12, atol=1e-12)], ids=["fixed", "adaptive"])
+def test_grad_matches_central_differences(solver):
+    params = {k: jnp.asarray(v) for k, v in PARAMS.items()}
+    grad = jax.jit(jax.grad(lambda p: _outcome(p, solver)))(params)
+    value = jax.jit(lambda p: _outcome(p, solver))
+    for key in params:
+        h = 1e-4 * (abs(PARAMS[key]) or 1.0)
+        up = value({**params, key: params[key] + h})
+        down = value({**params, key: params[key] - h})
+        fd = (up - down) / (2 * h)
+        assert abs(grad[key] - fd) <= 1e-6 * abs(fd), key
+
+
+def test_forward_mode_matches_reverse_mode():
+    params = {k: jnp.asarray(v) for k, v in PARAMS.items()}
+    solver = nj.Adaptive(adjoint=__import__("diffrax").ForwardMode())
+    forward = jax.jit(jax.jacfwd(lambda p: _outcome(p, solver)))(params)
+    reverse = jax.jit(jax.grad(lambda p: _outcome(p, nj.Adaptive())))(params)
+    for key in params:
+        np.testing.assert_allclose(forward[key], reverse[key], rtol=1e-7)
+
+
+# --- dtypes and statuses -----------------------------------------------------------------
+
+
+def test_float32_rollouts():
+    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    needle = nj.Needle(curvature=KAPPA, speed=10.0)
+    ctrl = nj.controls([(1, 4.0)])
+    for solver in (nj.FixedStep(64), nj.Adaptive(rtol=1e-6, atol=1e-6)):
+        end32 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(jnp.array([0.0, 30.0, 0.0], jnp.float32))
+        end64 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(jnp.array([0.0, 30.0, 0.0]))
+        assert end32.real.dtype == jnp.float32 and end32.t.dtype == jnp.float32
+        assert int(end32.status) == 0
+        np.testing.assert_allclose(end32.real, end64.real, rtol=1e-4, atol=1e-4)
+    trajectory = jax.jit(lambda: nj.simulate(psi, needle, ctrl, jnp.array([0.0, 30.0, 0.0], jnp.float32), solver=nj.Adaptive(rtol=1e-6, atol=1e-6)))()
+    assert trajectory.real.dtype == jnp.float32 and np.all(np.isfinite(trajectory.insertion_length))
+
+
+def collapsing(p, t):
+    """det J = 1 − t/2: singular at t = 2 s, orientation-reversing after."""
+    return jnp.stack([(1 - t / 2) * p[0], p[1]])
+
+
+@pytest.mark.parametrize("solver", [nj.FixedStep(64), nj.Adaptive()], ids=["fixed", "adaptive"])
+def test_singular_map_is_a_status_with_time_and_place(solver):
+    ctrl = nj.controls([(1, 3.0), (1, 2.0)])
+    end = jax.jit(lambda: nj.simulate_endpoint(collapsing, THESIS, ctrl, jnp.array([1.0, 0.0, 0.3]), solver=solver))()
+    assert nj.STATUS_NAMES[int(end.status)] == "singular_map"
+    assert np.all(np.isfinite(end.canonical))
+    if isinstance(solver, nj.Adaptive):
+        np.testing.assert_allclose(end.t, 2.0, rtol=1e-8)
+    else:
+        assert 2.0 - 3.0 / 64 <= float(end.t) <= 2.0
+    trajectory = jax.jit(lambda: nj.simulate(collapsing, THESIS, ctrl, jnp.array([1.0, 0.0, 0.3]), solver=solver))()
+    assert int(trajectory.status) == 1
+    assert not bool(trajectory.valid[-1]) and bool(trajectory.valid[0])
+    assert np.all(np.isfinite(trajectory.real)) and np.all(np.asarray(trajectory.t) <= float(end.t) + 1e-12)
+
+
+def test_orientation_reversing_map_is_singular_at_entry():
+    def mirror(p, t):
+        return jnp.stack([-p[0], p[1]])
+
+    end = jax.jit(lambda: nj.simulate_endpoint(mirror, THESIS, nj.controls([(1, 3.0)]), jnp.array([1.0, 0.0, 0.3])))()
+    assert int(end.status) == 1 and float(end.t) == 0.0
+    np.testing.assert_allclose(end.canonical, [1.0, 0.0, 0.3])
+
+
+def test_max_steps_is_a_status():
+    end = jax.jit(lambda: nj.simulate_endpoint(nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3), solver=nj.Adaptive(max_steps=3)))()
+    assert nj.STATUS_NAMES[int(end.status)] == "max_steps"
