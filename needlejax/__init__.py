@@ -17,11 +17,13 @@ from .rollout import Adaptive as Adaptive
 from .rollout import Controls as Controls
 from .rollout import Endpoint as Endpoint
 from .rollout import FixedStep as FixedStep
+from .rollout import TipPath as TipPath
 from .rollout import Trajectory as Trajectory
 from .rollout import controls as controls
 from .rollout import needle_body as needle_body
 from .rollout import simulate as simulate
 from .rollout import simulate_endpoint as simulate_endpoint
+from .rollout import simulate_path as simulate_path
 from .tissue import Jet as Jet
 from .tissue import determinant as determinant
 from .tissue import identity as identity

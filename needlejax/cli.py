@@ -1,4 +1,4 @@
-"""The `needlejax` command (shared/design/interface.md): `simulate` a scenario file."""
+"""The `needlejax` command (shared/design/interface.md): `simulate` and `plan` a scenario file."""
 
 import argparse
 import json
@@ -32,6 +32,11 @@ def _parser() -> argparse.ArgumentParser:
     simulate.add_argument("--grad", action="append", default=[], metavar="KEY", help="derivative of the final configurations by KEY")
     simulate.add_argument("--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)")
     simulate.add_argument("--out", metavar="DIR", help="write figures and result.json (sweep: sweep.npz) there")
+    plan = commands.add_parser("plan", help="plan an insertion to [target] around [workspace] obstacles")
+    plan.add_argument("scenario", help="scenario file (TOML)")
+    plan.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path")
+    plan.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
+    plan.add_argument("--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there")
     return parser
 
 
@@ -44,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load(args.scenario, args.set)
         if args.command == "simulate":
             result = _sweep(scenario, args) if args.sweep else _simulate(scenario, args)
+        else:
+            result = _plan(scenario, args)
     except (ScenarioError, CommandError) as error:
         status = getattr(error, "status", "error")
         code = getattr(error, "code", EXIT_BAD_INPUT)
@@ -190,6 +197,76 @@ def _sweep(scenario: Scenario, args) -> dict:
         "status_counts": counts,
         "summary": summary,
     }
+
+
+class _ProgressBar:
+    """`samples/budget` on standard error, redrawn in place; only on a terminal."""
+
+    def __init__(self, budget: int, width: int = 30):
+        self.budget, self.width = budget, width
+
+    def __call__(self, drawn, nodes):
+        done = int(drawn) / self.budget
+        bar = "#" * int(self.width * done)
+        print(f"\rplanning [{bar:<{self.width}}] {int(drawn)}/{self.budget} samples, {int(nodes)} nodes", end="", file=sys.stderr, flush=True)
+
+
+def _plan(scenario: Scenario, args) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from .kinematics import Needle, to_real
+    from .rrt import STOP_NAMES, check_plan, extract_plan, plan_tree
+
+    scenario.require("needle", "tissue", "entry", "workspace", "target")
+    space = scenario.workspace()
+    config = scenario.planner_config()
+    factory, parameters = scenario.map_factory()
+    data = scenario.data
+    needle = Needle(jnp.asarray(data["needle"]["curvature"]), jnp.asarray(data["needle"]["speed"]))
+    entry = jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float)
+    t0 = jnp.asarray(data["entry"]["time"], dtype=float)
+    segment_time = scenario.planner_value("segment_time")
+    dynamic = (
+        {k: jnp.asarray(v) for k, v in parameters.items()}, needle, entry, t0, space,
+        jnp.asarray(segment_time), jnp.asarray(scenario.planner_value("goal_bias")),
+        jnp.asarray(scenario.planner_value("clearance")), jnp.asarray(scenario.planner_value("seed")),
+    )  # fmt: skip
+    progress = _ProgressBar(config.iterations) if sys.stderr.isatty() else None
+    start = time.perf_counter()
+    compiled = plan_tree.lower(factory, *dynamic, config=config, on_step=progress).compile()
+    compile_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    tree = jax.block_until_ready(compiled(*dynamic))
+    plan_seconds = time.perf_counter() - start
+    if progress is not None:
+        print(file=sys.stderr)
+    plan = extract_plan(tree, segment_time)
+    psi = factory(**parameters)
+    result = {
+        "status": "found" if plan.found else "not_found",
+        "stop": STOP_NAMES[int(tree.stop)],
+        "controls": [[bevel, duration] for bevel, duration in plan.controls],
+        "reach_time": plan.reach_time,
+        "iterations": int(tree.drawn),
+        "nodes": int(tree.count),
+        "final_canonical": _floats(plan.final_canonical) if plan.found else None,
+        "final_real": _floats(to_real(psi, jnp.asarray(plan.final_canonical), plan.reach_time)) if plan.found else None,
+        "closest": float(tree.closest),
+        "compile_seconds": compile_seconds,
+        "plan_seconds": plan_seconds,
+    }
+    if plan.found:
+        check = check_plan(psi, needle, entry, float(t0), plan.controls, space)
+        result["verified"] = check.ok  # re-simulated with the accurate solver: bounds, obstacles, target
+        if not check.ok:
+            print(f"needlejax: warning: the plan re-simulated accurately misses: {check}", file=sys.stderr)
+    if args.out:
+        from .plotting import save_plan
+
+        save_plan(tree, plan, psi, needle, space, float(t0), segment_time, args.out)
+        (Path(args.out) / "plan.json").write_text(json.dumps(result, indent=2))
+    return result
 
 
 if __name__ == "__main__":

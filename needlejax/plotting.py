@@ -97,3 +97,148 @@ def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path)
         plt.close(fig)
         written.append(path)
     return written
+
+
+# --- plans --------------------------------------------------------------------------------
+
+
+def _draw_workspace(ax, space, psi=None, t=0.0):
+    """Bounds, obstacles and target; mapped to real space at `t` when `psi` is given."""
+    from .geometry import real_outline
+
+    def outline(vertices):
+        vertices = np.asarray(vertices)
+        ring = vertices[: np.nonzero(np.any(vertices != vertices[0], axis=1))[0].max() + 1]
+        return np.asarray(real_outline(psi, ring, t)) if psi is not None else np.vstack([ring, ring[:1]])
+
+    xmin, ymin, xmax, ymax = np.asarray(space.bounds)
+    bounds = [[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]
+    edge = outline(bounds)
+    ax.plot(edge[:, 0], edge[:, 1], color="0.5", linewidth=0.8)
+    for vertices in np.asarray(space.obstacles.vertices):
+        if np.all(np.abs(vertices) < 1e5):  # padding polygons sit far away
+            ring = outline(vertices)
+            ax.fill(ring[:, 0], ring[:, 1], color="0.35", alpha=0.8)
+    ring = outline(np.asarray(space.target.vertices[0]))
+    ax.plot(ring[:, 0], ring[:, 1], "g--", linewidth=1.5)
+    center = ring[:-1].mean(axis=0)
+    ax.plot(*center, "g+", markersize=10)
+
+
+def tree_figure(tree, plan, psi, needle, space, segment_time: float, steps: int = 8):
+    """The tree in canonical space, each edge drawn as the arc the needle follows, and the
+    plan highlighted (thesis figs 4.1, 4.3, 4.5–4.7, 4.9, 4.10)."""
+    import jax
+
+    from .rrt import propagate
+
+    count = int(tree.count)
+    parents = np.asarray(tree.parent)[1:count]
+    fig, ax = plt.subplots(figsize=(7, 7))
+    _draw_workspace(ax, space)
+    if count > 1:
+        arcs = jax.jit(jax.vmap(lambda q, t, s: propagate(psi, needle, q, t, s, segment_time, steps).canonical[:, :2]))(
+            tree.canonical[parents], tree.time[parents], tree.bevel[1:count]
+        )
+        for arc in np.asarray(arcs):
+            ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6)
+        for node in plan.nodes[1:]:
+            arc = np.asarray(arcs[node - 1])
+            ax.plot(arc[:, 0], arc[:, 1], color="tab:blue", linewidth=2.5)
+    x, y, angle = np.asarray(tree.canonical[0])
+    ax.plot(x, y, "bo")
+    ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "k--", linewidth=1)
+    status = f"found, reach time {plan.reach_time:g} s" if plan.found else "not found"
+    ax.set(title=f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}", xlabel="x_c (cm)", ylabel="y_c (cm)", aspect="equal")
+    return fig
+
+
+def _tissue_grid(space, count=9):
+    xmin, ymin, xmax, ymax = np.asarray(space.bounds)
+    gx, gy = np.meshgrid(np.linspace(xmin, xmax, count), np.linspace(ymin, ymax, count))
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def _snapshot(ax, path, psi, space, t, grid):
+    import jax
+    import jax.numpy as jnp
+
+    from .rollout import needle_body
+
+    crosses = np.asarray(jax.vmap(lambda p: psi(p, t))(jnp.asarray(grid)))
+    ax.plot(crosses[:, 0], crosses[:, 1], "x", color="tab:blue", markersize=4, alpha=0.6)
+    _draw_workspace(ax, space, psi, t)
+    if path is not None:
+        body, inserted = needle_body(psi, path, t)
+        body = np.asarray(body)[np.asarray(inserted)]
+        ax.plot(body[:, 0], body[:, 1], "k-", linewidth=2)
+        ax.plot(body[-1, 0], body[-1, 1], "ko", markerfacecolor="none")
+        ax.plot(body[0, 0], body[0, 1], "bo", markersize=4)
+    ax.set(title=f"t = {t:g} s", aspect="equal")
+
+
+def snapshots_figure(path, psi, space, times):
+    """Real-space snapshots (thesis figs 4.2, 4.4, 4.8, 4.11): the tissue as a moving grid of
+    crosses, obstacles and target moving with it, the needle body inserted so far."""
+    grid = _tissue_grid(space)
+    columns = min(3, len(times))
+    rows = -(-len(times) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 5 * rows), squeeze=False)
+    for ax, t in zip(axes.ravel(), times):
+        _snapshot(ax, path, psi, space, float(t), grid)
+    used = axes.ravel()[: len(times)]
+    x_limits = [ax.get_xlim() for ax in used]
+    y_limits = [ax.get_ylim() for ax in used]
+    for ax in used:  # one frame for all: the tissue's motion shows
+        ax.set_xlim(min(a for a, _ in x_limits), max(b for _, b in x_limits))
+        ax.set_ylim(min(a for a, _ in y_limits), max(b for _, b in y_limits))
+    for ax in axes.ravel()[len(times) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def save_plan(tree, plan, psi, needle, space, t0: float, segment_time: float, directory, period: float = 12.0) -> list[Path]:
+    """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
+    the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`."""
+    import jax
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from .rollout import Adaptive, controls, simulate_path
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    fig = tree_figure(tree, plan, psi, needle, space, segment_time)
+    fig.savefig(directory / "tree.png", dpi=110)
+    plt.close(fig)
+    written.append(directory / "tree.png")
+    path, end = None, t0 + 4 * period
+    if plan.found:
+        path = jax.jit(lambda: simulate_path(psi, needle, controls(plan.controls), tree.canonical[0], t0, solver=Adaptive(saves=60)))()
+        end = plan.reach_time
+    times = list(np.arange(t0, end, period)) + [end]
+    fig = snapshots_figure(path, psi, space, times)
+    fig.savefig(directory / "snapshots.png", dpi=90)
+    plt.close(fig)
+    written.append(directory / "snapshots.png")
+
+    grid = _tissue_grid(space)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    limits = None
+
+    def frame(t):
+        nonlocal limits
+        ax.clear()
+        _snapshot(ax, path, psi, space, float(t), grid)
+        if limits is None:
+            limits = (ax.get_xlim(), ax.get_ylim())
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
+
+    frames = np.linspace(t0, end, max(2, int((end - t0) / 2.0) + 1))
+    animation = FuncAnimation(fig, frame, frames=frames)
+    animation.save(directory / "insertion.gif", writer=PillowWriter(fps=8), dpi=60)
+    plt.close(fig)
+    written.append(directory / "insertion.gif")
+    return written

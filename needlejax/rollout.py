@@ -283,6 +283,40 @@ def _describe(psi, needle, t, canonical, bevel):
     return insertion_length, canonical_curvature, real_curvature, body, body_curvature
 
 
+class TipPath(NamedTuple):
+    """The canonical tip at `m = 1 + segments × saves` saved times, nothing derived: what a
+    planner's propagator needs. Points after an early stop hold the stop state and
+    `valid = False`."""
+
+    t: Float[Array, " m"]
+    canonical: Float[Array, "m 3"]
+    bevel: Float[Array, " m"]
+    valid: Bool[Array, " m"]
+    status: Int[Array, ""]
+
+
+def simulate_path(
+    psi: TissueMap,
+    needle: Needle,
+    ctrl: Controls,
+    entry: Configuration,
+    t0: ScalarLike = 0.0,
+    solver: Solver = FixedStep(),
+    min_determinant: float = 1e-9,
+) -> TipPath:
+    """Roll out `ctrl` from canonical `entry` at time `t0` (s), keeping every saved state
+    (each fixed step, or `saves` per segment) but computing nothing more."""
+    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, True)
+    entry = jnp.asarray(entry)
+    t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
+    canonical = jnp.concatenate([entry[None], ys.reshape(-1, 3)])
+    bevel = jnp.concatenate([ctrl.bevel[:1], jnp.repeat(jnp.asarray(ctrl.bevel), solver.saves)]).astype(entry.dtype)
+    valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
+    t = jnp.where(valid, t, t_end)
+    canonical = jnp.where(valid[:, None], canonical, q_end)
+    return TipPath(t, canonical, bevel, valid, status)
+
+
 def simulate(
     psi: TissueMap,
     needle: Needle,
@@ -298,17 +332,10 @@ def simulate(
     body at the end; `O(m²)` work for the insertion length, so batch `simulate_endpoint`
     when only ends are needed. The default solver is the accurate adaptive path.
     """
-    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, True)
-    entry = jnp.asarray(entry)
-    t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
-    canonical = jnp.concatenate([entry[None], ys.reshape(-1, 3)])
-    bevel = jnp.concatenate([ctrl.bevel[:1], jnp.repeat(jnp.asarray(ctrl.bevel), solver.saves)]).astype(entry.dtype)
-    valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
-    t = jnp.where(valid, t, t_end)
-    canonical = jnp.where(valid[:, None], canonical, q_end)
-    real = jax.vmap(lambda q, s: to_real(psi, q, s))(canonical, t)
-    extras = _describe(psi, needle, t, canonical, bevel)
-    return Trajectory(t, canonical, real, bevel, valid, status, *extras)
+    path = simulate_path(psi, needle, ctrl, entry, t0, solver, min_determinant)
+    real = jax.vmap(lambda q, s: to_real(psi, q, s))(path.canonical, path.t)
+    extras = _describe(psi, needle, path.t, path.canonical, path.bevel)
+    return Trajectory(path.t, path.canonical, real, path.bevel, path.valid, path.status, *extras)
 
 
 def needle_body(psi: TissueMap, trajectory: Trajectory, t: ScalarLike) -> tuple[Float[Array, "m 2"], Bool[Array, " m"]]:

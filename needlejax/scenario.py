@@ -6,18 +6,21 @@ The format is fixed in `shared/design/interface.md`; `[solver]` is needlejax's e
 """
 
 import copy
+import functools
 import inspect
 import math
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import jax.numpy as jnp
 
+from .geometry import Workspace, rectangle, workspace
 from .kinematics import Needle
 from .rollout import Adaptive, Controls, FixedStep, Solver
+from .rrt import PlannerConfig
 from .tissue import TissueMap, map_parameters, resolve_map
 
 
@@ -38,11 +41,13 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "planner": {
         "segment_time": (_NUMBER, 4.0),
         "iterations": ("an integer", 400),
-        "batch": ("an integer", 16),
+        "batch": ("an integer", 1),
         "goal_bias": (_NUMBER, 0.1),
         "clearance": (_NUMBER, 0.05),
         "stop": ('"budget" or "first_solution"', "budget"),
         "seed": ("an integer", 0),
+        "steps": ("an integer", 8),
+        "capacity": ("an integer", None),
     },
     "solver": {
         "method": ('"adaptive" or "fixed"', None),
@@ -103,6 +108,16 @@ class Scenario:
             names = ", ".join(self.parameters())
             raise self.fail(key, f"not a differentiable scenario scalar (one of: {names})")
 
+    def map_factory(self) -> tuple[Callable[..., TissueMap], dict[str, float]]:
+        """The map's factory and its numeric parameters, for `rrt.plan_tree` (which jits over
+        the parameters, so another scenario with the same factory reuses the compilation).
+        Non-numeric parameters are bound into the factory."""
+        table = dict(self.data["tissue"])
+        factory = resolve_map(table.pop("map"))
+        numeric = {key: float(value) for key, value in table.items() if _is_number(value)}
+        fixed = {key: value for key, value in table.items() if key not in numeric}
+        return (functools.partial(factory, **fixed) if fixed else factory), numeric
+
     def tissue_map(self, values: Mapping[str, Any] | None = None) -> TissueMap:
         """The tissue map, its numeric parameters taken from `values` where given (these may
         be traced, so gradients reach them)."""
@@ -125,6 +140,25 @@ class Scenario:
             duration=jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]),
         )
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
+
+    def workspace(self) -> Workspace:
+        """The `[workspace]` and `[target]` sections as a planner's `Workspace`."""
+        self.require("workspace", "target")
+        target = self.data["target"]
+        outline = target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
+        return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], outline)
+
+    def planner_config(self) -> PlannerConfig:
+        """The `[planner]` section's static settings (the dynamic ones are read directly)."""
+        table = {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
+        return PlannerConfig(
+            iterations=table["iterations"], batch=table["batch"], stop=table["stop"], steps=table["steps"],
+            capacity=table["capacity"],
+        )  # fmt: skip
+
+    def planner_value(self, key: str):
+        table = {k: default for k, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
+        return table[key]
 
     def solver(self, batch: bool = False) -> Solver:
         """The rollout method: `[solver] method`, else adaptive for one trajectory and the
@@ -302,6 +336,10 @@ def _validate_planner(table, fail):
     for key in ("iterations", "batch"):
         if not _is_integer(table[key]) or table[key] < 1:
             raise fail(f"planner.{key}", "a positive integer", table[key])
+    if not _is_integer(table["steps"]) or table["steps"] < 1:
+        raise fail("planner.steps", "a positive integer", table["steps"])
+    if "capacity" in table and (not _is_integer(table["capacity"]) or table["capacity"] < 1):
+        raise fail("planner.capacity", "a positive integer", table["capacity"])
     if not _is_integer(table["seed"]):
         raise fail("planner.seed", "an integer", table["seed"])
     if table["segment_time"] <= 0:
