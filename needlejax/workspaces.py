@@ -1,0 +1,107 @@
+"""Seeded random polygonal workspaces with a target that is reachable by construction (the
+thesis's first future-work item), for tests, benchmarks and success rates.
+
+A random *witness* insertion — whole segments of `segment_time` from the entry, so the
+tree can represent it exactly — is rolled out first; the target is placed on its end, and
+random star-shaped polygons (convex or not) are kept only where they stay clear of it.
+"""
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .geometry import Polygons, path_clearance, polygons, rectangle
+from .kinematics import Needle
+from .rollout import FixedStep, controls, simulate_path
+from .tissue import periodic_stretch
+
+
+class RandomWorkspace(NamedTuple):
+    bounds: list[float]
+    obstacles: list[list[list[float]]]
+    target: list[list[float]]
+    """The target's outline (a rectangle)."""
+    entry: list[float]
+    """Canonical `(x, y, θ)` on the left edge."""
+    witness: list[tuple[int, float]]
+    """A feasible control sequence to the target (one of many)."""
+
+
+_VERTICES = 8  # star polygons have 3 to 7 vertices
+_CANDIDATES = 96  # obstacle candidates drawn per workspace, accepted greedily in order
+_CHAPTER_4_TISSUE = periodic_stretch(amplitude=0.2, omega=np.pi / 24)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _witness_path(psi, needle, ctrl, entry):
+    return simulate_path(psi, needle, ctrl, entry, solver=FixedStep(8)).canonical[:, :2]
+
+
+@jax.jit
+def _screen(keep_away, candidates):
+    """Each candidate's clearance from the witness path and target, and which candidate pairs
+    touch (an outline crossing or inside the other)."""
+    clearance = jax.vmap(lambda c: path_clearance(keep_away, Polygons(c[None])))(candidates)
+
+    def touch(a, b):
+        return (path_clearance(a, Polygons(b[None])) <= 0) | (path_clearance(b, Polygons(a[None])) <= 0)
+
+    overlap = jax.vmap(lambda a: jax.vmap(lambda b: touch(a, b))(candidates))(candidates)
+    return clearance, overlap
+
+
+def _star_polygon(rng, center, radius):
+    count = int(rng.integers(3, _VERTICES))
+    angles = np.sort(rng.uniform(0, 2 * np.pi, count))
+    radii = radius * rng.uniform(0.35, 1.0, count)
+    return np.column_stack([center[0] + radii * np.cos(angles), center[1] + radii * np.sin(angles)])
+
+
+def random_workspace(
+    seed: int,
+    obstacles: int = 12,
+    bounds=(0.0, -20.0, 50.0, 40.0),
+    needle: Needle = Needle(0.0468, 1.0),
+    psi=None,
+    segment_time: float = 4.0,
+    segments: tuple[int, int] = (6, 12),
+    margin: float = 0.5,
+) -> RandomWorkspace:
+    """A random field of up to `obstacles` polygons in `bounds` (cm) around a witness path of
+    `segments` (min, max) segments; every obstacle keeps `margin` (cm) from the witness path
+    and the target. `psi` defaults to the thesis's Chapter 4 tissue."""
+    rng = np.random.default_rng(seed)
+    psi = psi or _CHAPTER_4_TISSUE
+    xmin, ymin, xmax, ymax = bounds
+    while True:
+        entry = np.array([xmin, rng.uniform(ymin + 0.3 * (ymax - ymin), ymax - 0.3 * (ymax - ymin)), rng.uniform(-np.pi / 4, np.pi / 4)])
+        count = int(rng.integers(segments[0], segments[1] + 1))
+        bevels = [1.0 if rng.random() < 0.5 else -1.0]
+        for _ in range(count - 1):
+            bevels.append(bevels[-1] if rng.random() < 0.7 else -bevels[-1])
+        padded = [(b, segment_time) for b in bevels] + [(1.0, 0.0)] * (segments[1] - count)  # zero-length: one compile
+        path = np.asarray(_witness_path(psi, needle, controls(padded), jnp.asarray(entry)))
+        inside = (path[:, 0] >= xmin) & (path[:, 0] <= xmax) & (path[:, 1] >= ymin) & (path[:, 1] <= ymax)
+        if inside.all():
+            break
+    half = rng.uniform(1.5, 2.5, 2)
+    center = path[-1] + rng.uniform(-0.5, 0.5, 2) * half
+    target = rectangle(center, half)
+    keep_away = jnp.asarray(np.vstack([path, np.asarray(target + target[:1])]))
+    outlines = [_star_polygon(rng, rng.uniform([xmin, ymin], [xmax, ymax]), rng.uniform(3.0, 8.0)) for _ in range(_CANDIDATES)]
+    clearance, overlap = (np.asarray(a) for a in _screen(keep_away, polygons(outlines, vertices=_VERTICES).vertices))
+    accepted: list[int] = []
+    for i in range(_CANDIDATES):
+        if len(accepted) < obstacles and clearance[i] > margin and not overlap[i, accepted].any():
+            accepted.append(i)
+    placed = [outlines[i] for i in accepted]
+    witness = []
+    for bevel in bevels:
+        if witness and witness[-1][0] == bevel:
+            witness[-1] = (int(bevel), witness[-1][1] + segment_time)
+        else:
+            witness.append((int(bevel), segment_time))
+    return RandomWorkspace(list(bounds), [p.tolist() for p in placed], target, entry.tolist(), witness)
