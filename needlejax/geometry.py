@@ -107,11 +107,11 @@ def signed_distance(p: Point, polys: Polygons):
 
 
 def smooth_signed_distance(p: Point, polys: Polygons, sharpness: ScalarLike = 10.0):
-    """A smooth under-estimate of `signed_distance` for gradients: a soft minimum over every
-    edge of every polygon, `sharpness` in 1/cm (larger: closer to the exact minimum)."""
-    sign = jnp.where(inside(p, polys), -1.0, 1.0)[:, None]
-    distances = sign * point_segment_distance(p, polys.starts, polys.ends)
-    return -jax.nn.logsumexp(-sharpness * distances) / sharpness
+    """A soft minimum over the polygons of each one's exact signed distance (cm), for
+    gradients: continuous, differentiable almost everywhere (not on a polygon's medial
+    axis), and below `signed_distance` by at most `log(P)/sharpness` (`sharpness` in 1/cm)."""
+    signed = jnp.where(inside(p, polys), -1.0, 1.0) * boundary_distance(p, polys)
+    return -jax.nn.logsumexp(-sharpness * signed) / sharpness
 
 
 def in_target(p: Point, target: Polygons):

@@ -55,7 +55,8 @@ def _screen(keep_away, candidates):
 
 def _star_polygon(rng, center, radius):
     count = int(rng.integers(3, _VERTICES))
-    angles = np.sort(rng.uniform(0, 2 * np.pi, count))
+    # Jittered even spacing keeps every angular gap below π, so the star is simple.
+    angles = rng.uniform(0, 2 * np.pi) + (np.arange(count) + rng.uniform(0, 0.8, count)) * 2 * np.pi / count
     radii = radius * rng.uniform(0.35, 1.0, count)
     return np.column_stack([center[0] + radii * np.cos(angles), center[1] + radii * np.sin(angles)])
 

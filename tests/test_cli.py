@@ -30,7 +30,11 @@ def run_json(*args):
     return result, json.loads(result.stdout)  # exactly one JSON object on stdout
 
 
-@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+SIMULATE = [p for p in SCENARIOS if "insertion" in load(p).data]
+PLAN = [p for p in SCENARIOS if p not in SIMULATE]
+
+
+@pytest.mark.parametrize("path", SIMULATE, ids=[p.stem for p in SIMULATE])
 def test_every_shipped_scenario_simulates(path):
     result, output = run_json("simulate", path)
     assert result.returncode == 0, result.stderr
@@ -39,7 +43,17 @@ def test_every_shipped_scenario_simulates(path):
     duration = sum(s["duration"] for s in scenario.data["insertion"]["segments"])
     assert output["t"] == pytest.approx(scenario.data["entry"]["time"] + duration)
     assert len(output["canonical"]) == 3 and len(output["real"]) == 3
-    assert output["insertion_length"] >= scenario.data["needle"]["speed"] * duration * (1 - 1e-9) or scenario.data["tissue"]["map"] != "identity"
+    if scenario.data["tissue"]["map"] in ("identity", "scale"):  # a static tissue: L = v t
+        assert output["insertion_length"] == pytest.approx(scenario.data["needle"]["speed"] * duration)
+
+
+@pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])
+def test_every_shipped_scenario_plans(path):
+    result, output = run_json("plan", path)
+    assert result.returncode == 0, result.stderr
+    expected = "not_found" if path.stem.endswith(("_blocked", "_not_found")) else "found"
+    assert output["status"] == expected
+    assert output.get("verified", True) is True
 
 
 def test_scaled_scenarios_end_where_identity_ends():
@@ -150,4 +164,36 @@ def test_singular_map_exits_2_with_time_and_place(tmp_path):
 )
 def test_bad_flags_exit_2(args, key):
     result, output = run_json("simulate", ROOT / "scenarios" / "identity_circle.toml", *args)
+    assert result.returncode == 2 and key in output["error"]
+
+
+def test_plan_found_with_figures(tmp_path):
+    result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["stop"] == "budget" and output["iterations"] == 400
+    assert output["verified"] is True and output["reach_time"] == sum(d for _, d in output["controls"])
+    assert all(b in (1, -1) for b, _ in output["controls"]) and output["closest"] == 0.0
+    assert len(output["final_canonical"]) == 3 and len(output["final_real"]) == 3
+    assert output["compile_seconds"] > 0 and output["plan_seconds"] > 0 and output["nodes"] > 1
+    assert {"tree.png", "snapshots.png", "insertion.gif", "plan.json"} <= {p.name for p in tmp_path.iterdir()}
+
+
+def test_plan_not_found_is_a_result():
+    result, output = run_json("plan", ROOT / "scenarios" / "plan_narrow_passage_blocked.toml", "--set", "planner.seed=4")
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "not_found" and output["stop"] == "exhausted"
+    assert output["controls"] == [] and output["reach_time"] is None and output["final_real"] is None
+    assert output["closest"] > 0 and output["iterations"] < 500
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", 'planner.stop="never"'], "planner.stop"),
+        (["--set", "entry.x=16", "--set", "entry.y=-10"], "workspace.obstacles.0"),  # the entry inside it
+        (["--set", "target.center.0=99"], "target"),
+    ],
+)
+def test_plan_bad_input_exits_2(args, key):
+    result, output = run_json("plan", ROOT / "scenarios" / "plan_narrow_passage_found.toml", *args)
     assert result.returncode == 2 and key in output["error"]
