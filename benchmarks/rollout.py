@@ -94,7 +94,9 @@ def reference(angles):
     needle = nj.Needle(curvature=CURVATURE, speed=SPEED)
     ctrl = nj.controls([(BEVEL, DURATION)])
     solver = nj.Adaptive(rtol=1e-12, atol=1e-12)
-    run = jax.jit(jax.vmap(lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical))
+    run = jax.jit(
+        jax.vmap(lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical)
+    )
     return np.asarray(run(jnp.asarray(angles)))
 
 
@@ -120,7 +122,9 @@ def main():
     args = parser.parse_args()
 
     ours, fused = make_needlejax(args.steps), make_hand_fused(args.steps)
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64, RK4 {args.steps} steps, 4 s, periodic stretch")
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].platform}, float64, RK4 {args.steps} steps, 4 s, periodic stretch"
+    )
     header = f"{'N':>8} | {'needlejax /s':>12} {'compile s':>9} {'err cm':>8} | {'fused /s':>10} {'err cm':>8} | {'scipy /s':>8} {'err cm':>8} | {'vs fused':>8} {'vs scipy':>8}"
     print(header)
     print("-" * len(header))
@@ -136,7 +140,9 @@ def main():
         scipy_s, scipy_end = timed(scipy_loop, np.asarray(angles)[sample], repeat=1)
         check = np.linspace(0, n - 1, min(n, args.error_sample)).astype(int)
         ref = reference(np.asarray(angles)[check])
-        scipy_ref = ref[np.searchsorted(check, sample)] if set(sample) <= set(check) else reference(np.asarray(angles)[sample])
+        scipy_ref = (
+            ref[np.searchsorted(check, sample)] if set(sample) <= set(check) else reference(np.asarray(angles)[sample])
+        )
         rate_ours, rate_fused, rate_scipy = n / ours_s, n / fused_s, len(sample) / scipy_s
         print(
             f"{n:>8} | {rate_ours:>12,.0f} {compile_s:>9.2f} {endpoint_error(np.asarray(ours_end)[check], ref):>8.1e} | "

@@ -27,16 +27,26 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate = commands.add_parser("simulate", help="roll out a scenario's [insertion]")
     simulate.add_argument("scenario", help="scenario file (TOML)")
-    simulate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path")
+    simulate.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path"
+    )
     simulate.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
-    simulate.add_argument("--grad", action="append", default=[], metavar="KEY", help="derivative of the final configurations by KEY")
-    simulate.add_argument("--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)")
+    simulate.add_argument(
+        "--grad", action="append", default=[], metavar="KEY", help="derivative of the final configurations by KEY"
+    )
+    simulate.add_argument(
+        "--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)"
+    )
     simulate.add_argument("--out", metavar="DIR", help="write figures and result.json (sweep: sweep.npz) there")
     plan = commands.add_parser("plan", help="plan an insertion to [target] around [workspace] obstacles")
     plan.add_argument("scenario", help="scenario file (TOML)")
-    plan.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path")
+    plan.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path"
+    )
     plan.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
-    plan.add_argument("--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there")
+    plan.add_argument(
+        "--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there"
+    )
     return parser
 
 
@@ -185,9 +195,18 @@ def _sweep(scenario: Scenario, args) -> dict:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        np.savez(out / "sweep.npz", real=real, canonical=canonical, status=names, **{k: np.asarray(v) for k, v in columns.items()})
+        np.savez(
+            out / "sweep.npz",
+            real=real,
+            canonical=canonical,
+            status=names,
+            **{k: np.asarray(v) for k, v in columns.items()},
+        )
     elif n > SWEEP_ROWS_PRINTED:
-        print(f"needlejax: {n} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz", file=sys.stderr)
+        print(
+            f"needlejax: {n} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz",
+            file=sys.stderr,
+        )
     return {
         "status": "ok",
         "n": n,
@@ -208,7 +227,12 @@ class _ProgressBar:
     def __call__(self, drawn, nodes):
         done = int(drawn) / self.budget
         bar = "#" * int(self.width * done)
-        print(f"\rplanning [{bar:<{self.width}}] {int(drawn)}/{self.budget} samples, {int(nodes)} nodes", end="", file=sys.stderr, flush=True)
+        print(
+            f"\rplanning [{bar:<{self.width}}] {int(drawn)}/{self.budget} samples, {int(nodes)} nodes",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _plan(scenario: Scenario, args) -> dict:

@@ -39,7 +39,9 @@ def _bucket(n: int, step: int) -> int:
     return max(step, -(-n // step) * step)
 
 
-def polygons(outlines: Sequence[Sequence[Sequence[float]]], count: int | None = None, vertices: int | None = None) -> Polygons:
+def polygons(
+    outlines: Sequence[Sequence[Sequence[float]]], count: int | None = None, vertices: int | None = None
+) -> Polygons:
     """Pack vertex lists into `Polygons`, padded to `count` polygons of `vertices` vertices
     (by default rounded up to multiples of 4 and 8, to share compilations)."""
     count = _bucket(len(outlines), 4) if count is None else count
@@ -131,13 +133,17 @@ def in_bounds(p: Point, bounds):
 
 
 def _orientation(a, b, c):
-    return jnp.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+    return jnp.sign(
+        (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+    )
 
 
 def segment_distance(a0, a1, b0, b1):
     """Distance (cm) between segments `a0a1` and `b0b1`: 0 when they cross, else the least of
     the four endpoint-to-segment distances. Broadcasts."""
-    crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (_orientation(b0, b1, a0) * _orientation(b0, b1, a1) < 0)
+    crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (
+        _orientation(b0, b1, a0) * _orientation(b0, b1, a1) < 0
+    )
     nearest = jnp.minimum(
         jnp.minimum(point_segment_distance(a0, b0, b1), point_segment_distance(a1, b0, b1)),
         jnp.minimum(point_segment_distance(b0, a0, a1), point_segment_distance(b1, a0, a1)),
@@ -147,11 +153,12 @@ def segment_distance(a0, a1, b0, b1):
 
 def path_clearance(points: Float[Array, "K 2"], obstacles: Polygons):
     """The least distance (cm) between a polyline (its points and the chords between them)
-    and any obstacle; negative when a point lies inside one."""
+    and any obstacle's boundary; negative when the polyline starts inside an obstacle. A
+    polyline at positive distance crosses no boundary, so its first point tells whether it
+    lies inside."""
     a0, a1 = points[:-1, None, None, :], points[1:, None, None, :]
     distance = jnp.min(segment_distance(a0, a1, obstacles.starts[None], obstacles.ends[None]))
-    buried = jnp.any(jax.vmap(lambda p: inside(p, obstacles))(points))
-    return jnp.where(buried, -1.0, distance)
+    return jnp.where(jnp.any(inside(points[0], obstacles)), -1.0, distance)
 
 
 def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: ScalarLike):

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from ._custom_types import Configuration, Scalar, ScalarLike, TissueMap
-from .tissue import jacobian, jacobian_derivative, jacobian_rate
+from .tissue import jacobian, jacobian_rate
 
 
 class Needle(NamedTuple):
@@ -36,14 +36,15 @@ def canonical_rate_and_determinant(
     singularity check comes for free)."""
     p = q[:2]
     cos, sin = jnp.cos(q[2]), jnp.sin(q[2])
-    J = jacobian(psi, p, t)
+    # D_pJ is linear in its direction and ṗ_c = step·w_c: one jvp gives J and D_pJ[w_c].
+    J, along = jax.jvp(lambda p_: jacobian(psi, p_, t), (p,), (jnp.stack([cos, sin]),))
     wr_x, wr_y = _apply(J, cos, sin)
     norm2 = wr_x * wr_x + wr_y * wr_y
     step = needle.speed / jnp.sqrt(norm2)
     pdot = jnp.stack([step * cos, step * sin])
     # g = ∇atan2(w_r) = (-w_r.y, w_r.x)/|w_r|²; k12 = g·(D_pJ[ṗ_c] w_c), k3 = g·(J u).
-    a_x, a_y = _apply(jacobian_derivative(psi, p, t, pdot), cos, sin)
-    k12 = (wr_x * a_y - wr_y * a_x) / norm2
+    a_x, a_y = _apply(along, cos, sin)
+    k12 = step * (wr_x * a_y - wr_y * a_x) / norm2
     ju_x, ju_y = _apply(J, -sin, cos)
     k3 = (wr_x * ju_y - wr_y * ju_x) / norm2
     thetadot = (needle.curvature * needle.speed * bevel - k12) / k3
@@ -51,9 +52,7 @@ def canonical_rate_and_determinant(
     return jnp.stack([pdot[0], pdot[1], thetadot]), determinant
 
 
-def canonical_rate(
-    psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike
-) -> Configuration:
+def canonical_rate(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Configuration:
     """`dq_c/dt` at canonical configuration `q = (x_c, y_c, θ_c)` and time `t` (s).
 
     Implements thesis 3.13 (`ṗ_c = J⁻¹ v ŵ_r = v w_c/|J w_c|`) and 3.24
@@ -73,9 +72,7 @@ def to_real(psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
     return jnp.stack([p_r[0], p_r[1], jnp.arctan2(wr_y, wr_x)])
 
 
-def real_rate(
-    psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike
-) -> Configuration:
+def real_rate(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Configuration:
     """`dq_r/dt` (cm/s, cm/s, rad/s): the time derivative of ψ̄ along the canonical flow,
     `ṗ_r = ∂psi/∂t + J ṗ_c` and `θ̇_r = g·(∂J/∂t w_c) + κ v s`."""
     qdot = canonical_rate(psi, needle, bevel, q, t)
@@ -91,9 +88,7 @@ def tissue_turn_rate(psi: TissueMap, q: Configuration, t: ScalarLike) -> Scalar:
     return (wr_x * a_y - wr_y * a_x) / (wr_x * wr_x + wr_y * wr_y)
 
 
-def relative_speed(
-    psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike
-) -> Scalar:
+def relative_speed(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Scalar:
     """`|J ṗ_c|` (cm/s): the tip's speed relative to the tissue, which the model holds at `v`."""
     pdot = canonical_rate(psi, needle, bevel, q, t)
     x, y = _apply(jacobian(psi, q[:2], t), pdot[0], pdot[1])

@@ -59,7 +59,12 @@ def needle_body(trajectory: Trajectory):
     for ax, name, xy in zip(axes[:2], ("canonical", "real"), (canonical, body)):
         ax.plot(xy[:, 0], xy[:, 1], "k-", linewidth=2)
         _mark_ends(ax, xy)
-        ax.set(title=f"needle body at t = {float(trajectory.t[-1]):.3g} s, {name} space", xlabel="x (cm)", ylabel="y (cm)", aspect="equal")
+        ax.set(
+            title=f"needle body at t = {float(trajectory.t[-1]):.3g} s, {name} space",
+            xlabel="x (cm)",
+            ylabel="y (cm)",
+            aspect="equal",
+        )
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(body, axis=0).T))])
     axes[2].plot(arc, np.asarray(trajectory.body_curvature)[valid])
     axes[2].set(title="curvature along the body", xlabel="arc length from entry (cm)", ylabel="curvature (1/cm)")
@@ -149,7 +154,12 @@ def tree_figure(tree, plan, psi, needle, space, segment_time: float, steps: int 
     ax.plot(x, y, "bo")
     ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "k--", linewidth=1)
     status = f"found, reach time {plan.reach_time:g} s" if plan.found else "not found"
-    ax.set(title=f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}", xlabel="x_c (cm)", ylabel="y_c (cm)", aspect="equal")
+    ax.set(
+        title=f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}",
+        xlabel="x_c (cm)",
+        ylabel="y_c (cm)",
+        aspect="equal",
+    )
     return fig
 
 
@@ -198,7 +208,9 @@ def snapshots_figure(path, psi, space, times):
     return fig
 
 
-def save_plan(tree, plan, psi, needle, space, t0: float, segment_time: float, directory, period: float = 12.0) -> list[Path]:
+def save_plan(
+    tree, plan, psi, needle, space, t0: float, segment_time: float, directory, period: float = 12.0
+) -> list[Path]:
     """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
     the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`."""
     import jax
@@ -215,7 +227,11 @@ def save_plan(tree, plan, psi, needle, space, t0: float, segment_time: float, di
     written.append(directory / "tree.png")
     path, end = None, t0 + 4 * period
     if plan.found:
-        path = jax.jit(lambda: simulate_path(psi, needle, controls(plan.controls), tree.canonical[0], t0, solver=Adaptive(saves=60)))()
+        path = jax.jit(
+            lambda: simulate_path(
+                psi, needle, controls(plan.controls), tree.canonical[0], t0, solver=Adaptive(saves=60)
+            )
+        )()
         end = plan.reach_time
     times = list(np.arange(t0, end, period)) + [end]
     fig = snapshots_figure(path, psi, space, times)

@@ -39,13 +39,14 @@ class PlannerConfig(NamedTuple):
     batches pay off where a step's fixed cost dominates (accelerators)."""
     stop: str = "budget"
     """`"budget"` grows the tree to the budget; `"first_solution"` ends at the first goal node."""
-    steps: int = 8
+    steps: int = 4
     """RK4 steps per segment; every step end is checked, and the chords between them. A chord
-    of length `c` strays at most `c²κ_c/8` from the arc (κ_c the canonical curvature): for
-    the thesis's 4 cm segments in 8 steps, ~2e-3 cm, well inside the default clearance."""
+    of length `c` strays at most `c²κ_c/8` from the arc (κ_c the canonical curvature, here
+    below 0.07 1/cm): for the thesis's 4 cm segments in 4 steps, < 0.01 cm, inside the
+    default clearance of 0.05 cm. 4 steps plan ~1.7× faster than 8 (`benchmarks/plan.py`)."""
     capacity: int | None = None
     """Node capacity; default `2·iterations + 1`, which never fills."""
-    candidates: int = 32
+    candidates: int = 16
     """Rejection-sampling tries per sample for a point outside the obstacles (or inside a
     polygonal target); the last try is kept if all fail."""
 
@@ -79,7 +80,9 @@ class Tree(NamedTuple):
     """Least distance (cm) from any node's tip to the target."""
 
 
-def propagate(psi: TissueMap, needle: Needle, q: Configuration, t: ScalarLike, bevel: ScalarLike, duration: ScalarLike, steps: int) -> TipPath:
+def propagate(
+    psi: TissueMap, needle: Needle, q: Configuration, t: ScalarLike, bevel: ScalarLike, duration: ScalarLike, steps: int
+) -> TipPath:
     """One segment of the motion model from canonical `q` at time `t` (s): OMPL's state
     propagator, built from the rollout as `ODESolver::getStatePropagator` is from an ODE."""
     ctrl = Controls(jnp.reshape(bevel, (1,)).astype(q.dtype), jnp.reshape(duration, (1,)).astype(q.dtype))
@@ -217,7 +220,9 @@ def grow(
     is_node = nodes < tree.count
     arrival = jnp.where(is_node & tree.goal, tree.time, jnp.inf)
     best = jnp.where(jnp.any(is_node & tree.goal), jnp.argmin(arrival), -1)
-    closest = jnp.min(jnp.where(is_node, jax.vmap(lambda q: target_distance(q[:2], space.target))(tree.canonical), jnp.inf))
+    closest = jnp.min(
+        jnp.where(is_node, jax.vmap(lambda q: target_distance(q[:2], space.target))(tree.canonical), jnp.inf)
+    )
     return tree._replace(best=best.astype(jnp.int32), closest=closest)
 
 
@@ -239,7 +244,9 @@ def plan_tree(
     """`grow`, jitted, with the map given as a factory and its parameters: another scenario
     with the same map factory, config and padded sizes reuses the compilation."""
     psi = factory(**map_parameters)
-    return grow(psi, needle, entry, t0, space, segment_time, goal_bias, clearance, jax.random.key(seed), config, on_step)
+    return grow(
+        psi, needle, entry, t0, space, segment_time, goal_bias, clearance, jax.random.key(seed), config, on_step
+    )
 
 
 class Plan(NamedTuple):
@@ -274,7 +281,6 @@ def extract_plan(tree: Tree, segment_time: float) -> Plan:
     return Plan(True, controls, float(tree.time[best]), np.asarray(tree.canonical[best]), chain)
 
 
-
 class PlanCheck(NamedTuple):
     """A plan re-simulated from the entry with the accurate solver."""
 
@@ -295,9 +301,12 @@ def check_plan(psi: TissueMap, needle: Needle, entry, t0: float, controls, space
     """Run `controls` from `entry` at `t0` with the adaptive solver and test the whole path
     against the bounds, the obstacles and the target."""
     from .geometry import in_bounds, path_clearance
-    from .rollout import Adaptive, controls as make_controls
+    from .rollout import Adaptive
+    from .rollout import controls as make_controls
 
-    path = jax.jit(lambda: simulate_path(psi, needle, make_controls(controls), jnp.asarray(entry), t0, solver=solver or Adaptive()))()
+    path = jax.jit(
+        lambda: simulate_path(psi, needle, make_controls(controls), jnp.asarray(entry), t0, solver=solver or Adaptive())
+    )()
     points = path.canonical[:, :2]
     return PlanCheck(
         inside_bounds=bool(jnp.all(in_bounds(points, space.bounds))),

@@ -34,10 +34,19 @@ _REQUIRED = object()
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
 _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "needle": {"curvature": (_NUMBER, _REQUIRED), "speed": (_NUMBER, _REQUIRED)},
-    "entry": {"x": (_NUMBER, _REQUIRED), "y": (_NUMBER, _REQUIRED), "angle": (_NUMBER, _REQUIRED), "time": (_NUMBER, 0.0)},
+    "entry": {
+        "x": (_NUMBER, _REQUIRED),
+        "y": (_NUMBER, _REQUIRED),
+        "angle": (_NUMBER, _REQUIRED),
+        "time": (_NUMBER, 0.0),
+    },
     "insertion": {"segments": ("a list of {bevel, duration} tables", _REQUIRED)},
     "workspace": {"bounds": ("[xmin, ymin, xmax, ymax]", _REQUIRED), "obstacles": ("a list of polygons", [])},
-    "target": {"center": ("[x, y]", None), "half_size": ("[hx, hy]", None), "polygon": ("a polygon [[x, y], ...]", None)},
+    "target": {
+        "center": ("[x, y]", None),
+        "half_size": ("[hx, hy]", None),
+        "polygon": ("a polygon [[x, y], ...]", None),
+    },
     "planner": {
         "segment_time": (_NUMBER, 4.0),
         "iterations": ("an integer", 400),
@@ -46,7 +55,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "clearance": (_NUMBER, 0.05),
         "stop": ('"budget" or "first_solution"', "budget"),
         "seed": ("an integer", 0),
-        "steps": ("an integer", 8),
+        "steps": ("an integer", 4),
         "capacity": ("an integer", None),
     },
     "solver": {
@@ -137,7 +146,9 @@ class Scenario:
         segments = self.data["insertion"]["segments"]
         ctrl = Controls(
             bevel=jnp.asarray([float(s["bevel"]) for s in segments]),
-            duration=jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]),
+            duration=jnp.stack(
+                [jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]
+            ),
         )
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
@@ -401,7 +412,9 @@ def _validate_workspace(data, fail):
             for key in ("center", "half_size"):
                 if key not in target:
                     raise fail(f"target.{key}", "a value (or give target.polygon)")
-            (cx, cy), (hx, hy) = (_points([target[k]], f"target.{k}", fail, "[x, y] numbers")[0] for k in ("center", "half_size"))
+            (cx, cy), (hx, hy) = (
+                _points([target[k]], f"target.{k}", fail, "[x, y] numbers")[0] for k in ("center", "half_size")
+            )
             if hx <= 0 or hy <= 0:
                 raise fail("target.half_size", "positive half sizes", target["half_size"])
             vertices = [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
@@ -445,8 +458,12 @@ def _self_intersects(points) -> bool:
                 shared = b if j == i + 1 else a
                 other_i = a if shared == b else b
                 other_j = d if shared == c else c
-                cross = (other_i[0] - shared[0]) * (other_j[1] - shared[1]) - (other_i[1] - shared[1]) * (other_j[0] - shared[0])
-                dot = (other_i[0] - shared[0]) * (other_j[0] - shared[0]) + (other_i[1] - shared[1]) * (other_j[1] - shared[1])
+                cross = (other_i[0] - shared[0]) * (other_j[1] - shared[1]) - (other_i[1] - shared[1]) * (
+                    other_j[0] - shared[0]
+                )
+                dot = (other_i[0] - shared[0]) * (other_j[0] - shared[0]) + (other_i[1] - shared[1]) * (
+                    other_j[1] - shared[1]
+                )
                 if cross == 0 and dot > 0:
                     return True
             elif _segments_cross(*edges[i], *edges[j]):

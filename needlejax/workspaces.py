@@ -78,7 +78,13 @@ def random_workspace(
     psi = psi or _CHAPTER_4_TISSUE
     xmin, ymin, xmax, ymax = bounds
     while True:
-        entry = np.array([xmin, rng.uniform(ymin + 0.3 * (ymax - ymin), ymax - 0.3 * (ymax - ymin)), rng.uniform(-np.pi / 4, np.pi / 4)])
+        entry = np.array(
+            [
+                xmin,
+                rng.uniform(ymin + 0.3 * (ymax - ymin), ymax - 0.3 * (ymax - ymin)),
+                rng.uniform(-np.pi / 4, np.pi / 4),
+            ]
+        )
         count = int(rng.integers(segments[0], segments[1] + 1))
         bevels = [1.0 if rng.random() < 0.5 else -1.0]
         for _ in range(count - 1):
@@ -92,7 +98,9 @@ def random_workspace(
     center = path[-1] + rng.uniform(-0.5, 0.5, 2) * half
     target = rectangle(center, half)
     keep_away = jnp.asarray(np.vstack([path, np.asarray(target + target[:1])]))
-    outlines = [_star_polygon(rng, rng.uniform([xmin, ymin], [xmax, ymax]), rng.uniform(3.0, 8.0)) for _ in range(_CANDIDATES)]
+    outlines = [
+        _star_polygon(rng, rng.uniform([xmin, ymin], [xmax, ymax]), rng.uniform(3.0, 8.0)) for _ in range(_CANDIDATES)
+    ]
     clearance, overlap = (np.asarray(a) for a in _screen(keep_away, polygons(outlines, vertices=_VERTICES).vertices))
     accepted: list[int] = []
     for i in range(_CANDIDATES):

@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -57,7 +56,10 @@ def test_every_shipped_scenario_plans(path):
 
 
 def test_scaled_scenarios_end_where_identity_ends():
-    ends = [run_json("simulate", ROOT / "scenarios" / f"{name}.toml")[1]["real"] for name in ("identity_circle", "scale_stretched", "scale_compressed")]
+    ends = [
+        run_json("simulate", ROOT / "scenarios" / f"{name}.toml")[1]["real"]
+        for name in ("identity_circle", "scale_stretched", "scale_compressed")
+    ]
     np.testing.assert_allclose(ends[1], ends[0], atol=1e-8)
     np.testing.assert_allclose(ends[2], ends[0], atol=1e-8)
 
@@ -70,7 +72,14 @@ def test_grad_matches_central_differences():
     values = load(scenario).parameters()
     for key in keys:
         h = 1e-4 * (abs(values[key]) or 1.0)
-        _, sweep = run_json("simulate", scenario, "--set", 'solver.method="adaptive"', "--sweep", f"{key}={values[key] - h}:{values[key] + h}:2")
+        _, sweep = run_json(
+            "simulate",
+            scenario,
+            "--set",
+            'solver.method="adaptive"',
+            "--sweep",
+            f"{key}={values[key] - h}:{values[key] + h}:2",
+        )
         fd = (np.array(sweep["real"][1]) - np.array(sweep["real"][0])) / (2 * h)
         grad = np.array(output["grad"][key]["real"])
         assert np.linalg.norm(grad - fd) <= 1e-6 * np.linalg.norm(fd), key
@@ -79,15 +88,19 @@ def test_grad_matches_central_differences():
 
 def test_sweep_is_the_batched_rollout_in_row_major_order():
     scenario = ROOT / "scenarios" / "periodic_bevel.toml"
-    result, output = run_json("simulate", scenario, "--sweep", "entry.angle=-0.5:0.5:3", "--sweep", "tissue.amplitude=0.1:0.3:2")
+    result, output = run_json(
+        "simulate", scenario, "--sweep", "entry.angle=-0.5:0.5:3", "--sweep", "tissue.amplitude=0.1:0.3:2"
+    )
     assert result.returncode == 0, result.stderr
     assert output["n"] == 6 and output["status_counts"] == {"ok": 6} and output["seconds"] >= 0
     loaded = load(scenario)
-    expected = []
-    for angle in np.linspace(-0.5, 0.5, 3):
-        for amplitude in np.linspace(0.1, 0.3, 2):
-            psi, needle, ctrl, entry, t0 = loaded.problem({"entry.angle": angle, "tissue.amplitude": amplitude})
-            expected.append(jax.jit(lambda: nj.simulate_endpoint(psi, needle, ctrl, entry, t0, solver=nj.FixedStep())).__call__().real)
+
+    @jax.jit
+    def end(angle, amplitude):
+        psi, needle, ctrl, entry, t0 = loaded.problem({"entry.angle": angle, "tissue.amplitude": amplitude})
+        return nj.simulate_endpoint(psi, needle, ctrl, entry, t0, solver=nj.FixedStep()).real
+
+    expected = [end(angle, amplitude) for angle in np.linspace(-0.5, 0.5, 3) for amplitude in np.linspace(0.1, 0.3, 2)]
     np.testing.assert_allclose(output["real"], np.array(expected), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(output["summary"]["real_min"], np.min(expected, axis=0))
 
@@ -111,7 +124,7 @@ def test_out_writes_figures_and_result(tmp_path):
     names = {p.name for p in (tmp_path / "figs").iterdir()}
     assert {"tip_trace.png", "angle_curvature.png", "needle_body.png", "insertion_length.png", "result.json"} <= names
     assert json.loads((tmp_path / "figs" / "result.json").read_text())["status"] == "ok"
-    assert "status: \"ok\"" in result.stdout
+    assert 'status: "ok"' in result.stdout
 
 
 BROKEN = {
@@ -146,7 +159,10 @@ def test_broken_files_exit_2_naming_the_key(case, tmp_path):
 
 def test_singular_map_exits_2_with_time_and_place(tmp_path):
     path = tmp_path / "singular.toml"
-    path.write_text(BROKEN["unknown_key"][0].replace("stiffness = 2.0\n", "") + REST.replace("DURATION", "5.0").replace('"identity"', '"maps:collapsing"\nrate = 0.5'))
+    path.write_text(
+        BROKEN["unknown_key"][0].replace("stiffness = 2.0\n", "")
+        + REST.replace("DURATION", "5.0").replace('"identity"', '"maps:collapsing"\nrate = 0.5')
+    )
     result, output = run_json("simulate", path)
     assert result.returncode == 2
     assert output["status"] == "singular_map"
@@ -179,7 +195,9 @@ def test_plan_found_with_figures(tmp_path):
 
 
 def test_plan_not_found_is_a_result():
-    result, output = run_json("plan", ROOT / "scenarios" / "plan_narrow_passage_blocked.toml", "--set", "planner.seed=4")
+    result, output = run_json(
+        "plan", ROOT / "scenarios" / "plan_narrow_passage_blocked.toml", "--set", "planner.seed=4"
+    )
     assert result.returncode == 0, result.stderr
     assert output["status"] == "not_found" and output["stop"] == "exhausted"
     assert output["controls"] == [] and output["reach_time"] is None and output["final_real"] is None

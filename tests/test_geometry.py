@@ -39,8 +39,10 @@ def test_path_clearance_matches_shapely(convex):
     assert all(s.is_valid for s in shapes)
     theirs = np.array([min(LineString(line).distance(s) for s in shapes) for line in lines])
     np.testing.assert_allclose(np.maximum(ours, 0.0), theirs, atol=1e-9)
+    starts_inside = np.array([any(s.contains(Point(line[0])) for s in shapes) for line in lines])
+    np.testing.assert_array_equal(ours < 0, starts_inside)
     buried = np.array([any(s.contains(Point(p)) for s in shapes for p in line) for line in lines])
-    np.testing.assert_array_equal(ours < 0, buried)
+    assert np.all(ours[buried] <= 0) and buried.sum() > 100  # a point inside: never clear
     assert 100 < np.sum(theirs == 0) < 1900  # both outcomes are well represented
 
 
@@ -54,7 +56,9 @@ def test_inside_and_signed_distance_match_shapely():
     np.testing.assert_array_equal(inside, expected)
     signed = np.asarray(jax.vmap(lambda p: g.signed_distance(p, packed))(jnp.asarray(points)))
     union = shapely.union_all(shapes)
-    expected_signed = np.array([-union.boundary.distance(Point(p)) if union.contains(Point(p)) else union.distance(Point(p)) for p in points])
+    expected_signed = np.array(
+        [-union.boundary.distance(Point(p)) if union.contains(Point(p)) else union.distance(Point(p)) for p in points]
+    )
     np.testing.assert_allclose(signed, expected_signed, atol=1e-9)
 
 

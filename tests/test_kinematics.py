@@ -90,7 +90,9 @@ def test_canonical_rate_matches_numpy():
     psi = breathing_bulge()
     q, t, s = random_states(n=200, seed=4)
     ours = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(psi, NEEDLE, s_, q_, t_))(q, t, s)
-    theirs = np.array([numpy_rate(np.asarray(a), float(b), NEEDLE.curvature, NEEDLE.speed, float(c)) for a, b, c in zip(q, t, s)])
+    theirs = np.array(
+        [numpy_rate(np.asarray(a), float(b), NEEDLE.curvature, NEEDLE.speed, float(c)) for a, b, c in zip(q, t, s)]
+    )
     np.testing.assert_allclose(ours, theirs, rtol=1e-11, atol=1e-12)
 
 
@@ -132,6 +134,9 @@ def _real_rate_and_formula(q, t, bevel):
     pdot = nj.canonical_rate(psi, NEEDLE, bevel, q, t)
     jet = nj.jet(psi, q[:2], t)
     formula = jnp.concatenate(
-        [jet.velocity + jet.jacobian @ pdot[:2], (nj.tissue_turn_rate(psi, q, t) + NEEDLE.curvature * NEEDLE.speed * bevel)[None]]
+        [
+            jet.velocity + jet.jacobian @ pdot[:2],
+            (nj.tissue_turn_rate(psi, q, t) + NEEDLE.curvature * NEEDLE.speed * bevel)[None],
+        ]
     )
     return jnp.stack([nj.real_rate(psi, NEEDLE, bevel, q, t), formula])

@@ -84,7 +84,9 @@ def test_insertion_length():
 @pytest.mark.parametrize("name", sorted(MOVING))
 def test_body_curvature_at_tip_is_needle_curvature(name):
     """Where it was just inserted, the body is bent at κ in the tissue of the final time."""
-    trajectory = jax.jit(lambda: nj.simulate(MOVING[name], THESIS, nj.controls([(1, 5.0), (-1, 3.0)]), jnp.array([1.0, 2.0, 0.4])))()
+    trajectory = jax.jit(
+        lambda: nj.simulate(MOVING[name], THESIS, nj.controls([(1, 5.0), (-1, 3.0)]), jnp.array([1.0, 2.0, 0.4]))
+    )()
     assert int(trajectory.status) == 0
     np.testing.assert_allclose(trajectory.body_curvature[-1], -KAPPA, rtol=1e-8)
 
@@ -112,7 +114,9 @@ def test_fixed_step_error_against_adaptive():
     angles = jnp.linspace(-1, 1, 64)
 
     def ends(solver):
-        run = jax.vmap(lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical)
+        run = jax.vmap(
+            lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical
+        )
         return np.asarray(jax.jit(run)(angles))
 
     error = np.hypot(*(ends(nj.FixedStep(64)) - ends(nj.Adaptive(rtol=1e-12, atol=1e-12)))[:, :2].T)
@@ -148,7 +152,11 @@ def test_vmap_equals_loop_over_entries_controls_and_parameters():
 def test_vmap_equals_loop_adaptive_trajectory():
     psi = breathing_bulge()
     angles = jnp.array([-0.5, 0.1, 0.9])
-    run = jax.jit(lambda a: nj.simulate(psi, THESIS, nj.controls([(1, 6.0)]), jnp.stack([0.0, 0.0, a]), solver=nj.Adaptive(saves=20)))
+    run = jax.jit(
+        lambda a: nj.simulate(
+            psi, THESIS, nj.controls([(1, 6.0)]), jnp.stack([0.0, 0.0, a]), solver=nj.Adaptive(saves=20)
+        )
+    )
     batched = jax.jit(jax.vmap(lambda a: run(a)))(angles)
     for i, angle in enumerate(angles):
         single = run(angle)
@@ -201,12 +209,20 @@ def test_float32_rollouts():
     needle = nj.Needle(curvature=KAPPA, speed=10.0)
     ctrl = nj.controls([(1, 4.0)])
     for solver in (nj.FixedStep(64), nj.Adaptive(rtol=1e-6, atol=1e-6)):
-        end32 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(jnp.array([0.0, 30.0, 0.0], jnp.float32))
-        end64 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(jnp.array([0.0, 30.0, 0.0]))
+        end32 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(
+            jnp.array([0.0, 30.0, 0.0], jnp.float32)
+        )
+        end64 = jax.jit(lambda e, s=solver: nj.simulate_endpoint(psi, needle, ctrl, e, solver=s))(
+            jnp.array([0.0, 30.0, 0.0])
+        )
         assert end32.real.dtype == jnp.float32 and end32.t.dtype == jnp.float32
         assert int(end32.status) == 0
         np.testing.assert_allclose(end32.real, end64.real, rtol=1e-4, atol=1e-4)
-    trajectory = jax.jit(lambda: nj.simulate(psi, needle, ctrl, jnp.array([0.0, 30.0, 0.0], jnp.float32), solver=nj.Adaptive(rtol=1e-6, atol=1e-6)))()
+    trajectory = jax.jit(
+        lambda: nj.simulate(
+            psi, needle, ctrl, jnp.array([0.0, 30.0, 0.0], jnp.float32), solver=nj.Adaptive(rtol=1e-6, atol=1e-6)
+        )
+    )()
     assert trajectory.real.dtype == jnp.float32 and np.all(np.isfinite(trajectory.insertion_length))
 
 
@@ -241,5 +257,9 @@ def test_orientation_reversing_map_is_singular_at_entry():
 
 
 def test_max_steps_is_a_status():
-    end = jax.jit(lambda: nj.simulate_endpoint(nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3), solver=nj.Adaptive(max_steps=3)))()
+    end = jax.jit(
+        lambda: nj.simulate_endpoint(
+            nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3), solver=nj.Adaptive(max_steps=3)
+        )
+    )()
     assert nj.STATUS_NAMES[int(end.status)] == "max_steps"

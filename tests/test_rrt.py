@@ -25,8 +25,26 @@ PSI = nj.periodic_stretch(**TISSUE)
 class Problem:
     """A planning problem as plain lists (for shapely) and as a `Workspace` (for needlejax)."""
 
-    def __init__(self, bounds, obstacles, target, entry, t0=0.0, iterations=400, segment_time=4.0, clearance=0.05, goal_bias=0.1, seed=0, stop="budget", batch=1):
-        self.bounds, self.obstacles, self.target = list(bounds), [list(map(list, o)) for o in obstacles], list(map(list, target))
+    def __init__(
+        self,
+        bounds,
+        obstacles,
+        target,
+        entry,
+        t0=0.0,
+        iterations=400,
+        segment_time=4.0,
+        clearance=0.05,
+        goal_bias=0.1,
+        seed=0,
+        stop="budget",
+        batch=1,
+    ):
+        self.bounds, self.obstacles, self.target = (
+            list(bounds),
+            [list(map(list, o)) for o in obstacles],
+            list(map(list, target)),
+        )
         self.entry, self.t0 = np.asarray(entry, float), float(t0)
         self.space = g.workspace(self.bounds, self.obstacles, self.target)
         self.config = rrt.PlannerConfig(iterations=iterations, batch=batch, stop=stop)
@@ -36,10 +54,24 @@ class Problem:
     def from_scenario(cls, path, **changes):
         scenario = load(path)
         data, space = scenario.data, scenario.workspace()
-        target = np.asarray(space.target.vertices[0])[:4].tolist() if "center" in data["target"] else data["target"]["polygon"]
-        planner = {key: scenario.planner_value(key) for key in ("iterations", "segment_time", "clearance", "goal_bias", "seed", "stop", "batch")}
+        target = (
+            np.asarray(space.target.vertices[0])[:4].tolist()
+            if "center" in data["target"]
+            else data["target"]["polygon"]
+        )
+        planner = {
+            key: scenario.planner_value(key)
+            for key in ("iterations", "segment_time", "clearance", "goal_bias", "seed", "stop", "batch")
+        }
         entry = [data["entry"][k] for k in ("x", "y", "angle")]
-        return cls(data["workspace"]["bounds"], data["workspace"]["obstacles"], target, entry, data["entry"]["time"], **{**planner, **changes})
+        return cls(
+            data["workspace"]["bounds"],
+            data["workspace"]["obstacles"],
+            target,
+            entry,
+            data["entry"]["time"],
+            **{**planner, **changes},
+        )
 
     def tree(self):
         return rrt.plan_tree(
@@ -55,7 +87,7 @@ def from_random(seed, **changes):
 
 # --- a pure-Python Algorithm 1 ----------------------------------------------------------
 
-_propagate = jax.jit(lambda q, t, s, duration: rrt.propagate(PSI, NEEDLE, q, t, s, duration, 8))
+_propagate = jax.jit(lambda q, t, s, duration: rrt.propagate(PSI, NEEDLE, q, t, s, duration, rrt.PlannerConfig().steps))
 
 
 def reference_tree(problem, samples):
@@ -63,12 +95,23 @@ def reference_tree(problem, samples):
     obstacles = [Polygon(o) for o in problem.obstacles]
     target = Polygon(problem.target)
     xmin, ymin, xmax, ymax = problem.bounds
-    nodes = [{"q": problem.entry, "t": problem.t0, "parent": -1, "bevel": 0.0, "expanded": False, "goal": target.contains(Point(problem.entry[:2]))}]
+    nodes = [
+        {
+            "q": problem.entry,
+            "t": problem.t0,
+            "parent": -1,
+            "bevel": 0.0,
+            "expanded": False,
+            "goal": target.contains(Point(problem.entry[:2])),
+        }
+    ]
     n, batch, drawn = problem.config.iterations, problem.config.batch, 0
 
     def feasible(path):
         points = np.asarray(path.canonical)[:, :2]
-        inside = np.all((points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax))
+        inside = np.all(
+            (points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax)
+        )
         line = LineString(points)
         return int(path.status) == 0 and inside and all(line.distance(o) >= problem.clearance for o in obstacles)
 
@@ -89,7 +132,16 @@ def reference_tree(problem, samples):
                 path = _propagate(jnp.asarray(parent["q"]), parent["t"], bevel, problem.segment_time)
                 if feasible(path):
                     end = np.asarray(path.canonical[-1])
-                    children.append({"q": end, "t": parent["t"] + problem.segment_time, "parent": pick, "bevel": bevel, "expanded": False, "goal": target.contains(Point(end[:2]))})
+                    children.append(
+                        {
+                            "q": end,
+                            "t": parent["t"] + problem.segment_time,
+                            "parent": pick,
+                            "bevel": bevel,
+                            "expanded": False,
+                            "goal": target.contains(Point(end[:2])),
+                        }
+                    )
             parent["expanded"] = True
         nodes.extend(children)
         drawn = min(drawn + batch, n)
@@ -117,7 +169,9 @@ def test_tree_matches_python_reference(name, changes):
     np.testing.assert_array_equal(np.asarray(tree.bevel[:count]), [node["bevel"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.expanded[:count]), [node["expanded"] for node in nodes])
-    np.testing.assert_allclose(np.asarray(tree.canonical[:count]), [node["q"] for node in nodes], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(tree.canonical[:count]), [node["q"] for node in nodes], rtol=1e-12, atol=1e-12
+    )
     np.testing.assert_allclose(np.asarray(tree.time[:count]), [node["t"] for node in nodes])
     goals = [i for i, node in enumerate(nodes) if node["goal"]]
     expected_best = min(goals, key=lambda i: (nodes[i]["t"], i)) if goals else -1
@@ -241,3 +295,15 @@ def test_samples_follow_goal_bias_and_avoid_obstacles():
     in_target = np.array([target.contains(Point(p)) for p in samples])
     assert 0.22 < in_target.mean() < 0.32  # the bias, plus free samples that land there
     assert not any(Polygon(o).contains(Point(p)) for o in problem.obstacles for p in samples[::10])
+
+
+def test_progress_callback_reports_each_step():
+    problem = from_random(6, iterations=60)
+    seen = []
+    tree = rrt.plan_tree(
+        nj.periodic_stretch, TISSUE, NEEDLE, jnp.asarray(problem.entry), 0.0, problem.space,
+        4.0, 0.1, 0.05, 0, config=problem.config, on_step=lambda drawn, nodes: seen.append((int(drawn), int(nodes))),
+    )  # fmt: skip
+    jax.block_until_ready(tree)
+    assert [d for d, _ in seen] == list(range(1, int(tree.drawn) + 1))
+    assert seen[-1][1] == int(tree.count)

@@ -93,7 +93,10 @@ def test_missing_required_key():
 
 
 WORKSPACE = {
-    "workspace": {"bounds": [0.0, -10.0, 40.0, 40.0], "obstacles": [[[10.0, 5.0], [14.0, 5.0], [14.0, 12.0], [10.0, 12.0]]]},
+    "workspace": {
+        "bounds": [0.0, -10.0, 40.0, 40.0],
+        "obstacles": [[[10.0, 5.0], [14.0, 5.0], [14.0, 12.0], [10.0, 12.0]]],
+    },
     "target": {"center": [20.0, 25.0], "half_size": [1.5, 1.5]},
 }
 
@@ -102,10 +105,22 @@ WORKSPACE = {
     "change, message",
     [
         ({"workspace": {"bounds": [0, 0, -1, 5]}}, "workspace.bounds: expected xmin < xmax"),
-        ({"workspace": {"bounds": [0, -10, 40, 40], "obstacles": [[[0, 0], [1, 1]]]}}, "workspace.obstacles.0: expected a polygon with at least 3"),
-        ({"workspace": {"bounds": [0, -10, 40, 40], "obstacles": [[[1, 1], [5, 5], [5, 1], [1, 5]]]}}, "workspace.obstacles.0: expected a simple polygon"),
-        ({"target": {"center": [60.0, 25.0], "half_size": [1.0, 1.0]}}, "target: expected a target inside workspace.bounds"),
-        ({"entry": {"x": 12.0, "y": 8.0, "angle": 0.0}}, "entry: expected an entry outside obstacle workspace.obstacles.0"),
+        (
+            {"workspace": {"bounds": [0, -10, 40, 40], "obstacles": [[[0, 0], [1, 1]]]}},
+            "workspace.obstacles.0: expected a polygon with at least 3",
+        ),
+        (
+            {"workspace": {"bounds": [0, -10, 40, 40], "obstacles": [[[1, 1], [5, 5], [5, 1], [1, 5]]]}},
+            "workspace.obstacles.0: expected a simple polygon",
+        ),
+        (
+            {"target": {"center": [60.0, 25.0], "half_size": [1.0, 1.0]}},
+            "target: expected a target inside workspace.bounds",
+        ),
+        (
+            {"entry": {"x": 12.0, "y": 8.0, "angle": 0.0}},
+            "entry: expected an entry outside obstacle workspace.obstacles.0",
+        ),
         ({"entry": {"x": -5.0, "y": 8.0, "angle": 0.0}}, "entry: expected an entry inside workspace.bounds"),
     ],
 )
