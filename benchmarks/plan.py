@@ -65,14 +65,14 @@ class Problem:
     @classmethod
     def from_file(cls, path):
         s = load(path)
-        d, space = s.data, s.workspace()
+        d, space, settings = s.data, s.workspace(), s.planner_settings()
         target = np.asarray(space.target.vertices[0])[:-1]
         target = target[: np.nonzero(np.any(target != target[0], axis=1))[0].max() + 1]
         return cls(
             path.stem.removeprefix("plan_"), d["workspace"]["bounds"], d["workspace"]["obstacles"], target,
-            [d["entry"][k] for k in ("x", "y", "angle")], s.planner_value("iterations"),
+            [d["entry"][k] for k in ("x", "y", "angle")], settings["iterations"],
             nj.Needle(d["needle"]["curvature"], d["needle"]["speed"]), d["tissue"]["amplitude"], d["tissue"]["omega"],
-            s.planner_value("segment_time"), s.planner_value("clearance"), s.planner_value("goal_bias"),
+            settings["segment_time"], settings["clearance"], settings["goal_bias"],
         )  # fmt: skip
 
     def needlejax(self, stop="budget", batch=1):

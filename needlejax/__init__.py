@@ -6,6 +6,9 @@ autodiff; rollouts are batched with `vmap` and differentiable end to end.
 
 import importlib.metadata
 
+from .geometry import Workspace as Workspace
+from .geometry import rectangle as rectangle
+from .geometry import workspace as workspace
 from .kinematics import Needle as Needle
 from .kinematics import canonical_rate as canonical_rate
 from .kinematics import real_rate as real_rate
@@ -24,6 +27,14 @@ from .rollout import needle_body as needle_body
 from .rollout import simulate as simulate
 from .rollout import simulate_endpoint as simulate_endpoint
 from .rollout import simulate_path as simulate_path
+from .rrt import STOP_NAMES as STOP_NAMES
+from .rrt import Plan as Plan
+from .rrt import PlannerConfig as PlannerConfig
+from .rrt import Tree as Tree
+from .rrt import check_plan as check_plan
+from .rrt import extract_plan as extract_plan
+from .rrt import grow as grow
+from .rrt import plan_tree as plan_tree
 from .tissue import Jet as Jet
 from .tissue import determinant as determinant
 from .tissue import identity as identity

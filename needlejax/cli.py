@@ -23,14 +23,15 @@ class CommandError(Exception):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="needlejax", description="Bevel-tip needle insertion in moving tissue.")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    simulate = commands.add_parser("simulate", help="roll out a scenario's [insertion]")
-    simulate.add_argument("scenario", help="scenario file (TOML)")
-    simulate.add_argument(
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("scenario", help="scenario file (TOML)")
+    common.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path"
     )
-    simulate.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
+    common.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
+    parser = argparse.ArgumentParser(prog="needlejax", description="Bevel-tip needle insertion in moving tissue.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    simulate = commands.add_parser("simulate", parents=[common], help="roll out a scenario's [insertion]")
     simulate.add_argument(
         "--grad", action="append", default=[], metavar="KEY", help="derivative of the final configurations by KEY"
     )
@@ -38,12 +39,9 @@ def _parser() -> argparse.ArgumentParser:
         "--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)"
     )
     simulate.add_argument("--out", metavar="DIR", help="write figures and result.json (sweep: sweep.npz) there")
-    plan = commands.add_parser("plan", help="plan an insertion to [target] around [workspace] obstacles")
-    plan.add_argument("scenario", help="scenario file (TOML)")
-    plan.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path"
+    plan = commands.add_parser(
+        "plan", parents=[common], help="plan an insertion to [target] around [workspace] obstacles"
     )
-    plan.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
     plan.add_argument(
         "--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there"
     )
@@ -250,11 +248,11 @@ def _plan(scenario: Scenario, args) -> dict:
     needle = Needle(jnp.asarray(data["needle"]["curvature"]), jnp.asarray(data["needle"]["speed"]))
     entry = jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float)
     t0 = jnp.asarray(data["entry"]["time"], dtype=float)
-    segment_time = scenario.planner_value("segment_time")
+    settings = scenario.planner_settings()
+    segment_time = settings["segment_time"]
     dynamic = (
-        {k: jnp.asarray(v) for k, v in parameters.items()}, needle, entry, t0, space,
-        jnp.asarray(segment_time), jnp.asarray(scenario.planner_value("goal_bias")),
-        jnp.asarray(scenario.planner_value("clearance")), jnp.asarray(scenario.planner_value("seed")),
+        {k: jnp.asarray(v) for k, v in parameters.items()}, needle, entry, t0, space, jnp.asarray(segment_time),
+        jnp.asarray(settings["goal_bias"]), jnp.asarray(settings["clearance"]), jnp.asarray(settings["seed"]),
     )  # fmt: skip
     progress = _ProgressBar(config.iterations) if sys.stderr.isatty() else None
     start = time.perf_counter()

@@ -9,6 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .geometry import FAR  # noqa: E402
 from .rollout import Trajectory  # noqa: E402
 
 
@@ -121,7 +122,7 @@ def _draw_workspace(ax, space, psi=None, t=0.0):
     edge = outline(bounds)
     ax.plot(edge[:, 0], edge[:, 1], color="0.5", linewidth=0.8)
     for vertices in np.asarray(space.obstacles.vertices):
-        if np.all(np.abs(vertices) < 1e5):  # padding polygons sit far away
+        if np.all(np.abs(vertices) < FAR):  # padding polygons sit far away
             ring = outline(vertices)
             ax.fill(ring[:, 0], ring[:, 1], color="0.35", alpha=0.8)
     ring = outline(np.asarray(space.target.vertices[0]))

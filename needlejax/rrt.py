@@ -18,9 +18,10 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._custom_types import Configuration, ScalarLike, TissueMap
-from .geometry import Workspace, in_target, inside, path_feasible, target_distance
+from .geometry import Workspace, in_bounds, in_target, inside, path_clearance, path_feasible, target_distance
 from .kinematics import Needle
-from .rollout import Controls, FixedStep, TipPath, simulate_path
+from .rollout import Adaptive, Controls, FixedStep, TipPath, simulate_path
+from .rollout import controls as make_controls
 
 RUNNING, BUDGET, EXHAUSTED, FIRST_SOLUTION, CAPACITY = range(5)
 STOP_NAMES = ("running", "budget", "exhausted", "first_solution", "capacity")
@@ -300,10 +301,6 @@ class PlanCheck(NamedTuple):
 def check_plan(psi: TissueMap, needle: Needle, entry, t0: float, controls, space: Workspace, solver=None) -> PlanCheck:
     """Run `controls` from `entry` at `t0` with the adaptive solver and test the whole path
     against the bounds, the obstacles and the target."""
-    from .geometry import in_bounds, path_clearance
-    from .rollout import Adaptive
-    from .rollout import controls as make_controls
-
     path = jax.jit(
         lambda: simulate_path(psi, needle, make_controls(controls), jnp.asarray(entry), t0, solver=solver or Adaptive())
     )()

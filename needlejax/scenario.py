@@ -159,17 +159,17 @@ class Scenario:
         outline = target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
         return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], outline)
 
-    def planner_config(self) -> PlannerConfig:
-        """The `[planner]` section's static settings (the dynamic ones are read directly)."""
-        table = {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
-        return PlannerConfig(
-            iterations=table["iterations"], batch=table["batch"], stop=table["stop"], steps=table["steps"],
-            capacity=table["capacity"],
-        )  # fmt: skip
+    def planner_settings(self) -> dict[str, Any]:
+        """Every `[planner]` key, defaults filled in."""
+        return {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
 
-    def planner_value(self, key: str):
-        table = {k: default for k, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
-        return table[key]
+    def planner_config(self) -> PlannerConfig:
+        """The `[planner]` section's static settings (the others are traced arguments)."""
+        settings = self.planner_settings()
+        return PlannerConfig(
+            iterations=settings["iterations"], batch=settings["batch"], stop=settings["stop"],
+            steps=settings["steps"], capacity=settings["capacity"],
+        )  # fmt: skip
 
     def solver(self, batch: bool = False) -> Solver:
         """The rollout method: `[solver] method`, else adaptive for one trajectory and the

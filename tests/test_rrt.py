@@ -59,8 +59,9 @@ class Problem:
             if "center" in data["target"]
             else data["target"]["polygon"]
         )
+        settings = scenario.planner_settings()
         planner = {
-            key: scenario.planner_value(key)
+            key: settings[key]
             for key in ("iterations", "segment_time", "clearance", "goal_bias", "seed", "stop", "batch")
         }
         entry = [data["entry"][k] for k in ("x", "y", "angle")]
