@@ -79,6 +79,13 @@ def _print(result: dict, as_json: bool) -> None:
         print(f"{key}: {json.dumps(value)}")
 
 
+def _headless() -> None:
+    """Files only, no windows: the command line, not the library, chooses the backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
 def _floats(array) -> list[float]:
     return [float(x) for x in np.asarray(array).reshape(-1)]
 
@@ -127,6 +134,7 @@ def _simulate(scenario: Scenario, args) -> dict:
             key: {space: _floats(jacobian[space][key]) for space in ("real", "canonical")} for key in args.grad
         }
     if args.out:
+        _headless()
         from .plotting import save_simulation
 
         save_simulation(trajectory, float(base["needle.speed"]), args.out)
@@ -284,6 +292,7 @@ def _plan(scenario: Scenario, args) -> dict:
         if not check.ok:
             print(f"needlejax: warning: the plan re-simulated accurately misses: {check}", file=sys.stderr)
     if args.out:
+        _headless()
         from .plotting import save_plan
 
         save_plan(tree, plan, psi, needle, space, float(t0), segment_time, args.out)

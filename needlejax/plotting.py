@@ -1,16 +1,14 @@
-"""Figures of a rollout (matplotlib, Agg). Nothing else in needlejax imports this at module
-level, so the core runs without a display or matplotlib's import time."""
+"""Figures of rollouts and plans (matplotlib). Nothing else in needlejax imports this at module
+level, so the core runs without matplotlib's import time; the backend is the caller's (the
+command line picks Agg)."""
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .geometry import FAR  # noqa: E402
-from .rollout import Trajectory  # noqa: E402
+from .geometry import FAR
+from .rollout import Trajectory
 
 
 def _mark_ends(ax, xy):
