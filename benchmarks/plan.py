@@ -65,11 +65,9 @@ class Problem:
     @classmethod
     def from_file(cls, path):
         s = load(path)
-        d, space, settings = s.data, s.workspace(), s.planner_settings()
-        target = np.asarray(space.target.vertices[0])[:-1]
-        target = target[: np.nonzero(np.any(target != target[0], axis=1))[0].max() + 1]
+        d, settings = s.data, s.planner_settings()
         return cls(
-            path.stem.removeprefix("plan_"), d["workspace"]["bounds"], d["workspace"]["obstacles"], target,
+            path.stem.removeprefix("plan_"), d["workspace"]["bounds"], d["workspace"]["obstacles"], s.target_outline(),
             [d["entry"][k] for k in ("x", "y", "angle")], settings["iterations"],
             nj.Needle(d["needle"]["curvature"], d["needle"]["speed"]), d["tissue"]["amplitude"], d["tissue"]["omega"],
             settings["segment_time"], settings["clearance"], settings["goal_bias"],

@@ -152,12 +152,16 @@ class Scenario:
         )
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
+    def target_outline(self) -> list[list[float]]:
+        """The `[target]` as a polygon outline (a rectangle's four corners, or the polygon)."""
+        self.require("target")
+        target = self.data["target"]
+        return target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
+
     def workspace(self) -> Workspace:
         """The `[workspace]` and `[target]` sections as a planner's `Workspace`."""
         self.require("workspace", "target")
-        target = self.data["target"]
-        outline = target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
-        return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], outline)
+        return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], self.target_outline())
 
     def planner_settings(self) -> dict[str, Any]:
         """Every `[planner]` key, defaults filled in."""

@@ -53,12 +53,7 @@ class Problem:
     @classmethod
     def from_scenario(cls, path, **changes):
         scenario = load(path)
-        data, space = scenario.data, scenario.workspace()
-        target = (
-            np.asarray(space.target.vertices[0])[:4].tolist()
-            if "center" in data["target"]
-            else data["target"]["polygon"]
-        )
+        data, target = scenario.data, scenario.target_outline()
         settings = scenario.planner_settings()
         planner = {
             key: settings[key]
