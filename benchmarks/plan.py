@@ -58,7 +58,9 @@ class Problem:
             np.asarray(target, float),
         )
         self.entry, self.iterations = np.asarray(entry, float), iterations
-        self.curvature, self.speed, self.amplitude, self.omega = needle.curvature, needle.speed, amplitude, omega
+        # Python floats: the serial implementation and OMPL's propagator do scalar math on them.
+        self.curvature, self.speed = float(needle.curvature), float(needle.speed)
+        self.amplitude, self.omega = float(amplitude), float(omega)
         self.segment_time, self.clearance, self.goal_bias = segment_time, clearance, goal_bias
         self.space = g.workspace(bounds, obstacles, target)
 
@@ -74,21 +76,21 @@ class Problem:
         )  # fmt: skip
 
     def needlejax(self, stop="budget", batch=1):
-        config = rrt.PlannerConfig(iterations=self.iterations, stop=stop, batch=batch)
-        args = (
-            nj.periodic_stretch, {"amplitude": jnp.asarray(self.amplitude), "omega": jnp.asarray(self.omega)},
-            nj.Needle(jnp.asarray(self.curvature), jnp.asarray(self.speed)), jnp.asarray(self.entry), jnp.asarray(0.0), self.space,
-            jnp.asarray(self.segment_time), jnp.asarray(self.goal_bias), jnp.asarray(self.clearance), jnp.asarray(0),
+        config = rrt.PlannerConfig(iterations=self.iterations, stop=stop, batch=batch, goal="end")
+        problem = nj.PlanningProblem(
+            tissue=nj.PeriodicStretch(amplitude=self.amplitude, omega=self.omega),
+            needle=nj.Needle(self.curvature, self.speed), entry=jnp.asarray(self.entry), workspace=self.space,
+            entry_time=0.0, segment_times=self.segment_time, goal_bias=self.goal_bias, clearance=self.clearance, key=0,
         )  # fmt: skip
         start = time.perf_counter()
-        compiled = rrt.plan_tree.lower(*args, config=config).compile()
+        compiled = nj.plan.lower(problem, config=config).compile()
         compile_s = time.perf_counter() - start
         times = []
         for _ in range(5):
             start = time.perf_counter()
-            tree = jax.block_until_ready(compiled(*args[1:]))
+            plan = jax.block_until_ready(compiled(problem, config=config))
             times.append(time.perf_counter() - start)
-        return compile_s, statistics.median(times), tree
+        return compile_s, statistics.median(times), plan
 
 
 # --- the serial NumPy implementation ------------------------------------------------------
@@ -258,9 +260,9 @@ def ompl_first_solution(problem, serial, limit):
 
 
 def row(problem, args):
-    compile_s, budget_s, tree = problem.needlejax()
-    _, first_s, first_tree = problem.needlejax(stop="first_solution")
-    plan = rrt.extract_plan(tree, problem.segment_time)
+    compile_s, budget_s, plan = problem.needlejax()
+    _, first_s, first_plan = problem.needlejax(stop="first_solution")
+    tree, first_tree = plan.tree, first_plan.tree
     serial = SerialNumpy(problem)
     start = time.perf_counter()
     serial_nodes, serial_drawn, serial_reach = serial.plan(np.asarray(tree.samples))
@@ -273,7 +275,8 @@ def row(problem, args):
     ompl_found = [t for t in ompl if t is not None]
     return {
         "name": problem.name, "n": problem.iterations, "compile": compile_s, "budget_ms": budget_s * 1e3,
-        "nodes": int(tree.count), "nodes_per_s": int(tree.count) / budget_s, "found": plan.found, "reach": plan.reach_time,
+        "nodes": int(tree.count), "nodes_per_s": int(tree.count) / budget_s, "found": bool(plan.found),
+        "reach": float(plan.reach_time) if bool(plan.found) else None,
         "serial_ms": serial_s * 1e3, "serial_nodes": serial_nodes, "serial_reach": serial_reach,
         "first_ms": first_s * 1e3, "first_found": int(first_tree.best) >= 0,
         "ompl_ms": statistics.median(ompl_found) * 1e3 if ompl_found else None, "ompl_found": f"{len(ompl_found)}/{len(ompl)}",

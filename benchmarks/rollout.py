@@ -73,7 +73,7 @@ def make_hand_fused(steps):
 
 
 def make_needlejax(steps):
-    psi = nj.periodic_stretch(amplitude=AMPLITUDE, omega=OMEGA)
+    psi = nj.PeriodicStretch(amplitude=AMPLITUDE, omega=OMEGA)
     needle = nj.Needle(curvature=CURVATURE, speed=SPEED)
     ctrl = nj.controls([(BEVEL, DURATION)])
     solver = nj.FixedStep(steps=steps)
@@ -90,7 +90,7 @@ def make_needlejax(steps):
 
 def reference(angles):
     """Tight adaptive needlejax solve (rtol = atol = 1e-12), checked against SciPy's DOP853."""
-    psi = nj.periodic_stretch(amplitude=AMPLITUDE, omega=OMEGA)
+    psi = nj.PeriodicStretch(amplitude=AMPLITUDE, omega=OMEGA)
     needle = nj.Needle(curvature=CURVATURE, speed=SPEED)
     ctrl = nj.controls([(BEVEL, DURATION)])
     solver = nj.Adaptive(rtol=1e-12, atol=1e-12)

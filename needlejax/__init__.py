@@ -1,7 +1,8 @@
 """needlejax: bevel-tip needle insertion in moving tissue, in JAX.
 
-Tissue maps are plain functions `psi(p, t)`; the motion model is derived from them by
-autodiff; rollouts are batched with `vmap` and differentiable end to end.
+Tissue maps are `equinox.Module`s (or plain functions `psi(p, t)`); the motion model is
+derived from them by autodiff; rollouts are batched with `vmap` and differentiable end to
+end; planning problems are pytrees, so one `vmap` plans many.
 """
 
 import importlib.metadata
@@ -9,42 +10,47 @@ import importlib.metadata
 from .geometry import Workspace as Workspace
 from .geometry import rectangle as rectangle
 from .geometry import workspace as workspace
+from .kinematics import AbstractNeedle as AbstractNeedle
 from .kinematics import Needle as Needle
 from .kinematics import canonical_rate as canonical_rate
 from .kinematics import real_rate as real_rate
 from .kinematics import relative_speed as relative_speed
 from .kinematics import tissue_turn_rate as tissue_turn_rate
 from .kinematics import to_real as to_real
-from .rollout import STATUS_NAMES as STATUS_NAMES
+from .rollout import RK4 as RK4
+from .rollout import AbstractFixedMethod as AbstractFixedMethod
 from .rollout import Adaptive as Adaptive
 from .rollout import Controls as Controls
 from .rollout import Endpoint as Endpoint
 from .rollout import FixedStep as FixedStep
+from .rollout import Status as Status
 from .rollout import TipPath as TipPath
-from .rollout import Trajectory as Trajectory
 from .rollout import controls as controls
 from .rollout import needle_body as needle_body
+from .rollout import propagate as propagate
 from .rollout import simulate as simulate
 from .rollout import simulate_endpoint as simulate_endpoint
 from .rollout import simulate_path as simulate_path
-from .rrt import STOP_NAMES as STOP_NAMES
 from .rrt import Plan as Plan
+from .rrt import PlanCheck as PlanCheck
 from .rrt import PlannerConfig as PlannerConfig
+from .rrt import PlanningProblem as PlanningProblem
+from .rrt import Stop as Stop
 from .rrt import Tree as Tree
 from .rrt import check_plan as check_plan
-from .rrt import extract_plan as extract_plan
-from .rrt import grow as grow
-from .rrt import plan_tree as plan_tree
+from .rrt import plan as plan
+from .tissue import FunctionMap as FunctionMap
+from .tissue import Identity as Identity
 from .tissue import Jet as Jet
+from .tissue import LinearStretch as LinearStretch
+from .tissue import PeriodicStretch as PeriodicStretch
+from .tissue import Scale as Scale
 from .tissue import determinant as determinant
-from .tissue import identity as identity
 from .tissue import jacobian as jacobian
 from .tissue import jacobian_derivative as jacobian_derivative
 from .tissue import jacobian_rate as jacobian_rate
 from .tissue import jet as jet
-from .tissue import linear_stretch as linear_stretch
-from .tissue import periodic_stretch as periodic_stretch
-from .tissue import scale as scale
+from .trajectory import Trajectory as Trajectory
 
 try:
     __version__ = importlib.metadata.version("needlejax")

@@ -7,11 +7,13 @@ from jaxtyping import Array, ArrayLike, Float
 
 Scalar: TypeAlias = Float[Array, ""]
 ScalarLike: TypeAlias = Float[ArrayLike, ""]
-Point: TypeAlias = Float[Array, "2"]
-"""A position `(x, y)` in cm."""
+Point: TypeAlias = Float[Array, " d"]
+"""A position in cm: `(x, y)` in the plane."""
+State: TypeAlias = Float[Array, " n"]
+"""A canonical needle state, whose layout the motion model defines (planar: `(x, y, θ)`)."""
 Configuration: TypeAlias = Float[Array, "3"]
-"""A needle-tip configuration `(x, y, θ)`: cm, cm, rad."""
-Matrix2: TypeAlias = Float[Array, "2 2"]
+"""A planar needle-tip configuration `(x, y, θ)`: cm, cm, rad."""
+Matrix: TypeAlias = Float[Array, "d d"]
 
 TissueMap: TypeAlias = Callable[[Point, ScalarLike], Point]
 """`psi(p, t)`: canonical point `p` (cm) at time `t` (s) to its real position (cm)."""

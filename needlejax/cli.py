@@ -94,7 +94,7 @@ def _simulate(scenario: Scenario, args) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from .rollout import STATUS_NAMES, simulate, simulate_endpoint
+    from .rollout import Status, simulate, simulate_endpoint
 
     scenario.require("needle", "tissue", "entry", "insertion")
     for key in args.grad:
@@ -107,7 +107,7 @@ def _simulate(scenario: Scenario, args) -> dict:
         return simulate(psi, needle, ctrl, entry, t0, solver=solver)
 
     trajectory = jax.jit(run)(base)
-    status = STATUS_NAMES[int(trajectory.status)]
+    status = Status(int(trajectory.status)).name
     t_end, canonical = float(trajectory.t[-1]), _floats(trajectory.canonical[-1])
     if status == "singular_map":
         raise CommandError(
@@ -164,7 +164,7 @@ def _sweep(scenario: Scenario, args) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from .rollout import STATUS_NAMES, simulate_endpoint
+    from .rollout import Status, simulate_endpoint
 
     scenario.require("needle", "tissue", "entry", "insertion")
     if args.grad:
@@ -191,9 +191,9 @@ def _sweep(scenario: Scenario, args) -> dict:
 
     real, canonical, codes = np.asarray(ends.real), np.asarray(ends.canonical), np.asarray(ends.status)
     n = len(codes)
-    names = np.asarray(STATUS_NAMES)[codes]
-    counts = {name: int(np.sum(codes == code)) for code, name in enumerate(STATUS_NAMES) if np.any(codes == code)}
-    ok = codes == 0
+    names = np.asarray([status.name for status in Status])[codes]
+    counts = {status.name: int(np.sum(codes == status)) for status in Status if np.any(codes == status)}
+    ok = codes == Status.ok
     summary = {
         "real_min": _floats(real[ok].min(axis=0)) if ok.any() else None,
         "real_max": _floats(real[ok].max(axis=0)) if ok.any() else None,
@@ -243,61 +243,50 @@ class _ProgressBar:
 
 def _plan(scenario: Scenario, args) -> dict:
     import jax
-    import jax.numpy as jnp
 
-    from .kinematics import Needle, to_real
-    from .rrt import STOP_NAMES, check_plan, extract_plan, plan_tree
+    from .rrt import Stop, check_plan, plan
 
-    scenario.require("needle", "tissue", "entry", "workspace", "target")
-    space = scenario.workspace()
+    problem = scenario.planning_problem()
     config = scenario.planner_config()
-    factory, parameters = scenario.map_factory()
-    data = scenario.data
-    needle = Needle(jnp.asarray(data["needle"]["curvature"]), jnp.asarray(data["needle"]["speed"]))
-    entry = jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float)
-    t0 = jnp.asarray(data["entry"]["time"], dtype=float)
-    settings = scenario.planner_settings()
-    segment_time = settings["segment_time"]
-    dynamic = (
-        {k: jnp.asarray(v) for k, v in parameters.items()}, needle, entry, t0, space, jnp.asarray(segment_time),
-        jnp.asarray(settings["goal_bias"]), jnp.asarray(settings["clearance"]), jnp.asarray(settings["seed"]),
-    )  # fmt: skip
     progress = _ProgressBar(config.iterations) if sys.stderr.isatty() else None
     start = time.perf_counter()
-    compiled = plan_tree.lower(factory, *dynamic, config=config, on_step=progress).compile()
+    compiled = plan.lower(problem, config=config, on_step=progress).compile()
     compile_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    tree = jax.block_until_ready(compiled(*dynamic))
+    result = jax.block_until_ready(compiled(problem, config=config, on_step=progress))
     plan_seconds = time.perf_counter() - start
     if progress is not None:
         print(file=sys.stderr)
-    plan = extract_plan(tree, segment_time)
-    psi = factory(**parameters)
-    result = {
-        "status": "found" if plan.found else "not_found",
-        "stop": STOP_NAMES[int(tree.stop)],
-        "controls": [[bevel, duration] for bevel, duration in plan.controls],
-        "reach_time": plan.reach_time,
+    tree, found = result.tree, bool(result.found)
+    final_real = problem.needle.to_real(problem.tissue, result.final_canonical, result.reach_time)
+    output = {
+        "status": "found" if found else "not_found",
+        "stop": Stop(int(tree.stop)).name,
+        "controls": [[bevel, duration] for bevel, duration in result.segments()],
+        "reach_time": float(result.reach_time) if found else None,
         "iterations": int(tree.drawn),
         "nodes": int(tree.count),
-        "final_canonical": _floats(plan.final_canonical) if plan.found else None,
-        "final_real": _floats(to_real(psi, jnp.asarray(plan.final_canonical), plan.reach_time)) if plan.found else None,
+        "final_canonical": _floats(result.final_canonical) if found else None,
+        "final_real": _floats(final_real) if found else None,
         "closest": float(tree.closest),
         "compile_seconds": compile_seconds,
         "plan_seconds": plan_seconds,
     }
-    if plan.found:
-        check = check_plan(psi, needle, entry, float(t0), plan.controls, space)
-        result["verified"] = check.ok  # re-simulated with the accurate solver: bounds, obstacles, target
+    if found:
+        check = check_plan(
+            problem.tissue, problem.needle, result.controls_used(), problem.entry,
+            problem.entry_time, problem.workspace,
+        )  # fmt: skip
+        output["verified"] = bool(check.ok)  # re-simulated with the accurate solver: bounds, obstacles, target
         if not check.ok:
             print(f"needlejax: warning: the plan re-simulated accurately misses: {check}", file=sys.stderr)
     if args.out:
         _headless()
         from .plotting import save_plan
 
-        save_plan(tree, plan, psi, needle, space, float(t0), segment_time, args.out)
-        (Path(args.out) / "plan.json").write_text(json.dumps(result, indent=2))
-    return result
+        save_plan(result, problem, config, args.out)
+        (Path(args.out) / "plan.json").write_text(json.dumps(output, indent=2))
+    return output
 
 
 if __name__ == "__main__":

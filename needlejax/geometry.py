@@ -25,13 +25,16 @@ class Polygons(NamedTuple):
     """`P` simple polygons (convex or not), each closed: `vertices[:, -1] == vertices[:, 0]`."""
 
     vertices: Float[Array, "P V 2"]
+    """Vertices, cm, padded by repeating each polygon's first vertex."""
 
     @property
-    def starts(self):
+    def starts(self) -> Float[Array, "P V-1 2"]:
+        """Each edge's first vertex."""
         return self.vertices[:, :-1]
 
     @property
-    def ends(self):
+    def ends(self) -> Float[Array, "P V-1 2"]:
+        """Each edge's last vertex."""
         return self.vertices[:, 1:]
 
 
@@ -42,8 +45,19 @@ def _bucket(n: int, step: int) -> int:
 def polygons(
     outlines: Sequence[Sequence[Sequence[float]]], count: int | None = None, vertices: int | None = None
 ) -> Polygons:
-    """Pack vertex lists into `Polygons`, padded to `count` polygons of `vertices` vertices
-    (by default rounded up to multiples of 4 and 8, to share compilations)."""
+    """Pack vertex lists into `Polygons`, padded so that workspaces share compilations.
+
+    Args:
+        outlines: polygons as `[[x, y], ...]` vertex lists, cm.
+        count: polygons after padding (default: rounded up to a multiple of 4).
+        vertices: vertices per polygon after padding (default: rounded up to a multiple of 8).
+
+    Returns:
+        The `Polygons`.
+
+    Raises:
+        ValueError: when the outlines do not fit.
+    """
     count = _bucket(len(outlines), 4) if count is None else count
     vertices = _bucket(max((len(o) for o in outlines), default=3), 8) if vertices is None else vertices
     if len(outlines) > count or any(len(o) > vertices for o in outlines):
@@ -57,7 +71,15 @@ def polygons(
 
 
 def rectangle(center: Sequence[float], half_size: Sequence[float]) -> list[list[float]]:
-    """The outline of an axis-aligned rectangle, counter-clockwise."""
+    """The outline of an axis-aligned rectangle, counter-clockwise.
+
+    Args:
+        center: `(x, y)`, cm.
+        half_size: `(hx, hy)`, cm.
+
+    Returns:
+        Four `[x, y]` corners.
+    """
     (cx, cy), (hx, hy) = center, half_size
     return [[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy], [cx - hx, cy + hy]]
 
@@ -68,12 +90,24 @@ class Workspace(NamedTuple):
     bounds: Float[Array, "4"]
     """`xmin, ymin, xmax, ymax`; a point on the boundary counts as inside."""
     obstacles: Polygons
+    """The obstacles."""
     target: Polygons
-    """One polygon (`P = 1`)."""
+    """The target: one polygon (`P = 1`)."""
 
 
-def workspace(bounds, obstacles, target) -> Workspace:
-    """A `Workspace` from plain lists: bounds, obstacle outlines and a target outline."""
+def workspace(
+    bounds: Sequence[float], obstacles: Sequence[Sequence[Sequence[float]]], target: Sequence[Sequence[float]]
+) -> Workspace:
+    """A `Workspace` from plain lists.
+
+    Args:
+        bounds: `xmin, ymin, xmax, ymax`, cm.
+        obstacles: obstacle outlines, `[[x, y], ...]` each, cm.
+        target: the target's outline, cm.
+
+    Returns:
+        The `Workspace`, padded to share compilations.
+    """
     return Workspace(jnp.asarray(bounds, dtype=float), polygons(obstacles), polygons([target], count=1))
 
 
@@ -81,7 +115,16 @@ def workspace(bounds, obstacles, target) -> Workspace:
 
 
 def point_segment_distance(p: Point, a: Point, b: Point):
-    """Distance (cm) from `p` to the segment `ab` (a point when `a == b`)."""
+    """Distance from `p` to the segment `ab` (a point when `a == b`). Broadcasts.
+
+    Args:
+        p: a point, cm.
+        a: the segment's start, cm.
+        b: the segment's end, cm.
+
+    Returns:
+        The distance, cm.
+    """
     ab, ap = b - a, p - a
     length2 = jnp.sum(ab * ab, axis=-1)
     s = jnp.clip(jnp.sum(ap * ab, axis=-1) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
@@ -90,7 +133,15 @@ def point_segment_distance(p: Point, a: Point, b: Point):
 
 
 def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
-    """Whether `p` is strictly inside each polygon (even-odd rule)."""
+    """Whether `p` is strictly inside each polygon (even-odd rule).
+
+    Args:
+        p: a point, cm.
+        polys: the polygons.
+
+    Returns:
+        One flag per polygon.
+    """
     a, b = polys.starts, polys.ends
     crosses = (a[..., 1] > p[1]) != (b[..., 1] > p[1])
     dy = jnp.where(crosses, b[..., 1] - a[..., 1], 1.0)
@@ -99,33 +150,84 @@ def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
 
 
 def boundary_distance(p: Point, polys: Polygons) -> Float[Array, " P"]:
-    """Distance (cm) from `p` to each polygon's boundary."""
+    """Distance from `p` to each polygon's boundary.
+
+    Args:
+        p: a point, cm.
+        polys: the polygons.
+
+    Returns:
+        One distance per polygon, cm.
+    """
     return jnp.min(point_segment_distance(p, polys.starts, polys.ends), axis=-1)
 
 
 def signed_distance(p: Point, polys: Polygons):
-    """Signed distance (cm) to the nearest polygon: negative inside one."""
+    """Signed distance to the nearest polygon: negative inside one.
+
+    Args:
+        p: a point, cm.
+        polys: the polygons.
+
+    Returns:
+        The signed distance, cm.
+    """
     return jnp.min(jnp.where(inside(p, polys), -1.0, 1.0) * boundary_distance(p, polys))
 
 
 def smooth_signed_distance(p: Point, polys: Polygons, sharpness: ScalarLike = 10.0):
-    """A soft minimum over the polygons of each one's exact signed distance (cm), for
-    gradients: continuous, differentiable almost everywhere (not on a polygon's medial
-    axis), and below `signed_distance` by at most `log(P)/sharpness` (`sharpness` in 1/cm)."""
+    """A soft minimum over the polygons of each one's exact signed distance, for gradients:
+    continuous, differentiable almost everywhere (not on a polygon's medial axis), and below
+    `signed_distance` by at most `log(P)/sharpness`.
+
+    Args:
+        p: a point, cm.
+        polys: the polygons.
+        sharpness: the soft minimum's sharpness, 1/cm.
+
+    Returns:
+        The smooth signed distance, cm.
+    """
     signed = jnp.where(inside(p, polys), -1.0, 1.0) * boundary_distance(p, polys)
     return -jax.nn.logsumexp(-sharpness * signed) / sharpness
 
 
-def in_target(p: Point, target: Polygons):
+def in_target(p: Point, target: Polygons) -> Bool[Array, ""]:
+    """Whether `p` is strictly inside the target.
+
+    Args:
+        p: a point, cm.
+        target: the target (one polygon).
+
+    Returns:
+        The flag.
+    """
     return inside(p, target)[0]
 
 
 def target_distance(p: Point, target: Polygons):
-    """0 inside the target, else the distance (cm) to it."""
+    """0 inside the target, else the distance to it.
+
+    Args:
+        p: a point, cm.
+        target: the target (one polygon).
+
+    Returns:
+        The distance, cm.
+    """
     return jnp.where(in_target(p, target), 0.0, boundary_distance(p, target)[0])
 
 
-def in_bounds(p: Point, bounds):
+def in_bounds(p: Point, bounds: Float[Array, "4"]) -> Bool[Array, "..."]:
+    """Whether points lie in the closed rectangle `bounds` (on its edge counts as inside).
+
+    Args:
+        p: points, cm, shape `(..., 2)`.
+        bounds: `xmin, ymin, xmax, ymax`, cm.
+
+    Returns:
+        One flag per point.
+    """
     return (p[..., 0] >= bounds[0]) & (p[..., 1] >= bounds[1]) & (p[..., 0] <= bounds[2]) & (p[..., 1] <= bounds[3])
 
 
@@ -139,8 +241,18 @@ def _orientation(a, b, c):
 
 
 def segment_distance(a0, a1, b0, b1):
-    """Distance (cm) between segments `a0a1` and `b0b1`: 0 when they cross, else the least of
-    the four endpoint-to-segment distances. Broadcasts."""
+    """Distance between segments `a0a1` and `b0b1`: 0 when they cross, else the least of the
+    four endpoint-to-segment distances. Broadcasts.
+
+    Args:
+        a0: first segment's start, cm.
+        a1: first segment's end, cm.
+        b0: second segment's start, cm.
+        b1: second segment's end, cm.
+
+    Returns:
+        The distance, cm.
+    """
     crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (
         _orientation(b0, b1, a0) * _orientation(b0, b1, a1) < 0
     )
@@ -152,10 +264,17 @@ def segment_distance(a0, a1, b0, b1):
 
 
 def path_clearance(points: Float[Array, "K 2"], obstacles: Polygons):
-    """The least distance (cm) between a polyline (its points and the chords between them)
-    and any obstacle's boundary; negative when the polyline starts inside an obstacle. A
-    polyline at positive distance crosses no boundary, so its first point tells whether it
-    lies inside."""
+    """The least distance between a polyline (its points and the chords between them) and any
+    obstacle's boundary; negative when the polyline starts inside an obstacle. A polyline at
+    positive distance crosses no boundary, so its first point tells whether it lies inside.
+
+    Args:
+        points: the polyline, cm.
+        obstacles: the obstacles.
+
+    Returns:
+        The clearance, cm (-1 when buried).
+    """
     a0, a1 = points[:-1, None, None, :], points[1:, None, None, :]
     distance = jnp.min(segment_distance(a0, a1, obstacles.starts[None], obstacles.ends[None]))
     return jnp.where(jnp.any(inside(points[0], obstacles)), -1.0, distance)
@@ -163,8 +282,17 @@ def path_clearance(points: Float[Array, "K 2"], obstacles: Polygons):
 
 def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: ScalarLike):
     """Whether a rolled-out segment (every saved sub-step and the chords between them) stays
-    inside the bounds and at least `clearance` (cm) from every obstacle. The bounds are a
-    convex rectangle, so chords between inside points are inside."""
+    inside the bounds and at least `clearance` from every obstacle. The bounds are a convex
+    rectangle, so chords between inside points are inside.
+
+    Args:
+        points: the segment's saved positions, cm.
+        space: the workspace.
+        clearance: the distance to keep, cm.
+
+    Returns:
+        The flag.
+    """
     return jnp.all(in_bounds(points, space.bounds)) & (path_clearance(points, space.obstacles) >= clearance)
 
 
@@ -172,8 +300,18 @@ def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: Scal
 
 
 def real_outline(psi: TissueMap, outline: Float[Array, "V 2"], t: ScalarLike, density: int = 16) -> Float[Array, "n 2"]:
-    """A canonical polygon as it is in real space at time `t` (s): each edge densified to
-    `density` points and mapped through `psi(·, t)`; closed."""
+    """A canonical polygon as it is in real space at time `t`: each edge densified and mapped
+    through `psi(·, t)`.
+
+    Args:
+        psi: the tissue map.
+        outline: the canonical outline, cm.
+        t: time, s.
+        density: points per edge.
+
+    Returns:
+        The closed real outline, cm.
+    """
     outline = jnp.asarray(outline)
     closed = jnp.concatenate([outline, outline[:1]])
     s = jnp.linspace(0.0, 1.0, density, endpoint=False)[:, None, None]

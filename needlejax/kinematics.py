@@ -4,24 +4,182 @@ The tip moves in canonical space so that, relative to the tissue and in real spa
 travels at speed `v` on an arc of curvature `κ`, turning counter-clockwise for bevel
 `s = +1`. The 2×2 algebra is written out as scalar expressions: under `vmap` it stays
 element-wise on the batch, which XLA fuses far better than batched small matrix products.
+
+A motion model is an `AbstractNeedle`: its fields are the needle's parameters, its methods
+say how the canonical state moves under a segment's control. `Needle` is the planar model
+of the thesis; another model (a 3D needle, a needle whose curvature drifts) subclasses
+`AbstractNeedle` and every rollout, batch and planner accepts it unchanged.
 """
 
-from typing import NamedTuple
+import abc
+from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array
 
-from ._custom_types import Configuration, Scalar, ScalarLike, TissueMap
-from .tissue import jacobian, jacobian_rate
+from ._custom_types import Configuration, Point, Scalar, ScalarLike, State, TissueMap
+from .tissue import determinant, jacobian, jacobian_rate
 
 
-class Needle(NamedTuple):
-    """A bevel-tip needle and how it is driven."""
+class AbstractNeedle(eqx.Module):
+    """A motion model: the needle's parameters (fields) and how its canonical state moves.
 
-    curvature: ScalarLike
-    """`κ`, 1/cm: curvature of the arc the tip follows relative to the tissue."""
-    speed: ScalarLike
-    """`v`, cm/s: insertion speed relative to the tissue, in real space."""
+    Subclasses implement `rate`, `to_real` and `position`; `trajectory` is needed only by
+    `simulate`. The rollouts (`simulate_endpoint`, `simulate_path`, `propagate`) and the
+    planner use nothing else, so a new model needs no edit inside them.
+    """
+
+    @abc.abstractmethod
+    def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
+        """The canonical rate and the map's `det J` at the tip.
+
+        Args:
+            psi: the tissue map.
+            control: one segment's control (scalar leaves), e.g. `Controls` for the planar model.
+            q: canonical state.
+            t: time, s.
+
+        Returns:
+            `(dq/dt, det J)`: the rollouts stop where `det J` falls to their threshold.
+        """
+
+    @abc.abstractmethod
+    def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
+        """The real configuration of a canonical state.
+
+        Args:
+            psi: the tissue map.
+            q: canonical state.
+            t: time, s.
+
+        Returns:
+            The real configuration.
+        """
+
+    @abc.abstractmethod
+    def position(self, q: State) -> Point:
+        """The canonical tip position: what the planner's geometry sees.
+
+        Args:
+            q: canonical state.
+
+        Returns:
+            The position, cm.
+        """
+
+    def determinant(self, psi: TissueMap, q: State, t: ScalarLike) -> Scalar:
+        """`det J` at the tip.
+
+        Args:
+            psi: the tissue map.
+            q: canonical state.
+            t: time, s.
+
+        Returns:
+            `det J` at `position(q)` (dimensionless).
+        """
+        return determinant(psi, self.position(q), t)
+
+    def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
+        """The state a segment starts from (an instant change, such as a roll of the bevel);
+        the planar model has none.
+
+        Args:
+            psi: the tissue map.
+            control: the segment's control.
+            q: canonical state at the segment's start.
+            t: time, s.
+
+        Returns:
+            The state the segment integrates from.
+        """
+        return q
+
+    def trajectory(self, psi: TissueMap, path: Any) -> Any:
+        """Everything derived from a saved rollout (`simulate`'s result).
+
+        Args:
+            psi: the tissue map.
+            path: the `TipPath` of the rollout.
+
+        Returns:
+            The model's trajectory type.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not describe trajectories; use simulate_path")
+
+
+class Needle(AbstractNeedle):
+    """The planar bevel-tip needle of the thesis, and how it is driven.
+
+    State `(x_c, y_c, θ_c)` (cm, cm, rad); control `Controls(bevel, duration)` with bevel
+    `s = +1` (counter-clockwise) or `−1`.
+
+    Args:
+        curvature: `κ`, 1/cm: curvature of the arc the tip follows relative to the tissue.
+        speed: `v`, cm/s: insertion speed relative to the tissue, in real space.
+        rotation_time: s: the pause a bevel change takes (the planner's; default 0).
+    """
+
+    curvature: Array = eqx.field(converter=jnp.asarray)
+    """`κ`, 1/cm."""
+    speed: Array = eqx.field(converter=jnp.asarray)
+    """`v`, cm/s."""
+    rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """The pause at a bevel change, s."""
+
+    def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
+        """`canonical_rate` and `det J` from one Jacobian.
+
+        Args:
+            psi: the tissue map.
+            control: the segment's control; its `bevel` is used.
+            q: canonical configuration `(x_c, y_c, θ_c)`.
+            t: time, s.
+
+        Returns:
+            `(dq_c/dt, det J)`: (cm/s, cm/s, rad/s) and dimensionless.
+        """
+        return canonical_rate_and_determinant(psi, self, control.bevel, q, t)
+
+    def to_real(self, psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
+        """`to_real(psi, q, t)`: the configuration map ψ̄ (thesis 3.6).
+
+        Args:
+            psi: the tissue map.
+            q: canonical configuration.
+            t: time, s.
+
+        Returns:
+            Real `(x_r, y_r, θ_r)`.
+        """
+        return to_real(psi, q, t)
+
+    def position(self, q: Configuration) -> Point:
+        """The canonical tip position `(x_c, y_c)`, cm.
+
+        Args:
+            q: canonical configuration.
+
+        Returns:
+            `q[:2]`.
+        """
+        return q[:2]
+
+    def trajectory(self, psi: TissueMap, path: Any) -> Any:
+        """The planar `Trajectory` of a saved rollout: both spaces, L(t), curvatures, body.
+
+        Args:
+            psi: the tissue map.
+            path: the rollout's `TipPath`.
+
+        Returns:
+            A `Trajectory`.
+        """
+        from .trajectory import describe  # trajectory.py builds on this module
+
+        return describe(psi, self, path)
 
 
 def _apply(J, a, b):
@@ -33,7 +191,18 @@ def canonical_rate_and_determinant(
     psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike
 ) -> tuple[Configuration, Scalar]:
     """`canonical_rate` and `det J` at the same point, from one Jacobian (the fast path's
-    singularity check comes for free)."""
+    singularity check comes for free).
+
+    Args:
+        psi: the tissue map.
+        needle: curvature (1/cm) and speed (cm/s).
+        bevel: `s = ±1`.
+        q: canonical configuration `(x_c, y_c, θ_c)`.
+        t: time, s.
+
+    Returns:
+        `(dq_c/dt, det J)`.
+    """
     p = q[:2]
     cos, sin = jnp.cos(q[2]), jnp.sin(q[2])
     # D_pJ is linear in its direction and ṗ_c = step·w_c: one jvp gives J and D_pJ[w_c].
@@ -48,23 +217,38 @@ def canonical_rate_and_determinant(
     ju_x, ju_y = _apply(J, -sin, cos)
     k3 = (wr_x * ju_y - wr_y * ju_x) / norm2
     thetadot = (needle.curvature * needle.speed * bevel - k12) / k3
-    determinant = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-    return jnp.stack([pdot[0], pdot[1], thetadot]), determinant
+    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    return jnp.stack([pdot[0], pdot[1], thetadot]), det
 
 
 def canonical_rate(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Configuration:
-    """`dq_c/dt` at canonical configuration `q = (x_c, y_c, θ_c)` and time `t` (s).
+    """`dq_c/dt`: thesis 3.13 (`ṗ_c = J⁻¹ v ŵ_r = v w_c/|J w_c|`) and 3.24
+    (`θ̇_c = (κ v s − k12)/k3`), as made precise in `docs/model.md`.
 
-    Implements thesis 3.13 (`ṗ_c = J⁻¹ v ŵ_r = v w_c/|J w_c|`) and 3.24
-    (`θ̇_c = (κ v s − k12)/k3`) as made precise in model.md; `bevel` is `s = ±1`.
-    Returns (cm/s, cm/s, rad/s).
+    Args:
+        psi: the tissue map.
+        needle: curvature (1/cm) and speed (cm/s).
+        bevel: `s = ±1`; `+1` turns counter-clockwise.
+        q: canonical configuration `(x_c, y_c, θ_c)`: cm, cm, rad.
+        t: time, s.
+
+    Returns:
+        `dq_c/dt`: (cm/s, cm/s, rad/s).
     """
     return canonical_rate_and_determinant(psi, needle, bevel, q, t)[0]
 
 
 def to_real(psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
-    """The configuration map ψ̄ (thesis 3.6): canonical `(x_c, y_c, θ_c)` at time `t` to real
-    `(x_r, y_r, θ_r)` with `θ_r` the angle of `w_r = J (cos θ_c, sin θ_c)`."""
+    """The configuration map ψ̄ (thesis 3.6): `θ_r` is the angle of `w_r = J (cos θ_c, sin θ_c)`.
+
+    Args:
+        psi: the tissue map.
+        q: canonical configuration `(x_c, y_c, θ_c)`.
+        t: time, s.
+
+    Returns:
+        Real configuration `(x_r, y_r, θ_r)`: cm, cm, rad.
+    """
     p = q[:2]
     J = jacobian(psi, p, t)
     wr_x, wr_y = _apply(J, jnp.cos(q[2]), jnp.sin(q[2]))
@@ -73,14 +257,34 @@ def to_real(psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
 
 
 def real_rate(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Configuration:
-    """`dq_r/dt` (cm/s, cm/s, rad/s): the time derivative of ψ̄ along the canonical flow,
-    `ṗ_r = ∂psi/∂t + J ṗ_c` and `θ̇_r = g·(∂J/∂t w_c) + κ v s`."""
+    """`dq_r/dt`, the time derivative of ψ̄ along the canonical flow:
+    `ṗ_r = ∂psi/∂t + J ṗ_c` and `θ̇_r = g·(∂J/∂t w_c) + κ v s`.
+
+    Args:
+        psi: the tissue map.
+        needle: curvature (1/cm) and speed (cm/s).
+        bevel: `s = ±1`.
+        q: canonical configuration.
+        t: time, s.
+
+    Returns:
+        `dq_r/dt`: (cm/s, cm/s, rad/s).
+    """
     qdot = canonical_rate(psi, needle, bevel, q, t)
     return jax.jvp(lambda q_, t_: to_real(psi, q_, t_), (q, t), (qdot, jnp.ones_like(t)))[1]
 
 
 def tissue_turn_rate(psi: TissueMap, q: Configuration, t: ScalarLike) -> Scalar:
-    """`g·(∂J/∂t w_c)` (rad/s): how fast the tissue's own motion turns the real tip angle."""
+    """`g·(∂J/∂t w_c)`: how fast the tissue's own motion turns the real tip angle.
+
+    Args:
+        psi: the tissue map.
+        q: canonical configuration.
+        t: time, s.
+
+    Returns:
+        The turn rate, rad/s.
+    """
     p = q[:2]
     cos, sin = jnp.cos(q[2]), jnp.sin(q[2])
     wr_x, wr_y = _apply(jacobian(psi, p, t), cos, sin)
@@ -89,7 +293,18 @@ def tissue_turn_rate(psi: TissueMap, q: Configuration, t: ScalarLike) -> Scalar:
 
 
 def relative_speed(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configuration, t: ScalarLike) -> Scalar:
-    """`|J ṗ_c|` (cm/s): the tip's speed relative to the tissue, which the model holds at `v`."""
+    """`|J ṗ_c|`: the tip's speed relative to the tissue, which the model holds at `v`.
+
+    Args:
+        psi: the tissue map.
+        needle: curvature (1/cm) and speed (cm/s).
+        bevel: `s = ±1`.
+        q: canonical configuration.
+        t: time, s.
+
+    Returns:
+        The speed, cm/s.
+    """
     pdot = canonical_rate(psi, needle, bevel, q, t)
     x, y = _apply(jacobian(psi, q[:2], t), pdot[0], pdot[1])
     return jnp.hypot(x, y)

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from .geometry import FAR
-from .rollout import Trajectory
+from .trajectory import Trajectory
 
 
 def _mark_ends(ax, xy):
@@ -16,8 +17,15 @@ def _mark_ends(ax, xy):
     ax.plot(xy[-1, 0], xy[-1, 1], "ko", markerfacecolor="none", markersize=9, label="tip")
 
 
-def tip_trace(trajectory: Trajectory):
-    """The tip trace in canonical and real space, side by side (thesis figs 3.11, 3.16)."""
+def tip_trace(trajectory: Trajectory) -> Figure:
+    """The tip trace in canonical and real space, side by side (thesis figs 3.11, 3.16).
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+
+    Returns:
+        The `Figure`.
+    """
     valid = np.asarray(trajectory.valid)
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
     for ax, name, q in zip(axes, ("canonical", "real"), (trajectory.canonical, trajectory.real)):
@@ -30,9 +38,16 @@ def tip_trace(trajectory: Trajectory):
     return fig
 
 
-def angle_and_curvature(trajectory: Trajectory):
+def angle_and_curvature(trajectory: Trajectory) -> Figure:
     """Tip angle and tip-trace curvature against time in both spaces (thesis figs 3.6, 3.9,
-    3.10, 3.12, 3.13, 3.21, 3.22)."""
+    3.10, 3.12, 3.13, 3.21, 3.22).
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+
+    Returns:
+        The `Figure`.
+    """
     valid = np.asarray(trajectory.valid)
     t = np.asarray(trajectory.t)[valid]
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
@@ -48,9 +63,16 @@ def angle_and_curvature(trajectory: Trajectory):
     return fig
 
 
-def needle_body(trajectory: Trajectory):
+def needle_body(trajectory: Trajectory) -> Figure:
     """The needle at the final time: its body in canonical and real space, and its curvature
-    along the body (thesis figs 3.5, 3.14, 3.20, 3.23)."""
+    along the body (thesis figs 3.5, 3.14, 3.20, 3.23).
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+
+    Returns:
+        The `Figure`.
+    """
     valid = np.asarray(trajectory.valid)
     body = np.asarray(trajectory.body)[valid]
     canonical = np.asarray(trajectory.canonical)[valid, :2]
@@ -71,8 +93,16 @@ def needle_body(trajectory: Trajectory):
     return fig
 
 
-def insertion_length(trajectory: Trajectory, speed: float):
-    """`L(t)`, the length the driver must have pushed, and the compensation `L − v (t − t0)`."""
+def insertion_length(trajectory: Trajectory, speed: float) -> Figure:
+    """`L(t)`, the length the driver must have pushed, and the compensation `L − v (t − t0)`.
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+        speed: the insertion speed `v`, cm/s.
+
+    Returns:
+        The `Figure`.
+    """
     valid = np.asarray(trajectory.valid)
     t = np.asarray(trajectory.t)[valid]
     length = np.asarray(trajectory.insertion_length)[valid]
@@ -86,7 +116,16 @@ def insertion_length(trajectory: Trajectory, speed: float):
 
 
 def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path) -> list[Path]:
-    """Write every figure of a rollout as PNG into `directory`; returns the paths."""
+    """Write every figure of a rollout as PNG.
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+        speed: the insertion speed `v`, cm/s.
+        directory: where to write; created if missing.
+
+    Returns:
+        The paths written.
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
@@ -129,30 +168,47 @@ def _draw_workspace(ax, space, psi=None, t=0.0):
     ax.plot(*center, "g+", markersize=10)
 
 
-def tree_figure(tree, plan, psi, needle, space, segment_time: float, steps: int = 8):
-    """The tree in canonical space, each edge drawn as the arc the needle follows, and the
-    plan highlighted (thesis figs 4.1, 4.3, 4.5–4.7, 4.9, 4.10)."""
+def tree_figure(plan, problem, config) -> Figure:
+    """The tree in canonical space, each edge drawn as the arc the needle follows (the
+    planner's own propagation), and the plan highlighted (thesis figs 4.1, 4.3, 4.5–4.7,
+    4.9, 4.10).
+
+    Args:
+        plan: the `Plan` from `needlejax.plan`.
+        problem: its `PlanningProblem`.
+        config: its `PlannerConfig` (the propagation steps).
+
+    Returns:
+        The matplotlib `Figure`.
+    """
+    import equinox as eqx
     import jax
 
-    from .rrt import propagate
+    from .rollout import Controls, propagate
 
+    tree = plan.tree
     count = int(tree.count)
     parents = np.asarray(tree.parent)[1:count]
     fig, ax = plt.subplots(figsize=(7, 7))
-    _draw_workspace(ax, space)
+    _draw_workspace(ax, problem.workspace)
     if count > 1:
-        arcs = jax.jit(jax.vmap(lambda q, t, s: propagate(psi, needle, q, t, s, segment_time, steps).canonical[:, :2]))(
-            tree.canonical[parents], tree.time[parents], tree.bevel[1:count]
-        )
-        for arc in np.asarray(arcs):
+        durations = tree.time[1:count] - tree.time[parents]
+        arcs = eqx.filter_jit(
+            jax.vmap(
+                lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=config.steps).position,
+                in_axes=(0, 0, 0),
+            )
+        )(tree.canonical[parents], tree.time[parents], Controls(tree.bevel[1:count], durations))
+        arcs = np.asarray(arcs)
+        for arc in arcs:
             ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6)
-        for node in plan.nodes[1:]:
-            arc = np.asarray(arcs[node - 1])
-            ax.plot(arc[:, 0], arc[:, 1], color="tab:blue", linewidth=2.5)
-    x, y, angle = np.asarray(tree.canonical[0])
+        for node in np.asarray(plan.nodes)[1:]:
+            if node > 0:
+                ax.plot(arcs[node - 1][:, 0], arcs[node - 1][:, 1], color="tab:blue", linewidth=2.5)
+    x, y, angle = np.asarray(tree.canonical[0])[:3]
     ax.plot(x, y, "bo")
     ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "k--", linewidth=1)
-    status = f"found, reach time {plan.reach_time:g} s" if plan.found else "not found"
+    status = f"found, reach time {float(plan.reach_time):g} s" if bool(plan.found) else "not found"
     ax.set(
         title=f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}",
         xlabel="x_c (cm)",
@@ -186,9 +242,19 @@ def _snapshot(ax, path, psi, space, t, grid):
     ax.set(title=f"t = {t:g} s", aspect="equal")
 
 
-def snapshots_figure(path, psi, space, times):
+def snapshots_figure(path, psi, space, times) -> Figure:
     """Real-space snapshots (thesis figs 4.2, 4.4, 4.8, 4.11): the tissue as a moving grid of
-    crosses, obstacles and target moving with it, the needle body inserted so far."""
+    crosses, obstacles and target moving with it, the needle body inserted so far.
+
+    Args:
+        path: the plan's `TipPath` (or `None`: the tissue alone).
+        psi: the tissue map.
+        space: the workspace (canonical).
+        times: snapshot times, s.
+
+    Returns:
+        The `Figure`.
+    """
     grid = _tissue_grid(space)
     columns = min(3, len(times))
     rows = -(-len(times) // columns)
@@ -207,31 +273,42 @@ def snapshots_figure(path, psi, space, times):
     return fig
 
 
-def save_plan(
-    tree, plan, psi, needle, space, t0: float, segment_time: float, directory, period: float = 12.0
-) -> list[Path]:
+def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list[Path]:
     """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
-    the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`."""
-    import jax
+    the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`.
+
+    Args:
+        plan: the `Plan` from `needlejax.plan`.
+        problem: its `PlanningProblem`.
+        config: its `PlannerConfig`.
+        directory: where to write; created if missing.
+        period: time between snapshots, s.
+
+    Returns:
+        The paths written.
+    """
+    import equinox as eqx
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .rollout import Adaptive, controls, simulate_path
+    from .rollout import Adaptive, simulate_path
 
+    psi, space = problem.tissue, problem.workspace
+    t0 = float(problem.entry_time)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    fig = tree_figure(tree, plan, psi, needle, space, segment_time)
+    fig = tree_figure(plan, problem, config)
     fig.savefig(directory / "tree.png", dpi=110)
     plt.close(fig)
     written.append(directory / "tree.png")
     path, end = None, t0 + 4 * period
-    if plan.found:
-        path = jax.jit(
+    if bool(plan.found):
+        path = eqx.filter_jit(
             lambda: simulate_path(
-                psi, needle, controls(plan.controls), tree.canonical[0], t0, solver=Adaptive(saves=60)
+                psi, problem.needle, plan.controls_used(), problem.entry, problem.entry_time, solver=Adaptive(saves=60)
             )
         )()
-        end = plan.reach_time
+        end = float(plan.reach_time)
     times = list(np.arange(t0, end, period)) + [end]
     fig = snapshots_figure(path, psi, space, times)
     fig.savefig(directory / "snapshots.png", dpi=90)

@@ -1,19 +1,23 @@
-"""Rollouts: the motion model integrated with diffrax under piecewise-constant bevel.
+"""Rollouts: a motion model integrated under piecewise-constant controls.
 
-Two paths share one code path and differ only in their step-size control:
+Two solvers:
 
-- `Adaptive` — Tsit5 with a PID controller (the thesis used ode45): the accurate path.
-- `FixedStep` — classical RK4 with a fixed number of steps per segment, stepped by a
-  `lax.scan`: the fast path for large batches. Under `vmap`, diffrax's adaptive-ready
-  while loop costs 1.5–2× on the XLA CPU runtime for fixed steps; a scan of known length
-  does not (measured in `benchmarks/rollout.py`, with its error against `Adaptive`).
+- `Adaptive` — Tsit5 with a PID controller on diffrax (the thesis used ode45), with an
+  event on det J: the accurate path.
+- `FixedStep` — a fixed-step method (`RK4` by default) with a fixed number of steps per
+  segment, stepped by a `lax.scan`: the fast path for large batches. Under `vmap`,
+  diffrax's adaptive-ready while loop costs 1.5–2× on the XLA CPU runtime for fixed steps;
+  a scan of known length does not (`benchmarks/rollout.py`).
 
-Write one trajectory, batch with `jax.vmap` (over entries, controls, needle or map
-parameters). Inside jit nothing raises: a `status` says ok / singular map / max steps.
+Everything here is generic in the motion model (`AbstractNeedle`): the state's layout, its
+real configuration and its tip position are the model's. Write one trajectory, batch with
+`jax.vmap`. Inside jit nothing raises: a `Status` says ok / singular map / max steps.
 """
 
-from collections.abc import Sequence
-from typing import NamedTuple
+import abc
+import enum
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -22,62 +26,148 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import Configuration, ScalarLike, TissueMap
-from .kinematics import Needle, canonical_rate, canonical_rate_and_determinant, to_real
-from .tissue import determinant, jacobian
+from ._custom_types import ScalarLike, State, TissueMap
+from .kinematics import AbstractNeedle
 
-OK = 0
-SINGULAR_MAP = 1
-MAX_STEPS = 2
-SOLVER_FAILED = 3
-STATUS_NAMES = ("ok", "singular_map", "max_steps", "solver_failed")
-"""Status codes returned inside jit, by index; the command line prints these names."""
+
+class Status(enum.IntEnum):
+    """How a rollout ended. Inside jit a status is an `int32` array holding one of these
+    values; `Status(int(status)).name` is the name the command line prints."""
+
+    ok = 0
+    """It ran to the end."""
+    singular_map = 1
+    """`det J` fell to `min_determinant` on the path (or at the entry): the map folds there."""
+    max_steps = 2
+    """The adaptive solver ran out of steps (`Adaptive.max_steps`)."""
+    solver_failed = 3
+    """The adaptive solver failed otherwise."""
+
+
+# --- fixed-step methods ---------------------------------------------------------------------
+
+Rate = Callable[[Any, State], tuple[State, Any]]
+"""`rate(t, y) -> (dy/dt, det J)`: the motion model at one stage."""
+
+
+class AbstractFixedMethod(eqx.Module):
+    """One step of an explicit fixed-step method; subclass it to add a method to `FixedStep`."""
+
+    @abc.abstractmethod
+    def step(self, rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
+        """Advance `y` from time `t` by `h`.
+
+        Args:
+            rate: the right-hand side with its `det J`, `rate(t, y) -> (dy/dt, det J)`.
+            t: the step's start time, s.
+            y: the state at `t`.
+            h: the step, s.
+
+        Returns:
+            `(y(t + h), least det J met at the stages)`: a step whose stages met a singular
+            map is discarded by the rollout.
+        """
+
+
+class RK4(AbstractFixedMethod):
+    """The classical fourth-order Runge–Kutta method."""
+
+    def step(self, rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
+        """Advance `y` from time `t` by `h` with four stages.
+
+        Args:
+            rate: `rate(t, y) -> (dy/dt, det J)`.
+            t: the step's start time, s.
+            y: the state at `t`.
+            h: the step, s.
+
+        Returns:
+            `(y(t + h), least det J of the four stages)`.
+        """
+        k1, d1 = rate(t, y)
+        k2, d2 = rate(t + h / 2, y + h / 2 * k1)
+        k3, d3 = rate(t + h / 2, y + h / 2 * k2)
+        k4, d4 = rate(t + h, y + h * k3)
+        return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), jnp.minimum(jnp.minimum(d1, d2), jnp.minimum(d3, d4))
+
+
+# --- solvers ----------------------------------------------------------------------------------
 
 
 class Adaptive(eqx.Module):
-    """The accurate path: Tsit5 with a PID step-size controller.
+    """The accurate path: Tsit5 with a PID step-size controller and an event on det J.
 
-    `saves` points are kept per segment (evenly spaced in time); `max_steps` bounds the
-    steps per segment. `adjoint` is diffrax's: use `diffrax.ForwardMode()` for
-    `jax.jacfwd`/`jax.jvp`, the default for `jax.grad`/`jax.jacrev`.
+    Args:
+        rtol: relative tolerance.
+        atol: absolute tolerance (cm, rad).
+        saves: points kept per segment, evenly spaced in time.
+        max_steps: steps allowed per segment; more ends with `Status.max_steps`.
+        adjoint: diffrax's adjoint: `diffrax.ForwardMode()` for `jax.jacfwd`/`jax.jvp`, the
+            default for `jax.grad`/`jax.jacrev`.
     """
 
     rtol: float = 1e-10
+    """Relative tolerance."""
     atol: float = 1e-10
+    """Absolute tolerance."""
     saves: int = eqx.field(static=True, default=200)
+    """Points kept per segment."""
     max_steps: int = eqx.field(static=True, default=65536)
+    """Steps allowed per segment."""
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
+    """How reverse- or forward-mode derivatives pass through the solve."""
 
 
 class FixedStep(eqx.Module):
-    """The fast path: RK4 with `steps` equal steps per segment, every step end saved.
+    """The fast path: `steps` equal steps of `method` per segment, every step end saved.
 
-    A singular map is detected at the RK stages: the rollout stops at the start of the first
-    step one of whose stages met det J ≤ threshold, and reports that time and place (the
-    adaptive path finds the root itself).
-    Works with every JAX transformation, forward and reverse mode alike.
+    A singular map is detected at the method's stages: the rollout stops at the start of the
+    first step one of whose stages met det J ≤ `min_determinant`, and reports that time and
+    place (the adaptive path finds the root itself). Works with every JAX transformation,
+    forward and reverse mode alike.
+
+    Args:
+        steps: steps per segment.
+        method: the fixed-step method (`RK4()`).
     """
 
     steps: int = eqx.field(static=True, default=64)
+    """Steps per segment."""
+    method: AbstractFixedMethod = RK4()
+    """The method of each step."""
 
     @property
     def saves(self) -> int:
+        """Points kept per segment: every step end."""
         return self.steps
 
 
 Solver = Adaptive | FixedStep
 
 
+# --- controls and results -------------------------------------------------------------------
+
+
 class Controls(NamedTuple):
-    """Piecewise-constant controls: segment `i` runs bevel `bevel[i]` (±1) for
-    `duration[i]` seconds."""
+    """Piecewise-constant controls of the planar needle: segment `i` runs bevel `bevel[i]`
+    (`+1`, `−1`) for `duration[i]` seconds. Another motion model brings its own control type;
+    every control type has a `duration` field."""
 
     bevel: Float[Array, " segments"]
+    """`s = ±1` per segment."""
     duration: Float[Array, " segments"]
+    """Seconds per segment (0 runs nothing: padding)."""
 
 
 def controls(segments: Sequence[tuple[float, float]]) -> Controls:
-    """`Controls` from a sequence of `(bevel, duration)` pairs."""
+    """`Controls` from a sequence of `(bevel, duration)` pairs.
+
+    Args:
+        segments: `(bevel, duration s)` pairs.
+
+    Returns:
+        The stacked `Controls`.
+    """
     bevel, duration = zip(*segments, strict=True)
     return Controls(jnp.asarray(bevel, dtype=float), jnp.stack([jnp.asarray(d) for d in duration]))
 
@@ -86,43 +176,36 @@ class Endpoint(NamedTuple):
     """Where a rollout ended: the final time, both configurations, and its status."""
 
     t: Float[Array, ""]
-    canonical: Configuration
-    real: Configuration
+    """Final time, s."""
+    canonical: State
+    """Final canonical state."""
+    real: State
+    """Final real configuration."""
     status: Int[Array, ""]
-    """An index into `STATUS_NAMES`; on `singular_map`, `t` and `canonical` are where the
-    map stopped being a diffeomorphism."""
+    """A `Status` value; on `singular_map`, `t` and `canonical` are where the map stopped
+    being a diffeomorphism."""
 
 
-class Trajectory(NamedTuple):
-    """A whole rollout, at `m = 1 + segments × saves` saved times.
-
-    Points after an early stop are flagged by `valid = False` and hold the stop state.
-    """
+class TipPath(NamedTuple):
+    """The canonical tip at `m = 1 + segments × saves` saved times, nothing derived: what a
+    planner's propagator needs. Points after an early stop hold the stop state and
+    `valid = False`."""
 
     t: Float[Array, " m"]
     """Saved times, s."""
-    canonical: Float[Array, "m 3"]
-    """Canonical configurations `(x_c, y_c, θ_c)`."""
-    real: Float[Array, "m 3"]
-    """Real configurations `(x_r, y_r, θ_r)` (thesis 3.6)."""
-    bevel: Float[Array, " m"]
-    """The bevel of the segment that led to each point."""
+    canonical: Float[Array, "m n"]
+    """Canonical states."""
+    position: Float[Array, "m d"]
+    """Canonical tip positions (the model's `position`), cm."""
+    control: Any
+    """The control of the segment that led to each point (leaves of shape `(m,)`)."""
     valid: Bool[Array, " m"]
+    """Whether each point was reached before any early stop."""
     status: Int[Array, ""]
-    insertion_length: Float[Array, " m"]
-    """`L(t)`, cm: the length of the needle body at each saved time, what the driver pushed."""
-    canonical_curvature: Float[Array, " m"]
-    """Curvature of the canonical tip trace, 1/cm."""
-    real_curvature: Float[Array, " m"]
-    """Curvature of the real tip trace, 1/cm."""
-    body: Float[Array, "m 2"]
-    """The needle body in real space at the final time: `psi(p_c(τ), t_end)` at saved `τ`."""
-    body_curvature: Float[Array, " m"]
-    """Curvature along that body, 1/cm."""
+    """A `Status` value."""
 
-    @property
-    def endpoint(self) -> Endpoint:
-        return Endpoint(self.t[-1], self.canonical[-1], self.real[-1], self.status)
+
+# --- the rollout ------------------------------------------------------------------------------
 
 
 def _result_status(result):
@@ -132,29 +215,34 @@ def _result_status(result):
             result == diffrax.RESULTS.event_occurred,
             result == diffrax.RESULTS.max_steps_reached,
         ],
-        [OK, SINGULAR_MAP, MAX_STEPS],
-        SOLVER_FAILED,
+        [Status.ok, Status.singular_map, Status.max_steps],
+        Status.solver_failed,
     ).astype(jnp.int32)
 
 
-def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
+def _as_dtype(leaf, dtype):
+    leaf = jnp.asarray(leaf)
+    return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
+
+
+def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
     """Integrate segment after segment (a `lax.scan`, so segment count costs no compile)."""
     entry = jnp.asarray(entry)
     dtype = entry.dtype
     t0 = jnp.asarray(t0, dtype=dtype)
-    ctrl = Controls(jnp.asarray(ctrl.bevel, dtype), jnp.asarray(ctrl.duration, dtype))
-    term = diffrax.ODETerm(lambda t, q, args: canonical_rate(psi, args[0], args[1], q, t))
+    controls = jax.tree.map(lambda leaf: _as_dtype(leaf, dtype), controls)
 
-    def margin(t, y, args, **kwargs):
+    def margin(t, y, args=None, **kwargs):
         # In the default float dtype: diffrax's event root-find pairs it with a Python 0.0.
-        return (determinant(psi, y[:2], t) - min_determinant).astype(jnp.result_type(float))
+        return (needle.determinant(psi, y, t) - min_determinant).astype(jnp.result_type(float))
 
-    def adaptive_segment(q, t, duration, needle_bevel):
+    def adaptive_segment(q, t, duration, control):
         t_end = t + duration
         # The last save is t_end itself, bit for bit: diffrax checks ts ≤ t1.
         ts = jnp.clip(t + duration * fractions, t, t_end).at[-1].set(t_end)
+        term = diffrax.ODETerm(lambda s, y, args: needle.rate(psi, args, y, s)[0])
         sol = diffrax.diffeqsolve(
-            term, diffrax.Tsit5(), t, t_end, None, q, args=needle_bevel,
+            term, diffrax.Tsit5(), t, t_end, None, q, args=control,
             saveat=diffrax.SaveAt(ts=ts, t1=True) if save else diffrax.SaveAt(t1=True),
             stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
             event=diffrax.Event(margin, optx.Newton(rtol=solver.rtol, atol=solver.atol), direction=False),
@@ -165,28 +253,27 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
         ts, ys = sol.ts[:-1], sol.ys[:-1]
         return sol.ys[last], sol.ts[last], _result_status(sol.result), (ts, ys, jnp.isfinite(ts))
 
-    def fixed_segment(q, t, duration, needle_bevel):
-        h = duration / solver.steps
+    def fixed_segment(q, t, duration, control):
+        steps = solver.steps
+        h = duration / steps
 
         def rate(s, y):
-            return canonical_rate_and_determinant(psi, needle_bevel[0], needle_bevel[1], y, s)
+            return needle.rate(psi, control, y, s)
 
-        def rk4(carry, i):
+        def step(carry, i):
             y, s, status = carry
-            k1, d1 = rate(s, y)
-            k2, d2 = rate(s + h / 2, y + h / 2 * k1)
-            k3, d3 = rate(s + h / 2, y + h / 2 * k2)
-            k4, d4 = rate(s + h, y + h * k3)
+            y_next, least = solver.method.step(rate, s, y, h)
             # A stage that met det J ≤ threshold spoils the step: stop before it.
-            moving = (status == OK) & (jnp.minimum(jnp.minimum(d1, d2), jnp.minimum(d3, d4)) > min_determinant)
-            y = jnp.where(moving, y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), y)
-            s = jnp.where(moving, t + (i + 1) * h, s)  # from t, not s + h: no drift
-            status = jnp.where(moving | (status != OK), status, SINGULAR_MAP)
+            moving = (status == Status.ok) & (least > min_determinant)
+            y = jnp.where(moving, y_next, y)
+            # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
+            s = jnp.where(moving, jnp.where(i == steps - 1, t + duration, t + (i + 1) * h), s)
+            status = jnp.where(moving | (status != Status.ok), status, Status.singular_map)
             return (y, s, status), (s, y, moving) if save else None
 
-        carry = (q, t, jnp.int32(OK))
-        (q, t, status), saved = jax.lax.scan(rk4, carry, jnp.arange(solver.steps, dtype=dtype))
-        status = jnp.where((status == OK) & (margin(t, q, None) <= 0), SINGULAR_MAP, status)
+        carry = (q, t, jnp.int32(Status.ok))
+        (q, t, status), saved = jax.lax.scan(step, carry, jnp.arange(steps, dtype=dtype))
+        status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)
         return q, t, status.astype(jnp.int32), saved
 
     integrate = adaptive_segment if isinstance(solver, Adaptive) else fixed_segment
@@ -194,10 +281,11 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
 
     def segment(carry, control):
         q, t, status = carry
-        bevel, duration = control
         # After an early stop the remaining segments run for no time and change nothing.
-        running = status == OK
-        q_next, t_next, segment_status, saved = integrate(q, t, jnp.where(running, duration, 0.0), (needle, bevel))
+        running = status == Status.ok
+        start = jnp.where(running, needle.start_segment(psi, control, q, t), q)
+        duration = jnp.where(running, control.duration, 0.0)
+        q_next, t_next, segment_status, saved = integrate(start, t, duration, control)
         q, t = jnp.where(running, q_next, q), jnp.where(running, t_next, t)
         status = jnp.where(running, segment_status, status)
         if save:
@@ -205,144 +293,156 @@ def _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, save):
             saved = (ts, ys, ok & running)
         return (q, t, status), saved
 
-    entry_status = jnp.where(margin(t0, entry, None) > 0, OK, SINGULAR_MAP).astype(jnp.int32)
-    (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), tuple(ctrl))
+    entry_status = jnp.where(margin(t0, entry) > 0, Status.ok, Status.singular_map).astype(jnp.int32)
+    (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), controls)
     return q, t, status, saved
 
 
 def simulate_endpoint(
     psi: TissueMap,
-    needle: Needle,
-    ctrl: Controls,
-    entry: Configuration,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
     t0: ScalarLike = 0.0,
+    *,
     solver: Solver = FixedStep(),
     min_determinant: float = 1e-9,
 ) -> Endpoint:
-    """Roll out `ctrl` from canonical `entry` at time `t0` (s) and return only the end.
+    """Roll out `controls` from canonical `entry` at time `t0` and return only the end.
 
-    This is the batch workhorse: `jax.vmap` it over entries, controls or parameters. The
-    default solver is the fast fixed-step path. A Jacobian whose determinant falls to
-    `min_determinant` (≈ 0: singular or orientation-reversing) ends the rollout with status
-    `singular_map` at that time and place.
+    The batch workhorse: `jax.vmap` it over entries, controls or parameters.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters (`Needle`).
+        controls: piecewise-constant controls (`Controls`), leaves of shape `(segments,)`.
+        entry: canonical state at `t0` (planar: `(x_c, y_c, θ_c)`, cm, cm, rad).
+        t0: entry time, s.
+        solver: `FixedStep()` (default: the fast path) or `Adaptive()`.
+        min_determinant: the `det J` (≈ 0: singular or orientation-reversing) at which the
+            rollout ends with `Status.singular_map`, at that time and place.
+
+    Returns:
+        The `Endpoint`.
     """
-    q, t, status, _ = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, False)
-    return Endpoint(t, q, to_real(psi, q, t), status)
-
-
-def _flow_jet(psi, needle, bevel, q, t):
-    """Rate and acceleration of the canonical configuration along the flow."""
-
-    def rate(q_, t_):
-        return canonical_rate(psi, needle, bevel, q_, t_)
-
-    qdot = rate(q, t)
-    return qdot, jax.jvp(rate, (q, t), (qdot, jnp.ones_like(t)))[1]
-
-
-def _curvature(velocity, acceleration):
-    cross = velocity[0] * acceleration[1] - velocity[1] * acceleration[0]
-    return cross / jnp.hypot(velocity[0], velocity[1]) ** 3
-
-
-def _describe(psi, needle, t, canonical, bevel):
-    """Curvatures, insertion lengths and the final body from the saved states."""
-    jets = jax.vmap(lambda b, q, s: _flow_jet(psi, needle, b, q, s))(bevel, canonical, t)
-    qdot, qddot = jets
-
-    def real_jet(q, s, qd, qdd):
-        def real_velocity(q_, s_, qd_):
-            return jax.jvp(lambda a, b: to_real(psi, a, b), (q_, s_), (qd_, jnp.ones_like(s_)))[1]
-
-        vel, acc = jax.jvp(real_velocity, (q, s, qd), (qd, jnp.ones_like(s), qdd))
-        return _curvature(vel, acc)
-
-    real_curvature = jax.vmap(real_jet)(canonical, t, qdot, qddot)
-    canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
-
-    def body_speed(p, pdot, at):
-        J = jacobian(psi, p, at)
-        return jnp.hypot(*(J @ pdot))
-
-    # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ, by the trapezoid rule on saved τ.
-    speeds = jax.vmap(lambda at: jax.vmap(lambda p, pd: body_speed(p, pd, at))(canonical[:, :2], qdot[:, :2]))(t)
-    pieces = 0.5 * (speeds[:, 1:] + speeds[:, :-1]) * jnp.diff(t)[None, :]
-    cumulative = jnp.concatenate([jnp.zeros_like(t)[:, None], jnp.cumsum(pieces, axis=1)], axis=1)
-    insertion_length = jnp.diagonal(cumulative)
-
-    t_end = t[-1]
-
-    def body_point(q, qd, qdd):
-        p, pd, pdd = q[:2], qd[:2], qdd[:2]
-        point, tangent = jax.jvp(lambda p_: psi(p_, t_end), (p,), (pd,))
-        bend = jax.jvp(lambda p_, v_: jacobian(psi, p_, t_end) @ v_, (p, pd), (pd, pdd))[1]
-        return point, _curvature(tangent, bend)
-
-    body, body_curvature = jax.vmap(body_point)(canonical, qdot, qddot)
-    return insertion_length, canonical_curvature, real_curvature, body, body_curvature
-
-
-class TipPath(NamedTuple):
-    """The canonical tip at `m = 1 + segments × saves` saved times, nothing derived: what a
-    planner's propagator needs. Points after an early stop hold the stop state and
-    `valid = False`."""
-
-    t: Float[Array, " m"]
-    canonical: Float[Array, "m 3"]
-    bevel: Float[Array, " m"]
-    valid: Bool[Array, " m"]
-    status: Int[Array, ""]
+    q, t, status, _ = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, False)
+    return Endpoint(t, q, needle.to_real(psi, q, t), status)
 
 
 def simulate_path(
     psi: TissueMap,
-    needle: Needle,
-    ctrl: Controls,
-    entry: Configuration,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
     t0: ScalarLike = 0.0,
+    *,
     solver: Solver = FixedStep(),
     min_determinant: float = 1e-9,
 ) -> TipPath:
-    """Roll out `ctrl` from canonical `entry` at time `t0` (s), keeping every saved state
-    (each fixed step, or `saves` per segment) but computing nothing more."""
-    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, ctrl, entry, t0, solver, min_determinant, True)
+    """Roll out `controls`, keeping every saved state (each fixed step, or `saves` per
+    segment) but computing nothing more.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        controls: piecewise-constant controls, leaves of shape `(segments,)`.
+        entry: canonical state at `t0`.
+        t0: entry time, s.
+        solver: `FixedStep()` (default) or `Adaptive()`.
+        min_determinant: the `det J` that ends the rollout as `Status.singular_map`.
+
+    Returns:
+        The `TipPath`, `1 + segments × saves` points.
+    """
     entry = jnp.asarray(entry)
+    controls = jax.tree.map(lambda leaf: _as_dtype(leaf, entry.dtype), controls)
+    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, True)
     t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
-    canonical = jnp.concatenate([entry[None], ys.reshape(-1, 3)])
-    bevel = jnp.concatenate([ctrl.bevel[:1], jnp.repeat(jnp.asarray(ctrl.bevel), solver.saves)]).astype(entry.dtype)
+    canonical = jnp.concatenate([entry[None], ys.reshape(-1, entry.shape[-1])])
+    control = jax.tree.map(lambda c: jnp.concatenate([c[:1], jnp.repeat(c, solver.saves)]), controls)
     valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
     t = jnp.where(valid, t, t_end)
     canonical = jnp.where(valid[:, None], canonical, q_end)
-    return TipPath(t, canonical, bevel, valid, status)
+    return TipPath(t, canonical, jax.vmap(needle.position)(canonical), control, valid, status)
 
 
 def simulate(
     psi: TissueMap,
-    needle: Needle,
-    ctrl: Controls,
-    entry: Configuration,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
     t0: ScalarLike = 0.0,
+    *,
     solver: Solver = Adaptive(),
     min_determinant: float = 1e-9,
-) -> Trajectory:
-    """Roll out `ctrl` from canonical `entry` at time `t0` (s): the whole `Trajectory`.
+) -> Any:
+    """Roll out `controls` from canonical `entry` at time `t0`: the whole trajectory.
 
-    Computes both spaces at every saved time, insertion length, tip-trace curvatures and the
-    body at the end; `O(m²)` work for the insertion length, so batch `simulate_endpoint`
-    when only ends are needed. The default solver is the accurate adaptive path.
+    For the planar `Needle`, a `Trajectory`: both spaces at every saved time, insertion
+    length, tip-trace curvatures and the body at the end. `O(m²)` work for the insertion
+    length, so batch `simulate_endpoint` when only ends are needed.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        controls: piecewise-constant controls, leaves of shape `(segments,)`.
+        entry: canonical state at `t0`.
+        t0: entry time, s.
+        solver: `Adaptive()` (default: the accurate path) or `FixedStep()`.
+        min_determinant: the `det J` that ends the rollout as `Status.singular_map`.
+
+    Returns:
+        The model's trajectory (`needle.trajectory`).
     """
-    path = simulate_path(psi, needle, ctrl, entry, t0, solver, min_determinant)
-    real = jax.vmap(lambda q, s: to_real(psi, q, s))(path.canonical, path.t)
-    extras = _describe(psi, needle, path.t, path.canonical, path.bevel)
-    return Trajectory(path.t, path.canonical, real, path.bevel, path.valid, path.status, *extras)
+    path = simulate_path(psi, needle, controls, entry, t0, solver=solver, min_determinant=min_determinant)
+    return needle.trajectory(psi, path)
 
 
-def needle_body(psi: TissueMap, trajectory: Trajectory, t: ScalarLike) -> tuple[Float[Array, "m 2"], Bool[Array, " m"]]:
-    """The needle body in real space at time `t` (s): `psi(p_c(τ), t)` for the saved `τ ≤ t`.
+def propagate(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    control: Any,
+    q: State,
+    t: ScalarLike,
+    *,
+    steps: int = 4,
+    method: AbstractFixedMethod = RK4(),
+) -> TipPath:
+    """One segment of the motion model from canonical `q` at time `t`: OMPL's state
+    propagator, built from the rollout as `ODESolver::getStatePropagator` is from an ODE.
 
-    Returns the points and a mask of those inserted by `t` (masked points repeat the tip).
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        control: one segment's control with scalar leaves, or a plain `(bevel, duration)`.
+        q: canonical state at `t`.
+        t: time, s.
+        steps: fixed steps over the segment.
+        method: the fixed-step method.
+
+    Returns:
+        The segment's `TipPath`, `steps + 1` points.
+    """
+    if type(control) is tuple:
+        control = Controls(*control)
+    control = jax.tree.map(lambda c: jnp.reshape(c, (1,)), control)
+    return simulate_path(psi, needle, control, q, t, solver=FixedStep(steps, method))
+
+
+def needle_body(psi: TissueMap, trajectory: Any, t: ScalarLike) -> tuple[Float[Array, "m d"], Bool[Array, " m"]]:
+    """The needle body in real space at time `t`: `psi(p_c(τ), t)` for the saved `τ ≤ t`
+    (with the thesis's compensation, the needle stays where it is in the tissue).
+
+    Args:
+        psi: the tissue map.
+        trajectory: a `Trajectory` or `TipPath` (anything with `t`, `position`, `valid`).
+        t: time, s.
+
+    Returns:
+        The body points (cm) and a mask of those inserted by `t` (masked points repeat the
+        tip).
     """
     inserted = trajectory.valid & (trajectory.t <= t)
     last = jnp.max(jnp.where(inserted, jnp.arange(inserted.shape[0]), 0))
-    points = jax.vmap(lambda q: psi(q[:2], t))(trajectory.canonical)
+    points = jax.vmap(lambda p: psi(p, t))(trajectory.position)
     return jnp.where(inserted[:, None], points, points[last]), inserted

@@ -6,11 +6,10 @@ The format is fixed in `shared/design/interface.md`; `[solver]` is needlejax's e
 """
 
 import copy
-import functools
 import inspect
 import math
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ import jax.numpy as jnp
 from .geometry import Workspace, rectangle, workspace
 from .kinematics import Needle
 from .rollout import Adaptive, Controls, FixedStep, Solver
-from .rrt import PlannerConfig
+from .rrt import PlannerConfig, PlanningProblem
 from .tissue import TissueMap, map_parameters, resolve_map
 
 
@@ -83,10 +82,20 @@ class Scenario:
     """A validated scenario: `data` holds every section present, defaults filled in."""
 
     data: dict[str, Any]
+    """Every section present, by name, defaults filled in."""
     source: str
     """Where it came from (the file path), for messages."""
 
     def fail(self, key: str, expected: str) -> ScenarioError:
+        """The error to raise about `key`.
+
+        Args:
+            key: the dotted key (or `[section]`).
+            expected: what was expected, in words.
+
+        Returns:
+            A `ScenarioError` naming the file and the key.
+        """
         return ScenarioError(f"{self.source}: {key}: {expected}")
 
     def require(self, *sections: str) -> None:
@@ -113,32 +122,41 @@ class Scenario:
         return values
 
     def check_parameter(self, key: str) -> None:
+        """Raise unless `key` names one of `parameters()`.
+
+        Args:
+            key: a dotted key such as `"entry.angle"`.
+        """
         if key not in self.parameters():
             names = ", ".join(self.parameters())
             raise self.fail(key, f"not a differentiable scenario scalar (one of: {names})")
 
-    def map_factory(self) -> tuple[Callable[..., TissueMap], dict[str, float]]:
-        """The map's factory and its numeric parameters, for `rrt.plan_tree` (which jits over
-        the parameters, so another scenario with the same factory reuses the compilation).
-        Non-numeric parameters are bound into the factory."""
-        table = dict(self.data["tissue"])
-        factory = resolve_map(table.pop("map"))
-        numeric = {key: float(value) for key, value in table.items() if _is_number(value)}
-        fixed = {key: value for key, value in table.items() if key not in numeric}
-        return (functools.partial(factory, **fixed) if fixed else factory), numeric
-
     def tissue_map(self, values: Mapping[str, Any] | None = None) -> TissueMap:
-        """The tissue map, its numeric parameters taken from `values` where given (these may
-        be traced, so gradients reach them)."""
+        """The tissue map.
+
+        Args:
+            values: numeric parameters by dotted path (`"tissue.amplitude"`), replacing the
+                file's; they may be traced, so gradients reach them.
+
+        Returns:
+            The map: the `[tissue]` class or factory called with its parameters.
+        """
         values = values or {}
         table = dict(self.data["tissue"])
         factory = resolve_map(table.pop("map"))
         kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
         return factory(**kwargs)
 
-    def problem(self, values: Mapping[str, Any] | None = None):
-        """`(psi, needle, controls, entry, t0)` for the rollout functions, with any scalar of
-        `parameters()` replaced by `values[key]` (traced or not)."""
+    def problem(self, values: Mapping[str, Any] | None = None) -> tuple[TissueMap, Needle, Controls, Any, Any]:
+        """The arguments of the rollout functions.
+
+        Args:
+            values: any scalar of `parameters()` by dotted path, replacing the file's
+                (traced or not).
+
+        Returns:
+            `(psi, needle, controls, entry, t0)`.
+        """
         self.require("needle", "tissue", "entry", "insertion")
         merged = {**self.parameters(), **(values or {})}
         needle = Needle(curvature=merged["needle.curvature"], speed=merged["needle.speed"])
@@ -163,6 +181,23 @@ class Scenario:
         self.require("workspace", "target")
         return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], self.target_outline())
 
+    def planning_problem(self) -> PlanningProblem:
+        """The `PlanningProblem` of `[needle]`, `[tissue]`, `[entry]`, `[workspace]`,
+        `[target]` and `[planner]`."""
+        self.require("needle", "tissue", "entry", "workspace", "target")
+        data, settings = self.data, self.planner_settings()
+        return PlanningProblem(
+            tissue=self.tissue_map(),
+            needle=Needle(curvature=data["needle"]["curvature"], speed=data["needle"]["speed"]),
+            entry=jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float),
+            workspace=self.workspace(),
+            entry_time=float(data["entry"]["time"]),
+            segment_times=float(settings["segment_time"]),
+            goal_bias=float(settings["goal_bias"]),
+            clearance=float(settings["clearance"]),
+            key=settings["seed"],
+        )
+
     def planner_settings(self) -> dict[str, Any]:
         """Every `[planner]` key, defaults filled in."""
         return {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
@@ -175,9 +210,16 @@ class Scenario:
             steps=settings["steps"], capacity=settings["capacity"],
         )  # fmt: skip
 
-    def solver(self, batch: bool = False) -> Solver:
+    def solver(self, *, batch: bool = False) -> Solver:
         """The rollout method: `[solver] method`, else adaptive for one trajectory and the
-        fast fixed-step path for batches (`batch=True`)."""
+        fast fixed-step path for batches.
+
+        Args:
+            batch: whether the rollout is a batch (a sweep).
+
+        Returns:
+            `Adaptive` or `FixedStep`, with the section's settings.
+        """
         table = self.data.get("solver", {})
         method = table.get("method") or ("fixed" if batch else "adaptive")
         defaults = {key: default for key, (_, default) in _SCHEMA["solver"].items()}
@@ -191,7 +233,18 @@ class Scenario:
 
 
 def load(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
-    """Read, override (`KEY=VALUE` strings, as `--set` takes them) and validate a file."""
+    """Read, override and validate a scenario file.
+
+    Args:
+        path: the TOML file.
+        overrides: `KEY=VALUE` strings, as `--set` takes them.
+
+    Returns:
+        The validated `Scenario`.
+
+    Raises:
+        ScenarioError: on the first problem, naming the file and the key.
+    """
     source = str(path)
     try:
         with open(path, "rb") as file:
@@ -206,7 +259,14 @@ def load(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
 
 
 def parse_value(text: str) -> Any:
-    """A `--set` value: TOML syntax (`3`, `0.9`, `"a"`, `[1, 2]`, `true`), else the bare text."""
+    """A `--set` value.
+
+    Args:
+        text: TOML syntax (`3`, `0.9`, `"a"`, `[1, 2]`, `true`), or bare text.
+
+    Returns:
+        The parsed value, else the text itself.
+    """
     try:
         return tomllib.loads(f"value = {text}")["value"]
     except tomllib.TOMLDecodeError:
@@ -214,7 +274,16 @@ def parse_value(text: str) -> Any:
 
 
 def apply_override(raw: dict, override: str, source: str = "--set") -> None:
-    """Set `a.b.0.c=VALUE` in the raw table: tables by key, lists by index."""
+    """Set `a.b.0.c=VALUE` in the raw table: tables by key, lists by index.
+
+    Args:
+        raw: the file's tables, changed in place.
+        override: `KEY=VALUE`.
+        source: the file, for messages.
+
+    Raises:
+        ScenarioError: for a malformed override or a key that does not exist.
+    """
     key, sep, text = override.partition("=")
     if not sep or not key:
         raise ScenarioError(f"--set {override}: expected KEY=VALUE")
@@ -247,8 +316,18 @@ def _child(node, part, key, source, create):
 
 
 def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """Check every section present and fill defaults; raise `ScenarioError` on the first
-    problem."""
+    """Check every section present and fill defaults.
+
+    Args:
+        raw: the file's tables.
+        source: the file, for messages.
+
+    Returns:
+        The validated `Scenario`.
+
+    Raises:
+        ScenarioError: on the first problem.
+    """
 
     def fail(key, expected, value=_REQUIRED):
         got = "" if value is _REQUIRED else f", got {value!r}"

@@ -2,78 +2,187 @@
 
 A tissue map sends a material point `p` of the tissue at rest (canonical space) to where it
 is at time `t` (real space). It must be a diffeomorphism in `p` for every `t` (det J > 0).
-Built-in maps are *factories*: called with their parameters, they return a plain JAX function
-`psi(p, t)`. Calling a factory inside a differentiated function lets gradients flow into its
-parameters, so factories never branch in Python on parameter values.
+The built-in maps are `equinox.Module`s whose fields are their parameters: gradients and
+`vmap` reach those parameters, and new values of the same shape never recompile. Any plain
+JAX function `psi(p, t)` is a map too.
 """
 
 import importlib
 import inspect
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array
 
-from ._custom_types import Matrix2, Point, Scalar, ScalarLike, TissueMap
+from ._custom_types import Matrix, Point, Scalar, ScalarLike, TissueMap
 
 
-def identity() -> TissueMap:
+class Identity(eqx.Module):
     """The stationary, undeformed tissue: `psi(p, t) = p` (thesis 3.4.2)."""
 
-    def psi(p, t):
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        """The real position of canonical point `p` at time `t`.
+
+        Args:
+            p: canonical point, cm.
+            t: time, s.
+
+        Returns:
+            `p`, cm.
+        """
         return p
 
-    return psi
+
+class Scale(eqx.Module):
+    """A constant scaling `(sx·x, sy·y)`, applied before insertion (thesis 3.4.3).
+
+    Args:
+        sx: scale factor along x (dimensionless, > 0).
+        sy: scale factor along y (dimensionless, > 0).
+    """
+
+    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along x."""
+    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along y."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        """The real position of canonical point `p` at time `t`.
+
+        Args:
+            p: canonical point, cm.
+            t: time, s (unused: the map is static).
+
+        Returns:
+            The real point, cm.
+        """
+        return jnp.stack([self.sx * p[0], self.sy * p[1]])
 
 
-def scale(sx: ScalarLike = 1.0, sy: ScalarLike = 1.0) -> TissueMap:
-    """A constant scaling `(sx·x, sy·y)`, applied before insertion (thesis 3.4.3)."""
+class LinearStretch(eqx.Module):
+    """A stretch growing linearly in time, `((offset + rate·t)·x, y)` (thesis 3.4.4.1).
 
-    def psi(p, t):
-        return jnp.stack([sx * p[0], sy * p[1]])
+    Args:
+        offset: the stretch factor at `t = 0` (dimensionless).
+        rate: its growth, 1/s.
+    """
 
-    return psi
+    offset: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    """Stretch factor at `t = 0`."""
+    rate: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Growth of the stretch factor, 1/s."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        """The real position of canonical point `p` at time `t`.
+
+        Args:
+            p: canonical point, cm.
+            t: time, s.
+
+        Returns:
+            The real point, cm.
+        """
+        return jnp.stack([(self.offset + self.rate * t) * p[0], p[1]])
 
 
-def linear_stretch(offset: ScalarLike = 0.05, rate: ScalarLike = 1.0) -> TissueMap:
-    """A stretch growing linearly in time, `((offset + rate·t)·x, y)`; `rate` in 1/s
-    (thesis 3.4.4.1)."""
+class PeriodicStretch(eqx.Module):
+    """A periodic stretch `((1 + amplitude·sin(omega·t))·x, y)` (thesis 3.4.4.2; Chapter 4
+    uses `omega = π/24`, a 48 s period).
 
-    def psi(p, t):
-        return jnp.stack([(offset + rate * t) * p[0], p[1]])
+    Args:
+        amplitude: relative stretch amplitude (dimensionless, |amplitude| < 1 keeps it a
+            diffeomorphism).
+        omega: angular frequency, rad/s.
+    """
 
-    return psi
+    amplitude: Array = eqx.field(converter=jnp.asarray, default=0.2)
+    """Relative stretch amplitude."""
+    omega: Array = eqx.field(converter=jnp.asarray, default=2.0)
+    """Angular frequency, rad/s."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        """The real position of canonical point `p` at time `t`.
+
+        Args:
+            p: canonical point, cm.
+            t: time, s.
+
+        Returns:
+            The real point, cm.
+        """
+        return jnp.stack([(1.0 + self.amplitude * jnp.sin(self.omega * t)) * p[0], p[1]])
 
 
-def periodic_stretch(amplitude: ScalarLike = 0.2, omega: ScalarLike = 2.0) -> TissueMap:
-    """A periodic stretch `((1 + amplitude·sin(omega·t))·x, y)`; `omega` in rad/s
-    (thesis 3.4.4.2; Chapter 4 uses omega = π/24)."""
+class FunctionMap(eqx.Module):
+    """A plain function `psi(p, t)` held as a static field, so that a pytree holding the map
+    (a `PlanningProblem`) has only arrays as leaves and `jax.vmap` accepts it.
 
-    def psi(p, t):
-        return jnp.stack([(1.0 + amplitude * jnp.sin(omega * t)) * p[0], p[1]])
+    Args:
+        function: the map, `psi(p, t)`: cm and s to cm. It must be hashable (functions are).
+    """
 
-    return psi
+    function: Callable = eqx.field(static=True)
+    """The wrapped map."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        """The real position of canonical point `p` at time `t`.
+
+        Args:
+            p: canonical point, cm.
+            t: time, s.
+
+        Returns:
+            `function(p, t)`, cm.
+        """
+        return self.function(p, t)
+
+
+def as_map(psi: TissueMap) -> TissueMap:
+    """`psi` itself when it is an `equinox.Module`, else wrapped in a `FunctionMap`.
+
+    Args:
+        psi: a tissue map.
+
+    Returns:
+        A map whose pytree leaves are arrays only.
+    """
+    if isinstance(psi, eqx.Module):
+        return psi
+    if not callable(psi):
+        raise TypeError(f"a tissue map must be callable as psi(p, t), got {type(psi).__name__}")
+    return FunctionMap(psi)
 
 
 BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
-    "identity": identity,
-    "scale": scale,
-    "linear_stretch": linear_stretch,
-    "periodic_stretch": periodic_stretch,
+    "identity": Identity,
+    "scale": Scale,
+    "linear_stretch": LinearStretch,
+    "periodic_stretch": PeriodicStretch,
 }
+"""The scenario files' map names and the classes they build."""
 
 
 def resolve_map(name: str) -> Callable[..., TissueMap]:
-    """The factory named `name`: a built-in map, or `"package.module:factory"`.
+    """The map class or factory named `name`.
 
-    Raises `ValueError` with a readable message when it cannot be found.
+    Args:
+        name: a built-in name (`BUILTIN_MAPS`) or `"package.module:name"`, where `name` is a
+            Module class or a factory returning a map.
+
+    Returns:
+        The class or factory; calling it with the map's parameters gives the map.
+
+    Raises:
+        ValueError: when it cannot be found, with a readable message.
     """
     if name in BUILTIN_MAPS:
         return BUILTIN_MAPS[name]
     if ":" not in name:
         known = ", ".join(BUILTIN_MAPS)
-        raise ValueError(f"unknown map {name!r}: expected one of {known} or 'module:factory'")
+        raise ValueError(f"unknown map {name!r}: expected one of {known} or 'module:name'")
     module_name, _, attr = name.partition(":")
     try:
         module = importlib.import_module(module_name)
@@ -85,9 +194,15 @@ def resolve_map(name: str) -> Callable[..., TissueMap]:
     return factory
 
 
-def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, object]:
-    """The keyword parameters of a map factory and their defaults (`inspect.Parameter.empty`
-    where there is none)."""
+def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, Any]:
+    """The keyword parameters of a map class or factory and their defaults.
+
+    Args:
+        factory: a map class or factory.
+
+    Returns:
+        Parameter names and defaults (`inspect.Parameter.empty` where there is none).
+    """
     signature = inspect.signature(factory)
     return {
         name: parameter.default
@@ -96,30 +211,78 @@ def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, object]:
     }
 
 
-def jacobian(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix2:
-    """`J = ∂psi/∂p` at `(p, t)` (dimensionless, 2×2)."""
+def jacobian(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:
+    """`J = ∂psi/∂p`.
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+
+    Returns:
+        `J` (dimensionless, d×d).
+    """
     return jax.jacfwd(psi, argnums=0)(p, t)
 
 
-def jacobian_rate(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix2:
-    """`∂J/∂t` at fixed `p` (1/s): the partial derivative, not the thesis's total one."""
+def jacobian_rate(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:
+    """`∂J/∂t` at fixed `p`: the partial derivative, not the thesis's total one (3.19).
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+
+    Returns:
+        `∂J/∂t`, 1/s.
+    """
     return jax.jacfwd(jacobian, argnums=2)(psi, p, t)
 
 
-def jacobian_derivative(psi: TissueMap, p: Point, t: ScalarLike, direction: Point) -> Matrix2:
-    """`D_pJ[direction]`: the derivative of `J` at `(p, t)` along `direction`."""
+def jacobian_derivative(psi: TissueMap, p: Point, t: ScalarLike, direction: Point) -> Matrix:
+    """`D_pJ[direction]`: the derivative of `J` along `direction`.
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+        direction: a canonical vector.
+
+    Returns:
+        `D_pJ[direction]`, in 1/cm times the units of `direction`.
+    """
     return jax.jvp(lambda q: jacobian(psi, q, t), (p,), (direction,))[1]
 
 
 def velocity(psi: TissueMap, p: Point, t: ScalarLike) -> Point:
-    """`∂psi/∂t` at fixed `p`: the real velocity of the material point (cm/s)."""
+    """`∂psi/∂t` at fixed `p`: the real velocity of the material point.
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+
+    Returns:
+        The velocity, cm/s.
+    """
     return jax.jvp(lambda s: psi(p, s), (t,), (jnp.ones_like(t),))[1]
 
 
 def determinant(psi: TissueMap, p: Point, t: ScalarLike) -> Scalar:
-    """`det J` at `(p, t)`; the map is a local diffeomorphism there when it is > 0."""
+    """`det J`: the map is a local orientation-preserving diffeomorphism where it is > 0.
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+
+    Returns:
+        `det J` (dimensionless).
+    """
     J = jacobian(psi, p, t)
-    return J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    if J.shape == (2, 2):  # written out: fuses under vmap, unlike a batched LU
+        return J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    return jnp.linalg.det(J)
 
 
 class Jet(NamedTuple):
@@ -127,16 +290,25 @@ class Jet(NamedTuple):
 
     position: Point
     """`psi(p, t)`, cm."""
-    jacobian: Matrix2
+    jacobian: Matrix
     """`J = ∂psi/∂p`."""
-    jacobian_rate: Matrix2
+    jacobian_rate: Matrix
     """`∂J/∂t` at fixed `p`, 1/s."""
     velocity: Point
     """`∂psi/∂t` at fixed `p`, cm/s."""
 
 
 def jet(psi: TissueMap, p: Point, t: ScalarLike) -> Jet:
-    """Everything about `psi` at `(p, t)` that the motion model and its plots use."""
+    """Everything about `psi` at `(p, t)` that the motion model and its plots use.
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm.
+        t: time, s.
+
+    Returns:
+        The `Jet`: position, `J`, `∂J/∂t` and `∂psi/∂t`.
+    """
     return Jet(
         position=psi(p, t),
         jacobian=jacobian(psi, p, t),

@@ -6,9 +6,9 @@ tree can represent it exactly — is rolled out first; the target is placed on i
 random star-shaped polygons (convex or not) are kept only where they stay clear of it.
 """
 
-import functools
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,12 +16,16 @@ import numpy as np
 from .geometry import Polygons, path_clearance, polygons, rectangle
 from .kinematics import Needle
 from .rollout import FixedStep, controls, simulate_path
-from .tissue import periodic_stretch
+from .tissue import PeriodicStretch
 
 
 class RandomWorkspace(NamedTuple):
+    """A random planning workspace as plain lists (cm, rad), with a known feasible plan."""
+
     bounds: list[float]
+    """`xmin, ymin, xmax, ymax`."""
     obstacles: list[list[list[float]]]
+    """Obstacle outlines, `[[x, y], ...]` each."""
     target: list[list[float]]
     """The target's outline (a rectangle)."""
     entry: list[float]
@@ -32,12 +36,11 @@ class RandomWorkspace(NamedTuple):
 
 _VERTICES = 8  # star polygons have 3 to 7 vertices
 _CANDIDATES = 96  # obstacle candidates drawn per workspace, accepted greedily in order
-_CHAPTER_4_TISSUE = periodic_stretch(amplitude=0.2, omega=np.pi / 24)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@eqx.filter_jit
 def _witness_path(psi, needle, ctrl, entry):
-    return simulate_path(psi, needle, ctrl, entry, solver=FixedStep(8)).canonical[:, :2]
+    return simulate_path(psi, needle, ctrl, entry, solver=FixedStep(8)).position
 
 
 @jax.jit
@@ -63,19 +66,33 @@ def _star_polygon(rng, center, radius):
 
 def random_workspace(
     seed: int,
+    *,
     obstacles: int = 12,
-    bounds=(0.0, -20.0, 50.0, 40.0),
-    needle: Needle = Needle(0.0468, 1.0),
+    bounds: tuple[float, float, float, float] = (0.0, -20.0, 50.0, 40.0),
+    needle: Needle | None = None,
     psi=None,
     segment_time: float = 4.0,
     segments: tuple[int, int] = (6, 12),
     margin: float = 0.5,
 ) -> RandomWorkspace:
-    """A random field of up to `obstacles` polygons in `bounds` (cm) around a witness path of
-    `segments` (min, max) segments; every obstacle keeps `margin` (cm) from the witness path
-    and the target. `psi` defaults to the thesis's Chapter 4 tissue."""
+    """A random field of polygonal obstacles around a witness insertion that reaches the target.
+
+    Args:
+        seed: the NumPy seed; the same seed gives the same workspace.
+        obstacles: at most this many star-shaped polygons (3 to 7 vertices).
+        bounds: `xmin, ymin, xmax, ymax`, cm.
+        needle: the needle of the witness (default the thesis's, κ = 0.0468 1/cm, v = 1 cm/s).
+        psi: the tissue map of the witness (default the thesis's Chapter 4 periodic stretch).
+        segment_time: the witness's segment duration, s.
+        segments: the witness's (fewest, most) segments.
+        margin: distance every obstacle keeps from the witness path and the target, cm.
+
+    Returns:
+        The `RandomWorkspace`.
+    """
     rng = np.random.default_rng(seed)
-    psi = psi or _CHAPTER_4_TISSUE
+    psi = psi if psi is not None else PeriodicStretch(amplitude=0.2, omega=np.pi / 24)
+    needle = needle if needle is not None else Needle(0.0468, 1.0)
     xmin, ymin, xmax, ymax = bounds
     while True:
         entry = np.array(

@@ -1,6 +1,9 @@
 """Hand-made tissue maps for the tests, beside the built-ins: nonlinear, spatially varying,
-static and time-varying. Each is a factory like the built-ins."""
+static and time-varying. Some are plain-function factories, one an `equinox.Module`: both
+kinds are maps."""
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 import needlejax as nj
@@ -25,28 +28,30 @@ def breathing_bulge(a=2.0, b=1.5, omega=1.3):
     return psi
 
 
-def swirl(strength=0.4, omega=0.7, width=15.0):
+class Swirl(eqx.Module):
     """Time-varying, nonlinear: rotation by an angle decaying with radius (a diffeomorphism
     for every t: it maps each circle about the origin onto itself)."""
 
-    def psi(p, t):
-        angle = strength * jnp.sin(omega * t) * jnp.exp(-(p[0] ** 2 + p[1] ** 2) / width**2)
+    strength: jax.Array = eqx.field(converter=jnp.asarray, default=0.4)
+    omega: jax.Array = eqx.field(converter=jnp.asarray, default=0.7)
+    width: jax.Array = eqx.field(converter=jnp.asarray, default=15.0)
+
+    def __call__(self, p, t):
+        angle = self.strength * jnp.sin(self.omega * t) * jnp.exp(-(p[0] ** 2 + p[1] ** 2) / self.width**2)
         c, s = jnp.cos(angle), jnp.sin(angle)
         return jnp.stack([c * p[0] - s * p[1], s * p[0] + c * p[1]])
 
-    return psi
-
 
 STATIC = {
-    "identity": nj.identity(),
-    "scale": nj.scale(sx=2.0, sy=0.7),
+    "identity": nj.Identity(),
+    "scale": nj.Scale(sx=2.0, sy=0.7),
     "bulge": bulge(),
 }
 MOVING = {
-    "linear_stretch": nj.linear_stretch(),
-    "periodic_stretch": nj.periodic_stretch(amplitude=0.2, omega=2.0),
+    "linear_stretch": nj.LinearStretch(),
+    "periodic_stretch": nj.PeriodicStretch(amplitude=0.2, omega=2.0),
     "breathing_bulge": breathing_bulge(),
-    "swirl": swirl(),
+    "swirl": Swirl(),
 }
 ALL = {**STATIC, **MOVING}
 

@@ -5,11 +5,13 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+from thesis import CHAPTER_4
 
 import needlejax as nj
 from needlejax.scenario import load
@@ -20,8 +22,12 @@ COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.exe
 
 
 def run(*args, cwd=None):
+    """The command as a subprocess; `result.wall` is its wall time, s."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}  # for "maps:collapsing"
-    return subprocess.run([*COMMAND, *map(str, args)], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+    start = time.perf_counter()
+    result = subprocess.run([*COMMAND, *map(str, args)], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+    result.wall = time.perf_counter() - start
+    return result
 
 
 def run_json(*args):
@@ -48,11 +54,12 @@ def test_every_shipped_scenario_simulates(path):
 
 @pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])
 def test_every_shipped_scenario_plans(path):
+    """The thesis's outcome for each Chapter 4 experiment, and every plan verified."""
     result, output = run_json("plan", path)
     assert result.returncode == 0, result.stderr
-    expected = "not_found" if path.stem.endswith(("_blocked", "_not_found")) else "found"
-    assert output["status"] == expected
-    assert output.get("verified", True) is True
+    found = CHAPTER_4[path.stem][2]
+    assert output["status"] == ("found" if found else "not_found")
+    assert ("verified" in output) == found and output.get("verified", True) is True
 
 
 def test_scaled_scenarios_end_where_identity_ends():
@@ -92,7 +99,9 @@ def test_sweep_is_the_batched_rollout_in_row_major_order():
         "simulate", scenario, "--sweep", "entry.angle=-0.5:0.5:3", "--sweep", "tissue.amplitude=0.1:0.3:2"
     )
     assert result.returncode == 0, result.stderr
-    assert output["n"] == 6 and output["status_counts"] == {"ok": 6} and output["seconds"] >= 0
+    assert output["n"] == 6 and output["status_counts"] == {"ok": 6}
+    assert 0 < output["seconds"] and 0 < output["compile_seconds"]  # seconds, not milliseconds:
+    assert output["seconds"] + output["compile_seconds"] < result.wall  # both inside the run
     loaded = load(scenario)
 
     @jax.jit
@@ -191,6 +200,7 @@ def test_plan_found_with_figures(tmp_path):
     assert all(b in (1, -1) for b, _ in output["controls"]) and output["closest"] == 0.0
     assert len(output["final_canonical"]) == 3 and len(output["final_real"]) == 3
     assert output["compile_seconds"] > 0 and output["plan_seconds"] > 0 and output["nodes"] > 1
+    assert output["compile_seconds"] + output["plan_seconds"] < result.wall  # seconds, inside the run
     assert {"tree.png", "snapshots.png", "insertion.gif", "plan.json"} <= {p.name for p in tmp_path.iterdir()}
 
 

@@ -83,7 +83,7 @@ def test_bounds_are_closed_and_padding_is_inert():
 
 
 def test_real_outline_moves_with_the_tissue():
-    psi = nj.periodic_stretch(amplitude=0.2, omega=np.pi / 24)
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=np.pi / 24)
     outline = jnp.asarray(g.rectangle([10, 5], [2, 1]))
     ring = np.asarray(g.real_outline(psi, outline, 12.0, density=4))
     assert ring.shape == (17, 2)

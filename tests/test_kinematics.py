@@ -42,7 +42,7 @@ def test_relative_turn_rate_is_kappa_v(name):
 def test_identity_is_webster_unicycle():
     """Invariant 4: with the identity map, ṗ = v (cos θ, sin θ), θ̇ = κ v s."""
     q, t, s = random_states(seed=2)
-    rate = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(nj.identity(), NEEDLE, s_, q_, t_))(q, t, s)
+    rate = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(nj.Identity(), NEEDLE, s_, q_, t_))(q, t, s)
     v, kappa = NEEDLE.speed, NEEDLE.curvature
     expected = np.column_stack([v * np.cos(q[:, 2]), v * np.sin(q[:, 2]), kappa * v * np.asarray(s)])
     np.testing.assert_allclose(rate, expected, rtol=1e-13, atol=1e-13)
@@ -110,7 +110,7 @@ def test_rollout_matches_scipy():
             (t, t + duration), state, method="DOP853", rtol=1e-12, atol=1e-12,
         )  # fmt: skip
         state, t = sol.y[:, -1], t + duration
-    assert int(ours.status) == 0
+    assert ours.status == nj.Status.ok
     np.testing.assert_allclose(ours.canonical, state, rtol=1e-8, atol=1e-8)
 
 

@@ -1,5 +1,7 @@
-"""Rollouts against closed forms (invariants 3 and 5), batching, gradients, dtypes, statuses."""
+"""Rollouts against closed forms (invariants 3 and 5), batching, gradients, dtypes, statuses,
+compilations, and the fixed-step method as an extension point."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,12 +25,12 @@ def circle_error(real, bevel=1.0):
 
 @jax.jit
 def thesis_identity():
-    return nj.simulate(nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3))
+    return nj.simulate(nj.Identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3))
 
 
 def test_identity_path_is_circle_of_radius_one_over_kappa():
     trajectory = thesis_identity()
-    assert int(trajectory.status) == 0
+    assert trajectory.status == nj.Status.ok
     assert circle_error(trajectory.real) < 1e-9
     np.testing.assert_allclose(trajectory.real_curvature, KAPPA, rtol=1e-9)
     np.testing.assert_allclose(trajectory.canonical, trajectory.real, atol=1e-12)
@@ -37,7 +39,7 @@ def test_identity_path_is_circle_of_radius_one_over_kappa():
 @pytest.mark.parametrize("sx", [2.0, 0.5])
 def test_scaled_tissue_gives_identity_real_path(sx):
     """Invariant 3: from (0, 0, 0), a ×2 or ×0.5 scaling in x gives the identity's real path."""
-    trajectory = jax.jit(lambda: nj.simulate(nj.scale(sx=sx), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3)))()
+    trajectory = jax.jit(lambda: nj.simulate(nj.Scale(sx=sx), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3)))()
     np.testing.assert_allclose(trajectory.real, thesis_identity().real, rtol=1e-9, atol=1e-9)
     assert not np.allclose(trajectory.canonical[:, 0], trajectory.real[:, 0])  # the canonical path is squashed
 
@@ -48,7 +50,7 @@ def test_static_map_real_path_is_circle(name, entry):
     """Invariant 3: any time-independent diffeomorphism gives a real arc of radius 1/κ."""
     psi = STATIC[name]
     trajectory = jax.jit(lambda e: nj.simulate(psi, THESIS, nj.controls([(-1, 25.0)]), e))(jnp.asarray(entry))
-    assert int(trajectory.status) == 0
+    assert trajectory.status == nj.Status.ok
     assert circle_error(trajectory.real, bevel=-1.0) < 1e-9
     np.testing.assert_allclose(trajectory.real_curvature, -KAPPA, rtol=1e-8)
 
@@ -74,7 +76,7 @@ def test_insertion_length():
     from the entry to the tip, so L(t) = |psi(p_tip(t), t)|."""
     np.testing.assert_allclose(thesis_identity().insertion_length, thesis_identity().t, rtol=1e-12, atol=1e-12)
     rigid = nj.Needle(curvature=0.0, speed=10.0)
-    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
     trajectory = jax.jit(lambda: nj.simulate(psi, rigid, nj.controls([(1, 8.0)]), jnp.array([0.0, 0.0, np.pi / 4])))()
     np.testing.assert_allclose(trajectory.insertion_length, np.hypot(*np.asarray(trajectory.real)[:, :2].T), rtol=1e-4)
     compensation = np.asarray(trajectory.insertion_length - 10.0 * trajectory.t)
@@ -87,28 +89,28 @@ def test_body_curvature_at_tip_is_needle_curvature(name):
     trajectory = jax.jit(
         lambda: nj.simulate(MOVING[name], THESIS, nj.controls([(1, 5.0), (-1, 3.0)]), jnp.array([1.0, 2.0, 0.4]))
     )()
-    assert int(trajectory.status) == 0
+    assert trajectory.status == nj.Status.ok
     np.testing.assert_allclose(trajectory.body_curvature[-1], -KAPPA, rtol=1e-8)
 
 
 def test_double_bend_flips_curvature_and_needle_body_at_any_time():
     ctrl = nj.controls([(1, 15.0), (-1, 15.0)])
-    trajectory = jax.jit(lambda: nj.simulate(nj.identity(), THESIS, ctrl, jnp.zeros(3)))()
+    trajectory = jax.jit(lambda: nj.simulate(nj.Identity(), THESIS, ctrl, jnp.zeros(3)))()
     first = np.asarray(trajectory.t) <= 15.0
     np.testing.assert_allclose(trajectory.real_curvature[first], KAPPA, rtol=1e-9)
     np.testing.assert_allclose(trajectory.real_curvature[~first], -KAPPA, rtol=1e-9)
     np.testing.assert_allclose(trajectory.real[-1, 2], 0.0, atol=1e-9)
-    body, inserted = nj.needle_body(nj.identity(), trajectory, 15.0)
+    body, inserted = nj.needle_body(nj.Identity(), trajectory, 15.0)
     assert int(inserted.sum()) == int(first.sum())
     np.testing.assert_allclose(body[first], trajectory.real[first, :2])
-    final_body, _ = nj.needle_body(nj.identity(), trajectory, 30.0)
+    final_body, _ = nj.needle_body(nj.Identity(), trajectory, 30.0)
     np.testing.assert_allclose(final_body, trajectory.body)
 
 
 def test_fixed_step_error_against_adaptive():
     """The documented accuracy of the fast path (README): ≤ 1e-6 cm at 64 RK4 steps on the
     benchmark's periodic stretch (v = 10 cm/s, 4 s)."""
-    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
     needle = nj.Needle(curvature=KAPPA, speed=10.0)
     ctrl = nj.controls([(1, 4.0)])
     angles = jnp.linspace(-1, 1, 64)
@@ -139,7 +141,7 @@ def test_vmap_equals_loop_over_entries_controls_and_parameters():
     solver = nj.FixedStep(32)
 
     def one(entry, bevel, duration, curvature, amplitude):
-        psi = nj.periodic_stretch(amplitude=amplitude, omega=0.9)
+        psi = nj.PeriodicStretch(amplitude=amplitude, omega=0.9)
         end = nj.simulate_endpoint(psi, nj.Needle(curvature, 2.0), nj.Controls(bevel, duration), entry, solver=solver)
         return end.real
 
@@ -168,7 +170,7 @@ def test_vmap_equals_loop_adaptive_trajectory():
 
 
 def _outcome(params, solver):
-    psi = nj.periodic_stretch(amplitude=params["amplitude"], omega=params["omega"])
+    psi = nj.PeriodicStretch(amplitude=params["amplitude"], omega=params["omega"])
     needle = nj.Needle(params["curvature"], params["speed"])
     entry = jnp.stack([params["x"], 30.0, params["angle"]])
     ctrl = nj.Controls(jnp.array([1.0, -1.0]), jnp.stack([params["duration"], 1.5]))
@@ -201,11 +203,68 @@ def test_forward_mode_matches_reverse_mode():
         np.testing.assert_allclose(forward[key], reverse[key], rtol=1e-7)
 
 
+def test_other_parameter_values_do_not_retrace():
+    """A filter-jitted rollout and batch called again with new map and needle values (same
+    shapes) reuse their compilation."""
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def endpoint(psi, needle, entry):
+        return nj.simulate_endpoint(psi, needle, nj.controls([(1, 2.0), (-1, 1.0)]), entry, solver=nj.FixedStep(16))
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def sweep(psi, needle, angles):
+        entries = jnp.stack([jnp.zeros_like(angles), jnp.zeros_like(angles), angles], axis=1)
+        return jax.vmap(lambda e: endpoint(psi, needle, e))(entries)
+
+    entry = jnp.array([0.0, 1.0, 0.2])
+    first = endpoint(nj.PeriodicStretch(0.2, 2.0), nj.Needle(0.0468, 10.0), entry)
+    second = endpoint(nj.PeriodicStretch(0.1, 1.0), nj.Needle(0.03, 5.0), entry)
+    assert not np.allclose(first.real, second.real)
+    angles = jnp.linspace(-1, 1, 8)
+    sweep(nj.PeriodicStretch(0.2, 2.0), nj.Needle(0.0468, 10.0), angles)
+    again = sweep(nj.PeriodicStretch(0.1, 1.0), nj.Needle(0.03, 5.0), angles)
+    np.testing.assert_allclose(
+        again.real[5],
+        endpoint(nj.PeriodicStretch(0.1, 1.0), nj.Needle(0.03, 5.0), jnp.array([0.0, 0.0, angles[5]])).real,
+    )
+
+
+class Heun(nj.AbstractFixedMethod):
+    """Heun's second-order method: a fixed-step method from outside the library."""
+
+    def step(self, rate, t, y, h):
+        k1, d1 = rate(t, y)
+        k2, d2 = rate(t + h, y + h * k1)
+        return y + h / 2 * (k1 + k2), jnp.minimum(d1, d2)
+
+
+def test_a_fixed_step_method_plugs_in():
+    """`FixedStep(method=...)` takes a user's method; Heun's converges at second order."""
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
+    needle = nj.Needle(curvature=KAPPA, speed=10.0)
+    ctrl = nj.controls([(1, 2.0), (-1, 2.0)])
+    entry = jnp.array([0.0, 30.0, 0.3])
+    exact = jax.jit(
+        lambda: nj.simulate_endpoint(psi, needle, ctrl, entry, solver=nj.Adaptive(rtol=1e-12, atol=1e-12))
+    )()
+
+    def error(steps):
+        end = jax.jit(lambda: nj.simulate_endpoint(psi, needle, ctrl, entry, solver=nj.FixedStep(steps, Heun())))()
+        return float(np.linalg.norm(end.canonical[:2] - exact.canonical[:2]))
+
+    ratio = error(32) / error(64)
+    assert 3.5 < ratio < 4.5  # second order: halve the step, quarter the error
+    rk4 = jax.jit(lambda: nj.simulate_endpoint(psi, needle, ctrl, entry, solver=nj.FixedStep(64)))()
+    assert float(np.linalg.norm(rk4.canonical[:2] - exact.canonical[:2])) < error(64) / 100
+
+
 # --- dtypes and statuses -----------------------------------------------------------------
 
 
 def test_float32_rollouts():
-    psi = nj.periodic_stretch(amplitude=0.2, omega=2.0)
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
     needle = nj.Needle(curvature=KAPPA, speed=10.0)
     ctrl = nj.controls([(1, 4.0)])
     for solver in (nj.FixedStep(64), nj.Adaptive(rtol=1e-6, atol=1e-6)):
@@ -216,7 +275,7 @@ def test_float32_rollouts():
             jnp.array([0.0, 30.0, 0.0])
         )
         assert end32.real.dtype == jnp.float32 and end32.t.dtype == jnp.float32
-        assert int(end32.status) == 0
+        assert end32.status == nj.Status.ok
         np.testing.assert_allclose(end32.real, end64.real, rtol=1e-4, atol=1e-4)
     trajectory = jax.jit(
         lambda: nj.simulate(
@@ -235,14 +294,14 @@ def collapsing(p, t):
 def test_singular_map_is_a_status_with_time_and_place(solver):
     ctrl = nj.controls([(1, 3.0), (1, 2.0)])
     end = jax.jit(lambda: nj.simulate_endpoint(collapsing, THESIS, ctrl, jnp.array([1.0, 0.0, 0.3]), solver=solver))()
-    assert nj.STATUS_NAMES[int(end.status)] == "singular_map"
+    assert nj.Status(int(end.status)) is nj.Status.singular_map
     assert np.all(np.isfinite(end.canonical))
     if isinstance(solver, nj.Adaptive):
         np.testing.assert_allclose(end.t, 2.0, rtol=1e-8)
     else:
         assert 2.0 - 3.0 / 64 <= float(end.t) <= 2.0
     trajectory = jax.jit(lambda: nj.simulate(collapsing, THESIS, ctrl, jnp.array([1.0, 0.0, 0.3]), solver=solver))()
-    assert int(trajectory.status) == 1
+    assert trajectory.status == nj.Status.singular_map
     assert not bool(trajectory.valid[-1]) and bool(trajectory.valid[0])
     assert np.all(np.isfinite(trajectory.real)) and np.all(np.asarray(trajectory.t) <= float(end.t) + 1e-12)
 
@@ -252,14 +311,14 @@ def test_orientation_reversing_map_is_singular_at_entry():
         return jnp.stack([-p[0], p[1]])
 
     end = jax.jit(lambda: nj.simulate_endpoint(mirror, THESIS, nj.controls([(1, 3.0)]), jnp.array([1.0, 0.0, 0.3])))()
-    assert int(end.status) == 1 and float(end.t) == 0.0
+    assert end.status == nj.Status.singular_map and float(end.t) == 0.0
     np.testing.assert_allclose(end.canonical, [1.0, 0.0, 0.3])
 
 
 def test_max_steps_is_a_status():
     end = jax.jit(
         lambda: nj.simulate_endpoint(
-            nj.identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3), solver=nj.Adaptive(max_steps=3)
+            nj.Identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3), solver=nj.Adaptive(max_steps=3)
         )
     )()
-    assert nj.STATUS_NAMES[int(end.status)] == "max_steps"
+    assert nj.Status(int(end.status)).name == "max_steps"

@@ -1,13 +1,16 @@
 """The planner: Algorithm 1 against a pure-Python implementation, plans re-simulated and
-checked with shapely in both spaces, the thesis's pattern, success rates, no retracing."""
+checked with shapely in both spaces, the thesis's pattern, success rates, many problems in
+one call, no retracing, and a motion model from outside the library."""
 
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon
+from thesis import CHAPTER_4
 
 import needlejax as nj
 from needlejax import geometry as g
@@ -18,8 +21,7 @@ from needlejax.workspaces import random_workspace
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_SCENARIOS = sorted((ROOT / "scenarios").glob("plan_*.toml"))
 NEEDLE = nj.Needle(0.0468, 1.0)
-TISSUE = {"amplitude": 0.2, "omega": np.pi / 24}
-PSI = nj.periodic_stretch(**TISSUE)
+PSI = nj.PeriodicStretch(amplitude=0.2, omega=np.pi / 24)
 
 
 class Problem:
@@ -47,7 +49,7 @@ class Problem:
         )
         self.entry, self.t0 = np.asarray(entry, float), float(t0)
         self.space = g.workspace(self.bounds, self.obstacles, self.target)
-        self.config = rrt.PlannerConfig(iterations=iterations, batch=batch, stop=stop)
+        self.config = rrt.PlannerConfig(iterations=iterations, batch=batch, stop=stop, goal="end")
         self.segment_time, self.clearance, self.goal_bias, self.seed = segment_time, clearance, goal_bias, seed
 
     @classmethod
@@ -69,11 +71,20 @@ class Problem:
             **{**planner, **changes},
         )
 
-    def tree(self):
-        return rrt.plan_tree(
-            nj.periodic_stretch, TISSUE, NEEDLE, jnp.asarray(self.entry), self.t0, self.space,
-            self.segment_time, self.goal_bias, self.clearance, self.seed, config=self.config,
+    def problem(self, **changes):
+        return nj.PlanningProblem(
+            **{
+                "tissue": PSI, "needle": NEEDLE, "entry": jnp.asarray(self.entry), "workspace": self.space,
+                "entry_time": self.t0, "segment_times": self.segment_time, "goal_bias": self.goal_bias,
+                "clearance": self.clearance, "key": self.seed, **changes,
+            }
         )  # fmt: skip
+
+    def plan(self):
+        return nj.plan(self.problem(), config=self.config)
+
+    def tree(self):
+        return self.plan().tree
 
 
 def from_random(seed, **changes):
@@ -83,7 +94,9 @@ def from_random(seed, **changes):
 
 # --- a pure-Python Algorithm 1 ----------------------------------------------------------
 
-_propagate = jax.jit(lambda q, t, s, duration: rrt.propagate(PSI, NEEDLE, q, t, s, duration, rrt.PlannerConfig().steps))
+_propagate = jax.jit(
+    lambda q, t, s, duration: nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=rrt.PlannerConfig().steps)
+)
 
 
 def reference_tree(problem, samples):
@@ -160,7 +173,7 @@ def test_tree_matches_python_reference(name, changes):
     tree = problem.tree()
     nodes, drawn, stop = reference_tree(problem, np.asarray(tree.samples))
     count = int(tree.count)
-    assert (count, int(tree.drawn), rrt.STOP_NAMES[int(tree.stop)]) == (len(nodes), drawn, stop)
+    assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.bevel[:count]), [node["bevel"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
@@ -193,12 +206,17 @@ def check_plan_independently(problem, plan):
     """Re-simulate the controls from the entry with the accurate solver; with shapely, the
     path stays in the bounds and off every obstacle, and ends in the target at reach_time.
     In real space, the needle body at any time stays off the obstacles moved by ψ_t."""
-    assert plan.reach_time == pytest.approx(problem.t0 + sum(d for _, d in plan.controls))
-    padding = MAX_SEGMENTS - len(plan.controls)
-    bevel = jnp.asarray([b for b, _ in plan.controls] + [1.0] * padding)
-    duration = jnp.asarray([d for _, d in plan.controls] + [0.0] * padding)
+    segments = plan.segments()
+    reach_time = float(plan.reach_time)
+    assert reach_time == pytest.approx(problem.t0 + sum(d for _, d in segments))
+    assert len(segments) == int(plan.count) and all(b in (1, -1) for b, _ in segments)
+    assert all(a != b for (a, _), (b, _) in zip(segments, segments[1:]))  # equal bevels merged
+    np.testing.assert_array_equal(np.asarray(plan.controls)[len(segments) :], 0.0)  # inert padding
+    padding = MAX_SEGMENTS - len(segments)
+    bevel = jnp.asarray([b for b, _ in segments] + [1.0] * padding)
+    duration = jnp.asarray([d for _, d in segments] + [0.0] * padding)
     path = _accurate_path(bevel, duration, jnp.asarray(problem.entry), problem.t0)
-    assert int(path.status) == 0 and bool(path.valid.all())
+    assert path.status == nj.Status.ok and bool(path.valid.all())
     points = np.asarray(path.canonical)[:, :2]
     xmin, ymin, xmax, ymax = problem.bounds
     assert np.all((points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax))
@@ -206,8 +224,8 @@ def check_plan_independently(problem, plan):
     for obstacle in problem.obstacles:
         assert line.distance(Polygon(obstacle)) > 0
     assert Polygon(problem.target).contains(Point(points[-1]))
-    assert float(path.t[-1]) == pytest.approx(plan.reach_time)
-    for t in np.linspace(problem.t0, plan.reach_time, 5)[1:]:
+    assert float(path.t[-1]) == pytest.approx(reach_time)
+    for t in np.linspace(problem.t0, reach_time, 5)[1:]:
         body, inserted = _body(path, t)
         needle = LineString(np.asarray(body)[np.asarray(inserted)])
         for obstacle in problem.obstacles:
@@ -215,32 +233,36 @@ def check_plan_independently(problem, plan):
             assert needle.distance(moved) > 0, t
 
 
-EXPECTED = {"found": True, "blocked": False, "not_found": False, "obstacle": True}
+def test_every_chapter_4_experiment_is_shipped():
+    assert sorted(CHAPTER_4) == [path.stem for path in PLAN_SCENARIOS]
 
 
 @pytest.mark.parametrize("path", PLAN_SCENARIOS, ids=[p.stem for p in PLAN_SCENARIOS])
 def test_chapter_4_pattern_and_trustworthy_plans(path):
+    """Each file runs the thesis's experiment (its entry angle and budget) and reproduces the
+    thesis's outcome; every plan found is re-simulated and checked."""
+    angle, iterations, found = CHAPTER_4[path.stem]
     problem = Problem.from_scenario(path)
-    tree = problem.tree()
-    plan = rrt.extract_plan(tree, problem.segment_time)
-    assert plan.found == EXPECTED[path.stem.rsplit("_", 1)[-1] if not path.stem.endswith("not_found") else "not_found"]
-    if plan.found:
+    assert problem.entry[2] == pytest.approx(angle) and problem.config.iterations == iterations
+    plan = problem.plan()
+    assert bool(plan.found) == found
+    if found:
         check_plan_independently(problem, plan)
     else:
-        assert rrt.STOP_NAMES[int(tree.stop)] == "exhausted" and float(tree.closest) > 0
+        assert nj.Stop(int(plan.tree.stop)) is nj.Stop.exhausted and float(plan.tree.closest) > 0
+        assert np.isnan(float(plan.reach_time)) and int(plan.count) == 0 and plan.segments() == []
 
 
 @pytest.fixture(scope="module")
 def random_trees():
     problems = [from_random(seed) for seed in range(100)]
-    return [(problem, problem.tree()) for problem in problems]
+    return [(problem, problem.plan()) for problem in problems]
 
 
 def test_plans_on_random_workspaces_are_trustworthy(random_trees):
     checked = 0
-    for problem, tree in random_trees[:50]:
-        plan = rrt.extract_plan(tree, problem.segment_time)
-        if plan.found:
+    for problem, plan in random_trees[:50]:
+        if bool(plan.found):
             check_plan_independently(problem, plan)
             checked += 1
     assert checked >= 45
@@ -251,21 +273,55 @@ def test_success_rate_on_random_workspaces(random_trees):
     segments, 0.5 cm from every obstacle), so a sound planner finds nearly all at n = 400;
     measured 99/100. The threshold, 90 %, leaves room for other seeds, not for a bug: a
     broken feasibility test or nearest-neighbour search falls far below it."""
-    found = sum(int(tree.best) >= 0 for _, tree in random_trees)
+    found = sum(bool(plan.found) for _, plan in random_trees)
     assert found >= 90
 
 
 # --- the loop itself ----------------------------------------------------------------------
 
 
-def test_no_recompile_for_another_scenario_of_the_same_sizes():
+def test_no_retrace_for_another_problem_of_the_same_sizes():
+    """Another workspace, entry, entry time, map amplitude and seed: the same compilation."""
     first, second = from_random(200), from_random(201)
-    first.tree()
-    before = rrt.plan_tree._cache_size()
-    tree = second.tree()
-    assert rrt.plan_tree._cache_size() == before
+    config = first.config
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def run(problem):
+        return nj.plan(problem, config=config)
+
+    run(first.problem())
+    plan = run(second.problem(tissue=nj.PeriodicStretch(amplitude=0.15, omega=np.pi / 24), entry_time=3.0, key=7))
     assert not np.array_equal(np.asarray(first.space.obstacles.vertices), np.asarray(second.space.obstacles.vertices))
-    assert int(tree.count) > 1
+    assert int(plan.tree.count) > 1 and float(plan.tree.time[0]) == 3.0
+
+
+def test_vmap_over_problems_equals_one_by_one():
+    """Problems differing in entry angle, entry time, map amplitude and seed, planned in one
+    vmapped call: each tree is the single-problem tree, node for node (states to rounding:
+    XLA fuses the batched arithmetic differently, at the 1e-15 level)."""
+    base = Problem.from_scenario(ROOT / "scenarios" / "plan_single_obstacle.toml", iterations=120)
+    angles, times, amplitudes, seeds = [np.pi / 3, 1.0, 1.2], [0.0, 5.0, 12.0], [0.2, 0.1, 0.25], [0, 1, 2]
+    problems = [
+        base.problem(
+            entry=jnp.array([0.0, 0.0, angle]),
+            entry_time=time,
+            tissue=nj.PeriodicStretch(amplitude=amplitude, omega=np.pi / 24),
+            key=seed,
+        )  # fmt: skip
+        for angle, time, amplitude, seed in zip(angles, times, amplitudes, seeds)
+    ]
+    stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *problems)
+    batched = jax.jit(jax.vmap(lambda p: nj.plan(p, config=base.config)))(stacked)
+    for i, problem in enumerate(problems):
+        single = nj.plan(problem, config=base.config)
+        for name, a, b in zip(single.tree._fields, single.tree, jax.tree.map(lambda x, i=i: x[i], batched.tree)):
+            if np.issubdtype(np.asarray(a).dtype, np.floating):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12, err_msg=name)
+            else:
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        np.testing.assert_allclose(np.asarray(single.controls), np.asarray(batched.controls[i]), rtol=1e-12)
+    assert len({int(c) for c in batched.tree.count}) > 1  # the problems really differ
 
 
 def test_deterministic_for_a_seed():
@@ -274,14 +330,30 @@ def test_deterministic_for_a_seed():
     np.testing.assert_array_equal(a.canonical, b.canonical)
     problem.seed = 1
     assert not np.array_equal(problem.tree().samples, a.samples)
+    key = nj.plan(problem.problem(key=jax.random.key(1)), config=problem.config).tree  # a key is a seed too
+    np.testing.assert_array_equal(key.samples, problem.tree().samples)
 
 
 def test_capacity_stops_instead_of_crashing():
     problem = from_random(4)
-    problem.config = problem.config._replace(capacity=50)
+    problem.config = rrt.PlannerConfig(iterations=400, capacity=50, goal="end")
     tree = problem.tree()
-    assert rrt.STOP_NAMES[int(tree.stop)] == "capacity"
+    assert nj.Stop(int(tree.stop)) is nj.Stop.capacity
     assert int(tree.count) <= 50 and int(tree.drawn) < problem.config.iterations
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"stop": "first"}, "PlannerConfig.stop: expected one of budget, first_solution, got 'first'"),
+        ({"goal": "middle"}, "PlannerConfig.goal: expected one of end"),
+        ({"iterations": 0}, "PlannerConfig.iterations: expected a positive integer"),
+        ({"batch": 2.5}, "PlannerConfig.batch: expected a positive integer"),
+    ],
+)
+def test_planner_config_rejects_unknown_settings(change, message):
+    with pytest.raises(ValueError, match=message):
+        rrt.PlannerConfig(**change)
 
 
 def test_samples_follow_goal_bias_and_avoid_obstacles():
@@ -296,10 +368,59 @@ def test_samples_follow_goal_bias_and_avoid_obstacles():
 def test_progress_callback_reports_each_step():
     problem = from_random(6, iterations=60)
     seen = []
-    tree = rrt.plan_tree(
-        nj.periodic_stretch, TISSUE, NEEDLE, jnp.asarray(problem.entry), 0.0, problem.space,
-        4.0, 0.1, 0.05, 0, config=problem.config, on_step=lambda drawn, nodes: seen.append((int(drawn), int(nodes))),
-    )  # fmt: skip
+    tree = nj.plan(
+        problem.problem(), config=problem.config, on_step=lambda drawn, nodes: seen.append((int(drawn), int(nodes)))
+    ).tree
     jax.block_until_ready(tree)
     assert [d for d, _ in seen] == list(range(1, int(tree.drawn) + 1))
     assert seen[-1][1] == int(tree.count)
+
+
+# --- a motion model from outside the library ------------------------------------------------
+
+
+class DriftingNeedle(nj.AbstractNeedle):
+    """A needle whose curvature drifts as it is inserted: state (x, y, θ, κ), κ̇ = drift, in
+    tissue at rest (the map must be static: the model ignores its motion)."""
+
+    speed: jax.Array = eqx.field(converter=jnp.asarray)
+    drift: jax.Array = eqx.field(converter=jnp.asarray)
+
+    def rate(self, psi, control, q, t):
+        x, y, theta, kappa = q
+        rate = jnp.stack(
+            [self.speed * jnp.cos(theta), self.speed * jnp.sin(theta), kappa * self.speed * control.bevel, self.drift]
+        )
+        return rate, nj.determinant(psi, q[:2], t)
+
+    def to_real(self, psi, q, t):
+        return jnp.concatenate([psi(q[:2], t), q[2:]])
+
+    def position(self, q):
+        return q[:2]
+
+
+def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner():
+    needle = DriftingNeedle(speed=1.0, drift=0.004)
+    entry = jnp.array([0.0, 0.0, np.pi / 3, 0.02])
+    ctrl = nj.controls([(1, 6.0), (-1, 4.0)])
+    end = jax.jit(lambda: nj.simulate_endpoint(nj.Identity(), needle, ctrl, entry, solver=nj.Adaptive()))()
+    # Closed form of the first segment: κ(t) = κ0 + d t, θ(t) = θ0 + v (κ0 t + d t²/2).
+    theta_6 = np.pi / 3 + 0.02 * 6 + 0.004 * 36 / 2
+    theta_10 = theta_6 - (0.044 * 4 + 0.004 * 16 / 2)
+    np.testing.assert_allclose(end.canonical[2:], [theta_10, 0.02 + 0.004 * 10], rtol=1e-9)
+    assert end.canonical.shape == (4,) and end.status == nj.Status.ok
+
+    single = Problem.from_scenario(ROOT / "scenarios" / "plan_single_obstacle.toml")
+    problem = single.problem(tissue=nj.Identity(), needle=needle, entry=entry)
+    plan = nj.plan(problem, config=rrt.PlannerConfig(iterations=400, goal="end"))
+    assert plan.tree.canonical.shape[1] == 4 and bool(plan.found)
+    kappa = np.asarray(plan.tree.canonical[: int(plan.tree.count), 3])
+    np.testing.assert_allclose(kappa, 0.02 + 0.004 * np.asarray(plan.tree.time[: int(plan.tree.count)]))
+    # Its plan, re-simulated accurately, is clear of the obstacle and ends in the target.
+    path = jax.jit(lambda c: nj.simulate_path(nj.Identity(), needle, c, entry, solver=nj.Adaptive(saves=40)))(
+        plan.controls_used()
+    )
+    line = LineString(np.asarray(path.position))
+    assert all(line.distance(Polygon(o)) > 0 for o in single.obstacles)
+    assert Polygon(single.target).contains(Point(np.asarray(path.position[-1])))

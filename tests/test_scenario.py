@@ -142,3 +142,18 @@ def test_load_reports_file_problems(tmp_path):
     broken.write_text("[needle\ncurvature = 1")
     with pytest.raises(ScenarioError, match="broken.toml: not valid TOML"):
         load(broken)
+
+
+def test_a_module_class_from_a_module_is_a_map():
+    """`map = "module:Class"` with an `equinox.Module` class: its fields are the parameters."""
+    from maps import Swirl
+
+    raw = {**BASE, "tissue": {"map": "maps:Swirl", "strength": 0.3, "width": 10.0}}
+    scenario = validate(raw, "s.toml")
+    psi = scenario.tissue_map({"tissue.strength": 0.1})
+    assert isinstance(psi, Swirl) and float(psi.strength) == 0.1 and float(psi.width) == 10.0
+    assert {"tissue.strength", "tissue.width"} <= set(scenario.parameters())
+    with pytest.raises(
+        ScenarioError, match=r"tissue.colour: expected a parameter of map 'maps:Swirl' \(strength, omega, width\)"
+    ):
+        validate({**BASE, "tissue": {"map": "maps:Swirl", "colour": 1.0}}, "s.toml")

@@ -1,16 +1,17 @@
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from maps import ALL, breathing_bulge
+from maps import ALL, Swirl, breathing_bulge
 
 import needlejax as nj
-from needlejax.tissue import resolve_map, velocity
+from needlejax.tissue import as_map, map_parameters, resolve_map, velocity
 
 
 def test_periodic_stretch_jet_matches_closed_form():
     A, w = 0.2, 2.0
-    psi = nj.periodic_stretch(amplitude=A, omega=w)
+    psi = nj.PeriodicStretch(amplitude=A, omega=w)
     p, t = jnp.array([3.0, -2.0]), 0.7
     jet = nj.jet(psi, p, t)
     a = 1 + A * np.sin(w * t)
@@ -47,21 +48,53 @@ def test_maps_are_orientation_preserving(name):
     assert np.all(np.asarray(dets) > 0)
 
 
-def test_gradient_flows_through_map_parameters():
-    """Calling the factory inside the differentiated function reaches its parameters."""
+def test_map_parameters_are_leaves_that_gradients_reach():
     p, t = jnp.array([3.0, 1.0]), 0.5
 
     def x_real(amplitude, omega):
-        return nj.periodic_stretch(amplitude=amplitude, omega=omega)(p, t)[0]
+        return nj.PeriodicStretch(amplitude=amplitude, omega=omega)(p, t)[0]
 
     d_amplitude, d_omega = jax.grad(x_real, argnums=(0, 1))(0.2, 2.0)
     np.testing.assert_allclose(d_amplitude, np.sin(2.0 * t) * 3.0)
     np.testing.assert_allclose(d_omega, 0.2 * t * np.cos(2.0 * t) * 3.0)
+    # The same derivative with respect to the map itself, as equinox differentiates a model.
+    tissue = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
+    grads = eqx.filter_grad(lambda psi: psi(p, t)[0])(tissue)
+    np.testing.assert_allclose(grads.amplitude, d_amplitude)
+    np.testing.assert_allclose(grads.omega, d_omega)
+    assert [float(leaf) for leaf in jax.tree.leaves(tissue)] == [0.2, 2.0]
+
+
+def test_new_parameter_values_do_not_retrace():
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def position(psi, p, t):
+        return psi(p, t)
+
+    p = jnp.array([3.0, 1.0])
+    first = position(nj.PeriodicStretch(0.2, 2.0), p, 0.5)
+    second = position(nj.PeriodicStretch(0.3, 1.0), p, 0.5)  # would raise on a second trace
+    np.testing.assert_allclose(second[0], 3.0 * (1 + 0.3 * np.sin(0.5)))
+    assert not np.allclose(first, second)
+
+
+def test_plain_functions_are_maps_too():
+    def shear(p, t):
+        return jnp.stack([p[0] + 0.5 * t * p[1], p[1]])
+
+    wrapped = as_map(shear)
+    assert isinstance(wrapped, nj.FunctionMap) and jax.tree.leaves(wrapped) == []
+    np.testing.assert_allclose(wrapped(jnp.array([1.0, 2.0]), 2.0), [3.0, 2.0])
+    assert as_map(nj.Identity()) == nj.Identity()
+    with pytest.raises(TypeError, match="callable"):
+        as_map(3.0)
 
 
 def test_resolve_map_builtin_and_module():
-    assert resolve_map("scale") is nj.scale
-    assert resolve_map("maps:swirl").__name__ == "swirl"
+    assert resolve_map("scale") is nj.Scale and resolve_map("periodic_stretch") is nj.PeriodicStretch
+    assert resolve_map("maps:Swirl") is Swirl and resolve_map("maps:bulge").__name__ == "bulge"
+    assert map_parameters(nj.PeriodicStretch) == {"amplitude": 0.2, "omega": 2.0}
+    assert map_parameters(Swirl) == {"strength": 0.4, "omega": 0.7, "width": 15.0}
     with pytest.raises(ValueError, match="unknown map 'nope'"):
         resolve_map("nope")
     with pytest.raises(ValueError, match="cannot import"):

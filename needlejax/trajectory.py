@@ -1,0 +1,121 @@
+"""What a user wants from a planar rollout besides the tip: both spaces, the insertion length
+the driver must push, tip-trace curvatures, and the needle body with its curvature.
+
+`simulate` builds a `Trajectory` through `Needle.trajectory`, from the saved `TipPath`.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._custom_types import TissueMap
+from .kinematics import Needle, canonical_rate, to_real
+from .rollout import Endpoint, TipPath
+from .tissue import jacobian
+
+
+class Trajectory(NamedTuple):
+    """A whole planar rollout, at `m = 1 + segments × saves` saved times.
+
+    Points after an early stop are flagged by `valid = False` and hold the stop state.
+    """
+
+    t: Float[Array, " m"]
+    """Saved times, s."""
+    canonical: Float[Array, "m 3"]
+    """Canonical configurations `(x_c, y_c, θ_c)`."""
+    real: Float[Array, "m 3"]
+    """Real configurations `(x_r, y_r, θ_r)` (thesis 3.6)."""
+    bevel: Float[Array, " m"]
+    """The bevel of the segment that led to each point."""
+    valid: Bool[Array, " m"]
+    """Whether each point was reached before any early stop."""
+    status: Int[Array, ""]
+    """A `Status` value."""
+    insertion_length: Float[Array, " m"]
+    """`L(t)`, cm: the length of the needle body at each saved time, what the driver pushed."""
+    canonical_curvature: Float[Array, " m"]
+    """Curvature of the canonical tip trace, 1/cm."""
+    real_curvature: Float[Array, " m"]
+    """Curvature of the real tip trace, 1/cm."""
+    body: Float[Array, "m 2"]
+    """The needle body in real space at the final time: `psi(p_c(τ), t_end)` at saved `τ`."""
+    body_curvature: Float[Array, " m"]
+    """Curvature along that body, 1/cm."""
+
+    @property
+    def position(self) -> Float[Array, "m 2"]:
+        """Canonical tip positions `(x_c, y_c)`, cm."""
+        return self.canonical[:, :2]
+
+    @property
+    def endpoint(self) -> Endpoint:
+        """The final `Endpoint`."""
+        return Endpoint(self.t[-1], self.canonical[-1], self.real[-1], self.status)
+
+
+def _flow_jet(psi, needle, bevel, q, t):
+    """Rate and acceleration of the canonical configuration along the flow."""
+
+    def rate(q_, t_):
+        return canonical_rate(psi, needle, bevel, q_, t_)
+
+    qdot = rate(q, t)
+    return qdot, jax.jvp(rate, (q, t), (qdot, jnp.ones_like(t)))[1]
+
+
+def _curvature(velocity, acceleration):
+    cross = velocity[0] * acceleration[1] - velocity[1] * acceleration[0]
+    return cross / jnp.hypot(velocity[0], velocity[1]) ** 3
+
+
+def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
+    """The `Trajectory` of a saved planar rollout.
+
+    Args:
+        psi: the tissue map.
+        needle: the planar needle that made `path`.
+        path: the rollout's `TipPath` (its `control.bevel` gives each point's bevel).
+
+    Returns:
+        Both spaces, `L(t)`, tip-trace curvatures, the final body and its curvature.
+    """
+    t, canonical, bevel = path.t, path.canonical, path.control.bevel
+    real = jax.vmap(lambda q, s: to_real(psi, q, s))(canonical, t)
+    qdot, qddot = jax.vmap(lambda b, q, s: _flow_jet(psi, needle, b, q, s))(bevel, canonical, t)
+
+    def real_jet(q, s, qd, qdd):
+        def real_velocity(q_, s_, qd_):
+            return jax.jvp(lambda a, b: to_real(psi, a, b), (q_, s_), (qd_, jnp.ones_like(s_)))[1]
+
+        vel, acc = jax.jvp(real_velocity, (q, s, qd), (qd, jnp.ones_like(s), qdd))
+        return _curvature(vel, acc)
+
+    real_curvature = jax.vmap(real_jet)(canonical, t, qdot, qddot)
+    canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
+
+    def body_speed(p, pdot, at):
+        J = jacobian(psi, p, at)
+        return jnp.hypot(*(J @ pdot))
+
+    # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ, by the trapezoid rule on saved τ.
+    speeds = jax.vmap(lambda at: jax.vmap(lambda p, pd: body_speed(p, pd, at))(canonical[:, :2], qdot[:, :2]))(t)
+    pieces = 0.5 * (speeds[:, 1:] + speeds[:, :-1]) * jnp.diff(t)[None, :]
+    cumulative = jnp.concatenate([jnp.zeros_like(t)[:, None], jnp.cumsum(pieces, axis=1)], axis=1)
+    insertion_length = jnp.diagonal(cumulative)
+
+    t_end = t[-1]
+
+    def body_point(q, qd, qdd):
+        p, pd, pdd = q[:2], qd[:2], qdd[:2]
+        point, tangent = jax.jvp(lambda p_: psi(p_, t_end), (p,), (pd,))
+        bend = jax.jvp(lambda p_, v_: jacobian(psi, p_, t_end) @ v_, (p, pd), (pd, pdd))[1]
+        return point, _curvature(tangent, bend)
+
+    body, body_curvature = jax.vmap(body_point)(canonical, qdot, qddot)
+    return Trajectory(
+        t, canonical, real, bevel, path.valid, path.status,
+        insertion_length, canonical_curvature, real_curvature, body, body_curvature,
+    )  # fmt: skip
