@@ -1,0 +1,46 @@
+"""Every third-party module the package imports is declared, and every declared dependency is
+imported by something: the package, its tests or its benchmarks."""
+
+import ast
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+# Distribution names where they differ from the module imported.
+MODULE = {"pytest-xdist": "xdist", "nbmake": "nbmake", "ruff": "ruff"}
+USED_WITHOUT_IMPORT = {"pytest-xdist", "nbmake", "ruff"}  # pytest plugins (addopts) and a tool
+
+
+def imported(folder: str) -> set[str]:
+    names = set()
+    for path in (ROOT / folder).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis"}
+
+
+def declared(requirements: list[str]) -> set[str]:
+    names = set()
+    for requirement in requirements:
+        name = requirement.split(">")[0].split("=")[0].split("<")[0].split("[")[0].strip()
+        names.add(MODULE.get(name, name))
+    return names
+
+
+def test_dependencies_are_the_imports():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    core = declared(project["dependencies"])
+    extras = {name: declared(reqs) for name, reqs in project["optional-dependencies"].items()}
+    package = imported("needlejax")
+    assert package <= core, f"imported by needlejax but not declared: {package - core}"
+    assert core <= package, f"declared but not imported by needlejax: {core - package}"
+    tests = imported("tests")
+    assert tests <= core | extras["test"], tests - core - extras["test"]
+    assert extras["test"] - {MODULE[n] for n in USED_WITHOUT_IMPORT} <= tests
+    bench = imported("benchmarks")
+    assert bench <= core | extras["bench"], bench - core - extras["bench"]
+    assert extras["bench"] <= bench

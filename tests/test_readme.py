@@ -1,0 +1,17 @@
+"""The README's Python examples run as written, in order, in one namespace: docs that match
+the code."""
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def test_readme_python_examples_run():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert len(blocks) >= 5
+    namespace: dict = {}
+    for block in blocks:
+        exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - the README's own code
+    plan = namespace["plan"]
+    assert bool(plan.found) and plan.segments() == [(1, 12.0), (-1, 24.0)]  # what the README says
