@@ -39,6 +39,7 @@ from .rrt import Stop as Stop
 from .rrt import Tree as Tree
 from .rrt import check_plan as check_plan
 from .rrt import plan as plan
+from .tissue import AbstractMap as AbstractMap
 from .tissue import FunctionMap as FunctionMap
 from .tissue import Identity as Identity
 from .tissue import Jet as Jet

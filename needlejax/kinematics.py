@@ -130,53 +130,15 @@ class Needle(AbstractNeedle):
     """The pause at a bevel change, s."""
 
     def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
-        """`canonical_rate` and `det J` from one Jacobian.
-
-        Args:
-            psi: the tissue map.
-            control: the segment's control; its `bevel` is used.
-            q: canonical configuration `(x_c, y_c, θ_c)`.
-            t: time, s.
-
-        Returns:
-            `(dq_c/dt, det J)`: (cm/s, cm/s, rad/s) and dimensionless.
-        """
         return canonical_rate_and_determinant(psi, self, control.bevel, q, t)
 
     def to_real(self, psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
-        """`to_real(psi, q, t)`: the configuration map ψ̄ (thesis 3.6).
-
-        Args:
-            psi: the tissue map.
-            q: canonical configuration.
-            t: time, s.
-
-        Returns:
-            Real `(x_r, y_r, θ_r)`.
-        """
         return to_real(psi, q, t)
 
     def position(self, q: Configuration) -> Point:
-        """The canonical tip position `(x_c, y_c)`, cm.
-
-        Args:
-            q: canonical configuration.
-
-        Returns:
-            `q[:2]`.
-        """
         return q[:2]
 
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
-        """The planar `Trajectory` of a saved rollout: both spaces, L(t), curvatures, body.
-
-        Args:
-            psi: the tissue map.
-            path: the rollout's `TipPath`.
-
-        Returns:
-            A `Trajectory`.
-        """
         from .trajectory import describe  # trajectory.py builds on this module
 
         return describe(psi, self, path)

@@ -73,17 +73,6 @@ class RK4(AbstractFixedMethod):
     """The classical fourth-order Runge–Kutta method."""
 
     def step(self, rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
-        """Advance `y` from time `t` by `h` with four stages.
-
-        Args:
-            rate: `rate(t, y) -> (dy/dt, det J)`.
-            t: the step's start time, s.
-            y: the state at `t`.
-            h: the step, s.
-
-        Returns:
-            `(y(t + h), least det J of the four stages)`.
-        """
         k1, d1 = rate(t, y)
         k2, d2 = rate(t + h / 2, y + h / 2 * k1)
         k3, d3 = rate(t + h / 2, y + h / 2 * k2)

@@ -7,6 +7,7 @@ The built-in maps are `equinox.Module`s whose fields are their parameters: gradi
 JAX function `psi(p, t)` is a map too.
 """
 
+import abc
 import importlib
 import inspect
 from collections.abc import Callable
@@ -20,9 +21,11 @@ from jaxtyping import Array
 from ._custom_types import Matrix, Point, Scalar, ScalarLike, TissueMap
 
 
-class Identity(eqx.Module):
-    """The stationary, undeformed tissue: `psi(p, t) = p` (thesis 3.4.2)."""
+class AbstractMap(eqx.Module):
+    """A tissue map as a Module: its fields are its parameters. Subclassing it is optional (any
+    `equinox.Module` or plain function `psi(p, t)` is a map); it documents the contract."""
 
+    @abc.abstractmethod
     def __call__(self, p: Point, t: ScalarLike) -> Point:
         """The real position of canonical point `p` at time `t`.
 
@@ -31,12 +34,18 @@ class Identity(eqx.Module):
             t: time, s.
 
         Returns:
-            `p`, cm.
+            The real position, cm.
         """
+
+
+class Identity(AbstractMap):
+    """The stationary, undeformed tissue: `psi(p, t) = p` (thesis 3.4.2)."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
         return p
 
 
-class Scale(eqx.Module):
+class Scale(AbstractMap):
     """A constant scaling `(sx·x, sy·y)`, applied before insertion (thesis 3.4.3).
 
     Args:
@@ -50,19 +59,10 @@ class Scale(eqx.Module):
     """Scale factor along y."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        """The real position of canonical point `p` at time `t`.
-
-        Args:
-            p: canonical point, cm.
-            t: time, s (unused: the map is static).
-
-        Returns:
-            The real point, cm.
-        """
         return jnp.stack([self.sx * p[0], self.sy * p[1]])
 
 
-class LinearStretch(eqx.Module):
+class LinearStretch(AbstractMap):
     """A stretch growing linearly in time, `((offset + rate·t)·x, y)` (thesis 3.4.4.1).
 
     Args:
@@ -76,19 +76,10 @@ class LinearStretch(eqx.Module):
     """Growth of the stretch factor, 1/s."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        """The real position of canonical point `p` at time `t`.
-
-        Args:
-            p: canonical point, cm.
-            t: time, s.
-
-        Returns:
-            The real point, cm.
-        """
         return jnp.stack([(self.offset + self.rate * t) * p[0], p[1]])
 
 
-class PeriodicStretch(eqx.Module):
+class PeriodicStretch(AbstractMap):
     """A periodic stretch `((1 + amplitude·sin(omega·t))·x, y)` (thesis 3.4.4.2; Chapter 4
     uses `omega = π/24`, a 48 s period).
 
@@ -104,19 +95,10 @@ class PeriodicStretch(eqx.Module):
     """Angular frequency, rad/s."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        """The real position of canonical point `p` at time `t`.
-
-        Args:
-            p: canonical point, cm.
-            t: time, s.
-
-        Returns:
-            The real point, cm.
-        """
         return jnp.stack([(1.0 + self.amplitude * jnp.sin(self.omega * t)) * p[0], p[1]])
 
 
-class FunctionMap(eqx.Module):
+class FunctionMap(AbstractMap):
     """A plain function `psi(p, t)` held as a static field, so that a pytree holding the map
     (a `PlanningProblem`) has only arrays as leaves and `jax.vmap` accepts it.
 
@@ -128,15 +110,6 @@ class FunctionMap(eqx.Module):
     """The wrapped map."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        """The real position of canonical point `p` at time `t`.
-
-        Args:
-            p: canonical point, cm.
-            t: time, s.
-
-        Returns:
-            `function(p, t)`, cm.
-        """
         return self.function(p, t)
 
 

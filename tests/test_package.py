@@ -43,8 +43,8 @@ def _section(doc: str, title: str) -> str:
     return match.group(2) if match else ""
 
 
-def _function_problems(name, function, skip_first=False):
-    doc = inspect.getdoc(function) or ""
+def _function_problems(name, function, skip_first=False, doc=None):
+    doc = doc if doc is not None else inspect.getdoc(function) or ""
     if not doc.strip():
         return [f"{name}: no docstring"]
     parameters = [
@@ -99,8 +99,9 @@ def _class_problems(name, cls):
     for method_name, method in vars(cls).items():
         if method_name.startswith("_") or method_name == "__call__":
             method_name = "__call__" if method_name == "__call__" else None
-        if method_name and inspect.isfunction(method):
-            problems += _function_problems(f"{name}.{method_name}", method, skip_first=True)
+        if method_name and inspect.isfunction(method):  # a docstring may be inherited
+            doc = inspect.getdoc(getattr(cls, method_name)) or ""
+            problems += _function_problems(f"{name}.{method_name}", method, skip_first=True, doc=doc)
         elif method_name and isinstance(method, property) and not (method.__doc__ or "").strip():
             problems.append(f"{name}.{method_name}: undocumented property")
     return problems
