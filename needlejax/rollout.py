@@ -250,7 +250,8 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
             return needle.rate(psi, control, y, s)
 
         def step(carry, i):
-            y, s, status = carry
+            components, s, status = carry
+            y = jnp.stack(components)
             y_next, least = solver.method.step(rate, s, y, h)
             # A stage that met det J ≤ threshold spoils the step: stop before it.
             moving = (status == Status.ok) & (least > min_determinant)
@@ -258,10 +259,14 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
             # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
             s = jnp.where(moving, jnp.where(i == steps - 1, t + duration, t + (i + 1) * h), s)
             status = jnp.where(moving | (status != Status.ok), status, Status.singular_map)
-            return (y, s, status), (s, y, moving) if save else None
+            return (tuple(y), s, status), (s, y, moving) if save else None
 
-        carry = (q, t, jnp.int32(Status.ok))
-        (q, t, status), saved = jax.lax.scan(step, carry, jnp.arange(steps, dtype=dtype))
+        # The state is carried component by component: under vmap each is one array over
+        # the batch, which XLA-CPU fuses like a hand-written kernel (an (N, n) carry runs
+        # ~1.3x slower, benchmarks/rollout.py).
+        carry = (tuple(q), t, jnp.int32(Status.ok))
+        (components, t, status), saved = jax.lax.scan(step, carry, jnp.arange(steps, dtype=dtype))
+        q = jnp.stack(components)
         status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)
         return q, t, status.astype(jnp.int32), saved
 
