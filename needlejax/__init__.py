@@ -3,57 +3,97 @@
 Tissue maps are `equinox.Module`s (or plain functions `psi(p, t)`); the motion model is
 derived from them by autodiff; rollouts are batched with `vmap` and differentiable end to
 end; planning problems are pytrees, so one `vmap` plans many.
+
+The names below are loaded on first use (PEP 562), so `import needlejax` and the command's
+`--help` do not import JAX; `dir(needlejax)` lists them all.
 """
 
+import importlib
 import importlib.metadata
+from typing import TYPE_CHECKING
 
-from .geometry import Workspace as Workspace
-from .geometry import rectangle as rectangle
-from .geometry import workspace as workspace
-from .kinematics import AbstractNeedle as AbstractNeedle
-from .kinematics import Needle as Needle
-from .kinematics import canonical_rate as canonical_rate
-from .kinematics import real_rate as real_rate
-from .kinematics import relative_speed as relative_speed
-from .kinematics import tissue_turn_rate as tissue_turn_rate
-from .kinematics import to_real as to_real
-from .rollout import RK4 as RK4
-from .rollout import AbstractFixedMethod as AbstractFixedMethod
-from .rollout import Adaptive as Adaptive
-from .rollout import Controls as Controls
-from .rollout import Endpoint as Endpoint
-from .rollout import FixedStep as FixedStep
-from .rollout import Status as Status
-from .rollout import TipPath as TipPath
-from .rollout import controls as controls
-from .rollout import needle_body as needle_body
-from .rollout import propagate as propagate
-from .rollout import simulate as simulate
-from .rollout import simulate_endpoint as simulate_endpoint
-from .rollout import simulate_path as simulate_path
-from .rrt import Plan as Plan
-from .rrt import PlanCheck as PlanCheck
-from .rrt import PlannerConfig as PlannerConfig
-from .rrt import PlanningProblem as PlanningProblem
-from .rrt import Stop as Stop
-from .rrt import Tree as Tree
-from .rrt import check_plan as check_plan
-from .rrt import plan as plan
-from .tissue import AbstractMap as AbstractMap
-from .tissue import FunctionMap as FunctionMap
-from .tissue import Identity as Identity
-from .tissue import Jet as Jet
-from .tissue import LinearStretch as LinearStretch
-from .tissue import PeriodicStretch as PeriodicStretch
-from .tissue import Scale as Scale
-from .tissue import determinant as determinant
-from .tissue import jacobian as jacobian
-from .tissue import jacobian_derivative as jacobian_derivative
-from .tissue import jacobian_rate as jacobian_rate
-from .tissue import jet as jet
-from .trajectory import Trajectory as Trajectory
+_EXPORTS = {
+    "geometry": ["Workspace", "rectangle", "workspace"],
+    "kinematics": ["AbstractNeedle", "Needle", "canonical_rate", "real_rate", "relative_speed", "tissue_turn_rate", "to_real"],
+    "rollout": [
+        "RK4", "AbstractFixedMethod", "Adaptive", "Controls", "Endpoint", "FixedStep", "Status", "TipPath",
+        "controls", "needle_body", "propagate", "simulate", "simulate_endpoint", "simulate_path",
+    ],
+    "rrt": ["Plan", "PlanCheck", "PlannerConfig", "PlanningProblem", "Stop", "Tree", "check_plan", "plan"],
+    "tissue": [
+        "AbstractMap", "FunctionMap", "Identity", "Jet", "LinearStretch", "PeriodicStretch", "Scale",
+        "determinant", "jacobian", "jacobian_derivative", "jacobian_rate", "jet",
+    ],
+    "trajectory": ["Trajectory", "insertion_length"],
+}  # fmt: skip
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_MODULE_OF)
 
 try:
     __version__ = importlib.metadata.version("needlejax")
 except importlib.metadata.PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0"
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'needlejax' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+if (
+    TYPE_CHECKING
+):  # what static tools see; tests/test_package.py checks it equals _EXPORTS (diffrax's `X as X` re-exports)
+    from .geometry import Workspace as Workspace
+    from .geometry import rectangle as rectangle
+    from .geometry import workspace as workspace
+    from .kinematics import AbstractNeedle as AbstractNeedle
+    from .kinematics import Needle as Needle
+    from .kinematics import canonical_rate as canonical_rate
+    from .kinematics import real_rate as real_rate
+    from .kinematics import relative_speed as relative_speed
+    from .kinematics import tissue_turn_rate as tissue_turn_rate
+    from .kinematics import to_real as to_real
+    from .rollout import RK4 as RK4
+    from .rollout import AbstractFixedMethod as AbstractFixedMethod
+    from .rollout import Adaptive as Adaptive
+    from .rollout import Controls as Controls
+    from .rollout import Endpoint as Endpoint
+    from .rollout import FixedStep as FixedStep
+    from .rollout import Status as Status
+    from .rollout import TipPath as TipPath
+    from .rollout import controls as controls
+    from .rollout import needle_body as needle_body
+    from .rollout import propagate as propagate
+    from .rollout import simulate as simulate
+    from .rollout import simulate_endpoint as simulate_endpoint
+    from .rollout import simulate_path as simulate_path
+    from .rrt import Plan as Plan
+    from .rrt import PlanCheck as PlanCheck
+    from .rrt import PlannerConfig as PlannerConfig
+    from .rrt import PlanningProblem as PlanningProblem
+    from .rrt import Stop as Stop
+    from .rrt import Tree as Tree
+    from .rrt import check_plan as check_plan
+    from .rrt import plan as plan
+    from .tissue import AbstractMap as AbstractMap
+    from .tissue import FunctionMap as FunctionMap
+    from .tissue import Identity as Identity
+    from .tissue import Jet as Jet
+    from .tissue import LinearStretch as LinearStretch
+    from .tissue import PeriodicStretch as PeriodicStretch
+    from .tissue import Scale as Scale
+    from .tissue import determinant as determinant
+    from .tissue import jacobian as jacobian
+    from .tissue import jacobian_derivative as jacobian_derivative
+    from .tissue import jacobian_rate as jacobian_rate
+    from .tissue import jet as jet
+    from .trajectory import Trajectory as Trajectory
+    from .trajectory import insertion_length as insertion_length

@@ -1,25 +1,28 @@
-"""The `needlejax` command (shared/design/interface.md): `simulate` and `plan` a scenario file."""
+"""The `needlejax` command (the README's "The command line"): parse arguments, call
+`needlejax.runs`, print.
+
+Nothing heavy is imported before the arguments are parsed: `--help` and `--version` answer
+without loading JAX. The command, not the library, turns on float64, the Agg backend and
+JAX's persistent compilation cache (`NEEDLEJAX_COMPILATION_CACHE=0` turns it off,
+`NEEDLEJAX_CACHE_DIR` moves it), with `EQX_ON_ERROR=nan` unless set (a cached executable
+may hold no host callback).
+"""
 
 import argparse
+import importlib.metadata
 import json
-import math
+import os
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
-
-from .scenario import Scenario, ScenarioError, load
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 
 
-class CommandError(Exception):
-    """A failure the user must see: a one-line message, a status and an exit code."""
-
-    def __init__(self, message: str, status: str = "error", code: int = EXIT_BAD_INPUT):
-        super().__init__(message)
-        self.status, self.code = status, code
+def _version() -> str:
+    try:
+        return importlib.metadata.version("needlejax")
+    except importlib.metadata.PackageNotFoundError:  # a source tree
+        return "0.0.0"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -30,6 +33,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     common.add_argument("--json", action="store_true", help="print exactly one JSON object on standard output")
     parser = argparse.ArgumentParser(prog="needlejax", description="Bevel-tip needle insertion in moving tissue.")
+    parser.add_argument("--version", action="version", version=f"needlejax {_version()}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate = commands.add_parser("simulate", parents=[common], help="roll out a scenario's [insertion]")
     simulate.add_argument(
@@ -48,31 +52,131 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    import jax  # after argument parsing: `--help` stays fast
+def compilation_cache_directory() -> Path | None:
+    """Where the command keeps JAX's persistent compilation cache, or `None` when
+    `NEEDLEJAX_COMPILATION_CACHE` is `0`/`off`/`false`/`no`.
+
+    Returns:
+        `$NEEDLEJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/needlejax/jax` (`~/.cache/needlejax/jax`).
+    """
+    if os.environ.get("NEEDLEJAX_COMPILATION_CACHE", "1").lower() in ("0", "off", "false", "no"):
+        return None
+    if os.environ.get("NEEDLEJAX_CACHE_DIR"):
+        return Path(os.environ["NEEDLEJAX_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "needlejax" / "jax"
+
+
+def _configure_jax() -> None:
+    # Equinox's runtime checks are host callbacks, and JAX never caches an executable that
+    # holds one; the rollouts report their failures as statuses (throw=False) instead.
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
 
     jax.config.update("jax_enable_x64", True)
-    try:
-        scenario = load(args.scenario, args.set)
-        if args.command == "simulate":
-            result = _sweep(scenario, args) if args.sweep else _simulate(scenario, args)
-        else:
-            result = _plan(scenario, args)
-    except (ScenarioError, CommandError) as error:
-        status = getattr(error, "status", "error")
-        code = getattr(error, "code", EXIT_BAD_INPUT)
-        message = str(error)
-        print(f"needlejax: {message}", file=sys.stderr)
-        if args.json:
-            print(json.dumps({"status": status, "error": message}))
-        return code
-    _print(result, args.json)
-    return EXIT_FAILURE if result["status"] in ("max_steps", "solver_failed") else EXIT_OK
+    directory = compilation_cache_directory()
+    if directory is not None:
+        jax.config.update("jax_compilation_cache_dir", str(directory))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
-def _print(result: dict, as_json: bool) -> None:
-    if as_json:
+class _Progress:
+    """Phases (and the planner's samples) on standard error, with rich, on a terminal only."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.task, self.progress = enabled, None, None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn
+
+            self.progress = Progress(
+                SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                console=Console(stderr=True), transient=True,
+            )  # fmt: skip
+            self.progress.__enter__()
+            self.task = self.progress.add_task("starting", total=None)
+        return self
+
+    def __exit__(self, *exc):
+        if self.progress is not None:
+            self.progress.__exit__(*exc)
+
+    def phase(self, name: str, total: int | None = None) -> None:
+        if self.progress is not None:
+            self.progress.update(self.task, description=name, total=total, completed=0)
+
+    def samples(self, drawn, nodes) -> None:
+        if self.progress is not None:
+            self.progress.update(self.task, completed=int(drawn), description=f"planning, {int(nodes)} nodes")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the `needlejax` command.
+
+    Args:
+        argv: the arguments (default: `sys.argv[1:]`).
+
+    Returns:
+        The exit status: 0 done, 2 bad input or a singular map, 1 the solver failed.
+    """
+    args = _parser().parse_args(argv)
+    with _Progress(sys.stderr.isatty()) as progress:
+        progress.phase("importing JAX")
+        _configure_jax()
+        from .runs import RunError
+        from .scenario import ScenarioError, load
+
+        try:
+            scenario = load(args.scenario, args.set)
+            run = _run(scenario, args, progress)
+            if args.out:
+                progress.phase("writing figures")
+                _headless()
+                run.save(args.out)
+        except (ScenarioError, RunError) as error:
+            status = getattr(error, "status", "error")
+            print(f"needlejax: {error}", file=sys.stderr)
+            if args.json:
+                print(json.dumps({"status": status, "error": str(error)}))
+            return EXIT_BAD_INPUT
+    _report(run, args)
+    return EXIT_FAILURE if run.result["status"] in ("max_steps", "solver_failed") else EXIT_OK
+
+
+def _run(scenario, args, progress):
+    from . import runs
+
+    if args.command == "plan":
+        return runs.plan_scenario(
+            scenario,
+            on_step=progress.samples if progress.enabled else None,
+            on_phase=lambda name: progress.phase(
+                {"compile": "compiling the planner", "plan": "planning", "verify": "verifying the plan"}[name],
+                total=scenario.planner_config().iterations if name == "plan" else None,
+            ),
+        )
+    if args.sweep:
+        if args.grad:
+            raise runs.RunError("--grad and --sweep cannot be combined")
+        progress.phase("compiling and running the sweep")
+        return runs.sweep_scenario(scenario, args.sweep)
+    progress.phase("compiling and simulating")
+    return runs.simulate_scenario(scenario, grad=args.grad)
+
+
+def _report(run, args) -> None:
+    from .runs import SWEEP_ROWS_PRINTED, PlanRun
+
+    result = run.result
+    if isinstance(run, PlanRun) and result.get("verified") is False:
+        print(f"needlejax: warning: the plan re-simulated accurately misses: {run.check}", file=sys.stderr)
+    if result.get("n", 0) > SWEEP_ROWS_PRINTED and not args.out:
+        print(
+            f"needlejax: {result['n']} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz",
+            file=sys.stderr,
+        )
+    if args.json:
         print(json.dumps(result))
         return
     for key, value in result.items():
@@ -84,209 +188,6 @@ def _headless() -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-
-
-def _floats(array) -> list[float]:
-    return [float(x) for x in np.asarray(array).reshape(-1)]
-
-
-def _simulate(scenario: Scenario, args) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from .rollout import Status, simulate, simulate_endpoint
-
-    scenario.require("needle", "tissue", "entry", "insertion")
-    for key in args.grad:
-        scenario.check_parameter(key)
-    solver = scenario.solver()
-    base = {key: jnp.asarray(value) for key, value in scenario.parameters().items()}
-
-    def run(values):
-        psi, needle, ctrl, entry, t0 = scenario.problem(values)
-        return simulate(psi, needle, ctrl, entry, t0, solver=solver)
-
-    trajectory = jax.jit(run)(base)
-    status = Status(int(trajectory.status)).name
-    t_end, canonical = float(trajectory.t[-1]), _floats(trajectory.canonical[-1])
-    if status == "singular_map":
-        raise CommandError(
-            f"{scenario.source}: tissue: the map is singular or orientation-reversing (det J <= 0) "
-            f"at t = {t_end:.6g} s, canonical point ({canonical[0]:.6g}, {canonical[1]:.6g})",
-            status="singular_map",
-        )
-    result = {
-        "status": status,
-        "t": t_end,
-        "canonical": canonical,
-        "real": _floats(trajectory.real[-1]),
-        "insertion_length": float(trajectory.insertion_length[-1]),
-    }
-    if args.grad:
-
-        def ends(selected):
-            psi, needle, ctrl, entry, t0 = scenario.problem({**base, **selected})
-            end = simulate_endpoint(psi, needle, ctrl, entry, t0, solver=solver)
-            return {"real": end.real, "canonical": end.canonical}
-
-        jacobian = jax.jit(jax.jacrev(ends))({key: base[key] for key in args.grad})
-        result["grad"] = {
-            key: {space: _floats(jacobian[space][key]) for space in ("real", "canonical")} for key in args.grad
-        }
-    if args.out:
-        _headless()
-        from .plotting import save_simulation
-
-        save_simulation(trajectory, float(base["needle.speed"]), args.out)
-        (Path(args.out) / "result.json").write_text(json.dumps(result, indent=2))
-    return result
-
-
-def _parse_sweep(scenario: Scenario, text: str) -> tuple[str, np.ndarray]:
-    key, sep, spec = text.partition("=")
-    parts = spec.split(":")
-    if not sep or len(parts) != 3:
-        raise CommandError(f"--sweep {text}: expected KEY=START:STOP:N")
-    scenario.check_parameter(key)
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-    except ValueError:
-        raise CommandError(f"--sweep {text}: START and STOP must be numbers and N an integer") from None
-    if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
-        raise CommandError(f"--sweep {text}: N must be positive and START, STOP finite")
-    return key, np.linspace(start, stop, count)
-
-
-SWEEP_ROWS_PRINTED = 10_000
-
-
-def _sweep(scenario: Scenario, args) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from .rollout import Status, simulate_endpoint
-
-    scenario.require("needle", "tissue", "entry", "insertion")
-    if args.grad:
-        raise CommandError("--grad and --sweep cannot be combined")
-    axes = [_parse_sweep(scenario, text) for text in args.sweep]
-    keys = [key for key, _ in axes]
-    if len(set(keys)) != len(keys):
-        raise CommandError("--sweep: each KEY may be swept once")
-    grid = np.meshgrid(*[values for _, values in axes], indexing="ij")  # row-major product
-    columns = {key: jnp.asarray(values.reshape(-1)) for key, values in zip(keys, grid)}
-    solver = scenario.solver(batch=True)
-    base = scenario.parameters()
-
-    def one(row):
-        psi, needle, ctrl, entry, t0 = scenario.problem({**base, **row})
-        return simulate_endpoint(psi, needle, ctrl, entry, t0, solver=solver)
-
-    start = time.perf_counter()
-    compiled = jax.jit(jax.vmap(one)).lower(columns).compile()
-    compile_seconds = time.perf_counter() - start
-    start = time.perf_counter()
-    ends = jax.block_until_ready(compiled(columns))
-    seconds = time.perf_counter() - start
-
-    real, canonical, codes = np.asarray(ends.real), np.asarray(ends.canonical), np.asarray(ends.status)
-    n = len(codes)
-    names = np.asarray([status.name for status in Status])[codes]
-    counts = {status.name: int(np.sum(codes == status)) for status in Status if np.any(codes == status)}
-    ok = codes == Status.ok
-    summary = {
-        "real_min": _floats(real[ok].min(axis=0)) if ok.any() else None,
-        "real_max": _floats(real[ok].max(axis=0)) if ok.any() else None,
-    }
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            out / "sweep.npz",
-            real=real,
-            canonical=canonical,
-            status=names,
-            **{k: np.asarray(v) for k, v in columns.items()},
-        )
-    elif n > SWEEP_ROWS_PRINTED:
-        print(
-            f"needlejax: {n} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz",
-            file=sys.stderr,
-        )
-    return {
-        "status": "ok",
-        "n": n,
-        "compile_seconds": compile_seconds,
-        "seconds": seconds,
-        "real": real.tolist() if n <= SWEEP_ROWS_PRINTED else None,
-        "status_counts": counts,
-        "summary": summary,
-    }
-
-
-class _ProgressBar:
-    """`samples/budget` on standard error, redrawn in place; only on a terminal."""
-
-    def __init__(self, budget: int, width: int = 30):
-        self.budget, self.width = budget, width
-
-    def __call__(self, drawn, nodes):
-        done = int(drawn) / self.budget
-        bar = "#" * int(self.width * done)
-        print(
-            f"\rplanning [{bar:<{self.width}}] {int(drawn)}/{self.budget} samples, {int(nodes)} nodes",
-            end="",
-            file=sys.stderr,
-            flush=True,
-        )
-
-
-def _plan(scenario: Scenario, args) -> dict:
-    import jax
-
-    from .rrt import Stop, check_plan, plan
-
-    problem = scenario.planning_problem()
-    config = scenario.planner_config()
-    progress = _ProgressBar(config.iterations) if sys.stderr.isatty() else None
-    start = time.perf_counter()
-    compiled = plan.lower(problem, config=config, on_step=progress).compile()
-    compile_seconds = time.perf_counter() - start
-    start = time.perf_counter()
-    result = jax.block_until_ready(compiled(problem, config=config, on_step=progress))
-    plan_seconds = time.perf_counter() - start
-    if progress is not None:
-        print(file=sys.stderr)
-    tree, found = result.tree, bool(result.found)
-    final_real = problem.needle.to_real(problem.tissue, result.final_canonical, result.reach_time)
-    output = {
-        "status": "found" if found else "not_found",
-        "stop": Stop(int(tree.stop)).name,
-        "controls": [[bevel, duration] for bevel, duration in result.segments()],
-        "reach_time": float(result.reach_time) if found else None,
-        "iterations": int(tree.drawn),
-        "nodes": int(tree.count),
-        "final_canonical": _floats(result.final_canonical) if found else None,
-        "final_real": _floats(final_real) if found else None,
-        "closest": float(tree.closest),
-        "compile_seconds": compile_seconds,
-        "plan_seconds": plan_seconds,
-    }
-    if found:
-        check = check_plan(
-            problem.tissue, problem.needle, result.controls_used(), problem.entry,
-            problem.entry_time, problem.workspace,
-        )  # fmt: skip
-        output["verified"] = bool(check.ok)  # re-simulated with the accurate solver: bounds, obstacles, target
-        if not check.ok:
-            print(f"needlejax: warning: the plan re-simulated accurately misses: {check}", file=sys.stderr)
-    if args.out:
-        _headless()
-        from .plotting import save_plan
-
-        save_plan(result, problem, config, args.out)
-        (Path(args.out) / "plan.json").write_text(json.dumps(output, indent=2))
-    return output
 
 
 if __name__ == "__main__":

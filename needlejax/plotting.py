@@ -181,30 +181,19 @@ def tree_figure(plan, problem, config) -> Figure:
     Returns:
         The matplotlib `Figure`.
     """
-    import equinox as eqx
-    import jax
-
-    from .rollout import Controls, propagate
+    from .rrt import edge_paths
 
     tree = plan.tree
     count = int(tree.count)
-    parents = np.asarray(tree.parent)[1:count]
     fig, ax = plt.subplots(figsize=(7, 7))
     _draw_workspace(ax, problem.workspace)
     if count > 1:
-        durations = tree.time[1:count] - tree.time[parents]
-        arcs = eqx.filter_jit(
-            jax.vmap(
-                lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=config.steps).position,
-                in_axes=(0, 0, 0),
-            )
-        )(tree.canonical[parents], tree.time[parents], Controls(tree.bevel[1:count], durations))
-        arcs = np.asarray(arcs)
-        for arc in arcs:
+        arcs = np.asarray(edge_paths(tree, problem, steps=config.steps).position)
+        for arc in arcs[1:count]:
             ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6)
         for node in np.asarray(plan.nodes)[1:]:
             if node > 0:
-                ax.plot(arcs[node - 1][:, 0], arcs[node - 1][:, 1], color="tab:blue", linewidth=2.5)
+                ax.plot(arcs[node][:, 0], arcs[node][:, 1], color="tab:blue", linewidth=2.5)
     x, y, angle = np.asarray(tree.canonical[0])[:3]
     ax.plot(x, y, "bo")
     ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "k--", linewidth=1)
@@ -287,10 +276,9 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     Returns:
         The paths written.
     """
-    import equinox as eqx
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .rollout import Adaptive, simulate_path
+    from .rrt import plan_path
 
     psi, space = problem.tissue, problem.workspace
     t0 = float(problem.entry_time)
@@ -303,11 +291,7 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     written.append(directory / "tree.png")
     path, end = None, t0 + 4 * period
     if bool(plan.found):
-        path = eqx.filter_jit(
-            lambda: simulate_path(
-                psi, problem.needle, plan.controls_used(), problem.entry, problem.entry_time, solver=Adaptive(saves=60)
-            )
-        )()
+        path = plan_path(plan, problem, steps=config.steps)
         end = float(plan.reach_time)
     times = list(np.arange(t0, end, period)) + [end]
     fig = snapshots_figure(path, psi, space, times)

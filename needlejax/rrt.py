@@ -484,6 +484,52 @@ def _extract(tree: Tree) -> Plan:
     )
 
 
+# --- paths of a tree --------------------------------------------------------------------------
+
+
+@eqx.filter_jit
+def edge_paths(
+    tree: Tree, problem: PlanningProblem, *, steps: int = 4, propagate: Callable[..., TipPath] = propagate_segment
+) -> TipPath:
+    """The segment that led to each node, propagated again as the planner propagated it (the
+    tree stores no paths). The root's, and those of unused slots, have zero duration.
+
+    Args:
+        tree: a grown `Tree`.
+        problem: its `PlanningProblem`.
+        steps: the planner's steps per segment (`PlannerConfig.steps`).
+        propagate: the planner's propagator.
+
+    Returns:
+        A `TipPath` whose leaves have a leading axis of the tree's capacity.
+    """
+    parent = jnp.maximum(tree.parent, 0)
+    duration = jnp.where(tree.parent >= 0, tree.time - tree.time[parent], 0.0)
+    return jax.vmap(lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=steps))(
+        tree.canonical[parent], tree.time[parent], Controls(tree.bevel, duration)
+    )
+
+
+@eqx.filter_jit
+def plan_path(plan: Plan, problem: PlanningProblem, *, steps: int = 4) -> TipPath:
+    """The plan's path from the entry to the goal, edge after edge, as the planner saw it.
+
+    Args:
+        plan: a `Plan`.
+        problem: its `PlanningProblem`.
+        steps: the planner's steps per segment (`PlannerConfig.steps`).
+
+    Returns:
+        One `TipPath`; points of unused edges are `valid = False`.
+    """
+    edges = edge_paths(plan.tree, problem, steps=steps)
+    nodes = plan.nodes[1:]
+    picked = jax.tree.map(lambda leaf: leaf[jnp.maximum(nodes, 0)], edges)
+    flat = jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), picked)
+    used = jnp.repeat(nodes > 0, steps + 1)
+    return flat._replace(valid=flat.valid & used, status=jnp.max(picked.status))
+
+
 # --- verification ---------------------------------------------------------------------------
 
 

@@ -2,7 +2,8 @@
 
 Everything a user can get wrong is caught here, before any JAX code runs, as a
 `ScenarioError` whose one-line message names the file, the key and what was expected.
-The format is fixed in `shared/design/interface.md`; `[solver]` is needlejax's extension.
+The format is the README's "Scenario files"; `[solver]` is needlejax's extension. Polygon
+validity (simple, at least 3 vertices, no self-intersection) is shapely's.
 """
 
 import copy
@@ -458,12 +459,18 @@ def _validate_polygon(value, key, fail):
     points = _points(value, key, fail, "a polygon: a list of [x, y] vertices")
     if len(points) < 3:
         raise fail(key, "a polygon with at least 3 vertices", value)
-    if _self_intersects(points):
-        raise fail(key, "a simple polygon (its edges cross)")
-    return points
+    import shapely  # only files with polygons pay for the import
+
+    polygon = shapely.Polygon(points)
+    if not polygon.is_valid or len(set(points)) < len(points):
+        reason = shapely.is_valid_reason(polygon) if not polygon.is_valid else "a vertex repeats"
+        raise fail(key, f"a simple polygon ({reason})")
+    return polygon
 
 
 def _validate_workspace(data, fail):
+    import shapely  # only files with a workspace pay for the import
+
     workspace = data["workspace"]
     bounds = workspace["bounds"]
     if not (isinstance(bounds, list) and len(bounds) == 4 and all(_is_number(b) for b in bounds)):
@@ -483,14 +490,14 @@ def _validate_workspace(data, fail):
         if not inside(entry["x"], entry["y"]):
             raise fail("entry", f"an entry inside workspace.bounds {bounds}")
         for i, polygon in enumerate(obstacles):
-            if _point_in_polygon(entry["x"], entry["y"], polygon):
+            if polygon.contains(shapely.Point(entry["x"], entry["y"])):
                 raise fail("entry", f"an entry outside obstacle workspace.obstacles.{i}")
     if "target" in data:
         target = data["target"]
         if "polygon" in target:
             if "center" in target or "half_size" in target:
                 raise fail("target", "either polygon or center and half_size, not both")
-            vertices = _validate_polygon(target["polygon"], "target.polygon", fail)
+            vertices = list(_validate_polygon(target["polygon"], "target.polygon", fail).exterior.coords)
         else:
             for key in ("center", "half_size"):
                 if key not in target:
@@ -503,63 +510,3 @@ def _validate_workspace(data, fail):
             vertices = [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
         if not all(inside(x, y) for x, y in vertices):
             raise fail("target", f"a target inside workspace.bounds {bounds}")
-
-
-def _segments_cross(a, b, c, d) -> bool:
-    def orient(p, q, r):
-        value = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
-        return (value > 0) - (value < 0)
-
-    def on_segment(p, q, r):
-        return min(p[0], r[0]) <= q[0] <= max(p[0], r[0]) and min(p[1], r[1]) <= q[1] <= max(p[1], r[1])
-
-    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
-    if o1 != o2 and o3 != o4:
-        return True
-    return (
-        (o1 == 0 and on_segment(a, c, b))
-        or (o2 == 0 and on_segment(a, d, b))
-        or (o3 == 0 and on_segment(c, a, d))
-        or (o4 == 0 and on_segment(c, b, d))
-    )
-
-
-def _self_intersects(points) -> bool:
-    """Whether any two non-adjacent edges of the closed polygon touch (or adjacent ones
-    overlap), or a vertex repeats."""
-    n = len(points)
-    if len(set(points)) < n:
-        return True
-    edges = [(points[i], points[(i + 1) % n]) for i in range(n)]
-    for i in range(n):
-        for j in range(i + 1, n):
-            adjacent = j == i + 1 or (i == 0 and j == n - 1)
-            if adjacent:
-                # Adjacent edges share one vertex; they overlap only if collinear and folding back.
-                a, b = edges[i]
-                c, d = edges[j]
-                shared = b if j == i + 1 else a
-                other_i = a if shared == b else b
-                other_j = d if shared == c else c
-                cross = (other_i[0] - shared[0]) * (other_j[1] - shared[1]) - (other_i[1] - shared[1]) * (
-                    other_j[0] - shared[0]
-                )
-                dot = (other_i[0] - shared[0]) * (other_j[0] - shared[0]) + (other_i[1] - shared[1]) * (
-                    other_j[1] - shared[1]
-                )
-                if cross == 0 and dot > 0:
-                    return True
-            elif _segments_cross(*edges[i], *edges[j]):
-                return True
-    return False
-
-
-def _point_in_polygon(x, y, polygon) -> bool:
-    """Strictly inside (even-odd rule)."""
-    inside = False
-    n = len(polygon)
-    for i in range(n):
-        (x1, y1), (x2, y2) = polygon[i], polygon[(i + 1) % n]
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside

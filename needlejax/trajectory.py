@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import TissueMap
+from ._custom_types import Scalar, ScalarLike, TissueMap
 from .kinematics import Needle, canonical_rate, to_real
 from .rollout import Endpoint, TipPath
 from .tissue import jacobian
@@ -71,6 +71,36 @@ def _curvature(velocity, acceleration):
     return cross / jnp.hypot(velocity[0], velocity[1]) ** 3
 
 
+def _length(psi, t, positions, rates, at):
+    """The body's length at time `at`: `∫ |J(p_c(τ), at) ṗ_c(τ)| dτ` over the saved `τ ≤ at`,
+    by the trapezoid rule."""
+
+    def speed(p, pdot):
+        J = jacobian(psi, p, at)
+        return jnp.hypot(*(J @ pdot))
+
+    speeds = jax.vmap(speed)(positions, rates)
+    pieces = 0.5 * (speeds[1:] + speeds[:-1]) * jnp.diff(t)
+    return jnp.sum(jnp.where(t[1:] <= at, pieces, 0.0))
+
+
+def insertion_length(psi: TissueMap, needle: Needle, path: TipPath, t: ScalarLike) -> Scalar:
+    """`L(t)`: the length of the needle body at time `t`, what the driver must have pushed
+    (with the thesis's compensation the needle stays where it is in the tissue).
+
+    Args:
+        psi: the tissue map.
+        needle: the planar needle that made `path`.
+        path: the rollout's `TipPath`.
+        t: time, s.
+
+    Returns:
+        `L(t) = ∫ |J(p_c(τ), t) ṗ_c(τ)| dτ` over the saved `τ ≤ t` (trapezoid rule), cm.
+    """
+    rates = jax.vmap(lambda b, q, s: canonical_rate(psi, needle, b, q, s))(path.control.bevel, path.canonical, path.t)
+    return _length(psi, path.t, path.position, rates[:, :2], t)
+
+
 def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     """The `Trajectory` of a saved planar rollout.
 
@@ -96,15 +126,8 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     real_curvature = jax.vmap(real_jet)(canonical, t, qdot, qddot)
     canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
 
-    def body_speed(p, pdot, at):
-        J = jacobian(psi, p, at)
-        return jnp.hypot(*(J @ pdot))
-
-    # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ, by the trapezoid rule on saved τ.
-    speeds = jax.vmap(lambda at: jax.vmap(lambda p, pd: body_speed(p, pd, at))(canonical[:, :2], qdot[:, :2]))(t)
-    pieces = 0.5 * (speeds[:, 1:] + speeds[:, :-1]) * jnp.diff(t)[None, :]
-    cumulative = jnp.concatenate([jnp.zeros_like(t)[:, None], jnp.cumsum(pieces, axis=1)], axis=1)
-    insertion_length = jnp.diagonal(cumulative)
+    # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ at every saved t_j: O(m²).
+    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :2], qdot[:, :2], at))(t)
 
     t_end = t[-1]
 
@@ -117,5 +140,5 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     body, body_curvature = jax.vmap(body_point)(canonical, qdot, qddot)
     return Trajectory(
         t, canonical, real, bevel, path.valid, path.status,
-        insertion_length, canonical_curvature, real_curvature, body, body_curvature,
+        lengths, canonical_curvature, real_curvature, body, body_curvature,
     )  # fmt: skip

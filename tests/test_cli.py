@@ -1,10 +1,12 @@
 """The `needlejax` command as a user runs it: a subprocess on files."""
 
+import importlib.metadata
 import json
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -21,9 +23,18 @@ SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.executable, "-m", "needlejax"]
 
 
-def run(*args, cwd=None):
+# One persistent compilation cache for every command these tests run (and none in ~/.cache).
+CACHE = Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
+
+
+def run(*args, cwd=None, **env_changes):
     """The command as a subprocess; `result.wall` is its wall time, s."""
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}  # for "maps:collapsing"
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(Path(__file__).parent),  # for "maps:collapsing"
+        "NEEDLEJAX_CACHE_DIR": str(CACHE),
+        **env_changes,
+    }
     start = time.perf_counter()
     result = subprocess.run([*COMMAND, *map(str, args)], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
     result.wall = time.perf_counter() - start
@@ -225,3 +236,54 @@ def test_plan_not_found_is_a_result():
 def test_plan_bad_input_exits_2(args, key):
     result, output = run_json("plan", ROOT / "scenarios" / "plan_narrow_passage_found.toml", *args)
     assert result.returncode == 2 and key in output["error"]
+
+
+def test_version_and_help_answer_without_jax():
+    result = run("--version")
+    assert result.returncode == 0 and result.stdout.strip() == f"needlejax {importlib.metadata.version('needlejax')}"
+    code = (
+        "import sys\nfrom needlejax.cli import main\ntry:\n    main(['plan', '--help'])\nexcept SystemExit:\n    pass\n"
+        "print('jax loaded' if 'jax' in sys.modules else 'no jax', file=sys.stderr)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "--out DIR" in result.stdout and result.stderr.strip() == "no jax"
+
+
+def test_the_library_plan_returns_what_the_command_prints(tmp_path):
+    """`runs.plan_scenario` is the command: the same fields and values, times aside; and
+    `save` writes what `--out` writes."""
+    from needlejax import runs
+
+    path = ROOT / "scenarios" / "plan_two_obstacles_found.toml"
+    result, printed = run_json("plan", path)
+    assert result.returncode == 0, result.stderr
+    library = runs.plan_scenario(load(path))
+    times = ("compile_seconds", "plan_seconds")
+    assert {k: v for k, v in library.result.items() if k not in times} == {
+        k: v for k, v in printed.items() if k not in times
+    }
+    assert set(library.result) == set(printed) and library.result["verified"] is True
+    written = library.save(tmp_path)
+    assert {p.name for p in written} == {"tree.png", "snapshots.png", "insertion.gif", "plan.json"}
+    assert json.loads((tmp_path / "plan.json").read_text()) == library.result
+
+
+def test_the_library_simulate_returns_what_the_command_prints():
+    from needlejax import runs
+
+    path = ROOT / "scenarios" / "periodic_bevel.toml"
+    result, printed = run_json("simulate", path, "--grad", "entry.angle")
+    assert result.returncode == 0, result.stderr
+    assert runs.simulate_scenario(load(path), grad=["entry.angle"]).result == printed
+
+
+def test_the_cache_can_be_turned_off(tmp_path):
+    cache = tmp_path / "cache"
+    run("simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", NEEDLEJAX_CACHE_DIR=str(cache))
+    assert any(cache.iterdir())  # compiled executables were written
+    off = tmp_path / "off"
+    result = run(
+        "simulate", ROOT / "scenarios" / "identity_circle.toml", "--json",
+        NEEDLEJAX_CACHE_DIR=str(off), NEEDLEJAX_COMPILATION_CACHE="0",
+    )  # fmt: skip
+    assert result.returncode == 0 and not off.exists()

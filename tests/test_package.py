@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -134,6 +135,33 @@ def test_the_checker_catches_what_it_should():
 
     assert _class_problems("Bare", Bare) == ["Bare: no docstring of its own"]
     assert _function_problems("half", half) == ["half: argument 'b' not under Args:", "half: no Returns:"]
+
+
+def test_lazy_exports_are_the_static_imports():
+    """`needlejax/__init__.py` names each export twice, for PEP 562 and for static tools: the
+    two lists agree, and every name resolves."""
+    source = Path(nj.__file__).read_text()
+    block = next(
+        node
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING"
+    )
+    static: dict[str, list[str]] = {}
+    for node in block.body:
+        assert all(alias.asname == alias.name for alias in node.names)  # `X as X`: a re-export
+        static.setdefault(node.module, []).extend(alias.name for alias in node.names)
+    assert {m: sorted(n) for m, n in static.items()} == {m: sorted(n) for m, n in nj._EXPORTS.items()}
+    for name in nj.__all__:
+        assert getattr(nj, name) is getattr(importlib.import_module(f"needlejax.{nj._MODULE_OF[name]}"), name)
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        nj.nothing  # noqa: B018
+
+
+def test_importing_the_package_and_the_command_loads_no_jax():
+    code = "import sys, needlejax, needlejax.cli; print(sorted(m for m in ('jax', 'numpy', 'equinox') if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
 
 
 def test_the_package_reexports_the_api_and_a_version():

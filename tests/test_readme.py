@@ -7,7 +7,8 @@ from pathlib import Path
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
-def test_readme_python_examples_run():
+def test_readme_python_examples_run(monkeypatch):
+    monkeypatch.chdir(README.parent)  # the examples name files relative to the repository
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
     assert len(blocks) >= 5
     namespace: dict = {}

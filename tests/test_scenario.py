@@ -157,3 +157,30 @@ def test_a_module_class_from_a_module_is_a_map():
         ScenarioError, match=r"tissue.colour: expected a parameter of map 'maps:Swirl' \(strength, omega, width\)"
     ):
         validate({**BASE, "tissue": {"map": "maps:Swirl", "colour": 1.0}}, "s.toml")
+
+
+def test_polygon_validation_agrees_with_shapely_on_random_polygons():
+    """Random vertex orders (mostly self-intersecting) and star polygons (simple): an
+    obstacle is accepted exactly when shapely calls it a valid polygon."""
+    import shapely
+
+    rng = np.random.default_rng(11)
+    accepted = rejected = 0
+    for i in range(300):
+        count = int(rng.integers(3, 9))
+        if i % 2:
+            angles = np.sort(rng.uniform(0, 2 * np.pi, count))  # a star: simple unless degenerate
+        else:
+            angles = rng.uniform(0, 2 * np.pi, count)  # any order: edges may cross
+        radii = rng.uniform(0.5, 3.0, count)
+        outline = np.column_stack([20 + radii * np.cos(angles), 20 + radii * np.sin(angles)]).round(3).tolist()
+        raw = {**BASE, **WORKSPACE, "workspace": {"bounds": [0.0, -10.0, 40.0, 40.0], "obstacles": [outline]}}
+        expected = shapely.Polygon(outline).is_valid
+        try:
+            validate(raw, "s.toml")
+            assert expected, outline
+            accepted += 1
+        except ScenarioError as error:
+            assert not expected and "workspace.obstacles.0: expected a simple polygon" in str(error), outline
+            rejected += 1
+    assert accepted > 100 and rejected > 50  # both kinds were tried

@@ -1,0 +1,410 @@
+"""What the command line does, as library functions a notebook can call: simulate, sweep and
+plan a scenario, compiled and timed, with exactly the results the command prints.
+
+    from needlejax import runs, scenario
+    run = runs.plan_scenario(scenario.load("scenarios/plan_single_obstacle.toml"))
+    run.result            # what `needlejax plan ... --json` prints
+    run.plan, run.check   # the arrays behind it
+    run.save("out/")      # what `--out out/` writes
+
+Each function compiles once per shape: another scenario of the same sizes reuses the
+compilation (and, under the command line, the persistent compilation cache).
+"""
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .rollout import Controls, Endpoint, FixedStep, Status, simulate, simulate_endpoint, simulate_path
+from .rrt import Plan, PlanCheck, PlannerConfig, PlanningProblem, Stop, check_plan, plan
+from .scenario import Scenario
+from .trajectory import Trajectory, insertion_length
+
+VERIFY_SOLVER = FixedStep(1024)
+"""The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
+of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
+the error)."""
+VERIFY_BUCKET = 8
+"""Plans are verified padded to a multiple of this many segments: one compilation serves
+them all."""
+SWEEP_ROWS_PRINTED = 10_000
+"""Above this many rows a sweep's JSON holds no rows; `save` writes them to `sweep.npz`."""
+
+
+class RunError(ValueError):
+    """A run that cannot give a result: a one-line message and the status the command prints
+    (`"error"` for bad input, `"singular_map"` for a map that folds)."""
+
+    def __init__(self, message: str, status: str = "error"):
+        super().__init__(message)
+        self.status = status
+        """`"error"` or `"singular_map"`."""
+
+
+def _floats(array) -> list[float]:
+    return [float(x) for x in np.asarray(array).reshape(-1)]
+
+
+def _timed_compile(function: Callable, *args, **kwargs):
+    """Compile `function` for these arguments; returns the compiled callable and seconds."""
+    start = time.perf_counter()
+    compiled = eqx.filter_jit(function).lower(*args, **kwargs).compile()
+    return compiled, time.perf_counter() - start
+
+
+def write_atomically(path: Path, write: Callable[[Path], Any]) -> None:
+    """Write a file under a temporary name beside it, then rename: never half a file.
+
+    Args:
+        path: the file to write.
+        write: `write(temporary_path)` writes the content.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(handle)
+    try:
+        write(Path(temporary))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _write_json(path: Path, result: Mapping) -> None:
+    write_atomically(path, lambda p: p.write_text(json.dumps(result, indent=2)))
+
+
+# --- simulate -------------------------------------------------------------------------------
+
+
+def _end_and_length(psi, needle, controls, entry, t0, solver):
+    path = simulate_path(psi, needle, controls, entry, t0, solver=solver)
+    end = Endpoint(path.t[-1], path.canonical[-1], needle.to_real(psi, path.canonical[-1], path.t[-1]), path.status)
+    return end, insertion_length(psi, needle, path, path.t[-1])
+
+
+@dataclasses.dataclass
+class SimulationRun:
+    """One scenario rolled out: what `needlejax simulate` prints, and the arrays behind it."""
+
+    scenario: Scenario
+    """The scenario."""
+    endpoint: Endpoint
+    """Where the rollout ended."""
+    result: dict
+    """What `simulate --json` prints."""
+    compile_seconds: float
+    """Compiling the rollout, s."""
+
+    def trajectory(self) -> Trajectory:
+        """The whole `Trajectory` (computed on demand: the figures need it, the result not).
+
+        Returns:
+            The scenario's `Trajectory`, with the scenario's solver.
+        """
+        psi, needle, controls, entry, t0 = self.scenario.problem()
+        solver = self.scenario.solver()
+        return eqx.filter_jit(lambda: simulate(psi, needle, controls, entry, t0, solver=solver))()
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write the figures and `result.json`, as `--out` does.
+
+        Args:
+            directory: where to write; created if missing.
+
+        Returns:
+            The paths written.
+        """
+        from .plotting import save_simulation
+
+        directory = Path(directory)
+        written = save_simulation(self.trajectory(), float(self.scenario.data["needle"]["speed"]), directory)
+        _write_json(directory / "result.json", self.result)
+        return [*written, directory / "result.json"]
+
+
+def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> SimulationRun:
+    """Roll out a scenario's `[insertion]` with its `[solver]` (adaptive by default).
+
+    Args:
+        scenario: a loaded scenario with `[needle]`, `[tissue]`, `[entry]`, `[insertion]`.
+        grad: scenario scalars (`"entry.angle"`, `"tissue.amplitude"`, ...) to differentiate
+            the final configurations by, in reverse mode.
+
+    Returns:
+        The `SimulationRun`.
+
+    Raises:
+        ScenarioError: for a missing section or an unknown `grad` key.
+        RunError: with status `"singular_map"` when the map folds on the path.
+    """
+    scenario.require("needle", "tissue", "entry", "insertion")
+    for key in grad:
+        scenario.check_parameter(key)
+    solver = scenario.solver()
+    base = {key: jnp.asarray(value) for key, value in scenario.parameters().items()}
+
+    def run(values):
+        return _end_and_length(*scenario.problem(values), solver)
+
+    compiled, compile_seconds = _timed_compile(run, base)
+    end, length = compiled(base)
+    status = Status(int(end.status)).name
+    t_end, canonical = float(end.t), _floats(end.canonical)
+    if status == "singular_map":
+        raise RunError(
+            f"{scenario.source}: tissue: the map is singular or orientation-reversing (det J <= 0) "
+            f"at t = {t_end:.6g} s, canonical point ({canonical[0]:.6g}, {canonical[1]:.6g})",
+            status="singular_map",
+        )
+    result = {
+        "status": status,
+        "t": t_end,
+        "canonical": canonical,
+        "real": _floats(end.real),
+        "insertion_length": float(length),
+    }
+    if grad:
+
+        def ends(selected):
+            psi, needle, controls, entry, t0 = scenario.problem({**base, **selected})
+            end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
+            return {"real": end.real, "canonical": end.canonical}
+
+        jacobian = eqx.filter_jit(jax.jacrev(ends))({key: base[key] for key in grad})
+        result["grad"] = {
+            key: {space: _floats(jacobian[space][key]) for space in ("real", "canonical")} for key in grad
+        }
+    return SimulationRun(scenario, end, result, compile_seconds)
+
+
+# --- sweep ----------------------------------------------------------------------------------
+
+
+def parse_sweep(scenario: Scenario, text: str) -> tuple[str, np.ndarray]:
+    """One `--sweep KEY=START:STOP:N`: the key and its grid (`numpy.linspace`, ends included).
+
+    Args:
+        scenario: the scenario whose scalar is swept.
+        text: `KEY=START:STOP:N`.
+
+    Returns:
+        `(key, values)`.
+
+    Raises:
+        RunError: for a malformed sweep; `ScenarioError` for an unknown key.
+    """
+    key, sep, spec = text.partition("=")
+    parts = spec.split(":")
+    if not sep or len(parts) != 3:
+        raise RunError(f"--sweep {text}: expected KEY=START:STOP:N")
+    scenario.check_parameter(key)
+    try:
+        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise RunError(f"--sweep {text}: START and STOP must be numbers and N an integer") from None
+    if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
+        raise RunError(f"--sweep {text}: N must be positive and START, STOP finite")
+    return key, np.linspace(start, stop, count)
+
+
+@dataclasses.dataclass
+class SweepRun:
+    """A grid of one scenario's scalars rolled out as one batch on the fast path."""
+
+    columns: dict[str, np.ndarray]
+    """The swept values per row, by key (the row-major product grid, flattened)."""
+    real: np.ndarray
+    """Final real configurations, `(n, 3)`."""
+    canonical: np.ndarray
+    """Final canonical configurations, `(n, 3)`."""
+    status: np.ndarray
+    """`Status` values per row."""
+    result: dict
+    """What `simulate --sweep ... --json` prints."""
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write `sweep.npz` (`real`, `canonical`, the swept values, a per-row `status` name).
+
+        Args:
+            directory: where to write; created if missing.
+
+        Returns:
+            The paths written.
+        """
+        path = Path(directory) / "sweep.npz"
+        names = np.asarray([status.name for status in Status])[self.status]
+        arrays = {"real": self.real, "canonical": self.canonical, "status": names, **self.columns}
+        write_atomically(path, lambda p: np.savez(p, **arrays))
+        return [path]
+
+
+def sweep_scenario(scenario: Scenario, sweeps: Iterable[str]) -> SweepRun:
+    """Roll out the product grid of `--sweep` specifications in one batched, compiled call.
+
+    Args:
+        scenario: a loaded scenario with `[needle]`, `[tissue]`, `[entry]`, `[insertion]`.
+        sweeps: `KEY=START:STOP:N` strings; several form the row-major product grid.
+
+    Returns:
+        The `SweepRun`; its `result["seconds"]` excludes compilation.
+
+    Raises:
+        RunError: for a malformed or repeated sweep.
+    """
+    scenario.require("needle", "tissue", "entry", "insertion")
+    axes = [parse_sweep(scenario, text) for text in sweeps]
+    keys = [key for key, _ in axes]
+    if len(set(keys)) != len(keys):
+        raise RunError("--sweep: each KEY may be swept once")
+    grid = np.meshgrid(*[values for _, values in axes], indexing="ij")
+    columns = {key: values.reshape(-1) for key, values in zip(keys, grid)}
+    solver = scenario.solver(batch=True)
+    base = scenario.parameters()
+
+    def one(row):
+        psi, needle, controls, entry, t0 = scenario.problem({**base, **row})
+        end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
+        return end.real, end.canonical, end.status
+
+    batch = {key: jnp.asarray(values) for key, values in columns.items()}
+    compiled, compile_seconds = _timed_compile(jax.vmap(one), batch)
+    start = time.perf_counter()
+    real, canonical, codes = (np.asarray(a) for a in jax.block_until_ready(compiled(batch)))
+    seconds = time.perf_counter() - start
+    n = len(codes)
+    counts = np.bincount(codes, minlength=len(Status))
+    status_counts = {status.name: int(counts[status]) for status in Status if counts[status]}
+    ok = codes == Status.ok
+    result = {
+        "status": "ok",
+        "n": n,
+        "compile_seconds": compile_seconds,
+        "seconds": seconds,
+        "real": real.tolist() if n <= SWEEP_ROWS_PRINTED else None,
+        "status_counts": status_counts,
+        "summary": {
+            "real_min": _floats(real[ok].min(axis=0)) if ok.any() else None,
+            "real_max": _floats(real[ok].max(axis=0)) if ok.any() else None,
+        },
+    }
+    return SweepRun(columns, real, canonical, codes, result)
+
+
+# --- plan -----------------------------------------------------------------------------------
+
+
+def _padded(rows: np.ndarray, count: int) -> Controls:
+    """A plan's `(bevel, duration)` rows as `Controls`, padded with zero-length segments to a
+    multiple of `VERIFY_BUCKET` (on the host: no small compilations)."""
+    size = max(VERIFY_BUCKET, -(-count // VERIFY_BUCKET) * VERIFY_BUCKET)
+    padded = np.zeros((size, 2), rows.dtype)
+    padded[:count] = rows[:count]
+    return Controls(jnp.asarray(padded[:, 0]), jnp.asarray(padded[:, 1]))
+
+
+@dataclasses.dataclass
+class PlanRun:
+    """One scenario planned: what `needlejax plan` prints, and the arrays behind it."""
+
+    problem: PlanningProblem
+    """The planning problem."""
+    config: PlannerConfig
+    """Its static settings."""
+    plan: Plan
+    """The plan and its tree."""
+    check: PlanCheck | None
+    """The plan re-simulated accurately (`VERIFY_SOLVER`), when one was found."""
+    result: dict
+    """What `plan --json` prints."""
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write `tree.png`, `snapshots.png`, `insertion.gif` and `plan.json`, as `--out` does.
+
+        Args:
+            directory: where to write; created if missing.
+
+        Returns:
+            The paths written.
+        """
+        from .plotting import save_plan
+
+        directory = Path(directory)
+        written = save_plan(self.plan, self.problem, self.config, directory)
+        _write_json(directory / "plan.json", self.result)
+        return [*written, directory / "plan.json"]
+
+
+def plan_scenario(
+    scenario: Scenario,
+    *,
+    on_step: Callable | None = None,
+    on_phase: Callable[[str], None] | None = None,
+) -> PlanRun:
+    """Plan a scenario (`[workspace]`, `[target]`, `[planner]`) and verify the plan.
+
+    Args:
+        scenario: a loaded scenario.
+        on_step: the planner's progress callback, `(samples drawn, nodes)` per step.
+        on_phase: called with `"compile"`, `"plan"` and `"verify"` as each begins.
+
+    Returns:
+        The `PlanRun`; `result["compile_seconds"]` and `result["plan_seconds"]` time the
+        planner's compilation and its run.
+    """
+    phase = on_phase or (lambda name: None)
+    problem = scenario.planning_problem()
+    config = scenario.planner_config()
+    phase("compile")
+    start = time.perf_counter()
+    compiled = plan.lower(problem, config=config, on_step=on_step).compile()
+    compile_seconds = time.perf_counter() - start
+    phase("plan")
+    start = time.perf_counter()
+    planned = jax.block_until_ready(compiled(problem, config=config, on_step=on_step))
+    plan_seconds = time.perf_counter() - start
+    tree, found = planned.tree, bool(planned.found)
+    result = {
+        "status": "found" if found else "not_found",
+        "stop": Stop(int(tree.stop)).name,
+        "controls": [[bevel, duration] for bevel, duration in planned.segments()],
+        "reach_time": float(planned.reach_time) if found else None,
+        "iterations": int(tree.drawn),
+        "nodes": int(tree.count),
+        "final_canonical": _floats(planned.final_canonical) if found else None,
+        "final_real": None,
+        "closest": float(tree.closest),
+        "compile_seconds": compile_seconds,
+        "plan_seconds": plan_seconds,
+    }
+    check = None
+    if found:
+        phase("verify")
+        final_real = _final_real(problem.needle, problem.tissue, planned.final_canonical, planned.reach_time)
+        result["final_real"] = _floats(final_real)
+        controls = _padded(np.asarray(planned.controls), int(planned.count))
+        check = check_plan(
+            problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, problem.workspace,
+            solver=VERIFY_SOLVER,
+        )  # fmt: skip
+        result["verified"] = bool(check.ok)
+    return PlanRun(problem, config, planned, check, result)
+
+
+@eqx.filter_jit
+def _final_real(needle, psi, canonical, t):
+    return needle.to_real(psi, canonical, t)
