@@ -1,27 +1,50 @@
-"""Batched rollouts: needlejax's fast path against a SciPy loop and a hand-fused kernel.
+"""Batched rollouts: needlejax's fast path against a hand-fused kernel, diffrax's fixed-step
+solve and a SciPy loop, and the `simulate --sweep` command against the same kernel.
 
-Periodic stretch A=0.2, ω=2 rad/s; κ=0.0468 1/cm, v=10 cm/s; one bevel for 4 s; float64;
-N entry angles in [-1, 1] rad from (0, 0). Prints trajectories per second side by side, each
-one's endpoint error against a tight reference, and needlejax's compile time.
+The case: periodic stretch A = 0.2, ω = 2 rad/s; κ = 0.0468 1/cm, v = 10 cm/s; one bevel for
+4 s; RK4 with 64 steps; float64; N entry angles in [-1, 1] rad from (0, 0).
 
-    python benchmarks/rollout.py              # N = 1,000 / 10,000 / 100,000
-    python benchmarks/rollout.py --sizes 1000 --scipy-sample 200
+Rows:
+- needlejax: `vmap(simulate_endpoint)` with `FixedStep(64)`, as a user writes it.
+- hand-fused: the closed-form right-hand side of this one map, RK4 in a `lax.scan` over
+  separate x, y, θ arrays: what a hand-written JAX kernel does.
+- diffrax: `vmap(diffeqsolve)` with a classical RK4 Butcher tableau and `ConstantStepSize`,
+  on needlejax's right-hand side. It shows why the fast path is a `lax.scan` of known length:
+  diffrax's step loop is a `while_loop` built for adaptive stepping, which XLA's CPU
+  runtime runs several times slower for the same arithmetic.
+- SciPy: `solve_ivp` (RK45, rtol 1e-6) over a scalar-math right-hand side, one trajectory
+  at a time, as a careful NumPy user writes it.
+
+The machine this runs on is shared and noisy, so the JAX rows are timed in interleaved
+rounds: each ratio is the median over rounds of the two times measured back to back.
+
+    python benchmarks/rollout.py                      # N = 1,000 / 10,000 / 100,000 and the sweep
+    python benchmarks/rollout.py --sizes 1000 --scipy-sample 200 --no-sweep
 """
 
 import argparse
+import json
 import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import diffrax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import needlejax as nj  # noqa: E402
 
+ROOT = Path(__file__).resolve().parent.parent
 AMPLITUDE, OMEGA, CURVATURE, SPEED, DURATION, BEVEL = 0.2, 2.0, 0.0468, 10.0, 4.0, 1.0
 
 
@@ -72,10 +95,14 @@ def make_hand_fused(steps):
     return run
 
 
-def make_needlejax(steps):
+def _problem():
     psi = nj.PeriodicStretch(amplitude=AMPLITUDE, omega=OMEGA)
     needle = nj.Needle(curvature=CURVATURE, speed=SPEED)
-    ctrl = nj.controls([(BEVEL, DURATION)])
+    return psi, needle, nj.controls([(BEVEL, DURATION)])
+
+
+def make_needlejax(steps):
+    psi, needle, ctrl = _problem()
     solver = nj.FixedStep(steps=steps)
 
     @jax.jit
@@ -88,11 +115,42 @@ def make_needlejax(steps):
     return run
 
 
+class DiffraxRK4(diffrax.AbstractERK):
+    """The classical RK4 tableau for diffrax (no embedded error estimate: fixed steps only)."""
+
+    tableau = diffrax.ButcherTableau(
+        c=np.array([0.5, 0.5, 1.0]),
+        b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+        b_error=np.zeros(4),
+        a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+    )
+    interpolation_cls = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
+
+    def order(self, terms):
+        return 4
+
+
+def make_diffrax(steps):
+    psi, needle, _ = _problem()
+    term = diffrax.ODETerm(lambda t, q, args: nj.canonical_rate(psi, needle, BEVEL, q, t))
+
+    @jax.jit
+    def run(angles):
+        def one(angle):
+            sol = diffrax.diffeqsolve(
+                term, DiffraxRK4(), 0.0, DURATION, DURATION / steps, jnp.stack([0.0, 0.0, angle]),
+                stepsize_controller=diffrax.ConstantStepSize(), max_steps=steps, saveat=diffrax.SaveAt(t1=True),
+            )  # fmt: skip
+            return sol.ys[-1]
+
+        return jax.vmap(one)(angles)
+
+    return run
+
+
 def reference(angles):
-    """Tight adaptive needlejax solve (rtol = atol = 1e-12), checked against SciPy's DOP853."""
-    psi = nj.PeriodicStretch(amplitude=AMPLITUDE, omega=OMEGA)
-    needle = nj.Needle(curvature=CURVATURE, speed=SPEED)
-    ctrl = nj.controls([(BEVEL, DURATION)])
+    """Tight adaptive needlejax solve (rtol = atol = 1e-12)."""
+    psi, needle, ctrl = _problem()
     solver = nj.Adaptive(rtol=1e-12, atol=1e-12)
     run = jax.jit(
         jax.vmap(lambda a: nj.simulate_endpoint(psi, needle, ctrl, jnp.stack([0.0, 0.0, a]), solver=solver).canonical)
@@ -100,57 +158,125 @@ def reference(angles):
     return np.asarray(run(jnp.asarray(angles)))
 
 
-def timed(fn, *args, repeat=3):
-    best = math.inf
-    for _ in range(repeat):
-        start = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best, out
-
-
 def endpoint_error(ends, ref):
     return float(np.max(np.hypot(*(np.asarray(ends)[:, :2] - ref[:, :2]).T)))
+
+
+def interleaved(functions: dict, argument, rounds: int):
+    """Best time of each function and, per function, the median over rounds of its time over
+    the first function's time measured in the same round."""
+    for f in functions.values():
+        jax.block_until_ready(f(argument))
+    best = dict.fromkeys(functions, math.inf)
+    ratios = {name: [] for name in functions}
+    baseline = next(iter(functions))
+    for _ in range(rounds):
+        times = {}
+        for name, f in functions.items():
+            start = time.perf_counter()
+            jax.block_until_ready(f(argument))
+            times[name] = time.perf_counter() - start
+            best[name] = min(best[name], times[name])
+        for name in functions:
+            ratios[name].append(times[name] / times[baseline])
+    return best, {name: statistics.median(r) for name, r in ratios.items()}
+
+
+def sweep_command(n: int, cache: str) -> tuple[float, float]:
+    """`needlejax simulate --sweep` over `n` rows: its reported `seconds` and its wall time."""
+    command = [
+        sys.executable, "-m", "needlejax", "simulate", str(ROOT / "scenarios" / "periodic_bevel.toml"),
+        "--sweep", f"entry.angle=-1:1:{n}", "--json",
+    ]  # fmt: skip
+    start = time.perf_counter()
+    result = subprocess.run(command, capture_output=True, text=True, env={**os.environ, "NEEDLEJAX_CACHE_DIR": cache})
+    wall = time.perf_counter() - start
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr)
+    return json.loads(result.stdout)["seconds"], wall
+
+
+def sweep_rounds(kernel, rounds: int) -> None:
+    """The command against the kernel, round by round: in each, a 1,000-row and a 101,000-row
+    sweep (compilation a cache hit: the cache is warmed first) and one kernel call on the
+    same 101,000 angles; medians of the per-round ratios."""
+    angles = jnp.linspace(-1.0, 1.0, 101_000)
+    jax.block_until_ready(kernel(angles))
+    seconds_ratio, row_ratio, walls = [], [], []
+    with tempfile.TemporaryDirectory() as cache:
+        sweep_command(1_000, cache), sweep_command(101_000, cache)  # fill the compilation cache
+        for _ in range(rounds):
+            _, small_wall = sweep_command(1_000, cache)
+            large_seconds, large_wall = sweep_command(101_000, cache)
+            start = time.perf_counter()
+            jax.block_until_ready(kernel(angles))
+            kernel_seconds = time.perf_counter() - start
+            seconds_ratio.append(large_seconds / kernel_seconds)
+            row_ratio.append((large_wall - small_wall) / 100_000 / (kernel_seconds / 101_000))
+            walls.append((small_wall, large_wall, large_seconds, kernel_seconds))
+    small, large, reported, kernel_s = (statistics.median(w[i] for w in walls) for i in range(4))
+    print("\nneedlejax simulate --sweep entry.angle=-1:1:N on scenarios/periodic_bevel.toml (this case, from y = 30)")
+    print(f"  medians of {rounds} rounds: walls {small:.2f} s (N = 1,000) and {large:.2f} s (N = 101,000);")
+    print(f"  reported seconds at N = 101,000: {reported:.3f} s; the kernel on the same rows: {kernel_s:.3f} s")
+    print(f"  reported seconds / kernel: {statistics.median(seconds_ratio):.2f}x (target <= 1.15)")
+    print(
+        f"  wall per extra row, (T(101,000) - T(1,000)) / 100,000, / the kernel's per row: "
+        f"{statistics.median(row_ratio):.2f}x (target <= 1.15)"
+    )
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000])
-    parser.add_argument("--steps", type=int, default=64, help="RK4 steps for needlejax and the hand-fused kernel")
+    parser.add_argument("--steps", type=int, default=64, help="RK4 steps for every fixed-step row")
+    parser.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds per size")
     parser.add_argument("--scipy-sample", type=int, default=1_000, help="SciPy trajectories timed per size")
     parser.add_argument("--error-sample", type=int, default=2_000, help="trajectories checked against the reference")
+    parser.add_argument("--no-sweep", action="store_true", help="skip the simulate --sweep measurement")
+    parser.add_argument("--sweep-rounds", type=int, default=7, help="rounds of the simulate --sweep measurement")
     args = parser.parse_args()
 
-    ours, fused = make_needlejax(args.steps), make_hand_fused(args.steps)
+    rows = {
+        "hand-fused": make_hand_fused(args.steps),
+        "needlejax": make_needlejax(args.steps),
+        "diffrax": make_diffrax(args.steps),
+    }
     print(
         f"jax {jax.__version__} on {jax.devices()[0].platform}, float64, RK4 {args.steps} steps, 4 s, periodic stretch"
     )
-    header = f"{'N':>8} | {'needlejax /s':>12} {'compile s':>9} {'err cm':>8} | {'fused /s':>10} {'err cm':>8} | {'scipy /s':>8} {'err cm':>8} | {'vs fused':>8} {'vs scipy':>8}"
+    header = (
+        f"{'N':>8} | {'fused /s':>9} | {'needlejax /s':>12} {'x fused':>7} {'compile s':>9} | "
+        f"{'diffrax /s':>10} {'x fused':>7} | {'scipy /s':>8} {'nj/scipy':>8} | {'err nj':>7} {'err dfx':>7} {'err scipy':>9}"
+    )
     print(header)
     print("-" * len(header))
     for n in args.sizes:
         angles = jnp.linspace(-1.0, 1.0, n)
         start = time.perf_counter()
-        jax.block_until_ready(ours(angles))
+        ours = jax.block_until_ready(rows["needlejax"](angles))
         compile_s = time.perf_counter() - start
-        jax.block_until_ready(fused(angles))
-        ours_s, ours_end = timed(ours, angles)
-        fused_s, fused_end = timed(fused, angles)
+        best, ratio = interleaved(rows, angles, args.rounds)
+        rate = {name: n / seconds for name, seconds in best.items()}
         sample = np.linspace(0, n - 1, min(n, args.scipy_sample)).astype(int)
-        scipy_s, scipy_end = timed(scipy_loop, np.asarray(angles)[sample], repeat=1)
+        start = time.perf_counter()
+        scipy_end = scipy_loop(np.asarray(angles)[sample])
+        rate_scipy = len(sample) / (time.perf_counter() - start)
         check = np.linspace(0, n - 1, min(n, args.error_sample)).astype(int)
         ref = reference(np.asarray(angles)[check])
-        scipy_ref = (
-            ref[np.searchsorted(check, sample)] if set(sample) <= set(check) else reference(np.asarray(angles)[sample])
-        )
-        rate_ours, rate_fused, rate_scipy = n / ours_s, n / fused_s, len(sample) / scipy_s
+        errors = [
+            endpoint_error(np.asarray(ours)[check], ref),
+            endpoint_error(np.asarray(rows["diffrax"](angles))[check], ref),
+            endpoint_error(scipy_end, reference(np.asarray(angles)[sample])),
+        ]
         print(
-            f"{n:>8} | {rate_ours:>12,.0f} {compile_s:>9.2f} {endpoint_error(np.asarray(ours_end)[check], ref):>8.1e} | "
-            f"{rate_fused:>10,.0f} {endpoint_error(np.asarray(fused_end)[check], ref):>8.1e} | "
-            f"{rate_scipy:>8,.0f} {endpoint_error(scipy_end, scipy_ref):>8.1e} | "
-            f"{rate_fused / rate_ours:>7.2f}x {rate_ours / rate_scipy:>7.0f}x"
+            f"{n:>8} | {rate['hand-fused']:>9,.0f} | {rate['needlejax']:>12,.0f} {ratio['needlejax']:>6.2f}x {compile_s:>9.2f} | "
+            f"{rate['diffrax']:>10,.0f} {ratio['diffrax']:>6.2f}x | {rate_scipy:>8,.0f} {rate['needlejax'] / rate_scipy:>7.0f}x | "
+            f"{errors[0]:>7.1e} {errors[1]:>7.1e} {errors[2]:>9.1e}"
         )
-    print("vs fused: hand-fused rate / needlejax rate (target ≤ 2, aim 1.5); vs scipy: needlejax / SciPy (target ≥ 80)")
+    print("x fused: time over the hand-fused kernel's, median of interleaved rounds (target for needlejax: <= 1.15)")
+
+    if not args.no_sweep:
+        sweep_rounds(rows["hand-fused"], args.sweep_rounds)
 
 
 if __name__ == "__main__":
