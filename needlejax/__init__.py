@@ -19,7 +19,9 @@ _EXPORTS = {
         "RK4", "AbstractFixedMethod", "Adaptive", "Controls", "Endpoint", "FixedStep", "Status", "TipPath",
         "controls", "needle_body", "propagate", "simulate", "simulate_endpoint", "simulate_path",
     ],
-    "rrt": ["Plan", "PlanCheck", "PlannerConfig", "PlanningProblem", "Stop", "Tree", "check_plan", "plan"],
+    "planning": ["PlannerConfig", "PlanningProblem", "Stop"],
+    "plans": ["PlanCheck", "check_plan", "edge_paths", "plan_path"],
+    "rrt": ["Plan", "Tree", "plan"],
     "tissue": [
         "AbstractMap", "FunctionMap", "Identity", "Jet", "LinearStretch", "PeriodicStretch", "Scale",
         "determinant", "jacobian", "jacobian_derivative", "jacobian_rate", "jet",
@@ -48,9 +50,8 @@ def __dir__():
     return sorted(set(globals()) | set(__all__))
 
 
-if (
-    TYPE_CHECKING
-):  # what static tools see; tests/test_package.py checks it equals _EXPORTS (diffrax's `X as X` re-exports)
+# What static tools see; tests/test_package.py checks it equals _EXPORTS (diffrax's `X as X` re-exports).
+if TYPE_CHECKING:
     from .geometry import Workspace as Workspace
     from .geometry import rectangle as rectangle
     from .geometry import workspace as workspace
@@ -61,6 +62,13 @@ if (
     from .kinematics import relative_speed as relative_speed
     from .kinematics import tissue_turn_rate as tissue_turn_rate
     from .kinematics import to_real as to_real
+    from .planning import PlannerConfig as PlannerConfig
+    from .planning import PlanningProblem as PlanningProblem
+    from .planning import Stop as Stop
+    from .plans import PlanCheck as PlanCheck
+    from .plans import check_plan as check_plan
+    from .plans import edge_paths as edge_paths
+    from .plans import plan_path as plan_path
     from .rollout import RK4 as RK4
     from .rollout import AbstractFixedMethod as AbstractFixedMethod
     from .rollout import Adaptive as Adaptive
@@ -76,12 +84,7 @@ if (
     from .rollout import simulate_endpoint as simulate_endpoint
     from .rollout import simulate_path as simulate_path
     from .rrt import Plan as Plan
-    from .rrt import PlanCheck as PlanCheck
-    from .rrt import PlannerConfig as PlannerConfig
-    from .rrt import PlanningProblem as PlanningProblem
-    from .rrt import Stop as Stop
     from .rrt import Tree as Tree
-    from .rrt import check_plan as check_plan
     from .rrt import plan as plan
     from .tissue import AbstractMap as AbstractMap
     from .tissue import FunctionMap as FunctionMap

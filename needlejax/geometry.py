@@ -39,7 +39,12 @@ class Polygons(NamedTuple):
 
 
 def _bucket(n: int, step: int) -> int:
-    return max(step, -(-n // step) * step)
+    """`n` rounded up to 1, 2, 4, …, `step`, then to a multiple of `step`: workspaces of
+    similar sizes share one compilation, and a small one does not pay for a big padding
+    (every padded edge is tested at every step of a planner)."""
+    if n <= step:
+        return min(step, 1 << max(n - 1, 0).bit_length())
+    return -(-n // step) * step
 
 
 def polygons(
@@ -49,8 +54,9 @@ def polygons(
 
     Args:
         outlines: polygons as `[[x, y], ...]` vertex lists, cm.
-        count: polygons after padding (default: rounded up to a multiple of 4).
-        vertices: vertices per polygon after padding (default: rounded up to a multiple of 8).
+        count: polygons after padding (default: rounded up to 1, 2, 4, then a multiple of 4).
+        vertices: vertices per polygon after padding (default: rounded up to 4 or 8, then a
+            multiple of 8).
 
     Returns:
         The `Polygons`.
@@ -59,7 +65,7 @@ def polygons(
         ValueError: when the outlines do not fit.
     """
     count = _bucket(len(outlines), 4) if count is None else count
-    vertices = _bucket(max((len(o) for o in outlines), default=3), 8) if vertices is None else vertices
+    vertices = max(4, _bucket(max((len(o) for o in outlines), default=3), 8)) if vertices is None else vertices
     if len(outlines) > count or any(len(o) > vertices for o in outlines):
         raise ValueError(f"{len(outlines)} polygons do not fit in {count} × {vertices} vertices")
     packed = np.full((count, vertices + 1, 2), FAR)
@@ -114,6 +120,21 @@ def workspace(
 # --- points --------------------------------------------------------------------------
 
 
+def dot(u: Float[Array, "... 2"], v: Float[Array, "... 2"]) -> Float[Array, "..."]:
+    """The dot product of planar vectors over their last axis, written out: a sum over an axis
+    of two is, for XLA's CPU compiler, a reduction it hands to a library call, slow at
+    these sizes; two products and an add fuse with everything around them.
+
+    Args:
+        u: vectors, shape `(..., 2)`.
+        v: vectors, shape `(..., 2)`.
+
+    Returns:
+        `u·v`, shape `(...)`.
+    """
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+
+
 def point_segment_distance(p: Point, a: Point, b: Point):
     """Distance from `p` to the segment `ab` (a point when `a == b`). Broadcasts.
 
@@ -126,10 +147,10 @@ def point_segment_distance(p: Point, a: Point, b: Point):
         The distance, cm.
     """
     ab, ap = b - a, p - a
-    length2 = jnp.sum(ab * ab, axis=-1)
-    s = jnp.clip(jnp.sum(ap * ab, axis=-1) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    closest = a + s[..., None] * ab
-    return jnp.linalg.norm(p - closest, axis=-1)
+    length2 = dot(ab, ab)
+    s = jnp.clip(dot(ap, ab) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    offset = p - (a + s[..., None] * ab)
+    return jnp.sqrt(dot(offset, offset))
 
 
 def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
@@ -144,9 +165,11 @@ def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
     """
     a, b = polys.starts, polys.ends
     crosses = (a[..., 1] > p[1]) != (b[..., 1] > p[1])
-    dy = jnp.where(crosses, b[..., 1] - a[..., 1], 1.0)
-    x_at = a[..., 0] + (p[1] - a[..., 1]) * (b[..., 0] - a[..., 0]) / dy
-    return jnp.sum(crosses & (p[0] < x_at), axis=-1) % 2 == 1
+    # p.x < the edge's x at p.y, multiplied through by dy (no division; dy ≠ 0 where it
+    # crosses), the inequality flipping with dy's sign.
+    dy = b[..., 1] - a[..., 1]
+    left = (p[0] - a[..., 0]) * dy - (p[1] - a[..., 1]) * (b[..., 0] - a[..., 0])
+    return jnp.sum(crosses & (left * dy < 0), axis=-1) % 2 == 1
 
 
 def boundary_distance(p: Point, polys: Polygons) -> Float[Array, " P"]:
@@ -280,6 +303,44 @@ def path_clearance(points: Float[Array, "K 2"], obstacles: Polygons):
     return jnp.where(jnp.any(inside(points[0], obstacles)), -1.0, distance)
 
 
+def _near(p, a, b, clearance2):
+    """Whether `p` is closer than `sqrt(clearance2)` to segment `ab`, without a division or
+    a square root. Broadcasts."""
+    ab, ap, bp = b - a, p - a, p - b
+    length2 = dot(ab, ab)
+    along = dot(ap, ab)
+    cross = ap[..., 0] * ab[..., 1] - ap[..., 1] * ab[..., 0]
+    return jnp.where(
+        along <= 0,
+        dot(ap, ap) < clearance2,
+        jnp.where(along >= length2, dot(bp, bp) < clearance2, cross * cross < clearance2 * length2),
+    )
+
+
+def path_clear(points: Float[Array, "K 2"], obstacles: Polygons, clearance: ScalarLike) -> Bool[Array, ""]:
+    """Whether a polyline (its points and the chords between them) keeps at least
+    `clearance` from every obstacle and starts outside them all: `path_clearance(points,
+    obstacles) >= clearance`, but cheaper (no square roots, no divisions), and a chord that
+    crosses an edge is never clear, even at `clearance = 0`.
+
+    Args:
+        points: the polyline, cm.
+        obstacles: the obstacles.
+        clearance: the distance to keep, cm.
+
+    Returns:
+        The flag.
+    """
+    a0, a1 = points[:-1, None, None, :], points[1:, None, None, :]
+    b0, b1 = obstacles.starts[None], obstacles.ends[None]
+    crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (
+        _orientation(b0, b1, a0) * _orientation(b0, b1, a1) < 0
+    )
+    c2 = clearance * clearance
+    near = _near(a0, b0, b1, c2) | _near(a1, b0, b1, c2) | _near(b0, a0, a1, c2) | _near(b1, a0, a1, c2)
+    return ~jnp.any(crossing | near) & ~jnp.any(inside(points[0], obstacles))
+
+
 def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: ScalarLike):
     """Whether a rolled-out segment (every saved sub-step and the chords between them) stays
     inside the bounds and at least `clearance` from every obstacle. The bounds are a convex
@@ -293,7 +354,7 @@ def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: Scal
     Returns:
         The flag.
     """
-    return jnp.all(in_bounds(points, space.bounds)) & (path_clearance(points, space.obstacles) >= clearance)
+    return jnp.all(in_bounds(points, space.bounds)) & path_clear(points, space.obstacles, clearance)
 
 
 # --- real space ------------------------------------------------------------------------

@@ -181,7 +181,7 @@ def tree_figure(plan, problem, config) -> Figure:
     Returns:
         The matplotlib `Figure`.
     """
-    from .rrt import edge_paths
+    from .plans import edge_paths
 
     tree = plan.tree
     count = int(tree.count)
@@ -278,7 +278,7 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .rrt import plan_path
+    from .plans import plan_path
 
     psi, space = problem.tissue, problem.workspace
     t0 = float(problem.entry_time)

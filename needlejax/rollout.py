@@ -214,6 +214,26 @@ def _as_dtype(leaf, dtype):
     return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
 
 
+def _fixed_step(needle, psi, control, solver, t, duration, h, min_determinant):
+    """One fixed step of a segment from `t` lasting `duration`, as a function of the state,
+    the step's start time, the status and the step's number."""
+
+    def rate(s, y):
+        return needle.rate(psi, control, y, s)
+
+    def advance(y, s, status, i):
+        y_next, least = solver.method.step(rate, s, y, h)
+        # A stage that met det J ≤ threshold spoils the step: stop before it.
+        moving = (status == Status.ok) & (least > min_determinant)
+        y = jnp.where(moving, y_next, y)
+        # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
+        s = jnp.where(moving, jnp.where(i == solver.steps - 1, t + duration, t + (i + 1) * h), s)
+        status = jnp.where(moving | (status != Status.ok), status, Status.singular_map)
+        return y, s, status, moving
+
+    return advance
+
+
 def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
     """Integrate segment after segment (a `lax.scan`, so segment count costs no compile)."""
     entry = jnp.asarray(entry)
@@ -243,29 +263,19 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         return sol.ys[last], sol.ts[last], _result_status(sol.result), (ts, ys, jnp.isfinite(ts))
 
     def fixed_segment(q, t, duration, control):
-        steps = solver.steps
-        h = duration / steps
-
-        def rate(s, y):
-            return needle.rate(psi, control, y, s)
+        h = duration / solver.steps
+        advance = _fixed_step(needle, psi, control, solver, t, duration, h, min_determinant)
 
         def step(carry, i):
             components, s, status = carry
-            y = jnp.stack(components)
-            y_next, least = solver.method.step(rate, s, y, h)
-            # A stage that met det J ≤ threshold spoils the step: stop before it.
-            moving = (status == Status.ok) & (least > min_determinant)
-            y = jnp.where(moving, y_next, y)
-            # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
-            s = jnp.where(moving, jnp.where(i == steps - 1, t + duration, t + (i + 1) * h), s)
-            status = jnp.where(moving | (status != Status.ok), status, Status.singular_map)
+            y, s, status, moving = advance(jnp.stack(components), s, status, i)
             return (tuple(y), s, status), (s, y, moving) if save else None
 
         # The state is carried component by component: under vmap each is one array over
         # the batch, which XLA-CPU fuses like a hand-written kernel (an (N, n) carry runs
         # ~1.3x slower, benchmarks/rollout.py).
         carry = (tuple(q), t, jnp.int32(Status.ok))
-        (components, t, status), saved = jax.lax.scan(step, carry, jnp.arange(steps, dtype=dtype))
+        (components, t, status), saved = jax.lax.scan(step, carry, jnp.arange(solver.steps, dtype=dtype))
         q = jnp.stack(components)
         status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)
         return q, t, status.astype(jnp.int32), saved
@@ -401,9 +411,11 @@ def propagate(
     *,
     steps: int = 4,
     method: AbstractFixedMethod = RK4(),
+    min_determinant: float = 1e-9,
 ) -> TipPath:
     """One segment of the motion model from canonical `q` at time `t`: OMPL's state
     propagator, built from the rollout as `ODESolver::getStatePropagator` is from an ODE.
+    It equals `simulate_path` with `FixedStep(steps, method)` on this one segment.
 
     Args:
         psi: the tissue map.
@@ -413,14 +425,42 @@ def propagate(
         t: time, s.
         steps: fixed steps over the segment.
         method: the fixed-step method.
+        min_determinant: the `det J` that ends the rollout as `Status.singular_map`.
 
     Returns:
         The segment's `TipPath`, `steps + 1` points.
     """
     if type(control) is tuple:
         control = Controls(*control)
-    control = jax.tree.map(lambda c: jnp.reshape(c, (1,)), control)
-    return simulate_path(psi, needle, control, q, t, solver=FixedStep(steps, method))
+    q = jnp.asarray(q)
+    dtype = q.dtype
+    t = jnp.asarray(t, dtype)
+    control = jax.tree.map(lambda leaf: _as_dtype(leaf, dtype), control)
+    solver = FixedStep(steps, method)
+    h = control.duration / steps
+    advance = _fixed_step(needle, psi, control, solver, t, control.duration, h, min_determinant)
+
+    def step(carry, i):
+        y, s, status, moving = advance(*carry, i)
+        # One saved row a step (time, state, flag): one write per step, not three.
+        return (y, s, status), jnp.concatenate([s[None], y, moving.astype(dtype)[None]])
+
+    # One segment of few steps for a handful of children: an (n,) carry is cheaper here
+    # than the component carry of the batch rollouts (fewer kernels a step).
+    status = jnp.where(needle.determinant(psi, q, t) > min_determinant, Status.ok, Status.singular_map)
+    start = jnp.where(status == Status.ok, needle.start_segment(psi, control, q, t), q)
+    (end, t_end, status), saved = jax.lax.scan(
+        step, (start, t, status.astype(jnp.int32)), jnp.arange(steps, dtype=dtype)
+    )
+    ts, ys, moving = saved[:, 0], saved[:, 1:-1], saved[:, -1] > 0
+    status = jnp.where(
+        (status == Status.ok) & (needle.determinant(psi, end, t_end) <= min_determinant), Status.singular_map, status
+    ).astype(jnp.int32)
+    valid = jnp.concatenate([jnp.ones(1, bool), moving])
+    times = jnp.where(valid, jnp.concatenate([t[None], ts]), t_end)
+    canonical = jnp.where(valid[:, None], jnp.concatenate([q[None], ys]), end)
+    points = jax.tree.map(lambda c: jnp.full(steps + 1, c), control)
+    return TipPath(times, canonical, jax.vmap(needle.position)(canonical), points, valid, status)
 
 
 def needle_body(psi: TissueMap, trajectory: Any, t: ScalarLike) -> tuple[Float[Array, "m d"], Bool[Array, " m"]]:

@@ -1,19 +1,21 @@
 """The time-aware RRT of the thesis (Algorithm 1), its frontier extended in batches, on
-fixed-capacity node arrays inside one jitted `lax.while_loop`.
+fixed-capacity node arrays inside one jitted loop.
 
-The planning problem is split as OMPL splits it, and each piece is an argument of `plan`
-with today's as its default: `propagate` (a segment of the motion model from a state and
-time), `valid` (the validity of a whole segment), `goal` (whether, and where first, a
-segment reaches the target). The planner itself sees only those. `docs/model.md` ("The
-planner") fixes every choice made here: the sample budget, what "expanded" means, goal
-nodes as leaves, the batched frontier, the stop reasons and ties.
+The planner sees only the pieces of `planning.py`, each an argument of `plan` with the
+library's as its default: `propagate`, `valid`, `goal`. `docs/model.md` ("The planner")
+fixes every choice made here: the sample budget, what "expanded" means, goal nodes as
+leaves, the batched frontier, the stop reasons and ties.
+
+What makes a step cheap on XLA's CPU runtime, where every kernel launch costs about as much
+as the arithmetic of a small one: the nodes live in one array, so a step makes one gather
+and one scatter; the loop runs in chunks of `CHUNK` steps, so the samples of a chunk are
+drawn in one vectorised call and the per-problem stop test (a select over the whole state
+under `vmap`) is paid once a chunk, not once a step.
 
 A `PlanningProblem` is a pytree, so `jax.vmap(lambda p: plan(p, config=c))` plans many
 problems (entry angles, entry times, map parameters, seeds) in one call.
 """
 
-import dataclasses
-import enum
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -23,128 +25,23 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import ScalarLike, State, TissueMap
-from .geometry import Workspace, in_bounds, in_target, inside, path_clearance, path_feasible, target_distance
-from .kinematics import AbstractNeedle
-from .rollout import Adaptive, Controls, Solver, Status, TipPath, simulate_path
+from .geometry import dot, in_target, target_distance
+from .planning import (
+    _GOALS,
+    SAMPLE_BLOCK,
+    PlannerConfig,
+    PlanningProblem,
+    Stop,
+    children,
+    goal_at_end,
+    sample_block,
+    segment_valid,
+)  # fmt: skip
+from .rollout import Controls, TipPath
 from .rollout import propagate as propagate_segment
-from .tissue import as_map
 
-
-class Stop(enum.IntEnum):
-    """Why growing a tree ended (`Tree.stop`); the names are the command line's `stop`."""
-
-    running = 0
-    """Still growing (never in a returned tree)."""
-    budget = 1
-    """All `iterations` samples were drawn."""
-    exhausted = 2
-    """No node was left to expand: the tree cannot grow."""
-    first_solution = 3
-    """A goal node was added and `PlannerConfig.stop` is `"first_solution"`."""
-    capacity = 4
-    """The node arrays were full."""
-
-
-STOP_RULES = ("budget", "first_solution")
-"""The values `PlannerConfig.stop` accepts."""
-GOAL_TESTS = ("end",)
-"""The values `PlannerConfig.goal` accepts: `"end"` is the thesis's test on node ends."""
-
-
-@dataclasses.dataclass(frozen=True)
-class PlannerConfig:
-    """The planner's static settings: hashable, one compilation per distinct config.
-
-    Args:
-        iterations: the sample budget `n` (the thesis's number of iterations).
-        batch: samples per frontier step; 1 is the thesis's serial algorithm. On a 2-core
-            CPU the serial tree is the fastest per sample (`benchmarks/plan.py`).
-        stop: `"budget"` grows the tree to the budget; `"first_solution"` ends at the first
-            goal node.
-        goal: the built-in goal test when `plan` is given none: `"end"` (the thesis's test
-            on the segment's end).
-        steps: RK4 steps per segment; every step end is checked, and the chords between
-            them. A chord of length `c` strays at most `c²κ_c/8` from the arc (κ_c the
-            canonical curvature, here below 0.07 1/cm): for the thesis's 4 cm segments in 4
-            steps, < 0.01 cm, inside the default clearance of 0.05 cm.
-        capacity: node capacity; default `2·iterations + 1`, which never fills.
-        candidates: rejection-sampling tries per sample for a point outside the obstacles
-            (or inside a polygonal target); the last try is kept if all fail.
-
-    Raises:
-        ValueError: for an unknown `stop` or `goal`, or a non-positive count.
-    """
-
-    iterations: int = 400
-    batch: int = 1
-    stop: str = "budget"
-    goal: str = "end"
-    steps: int = 4
-    capacity: int | None = None
-    candidates: int = 16
-
-    def __post_init__(self):
-        if self.stop not in STOP_RULES:
-            raise ValueError(f"PlannerConfig.stop: expected one of {', '.join(STOP_RULES)}, got {self.stop!r}")
-        if self.goal not in GOAL_TESTS:
-            raise ValueError(f"PlannerConfig.goal: expected one of {', '.join(GOAL_TESTS)}, got {self.goal!r}")
-        for name in ("iterations", "batch", "steps", "candidates"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"PlannerConfig.{name}: expected a positive integer, got {value!r}")
-        if self.capacity is not None and (not isinstance(self.capacity, int) or self.capacity < 1):
-            raise ValueError(f"PlannerConfig.capacity: expected a positive integer or None, got {self.capacity!r}")
-
-    @property
-    def nodes(self) -> int:
-        """The node capacity in effect."""
-        return self.capacity if self.capacity is not None else 2 * self.iterations + 1
-
-
-def _as_key(seed):
-    seed = jnp.asarray(seed)
-    return seed if jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key) else jax.random.key(seed)
-
-
-def _as_times(times):
-    return jnp.atleast_1d(jnp.asarray(times))
-
-
-class PlanningProblem(eqx.Module):
-    """One planning problem, as a pytree of arrays: `jax.vmap` plans many at once.
-
-    Args:
-        tissue: the tissue map (a Module map, or a plain `psi(p, t)`, wrapped in a
-            `FunctionMap`).
-        needle: the motion model and its parameters (`Needle`).
-        entry: canonical state at the entry (planar: `(x_c, y_c, θ_c)`, cm, cm, rad).
-        workspace: bounds, obstacles and target, in canonical space.
-        entry_time: when the needle enters, s (the tissue's phase).
-        segment_times: the durations a child segment may take, s, shape `(D,)`.
-        goal_bias: probability that a sample is drawn inside the target.
-        clearance: distance kept from every obstacle, cm.
-        key: a JAX PRNG key, or an integer seed.
-    """
-
-    tissue: TissueMap = eqx.field(converter=as_map)
-    """The tissue map."""
-    needle: AbstractNeedle
-    """The motion model."""
-    entry: Array = eqx.field(converter=jnp.asarray)
-    """Canonical state at the entry."""
-    workspace: Workspace
-    """Bounds, obstacles and target."""
-    entry_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
-    """Entry time, s."""
-    segment_times: Array = eqx.field(converter=_as_times, default=4.0)
-    """Child segment durations, s, shape `(D,)`."""
-    goal_bias: Array = eqx.field(converter=jnp.asarray, default=0.1)
-    """Probability of a sample in the target."""
-    clearance: Array = eqx.field(converter=jnp.asarray, default=0.05)
-    """Distance kept from obstacles, cm."""
-    key: Array = eqx.field(converter=_as_key, default=0)
-    """The PRNG key that draws the samples."""
+CHUNK = 16
+"""Steps per iteration of the outer loop (a stopped tree wastes at most this many masked steps)."""
 
 
 class Tree(NamedTuple):
@@ -165,8 +62,6 @@ class Tree(NamedTuple):
     """Whether the node is a goal node (a leaf)."""
     count: Int[Array, ""]
     """Nodes in the tree."""
-    samples: Float[Array, "n 2"]
-    """The whole sample sequence (drawn from the key; independent of `batch`)."""
     drawn: Int[Array, ""]
     """Samples drawn when growing stopped (the command line's `iterations`)."""
     stop: Int[Array, ""]
@@ -220,89 +115,34 @@ class Plan(NamedTuple):
         return Controls(rows[:, 0], rows[:, 1])
 
 
-# --- the pieces ---------------------------------------------------------------------------
+class _Columns(NamedTuple):
+    """Where each node field sits in the node array (one row a node)."""
+
+    state: slice
+    position: slice
+    time: int
+    parent: int
+    bevel: int
+    expanded: int
+    goal: int
+    width: int
+
+    @classmethod
+    def of(cls, n: int, d: int) -> "_Columns":
+        base = n + d
+        return cls(slice(0, n), slice(n, base), base, base + 1, base + 2, base + 3, base + 4, base + 5)
 
 
-def segment_valid(path: TipPath, problem: PlanningProblem) -> Bool[Array, ""]:
-    """The default validity test: the rollout finished (no singular map) and its whole path,
-    every saved point and the chords between them, is inside the bounds and `clearance` (cm)
-    from every obstacle.
-
-    Args:
-        path: a segment's `TipPath`.
-        problem: the planning problem (its `workspace` and `clearance`).
-
-    Returns:
-        Whether the segment is valid.
-    """
-    return (path.status == Status.ok) & path_feasible(path.position, problem.workspace, problem.clearance)
-
-
-def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""], Int[Array, ""]]:
-    """The thesis's goal test: the segment's end lies in the target.
-
-    Args:
-        path: a segment's `TipPath`.
-        problem: the planning problem (its `workspace.target`).
-
-    Returns:
-        `(hit, index)`: whether the end is in the target, and the index of the point the
-        child node is made from (the last).
-    """
-    last = path.t.shape[0] - 1
-    return in_target(path.position[last], problem.workspace.target), jnp.int32(last)
-
-
-_GOALS = {"end": goal_at_end}
-
-
-def draw_samples(key, n: int, space: Workspace, goal_bias: ScalarLike, candidates: int = 32) -> Float[Array, "n 2"]:
-    """`n` samples: with probability `goal_bias` uniform over the target, else uniform over
-    the bounds outside the obstacles (rejection sampling, `candidates` tries each).
-
-    Args:
-        key: a JAX PRNG key.
-        n: samples.
-        space: the workspace.
-        goal_bias: probability of a sample in the target.
-        candidates: tries per sample.
-
-    Returns:
-        The samples, cm.
-    """
-    bias_key, free_key, goal_key = jax.random.split(key, 3)
-    bounds = space.bounds
-    free = _uniform_in(free_key, bounds[:2], bounds[2:], (n, candidates))
-    blocked = jax.vmap(jax.vmap(lambda p: jnp.any(inside(p, space.obstacles))))(free)
-    target = space.target.vertices[0]
-    goal = _uniform_in(goal_key, jnp.min(target, axis=0), jnp.max(target, axis=0), (n, candidates))
-    outside_goal = ~jax.vmap(jax.vmap(lambda p: in_target(p, space.target)))(goal)
-
-    def first(points, rejected):
-        index = jnp.where(jnp.all(rejected), candidates - 1, jnp.argmin(rejected))
-        return points[index]
-
-    free_pick = jax.vmap(first)(free, blocked)
-    goal_pick = jax.vmap(first)(goal, outside_goal)
-    towards_goal = jax.random.uniform(bias_key, (n,), dtype=bounds.dtype) < goal_bias
-    return jnp.where(towards_goal[:, None], goal_pick, free_pick)
-
-
-def _uniform_in(key, lower, upper, shape):
-    return lower + (upper - lower) * jax.random.uniform(key, shape + (2,), dtype=lower.dtype)
-
-
-def children(segment_times: Float[Array, " D"]) -> Controls:
-    """The controls every expansion rolls out: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`.
-
-    Args:
-        segment_times: the durations, s.
-
-    Returns:
-        `Controls` of length `2·D`.
-    """
-    bevel = jnp.repeat(jnp.array([1.0, -1.0], segment_times.dtype), segment_times.shape[0])
-    return Controls(bevel, jnp.tile(segment_times, 2))
+def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
+    """`cumsum(flags)`, written out for the few children of a step (a cumulative sum is a
+    kernel of its own on XLA's CPU runtime; a handful of adds fuse with their neighbours)."""
+    if flags.shape[0] > 32:
+        return jnp.cumsum(flags)
+    counts, total = [], jnp.int32(0)
+    for flag in flags:
+        total = total + flag.astype(jnp.int32)
+        counts.append(total)
+    return jnp.stack(counts)
 
 
 def _cut(path: TipPath, index) -> TipPath:
@@ -315,10 +155,158 @@ def _cut(path: TipPath, index) -> TipPath:
     )
 
 
-# --- the planner --------------------------------------------------------------------------
-
-
 @eqx.filter_jit
+def grow(
+    problem: PlanningProblem,
+    *,
+    config: PlannerConfig = PlannerConfig(),
+    capacity: int | None = None,
+    on_step: Callable | None = None,
+    propagate: Callable[..., TipPath] = propagate_segment,
+    valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
+    goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
+) -> "Plan":
+    """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
+
+    Args:
+        problem: the `PlanningProblem`.
+        config: the static settings.
+        capacity: node capacity (default `config.nodes`); a tree that fills stops with
+            `Stop.capacity`.
+        on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
+        propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
+        valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
+        goal: `goal(path, problem) -> (hit, index)`; by default the test `config.goal` names.
+
+    Returns:
+        The `Plan`, with its `Tree`.
+    """
+    goal_test = goal or _GOALS[config.goal]
+    truncates = goal_test is not goal_at_end  # the end test never cuts a segment short
+    psi, needle, space = problem.tissue, problem.needle, problem.workspace
+    entry = jnp.asarray(problem.entry)
+    dtype = entry.dtype
+    n, batch = config.iterations, config.batch
+    capacity = capacity or config.nodes
+    options = children(problem.segment_times.astype(dtype))
+    width = options.bevel.shape[0]  # children per expansion
+    root_position = needle.position(entry)
+    columns = _Columns.of(entry.shape[0], root_position.shape[0])
+    end_width = columns.time + 1  # a child's end: state, position, time
+    root_goal = in_target(root_position, space.target)
+    root = jnp.concatenate(
+        [entry, root_position, jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, root_goal]).astype(dtype)]
+    )
+    nodes = jnp.zeros((capacity, columns.width), dtype).at[0].set(root)
+    first_stop = jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running)
+    slots = jnp.arange(capacity)
+
+    def expand(rows):
+        """The children of node rows: their ends, whether each is valid, whether it hits."""
+
+        def one(q, t, control):
+            path = propagate(psi, needle, control, q, t, steps=config.steps)
+            hit, first = goal_test(path, problem)
+            cut = jnp.where(hit, first, path.t.shape[0] - 1)
+            if truncates:
+                path = _cut(path, cut)
+            end = jnp.concatenate([path.canonical[cut], path.position[cut], path.t[cut][None]])
+            return end, valid(path, problem), hit
+
+        every = jax.vmap(one, in_axes=(None, None, 0))  # children of one node
+        return jax.vmap(every, in_axes=(0, 0, None))(rows[:, columns.state], rows[:, columns.time], options)
+
+    def step(carry, points):
+        nodes, count, drawn, stop, unexpanded = carry
+        running = (stop == Stop.running) & (drawn < n)
+        open_nodes = (slots < count) & (nodes[:, columns.expanded] == 0) & (nodes[:, columns.goal] == 0)
+        exhausted = unexpanded == 0  # counted, not reduced from open_nodes: one kernel less
+        active = running & ~exhausted & (drawn + jnp.arange(batch) < n)
+        offset = points[:, None, :] - nodes[None, :, columns.position]
+        distance2 = dot(offset, offset)
+        pick = jnp.argmin(jnp.where(open_nodes[None, :], distance2, jnp.inf), axis=1)  # ties: lower index
+        earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
+        effective = active & ~jnp.any(earlier & active[None, :], axis=1)
+        picked = nodes[pick]
+        child_end, child_ok, hit = expand(picked)
+        child_end, hit = child_end.reshape(-1, end_width), hit.reshape(-1)
+        feasible = jnp.repeat(effective, width) & child_ok.reshape(-1)
+        order = _running_count(feasible)
+        added = order[-1]
+        full = count + added > capacity
+        grown = feasible & ~full
+        bevel = jnp.tile(options.bevel, batch)
+        new = jnp.concatenate(
+            [
+                child_end,
+                jnp.stack(
+                    [jnp.repeat(pick, width).astype(dtype), bevel, jnp.zeros_like(bevel), hit.astype(dtype)], axis=1
+                ),
+            ],
+            axis=1,
+        )
+        # One scatter: the new children after the last node, and the picked nodes expanded.
+        slot = jnp.where(grown, count + order - 1, capacity)  # out of range: dropped
+        expanded = jnp.where(effective & ~full, pick, capacity)
+        nodes = nodes.at[jnp.concatenate([slot, expanded])].set(
+            jnp.concatenate([new, picked.at[:, columns.expanded].set(1.0)]), mode="drop"
+        )
+        stepped = running & ~exhausted & ~full
+        count = jnp.where(stepped, count + added, count).astype(jnp.int32)
+        change = _running_count(grown & ~hit)[-1] - _running_count(effective & ~full)[-1]
+        unexpanded = jnp.where(stepped, unexpanded + change, unexpanded).astype(jnp.int32)
+        drawn = jnp.where(stepped, jnp.minimum(drawn + batch, n), drawn).astype(jnp.int32)
+        found = jnp.any(grown & hit)
+        stop = jnp.where(
+            running,
+            jnp.select(
+                [exhausted, full, found & (config.stop == "first_solution")],
+                [Stop.exhausted, Stop.capacity, Stop.first_solution],
+                Stop.running,
+            ),
+            stop,
+        ).astype(jnp.int32)
+        if on_step is not None:
+            jax.debug.callback(lambda d, c, r: on_step(d, c) if r else None, drawn, count, stepped, ordered=True)
+        return (nodes, count, drawn, stop, unexpanded), None
+
+    def chunk(carry):
+        # A chunk of CHUNK steps starts at a multiple of CHUNK·batch samples: whole blocks.
+        first_block = carry[2] // SAMPLE_BLOCK
+        blocks = CHUNK * batch // SAMPLE_BLOCK
+        points = jax.vmap(lambda b: sample_block(problem, b, candidates=config.candidates))(
+            first_block + jnp.arange(blocks)
+        )
+        return jax.lax.scan(step, carry, points.reshape(CHUNK, batch, 2))[0]
+
+    carry = (nodes, jnp.int32(1), jnp.int32(0), first_stop.astype(jnp.int32), (~root_goal).astype(jnp.int32))
+    nodes, count, drawn, stop, _ = jax.lax.while_loop(lambda c: (c[3] == Stop.running) & (c[2] < n), chunk, carry)
+    stop = jnp.where(stop == Stop.running, Stop.budget, stop).astype(jnp.int32)
+    is_node = slots < count
+    is_goal = is_node & (nodes[:, columns.goal] > 0)
+    time = nodes[:, columns.time]
+    best = jnp.where(jnp.any(is_goal), jnp.argmin(jnp.where(is_goal, time, jnp.inf)), -1).astype(jnp.int32)
+    distances = jax.vmap(lambda p: target_distance(p, space.target))(nodes[:, columns.position])
+    tree = Tree(
+        canonical=nodes[:, columns.state],
+        time=time,
+        parent=nodes[:, columns.parent].astype(jnp.int32),
+        bevel=nodes[:, columns.bevel],
+        expanded=nodes[:, columns.expanded] > 0,
+        goal=nodes[:, columns.goal] > 0,
+        count=count,
+        drawn=drawn,
+        stop=stop,
+        best=best,
+        closest=jnp.min(jnp.where(is_node, distances, jnp.inf)),
+    )
+    return _extract(tree)
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(tree))
+
+
 def plan(
     problem: PlanningProblem,
     *,
@@ -327,9 +315,9 @@ def plan(
     propagate: Callable[..., TipPath] = propagate_segment,
     valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
     goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
-) -> Plan:
-    """Grow the tree of Algorithm 1 from the problem's entry and take its best plan. Pure and
-    jitted; `jax.vmap` it over problems.
+) -> "Plan":
+    """Grow the tree of Algorithm 1 from the problem's entry and take its best plan. Pure:
+    `jax.jit` and `jax.vmap` it over problems.
 
     Each step draws `batch` samples; each picks its nearest node (Euclidean, canonical
     position) among those neither expanded nor in the target; a sample whose pick an earlier
@@ -337,6 +325,10 @@ def plan(
     node (`children(segment_times)`) is rolled out in one vmapped call, checked in one
     vectorised test, and the valid ones appended in sample order. A child whose segment
     reaches the target is a goal node, and a leaf.
+
+    The cost follows the samples drawn and the nodes made, not `iterations`: samples are
+    drawn a chunk at a time inside the loop, and (called from Python, with
+    `config.capacity = None`) the node capacity starts small and doubles when it fills.
 
     Args:
         problem: the `PlanningProblem`.
@@ -351,94 +343,15 @@ def plan(
     Returns:
         The `Plan`, with its `Tree`.
     """
-    goal = goal or _GOALS[config.goal]
-    psi, needle = problem.tissue, problem.needle
-    space = problem.workspace
-    entry = jnp.asarray(problem.entry)
-    dtype = entry.dtype
-    n, batch, capacity = config.iterations, config.batch, config.nodes
-    samples = draw_samples(problem.key, n, space, problem.goal_bias, config.candidates)
-    options = children(problem.segment_times.astype(dtype))
-    width = options.bevel.shape[0]  # children per expansion
-    root_goal = in_target(needle.position(entry), space.target)
-    tree = Tree(
-        canonical=jnp.zeros((capacity,) + entry.shape, dtype).at[0].set(entry),
-        time=jnp.zeros(capacity, dtype).at[0].set(jnp.asarray(problem.entry_time, dtype)),
-        parent=jnp.full(capacity, -1, jnp.int32),
-        bevel=jnp.zeros(capacity, dtype),
-        expanded=jnp.zeros(capacity, bool),
-        goal=jnp.zeros(capacity, bool).at[0].set(root_goal),
-        count=jnp.int32(1),
-        samples=samples,
-        drawn=jnp.int32(0),
-        stop=jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running).astype(
-            jnp.int32
-        ),
-        best=jnp.int32(-1),
-        closest=jnp.asarray(jnp.inf, dtype),
-    )
-    nodes = jnp.arange(capacity)
-
-    def step(tree):
-        expandable = (nodes < tree.count) & ~tree.expanded & ~tree.goal
-        exhausted = ~jnp.any(expandable)
-        index = tree.drawn + jnp.arange(batch)
-        active = (index < n) & ~exhausted
-        points = samples[jnp.minimum(index, n - 1)]
-        positions = jax.vmap(needle.position)(tree.canonical)
-        distance2 = jnp.sum((points[:, None, :] - positions[None, :, :]) ** 2, axis=-1)
-        pick = jnp.argmin(jnp.where(expandable[None, :], distance2, jnp.inf), axis=1)  # ties: lower index
-        earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
-        effective = active & ~jnp.any(earlier & active[None, :], axis=1)
-
-        parents = jnp.repeat(pick, width)
-        child = jax.tree.map(lambda c: jnp.tile(c, batch), options)
-        paths = jax.vmap(lambda q, t, c: propagate(psi, needle, c, q, t, steps=config.steps))(
-            tree.canonical[parents], tree.time[parents], child
-        )
-        hit, first = jax.vmap(lambda p: goal(p, problem))(paths)
-        last = paths.t.shape[1] - 1
-        cut = jnp.where(hit, first, last)
-        paths = jax.vmap(_cut)(paths, cut)
-        feasible = jnp.repeat(effective, width) & jax.vmap(lambda p: valid(p, problem))(paths)
-        rows = jnp.arange(parents.shape[0])
-        slot = tree.count + jnp.cumsum(feasible) - 1
-        added = jnp.sum(feasible)
-        full = tree.count + added > capacity
-        slot = jnp.where(feasible & ~full, slot, capacity)  # out of range: dropped
-
-        def put(array, values):
-            return array.at[slot].set(values, mode="drop")
-
-        grown = tree._replace(
-            canonical=put(tree.canonical, paths.canonical[rows, cut]),
-            time=put(tree.time, paths.t[rows, cut]),
-            parent=put(tree.parent, parents.astype(jnp.int32)),
-            bevel=put(tree.bevel, child.bevel),
-            goal=put(tree.goal, hit),
-            expanded=tree.expanded.at[jnp.where(effective & ~full, pick, capacity)].set(True, mode="drop"),
-            count=jnp.where(full, tree.count, tree.count + added).astype(jnp.int32),
-            drawn=jnp.where(exhausted | full, tree.drawn, jnp.minimum(tree.drawn + batch, n)).astype(jnp.int32),
-        )
-        found = jnp.any(feasible & hit) & ~full
-        stop = jnp.select(
-            [exhausted, full, found & (config.stop == "first_solution")],
-            [Stop.exhausted, Stop.capacity, Stop.first_solution],
-            Stop.running,
-        ).astype(jnp.int32)
-        grown = grown._replace(stop=stop)
-        if on_step is not None:
-            jax.debug.callback(on_step, grown.drawn, grown.count, ordered=True)
-        return grown
-
-    tree = jax.lax.while_loop(lambda tr: (tr.stop == Stop.running) & (tr.drawn < n), step, tree)
-    tree = tree._replace(stop=jnp.where(tree.stop == Stop.running, Stop.budget, tree.stop).astype(jnp.int32))
-    is_node = nodes < tree.count
-    arrival = jnp.where(is_node & tree.goal, tree.time, jnp.inf)
-    best = jnp.where(jnp.any(is_node & tree.goal), jnp.argmin(arrival), -1)
-    distances = jax.vmap(lambda q: target_distance(needle.position(q), space.target))(tree.canonical)
-    closest = jnp.min(jnp.where(is_node, distances, jnp.inf))
-    return _extract(tree._replace(best=best.astype(jnp.int32), closest=closest))
+    pieces = {"on_step": on_step, "propagate": propagate, "valid": valid, "goal": goal}
+    if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
+        return grow(problem, config=config, capacity=config.nodes, **pieces)
+    capacity = config.first_capacity
+    while True:
+        result = grow(problem, config=config, capacity=capacity, **pieces)
+        if int(result.tree.stop) != Stop.capacity or capacity >= config.nodes:
+            return result
+        capacity = min(2 * capacity, config.nodes)
 
 
 def _extract(tree: Tree) -> Plan:
@@ -481,110 +394,4 @@ def _extract(tree: Tree) -> Plan:
         final_canonical=jnp.where(found, tree.canonical[goal], jnp.nan),
         nodes=ordered.astype(jnp.int32),
         tree=tree,
-    )
-
-
-# --- paths of a tree --------------------------------------------------------------------------
-
-
-@eqx.filter_jit
-def edge_paths(
-    tree: Tree, problem: PlanningProblem, *, steps: int = 4, propagate: Callable[..., TipPath] = propagate_segment
-) -> TipPath:
-    """The segment that led to each node, propagated again as the planner propagated it (the
-    tree stores no paths). The root's, and those of unused slots, have zero duration.
-
-    Args:
-        tree: a grown `Tree`.
-        problem: its `PlanningProblem`.
-        steps: the planner's steps per segment (`PlannerConfig.steps`).
-        propagate: the planner's propagator.
-
-    Returns:
-        A `TipPath` whose leaves have a leading axis of the tree's capacity.
-    """
-    parent = jnp.maximum(tree.parent, 0)
-    duration = jnp.where(tree.parent >= 0, tree.time - tree.time[parent], 0.0)
-    return jax.vmap(lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=steps))(
-        tree.canonical[parent], tree.time[parent], Controls(tree.bevel, duration)
-    )
-
-
-@eqx.filter_jit
-def plan_path(plan: Plan, problem: PlanningProblem, *, steps: int = 4) -> TipPath:
-    """The plan's path from the entry to the goal, edge after edge, as the planner saw it.
-
-    Args:
-        plan: a `Plan`.
-        problem: its `PlanningProblem`.
-        steps: the planner's steps per segment (`PlannerConfig.steps`).
-
-    Returns:
-        One `TipPath`; points of unused edges are `valid = False`.
-    """
-    edges = edge_paths(plan.tree, problem, steps=steps)
-    nodes = plan.nodes[1:]
-    picked = jax.tree.map(lambda leaf: leaf[jnp.maximum(nodes, 0)], edges)
-    flat = jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), picked)
-    used = jnp.repeat(nodes > 0, steps + 1)
-    return flat._replace(valid=flat.valid & used, status=jnp.max(picked.status))
-
-
-# --- verification ---------------------------------------------------------------------------
-
-
-class PlanCheck(NamedTuple):
-    """A plan re-simulated from the entry, tested against the workspace."""
-
-    inside_bounds: Bool[Array, ""]
-    """Whether every saved point is inside the bounds."""
-    clearance: Float[Array, ""]
-    """Least distance (cm) between the path (all saves and chords) and any obstacle."""
-    in_target: Bool[Array, ""]
-    """Whether the tip is in the target at the plan's end."""
-    final_canonical: State
-    """The canonical state at the plan's end."""
-    status: Int[Array, ""]
-    """The rollout's `Status` value."""
-
-    @property
-    def ok(self) -> Bool[Array, ""]:
-        """The rollout finished, inside the bounds, clear of every obstacle, in the target."""
-        return (self.status == Status.ok) & self.inside_bounds & (self.clearance > 0) & self.in_target
-
-
-@eqx.filter_jit
-def check_plan(
-    psi: TissueMap,
-    needle: AbstractNeedle,
-    controls: Any,
-    entry: State,
-    t0: ScalarLike,
-    space: Workspace,
-    *,
-    solver: Solver = Adaptive(),
-) -> PlanCheck:
-    """Run `controls` from `entry` at `t0` with the accurate solver and test the whole path
-    against the bounds, the obstacles and the target.
-
-    Args:
-        psi: the tissue map.
-        needle: the motion model and its parameters.
-        controls: the plan's controls (`Plan.controls_used()`).
-        entry: canonical state at `t0`.
-        t0: entry time, s.
-        space: the workspace.
-        solver: the rollout's solver (`Adaptive()`).
-
-    Returns:
-        The `PlanCheck`.
-    """
-    path = simulate_path(psi, needle, controls, entry, t0, solver=solver)
-    points = path.position
-    return PlanCheck(
-        inside_bounds=jnp.all(in_bounds(points, space.bounds)),
-        clearance=path_clearance(points, space.obstacles),
-        in_target=in_target(points[-1], space.target),
-        final_canonical=path.canonical[-1],
-        status=path.status,
     )

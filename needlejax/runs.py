@@ -26,8 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .planning import PlannerConfig, PlanningProblem, Stop
+from .plans import PlanCheck, check_plan
 from .rollout import Controls, Endpoint, FixedStep, Status, simulate, simulate_endpoint, simulate_path
-from .rrt import Plan, PlanCheck, PlannerConfig, PlanningProblem, Stop, check_plan, plan
+from .rrt import Plan, grow, plan
 from .scenario import Scenario
 from .trajectory import Trajectory, insertion_length
 
@@ -371,11 +373,13 @@ def plan_scenario(
     config = scenario.planner_config()
     phase("compile")
     start = time.perf_counter()
-    compiled = plan.lower(problem, config=config, on_step=on_step).compile()
+    # The first capacity's compilation, timed apart; `plan` then finds it compiled (and
+    # compiles again only if the tree outgrows that capacity).
+    grow.lower(problem, config=config, capacity=config.first_capacity, on_step=on_step).compile()
     compile_seconds = time.perf_counter() - start
     phase("plan")
     start = time.perf_counter()
-    planned = jax.block_until_ready(compiled(problem, config=config, on_step=on_step))
+    planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start
     tree, found = planned.tree, bool(planned.found)
     result = {

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 
 from .geometry import Workspace, rectangle, workspace
 from .kinematics import Needle
+from .planning import PlannerConfig, PlanningProblem
 from .rollout import Adaptive, Controls, FixedStep, Solver
-from .rrt import PlannerConfig, PlanningProblem
 from .tissue import TissueMap, map_parameters, resolve_map
 
 

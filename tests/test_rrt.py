@@ -14,7 +14,7 @@ from thesis import CHAPTER_4
 
 import needlejax as nj
 from needlejax import geometry as g
-from needlejax import rrt
+from needlejax import planning
 from needlejax.scenario import load
 from needlejax.workspaces import random_workspace
 
@@ -49,7 +49,7 @@ class Problem:
         )
         self.entry, self.t0 = np.asarray(entry, float), float(t0)
         self.space = g.workspace(self.bounds, self.obstacles, self.target)
-        self.config = rrt.PlannerConfig(iterations=iterations, batch=batch, stop=stop, goal="end")
+        self.config = planning.PlannerConfig(iterations=iterations, batch=batch, stop=stop, goal="end")
         self.segment_time, self.clearance, self.goal_bias, self.seed = segment_time, clearance, goal_bias, seed
 
     @classmethod
@@ -95,7 +95,7 @@ def from_random(seed, **changes):
 # --- a pure-Python Algorithm 1 ----------------------------------------------------------
 
 _propagate = jax.jit(
-    lambda q, t, s, duration: nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=rrt.PlannerConfig().steps)
+    lambda q, t, s, duration: nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=planning.PlannerConfig().steps)
 )
 
 
@@ -171,7 +171,9 @@ def reference_tree(problem, samples):
 def test_tree_matches_python_reference(name, changes):
     problem = Problem.from_scenario(ROOT / "scenarios" / f"{name}.toml", **changes)
     tree = problem.tree()
-    nodes, drawn, stop = reference_tree(problem, np.asarray(tree.samples))
+    nodes, drawn, stop = reference_tree(
+        problem, np.asarray(planning.samples(problem.problem(), problem.config.iterations))
+    )
     count = int(tree.count)
     assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
@@ -329,14 +331,14 @@ def test_deterministic_for_a_seed():
     a, b = problem.tree(), problem.tree()
     np.testing.assert_array_equal(a.canonical, b.canonical)
     problem.seed = 1
-    assert not np.array_equal(problem.tree().samples, a.samples)
+    assert not np.array_equal(problem.tree().canonical, a.canonical)
     key = nj.plan(problem.problem(key=jax.random.key(1)), config=problem.config).tree  # a key is a seed too
-    np.testing.assert_array_equal(key.samples, problem.tree().samples)
+    np.testing.assert_array_equal(key.canonical, problem.tree().canonical)
 
 
 def test_capacity_stops_instead_of_crashing():
     problem = from_random(4)
-    problem.config = rrt.PlannerConfig(iterations=400, capacity=50, goal="end")
+    problem.config = planning.PlannerConfig(iterations=400, capacity=50, goal="end")
     tree = problem.tree()
     assert nj.Stop(int(tree.stop)) is nj.Stop.capacity
     assert int(tree.count) <= 50 and int(tree.drawn) < problem.config.iterations
@@ -353,12 +355,12 @@ def test_capacity_stops_instead_of_crashing():
 )
 def test_planner_config_rejects_unknown_settings(change, message):
     with pytest.raises(ValueError, match=message):
-        rrt.PlannerConfig(**change)
+        planning.PlannerConfig(**change)
 
 
 def test_samples_follow_goal_bias_and_avoid_obstacles():
     problem = from_random(5)
-    samples = np.asarray(rrt.draw_samples(jax.random.key(0), 4000, problem.space, 0.25))
+    samples = np.asarray(planning.samples(problem.problem(goal_bias=0.25), 4000))
     target = Polygon(problem.target)
     in_target = np.array([target.contains(Point(p)) for p in samples])
     assert 0.22 < in_target.mean() < 0.32  # the bias, plus free samples that land there
@@ -413,7 +415,7 @@ def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner()
 
     single = Problem.from_scenario(ROOT / "scenarios" / "plan_single_obstacle.toml")
     problem = single.problem(tissue=nj.Identity(), needle=needle, entry=entry)
-    plan = nj.plan(problem, config=rrt.PlannerConfig(iterations=400, goal="end"))
+    plan = nj.plan(problem, config=planning.PlannerConfig(iterations=400, goal="end"))
     assert plan.tree.canonical.shape[1] == 4 and bool(plan.found)
     kappa = np.asarray(plan.tree.canonical[: int(plan.tree.count), 3])
     np.testing.assert_allclose(kappa, 0.02 + 0.004 * np.asarray(plan.tree.time[: int(plan.tree.count)]))

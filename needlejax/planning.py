@@ -1,0 +1,266 @@
+"""A planning problem as OMPL splits it: the problem itself (a pytree), the planner's static
+settings, and the pieces a planner sees — the samples, the children an expansion rolls out,
+the validity of a segment and the goal test. `docs/model.md` ("The planner") fixes their
+semantics.
+"""
+
+import dataclasses
+import enum
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._custom_types import TissueMap
+from .geometry import Workspace, in_target, inside, path_feasible
+from .kinematics import AbstractNeedle
+from .rollout import Controls, Status, TipPath
+from .tissue import as_map
+
+
+class Stop(enum.IntEnum):
+    """Why growing a tree ended (`Tree.stop`); the names are the command line's `stop`."""
+
+    running = 0
+    """Still growing (never in a returned tree)."""
+    budget = 1
+    """All `iterations` samples were drawn."""
+    exhausted = 2
+    """No node was left to expand: the tree cannot grow."""
+    first_solution = 3
+    """A goal node was added and `PlannerConfig.stop` is `"first_solution"`."""
+    capacity = 4
+    """The node arrays were full."""
+
+
+STOP_RULES = ("budget", "first_solution")
+"""The values `PlannerConfig.stop` accepts."""
+GOAL_TESTS = ("end",)
+INITIAL_CAPACITY = 1024
+"""Where a growing node capacity starts (`PlannerConfig.capacity = None`)."""
+"""The values `PlannerConfig.goal` accepts: `"end"` is the thesis's test on node ends."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """The planner's static settings: hashable, one compilation per distinct config.
+
+    Args:
+        iterations: the sample budget `n` (the thesis's number of iterations).
+        batch: samples per frontier step; 1 is the thesis's serial algorithm. On a 2-core
+            CPU the serial tree is the fastest per sample (`benchmarks/plan.py`).
+        stop: `"budget"` grows the tree to the budget; `"first_solution"` ends at the first
+            goal node.
+        goal: the built-in goal test when `plan` is given none: `"end"` (the thesis's test
+            on the segment's end).
+        steps: RK4 steps per segment; every step end is checked, and the chords between
+            them. A chord of length `c` strays at most `c²κ_c/8` from the arc (κ_c the
+            canonical curvature, here below 0.07 1/cm): for the thesis's 4 cm segments in 4
+            steps, < 0.01 cm, inside the default clearance of 0.05 cm.
+        capacity: node capacity. `None` (the default) grows it: a call from Python starts
+            at `min(2·iterations + 1, 1024)` and plans again with double the capacity
+            whenever the arrays fill (the same samples give the same tree); inside
+            `jax.jit` or `jax.vmap`, where shapes are fixed, it is `2·iterations + 1`,
+            which never fills. An integer fixes it (a tree that fills stops: `capacity`).
+        candidates: rejection-sampling tries per sample for a point outside the obstacles
+            (or inside a polygonal target); the last try is kept if all fail.
+
+    Raises:
+        ValueError: for an unknown `stop` or `goal`, or a non-positive count.
+    """
+
+    iterations: int = 400
+    batch: int = 1
+    stop: str = "budget"
+    goal: str = "end"
+    steps: int = 4
+    capacity: int | None = None
+    candidates: int = 16
+
+    def __post_init__(self):
+        if self.stop not in STOP_RULES:
+            raise ValueError(f"PlannerConfig.stop: expected one of {', '.join(STOP_RULES)}, got {self.stop!r}")
+        if self.goal not in GOAL_TESTS:
+            raise ValueError(f"PlannerConfig.goal: expected one of {', '.join(GOAL_TESTS)}, got {self.goal!r}")
+        for name in ("iterations", "batch", "steps", "candidates"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"PlannerConfig.{name}: expected a positive integer, got {value!r}")
+        if self.capacity is not None and (not isinstance(self.capacity, int) or self.capacity < 1):
+            raise ValueError(f"PlannerConfig.capacity: expected a positive integer or None, got {self.capacity!r}")
+
+    @property
+    def nodes(self) -> int:
+        """The largest node capacity: `capacity`, or `2·iterations + 1`, which never fills."""
+        return self.capacity if self.capacity is not None else 2 * self.iterations + 1
+
+    @property
+    def first_capacity(self) -> int:
+        """The capacity a call from Python starts with."""
+        return self.capacity if self.capacity is not None else min(self.nodes, INITIAL_CAPACITY)
+
+
+def _as_key(seed):
+    seed = jnp.asarray(seed)
+    return seed if jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key) else jax.random.key(seed)
+
+
+def _as_times(times):
+    return jnp.atleast_1d(jnp.asarray(times))
+
+
+class PlanningProblem(eqx.Module):
+    """One planning problem, as a pytree of arrays: `jax.vmap` plans many at once.
+
+    Args:
+        tissue: the tissue map (a Module map, or a plain `psi(p, t)`, wrapped in a
+            `FunctionMap`).
+        needle: the motion model and its parameters (`Needle`).
+        entry: canonical state at the entry (planar: `(x_c, y_c, θ_c)`, cm, cm, rad).
+        workspace: bounds, obstacles and target, in canonical space.
+        entry_time: when the needle enters, s (the tissue's phase).
+        segment_times: the durations a child segment may take, s, shape `(D,)`.
+        goal_bias: probability that a sample is drawn inside the target.
+        clearance: distance kept from every obstacle, cm.
+        key: a JAX PRNG key, or an integer seed.
+    """
+
+    tissue: TissueMap = eqx.field(converter=as_map)
+    """The tissue map."""
+    needle: AbstractNeedle
+    """The motion model."""
+    entry: Array = eqx.field(converter=jnp.asarray)
+    """Canonical state at the entry."""
+    workspace: Workspace
+    """Bounds, obstacles and target."""
+    entry_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """Entry time, s."""
+    segment_times: Array = eqx.field(converter=_as_times, default=4.0)
+    """Child segment durations, s, shape `(D,)`."""
+    goal_bias: Array = eqx.field(converter=jnp.asarray, default=0.1)
+    """Probability of a sample in the target."""
+    clearance: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    """Distance kept from obstacles, cm."""
+    key: Array = eqx.field(converter=_as_key, default=0)
+    """The PRNG key that draws the samples."""
+
+
+def segment_valid(path: TipPath, problem: PlanningProblem) -> Bool[Array, ""]:
+    """The default validity test: the rollout finished (no singular map) and its whole path,
+    every saved point and the chords between them, is inside the bounds and `clearance` (cm)
+    from every obstacle.
+
+    Args:
+        path: a segment's `TipPath`.
+        problem: the planning problem (its `workspace` and `clearance`).
+
+    Returns:
+        Whether the segment is valid.
+    """
+    return (path.status == Status.ok) & path_feasible(path.position, problem.workspace, problem.clearance)
+
+
+def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""], Int[Array, ""]]:
+    """The thesis's goal test: the segment's end lies in the target.
+
+    Args:
+        path: a segment's `TipPath`.
+        problem: the planning problem (its `workspace.target`).
+
+    Returns:
+        `(hit, index)`: whether the end is in the target, and the index of the point the
+        child node is made from (the last).
+    """
+    last = path.t.shape[0] - 1
+    return in_target(path.position[last], problem.workspace.target), jnp.int32(last)
+
+
+_GOALS = {"end": goal_at_end}
+
+
+SAMPLE_BLOCK = 16
+"""Samples are drawn this many at a time, one key per block: sample `i` is a pure function of
+the problem's key and `i`, whatever the batch, the capacity, or when it is drawn."""
+
+
+def _mix(x):
+    """MurmurHash3's 32-bit finaliser: a bijection of uint32 that scrambles every bit."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def _uniform_words(key, block, count: int) -> Float[Array, " count"]:
+    """`count` uniform float32 numbers in [0, 1) for one block of samples: a counter-mode
+    hash of the key's words, the block number and the position. Unlike `jax.random`, whose
+    threefry rounds run as a loop of small kernels on XLA's CPU runtime, it is one fused
+    elementwise computation; its 24-bit resolution is ~1e-6 cm on a 40 cm workspace, far
+    below anything the planner resolves."""
+    seed = jnp.uint32(0x9E3779B9)
+    for word in jax.random.key_data(key).reshape(-1):
+        seed = _mix(seed ^ word.astype(jnp.uint32))
+    base = _mix(seed ^ _mix(jnp.asarray(block).astype(jnp.uint32) + jnp.uint32(0x632BE5AB)))
+    bits = _mix(base + jnp.arange(count, dtype=jnp.uint32) * jnp.uint32(0x9E3779B9))
+    return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+
+
+def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Float[Array, "16 2"]:
+    """Samples `16·block … 16·block + 15`: each, with probability `goal_bias`, uniform over the
+    target's bounding box inside the target, else uniform over the bounds outside the
+    obstacles, by rejection (`candidates` tries; the last is kept if all fail).
+
+    Args:
+        problem: the planning problem (its `key`, `workspace` and `goal_bias`).
+        block: the block's number (0, 1, …).
+        candidates: rejection-sampling tries per sample.
+
+    Returns:
+        The block's samples, cm.
+    """
+    space = problem.workspace
+    dtype = space.bounds.dtype
+    words = _uniform_words(problem.key, block, SAMPLE_BLOCK * (1 + 2 * candidates))
+    towards_goal = words[:SAMPLE_BLOCK] < problem.goal_bias
+    unit = words[SAMPLE_BLOCK:].reshape(SAMPLE_BLOCK, candidates, 2).astype(dtype)
+    target = space.target.vertices[0]
+    goal_lower, goal_upper = jnp.min(target, axis=0), jnp.max(target, axis=0)
+    lower = jnp.where(towards_goal[:, None], goal_lower, space.bounds[:2])[:, None, :]
+    upper = jnp.where(towards_goal[:, None], goal_upper, space.bounds[2:])[:, None, :]
+    points = lower + (upper - lower) * unit
+    blocked = jax.vmap(jax.vmap(lambda p: jnp.any(inside(p, space.obstacles))))(points)
+    outside_goal = ~jax.vmap(jax.vmap(lambda p: in_target(p, space.target)))(points)
+    rejected = jnp.where(towards_goal[:, None], outside_goal, blocked)
+    index = jnp.where(jnp.all(rejected, axis=1), candidates - 1, jnp.argmin(rejected, axis=1))
+    return points[jnp.arange(SAMPLE_BLOCK), index]
+
+
+def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Float[Array, "count 2"]:
+    """The first `count` samples of a problem, as the planner draws them.
+
+    Args:
+        problem: the planning problem.
+        count: how many.
+        candidates: rejection-sampling tries per sample (`PlannerConfig.candidates`).
+
+    Returns:
+        The samples, cm.
+    """
+    blocks = -(-count // SAMPLE_BLOCK)
+    drawn = jax.vmap(lambda b: sample_block(problem, b, candidates=candidates))(jnp.arange(blocks))
+    return drawn.reshape(-1, 2)[:count]
+
+
+def children(segment_times: Float[Array, " D"]) -> Controls:
+    """The controls every expansion rolls out: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`.
+
+    Args:
+        segment_times: the durations, s.
+
+    Returns:
+        `Controls` of length `2·D`.
+    """
+    bevel = jnp.repeat(jnp.array([1.0, -1.0], segment_times.dtype), segment_times.shape[0])
+    return Controls(bevel, jnp.tile(segment_times, 2))

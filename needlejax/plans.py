@@ -1,0 +1,120 @@
+"""A plan after planning: the segments of its tree propagated again as the planner
+propagated them (the tree stores no paths), and the plan verified by an accurate
+re-simulation.
+"""
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._custom_types import ScalarLike, State, TissueMap
+from .geometry import Workspace, in_bounds, in_target, path_clearance
+from .kinematics import AbstractNeedle
+from .planning import PlanningProblem
+from .rollout import Adaptive, Controls, Solver, Status, TipPath, simulate_path
+from .rollout import propagate as propagate_segment
+from .rrt import Plan, Tree
+
+
+@eqx.filter_jit
+def edge_paths(
+    tree: Tree, problem: PlanningProblem, *, steps: int = 4, propagate: Callable[..., TipPath] = propagate_segment
+) -> TipPath:
+    """The segment that led to each node, propagated again as the planner propagated it (the
+    tree stores no paths). The root's, and those of unused slots, have zero duration.
+
+    Args:
+        tree: a grown `Tree`.
+        problem: its `PlanningProblem`.
+        steps: the planner's steps per segment (`PlannerConfig.steps`).
+        propagate: the planner's propagator.
+
+    Returns:
+        A `TipPath` whose leaves have a leading axis of the tree's capacity.
+    """
+    parent = jnp.maximum(tree.parent, 0)
+    duration = jnp.where(tree.parent >= 0, tree.time - tree.time[parent], 0.0)
+    return jax.vmap(lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=steps))(
+        tree.canonical[parent], tree.time[parent], Controls(tree.bevel, duration)
+    )
+
+
+@eqx.filter_jit
+def plan_path(plan: Plan, problem: PlanningProblem, *, steps: int = 4) -> TipPath:
+    """The plan's path from the entry to the goal, edge after edge, as the planner saw it.
+
+    Args:
+        plan: a `Plan`.
+        problem: its `PlanningProblem`.
+        steps: the planner's steps per segment (`PlannerConfig.steps`).
+
+    Returns:
+        One `TipPath`; points of unused edges are `valid = False`.
+    """
+    edges = edge_paths(plan.tree, problem, steps=steps)
+    nodes = plan.nodes[1:]
+    picked = jax.tree.map(lambda leaf: leaf[jnp.maximum(nodes, 0)], edges)
+    flat = jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), picked)
+    used = jnp.repeat(nodes > 0, steps + 1)
+    return flat._replace(valid=flat.valid & used, status=jnp.max(picked.status))
+
+
+class PlanCheck(NamedTuple):
+    """A plan re-simulated from the entry, tested against the workspace."""
+
+    inside_bounds: Bool[Array, ""]
+    """Whether every saved point is inside the bounds."""
+    clearance: Float[Array, ""]
+    """Least distance (cm) between the path (all saves and chords) and any obstacle."""
+    in_target: Bool[Array, ""]
+    """Whether the tip is in the target at the plan's end."""
+    final_canonical: State
+    """The canonical state at the plan's end."""
+    status: Int[Array, ""]
+    """The rollout's `Status` value."""
+
+    @property
+    def ok(self) -> Bool[Array, ""]:
+        """The rollout finished, inside the bounds, clear of every obstacle, in the target."""
+        return (self.status == Status.ok) & self.inside_bounds & (self.clearance > 0) & self.in_target
+
+
+@eqx.filter_jit
+def check_plan(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
+    t0: ScalarLike,
+    space: Workspace,
+    *,
+    solver: Solver = Adaptive(),
+) -> PlanCheck:
+    """Run `controls` from `entry` at `t0` with the accurate solver and test the whole path
+    against the bounds, the obstacles and the target.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        controls: the plan's controls (`Plan.controls_used()`).
+        entry: canonical state at `t0`.
+        t0: entry time, s.
+        space: the workspace.
+        solver: the rollout's solver (`Adaptive()`).
+
+    Returns:
+        The `PlanCheck`.
+    """
+    path = simulate_path(psi, needle, controls, entry, t0, solver=solver)
+    points = path.position
+    return PlanCheck(
+        inside_bounds=jnp.all(in_bounds(points, space.bounds)),
+        clearance=path_clearance(points, space.obstacles),
+        in_target=in_target(points[-1], space.target),
+        final_canonical=path.canonical[-1],
+        status=path.status,
+    )
