@@ -1,20 +1,26 @@
-"""Planning: needlejax's jitted RRT against a serial NumPy implementation of Algorithm 1 and
-OMPL's control-based RRT, on the thesis's Chapter 4 scenarios and on random workspaces.
+"""Planning: needlejax's jitted RRT against the frozen baselines of `baselines.py` (a serial
+NumPy Algorithm 1 and OMPL's control-based RRT), on the thesis's Chapter 4 scenarios and on
+random workspaces; the cost of one step; many problems in one vmapped call against one by
+one; a budget of a million samples; and the command's `plan_seconds` against the library.
 
     pip install '.[bench]' && python benchmarks/plan.py
-    python benchmarks/plan.py --random 20 --ompl-limit 2
+    python benchmarks/plan.py --random 20 --ompl-limit 2 --no-vmap
 
-For each problem: needlejax's compile time, plan time after compile to the full budget, nodes
-per second, success and reach time; the serial implementation (batch = 1 semantics, fed
-needlejax's sample sequence, so the trees must agree) to the full budget; and, to the first
-solution, needlejax with `stop = "first_solution"` against OMPL's `oc.RRT` with a Python
-state propagator running the same model over the same segment and the same validity test.
+For each problem: needlejax's compile time, plan time to the full budget (median of 5),
+microseconds per step (per sample drawn), nodes per second, success and reach time; the
+serial implementation (fed needlejax's sample sequence, so the trees must agree) to the full
+budget; and, to the first solution, needlejax with `stop = "first_solution"` against OMPL's
+`oc.RRT` with a Python state propagator running the same model over the same segment and the
+same validity test. The thesis's goal test (`goal = "end"`) throughout.
 """
 
 import argparse
+import json
 import math
 import os
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -22,35 +28,25 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from baselines import SerialNumpy, ompl_first_solution  # noqa: E402
 
 import needlejax as nj  # noqa: E402
 from needlejax import geometry as g  # noqa: E402
-from needlejax import rrt  # noqa: E402
+from needlejax import planning, rrt  # noqa: E402
 from needlejax.scenario import load  # noqa: E402
 from needlejax.workspaces import random_workspace  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-STEPS = rrt.PlannerConfig().steps  # RK4 steps per segment, as needlejax's planner
 
 
 class Problem:
     def __init__(
-        self,
-        name,
-        bounds,
-        obstacles,
-        target,
-        entry,
-        iterations,
-        needle,
-        amplitude,
-        omega,
-        segment_time=4.0,
-        clearance=0.05,
-        goal_bias=0.1,
-    ):
+        self, name, bounds, obstacles, target, entry, iterations, needle, amplitude, omega,
+        segment_time=4.0, clearance=0.05, goal_bias=0.1,
+    ):  # fmt: skip
         self.name, self.bounds, self.obstacles, self.target = (
             name,
             np.asarray(bounds, float),
@@ -75,210 +71,52 @@ class Problem:
             settings["segment_time"], settings["clearance"], settings["goal_bias"],
         )  # fmt: skip
 
-    def needlejax(self, stop="budget", batch=1):
-        config = rrt.PlannerConfig(iterations=self.iterations, stop=stop, batch=batch, goal="end")
-        problem = nj.PlanningProblem(
+    def problem(self, key=0):
+        return nj.PlanningProblem(
             tissue=nj.PeriodicStretch(amplitude=self.amplitude, omega=self.omega),
             needle=nj.Needle(self.curvature, self.speed), entry=jnp.asarray(self.entry), workspace=self.space,
-            entry_time=0.0, segment_times=self.segment_time, goal_bias=self.goal_bias, clearance=self.clearance, key=0,
+            entry_time=0.0, segment_times=self.segment_time, goal_bias=self.goal_bias, clearance=self.clearance, key=key,
         )  # fmt: skip
+
+    def config(self, stop="budget", batch=1, iterations=None):
+        return planning.PlannerConfig(iterations=iterations or self.iterations, stop=stop, batch=batch, goal="end")
+
+    def needlejax(self, stop="budget", batch=1, repeat=5):
+        """Compile seconds (the first capacity), median plan seconds, and the plan."""
+        problem, config = self.problem(), self.config(stop, batch)
         start = time.perf_counter()
-        compiled = nj.plan.lower(problem, config=config).compile()
+        rrt.grow.lower(problem, config=config, capacity=config.first_capacity).compile()
         compile_s = time.perf_counter() - start
+        jax.block_until_ready(nj.plan(problem, config=config))
         times = []
-        for _ in range(5):
+        for _ in range(repeat):
             start = time.perf_counter()
-            plan = jax.block_until_ready(compiled(problem, config=config))
+            plan = jax.block_until_ready(nj.plan(problem, config=config))
             times.append(time.perf_counter() - start)
         return compile_s, statistics.median(times), plan
-
-
-# --- the serial NumPy implementation ------------------------------------------------------
-
-
-class SerialNumpy:
-    """Algorithm 1 with batch = 1, in NumPy: closed-form right-hand side of the periodic
-    stretch (J = diag(a, 1) is constant in p, so k12 = 0), RK4 with the same steps, NumPy
-    chord-against-edge distances, a linear nearest-node scan."""
-
-    def __init__(self, problem):
-        self.p = problem
-        edges = [(o, np.roll(o, -1, axis=0)) for o in problem.obstacles]
-        self.a = np.concatenate([a for a, _ in edges]) if edges else np.zeros((0, 2))
-        self.b = np.concatenate([b for _, b in edges]) if edges else np.zeros((0, 2))
-
-    def rate(self, t, x, y, theta, bevel):
-        p = self.p
-        a = 1.0 + p.amplitude * math.sin(p.omega * t)
-        c, s = math.cos(theta), math.sin(theta)
-        norm2 = a * a * c * c + s * s
-        step = p.speed / math.sqrt(norm2)
-        return step * c, step * s, p.curvature * p.speed * bevel * norm2 / a
-
-    def propagate(self, q, t, bevel):
-        h = self.p.segment_time / STEPS
-        x, y, theta = q
-        points = [(x, y)]
-        for i in range(STEPS):
-            s = t + i * h
-            k1 = self.rate(s, x, y, theta, bevel)
-            k2 = self.rate(s + h / 2, x + h / 2 * k1[0], y + h / 2 * k1[1], theta + h / 2 * k1[2], bevel)
-            k3 = self.rate(s + h / 2, x + h / 2 * k2[0], y + h / 2 * k2[1], theta + h / 2 * k2[2], bevel)
-            k4 = self.rate(s + h, x + h * k3[0], y + h * k3[1], theta + h * k3[2], bevel)
-            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            theta += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-            points.append((x, y))
-        return np.array([x, y, theta]), np.array(points)
-
-    @staticmethod
-    def _point_segment(p, a, b):
-        ab = b - a
-        length2 = np.sum(ab * ab, axis=-1)
-        s = np.clip(np.sum((p - a) * ab, axis=-1) / np.where(length2 > 0, length2, 1.0), 0, 1)
-        return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
-
-    def inside(self, points, polygon):
-        a, b = polygon, np.roll(polygon, -1, axis=0)
-        px, py = points[:, None, 0], points[:, None, 1]
-        crosses = (a[:, 1] > py) != (b[:, 1] > py)
-        x_at = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / np.where(crosses, b[:, 1] - a[:, 1], 1.0)
-        return np.sum(crosses & (px < x_at), axis=1) % 2 == 1
-
-    def feasible(self, points):
-        xmin, ymin, xmax, ymax = self.p.bounds
-        if not np.all(
-            (points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax)
-        ):
-            return False
-        if len(self.a) == 0:
-            return True
-        if any(self.inside(points, o).any() for o in self.p.obstacles):
-            return False
-        p0, p1 = points[:-1, None, :], points[1:, None, :]
-        a, b = self.a[None], self.b[None]
-
-        def orient(u, v, w):
-            return np.sign(
-                (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
-            )
-
-        if np.any((orient(p0, p1, a) * orient(p0, p1, b) < 0) & (orient(a, b, p0) * orient(a, b, p1) < 0)):
-            return False
-        d = np.minimum(
-            np.minimum(self._point_segment(p0, a, b), self._point_segment(p1, a, b)),
-            np.minimum(self._point_segment(a, p0, p1), self._point_segment(b, p0, p1)),
-        )
-        return d.min() >= self.p.clearance
-
-    def in_target(self, point):
-        return bool(self.inside(point[None], self.p.target)[0])
-
-    def plan(self, samples):
-        q = [self.p.entry]
-        times, parents, expanded, goal = [0.0], [-1], [False], [self.in_target(self.p.entry[:2])]
-        drawn = 0
-        for sample in samples[: self.p.iterations]:
-            open_nodes = np.flatnonzero(~np.array(expanded) & ~np.array(goal))
-            if len(open_nodes) == 0:
-                break
-            positions = np.array(q)[open_nodes, :2]
-            near = int(open_nodes[np.argmin(np.sum((positions - sample) ** 2, axis=1))])
-            for bevel in (1.0, -1.0):
-                end, points = self.propagate(q[near], times[near], bevel)
-                if self.feasible(points):
-                    q.append(end)
-                    times.append(times[near] + self.p.segment_time)
-                    parents.append(near)
-                    expanded.append(False)
-                    goal.append(self.in_target(end[:2]))
-            expanded[near] = True
-            drawn += 1
-        reach = [t for t, is_goal in zip(times, goal) if is_goal]
-        return len(q), drawn, (min(reach) if reach else None)
-
-
-# --- OMPL -----------------------------------------------------------------------------------
-
-
-def ompl_first_solution(problem, serial, limit):
-    """Seconds to OMPL's first valid node in the target, or None within `limit` s."""
-    from ompl import base as ob
-    from ompl import control as oc
-
-    space = ob.RealVectorStateSpace(4)  # x_c, y_c, θ_c, t
-    bounds = ob.RealVectorBounds(4)
-    xmin, ymin, xmax, ymax = problem.bounds
-    for i, (low, high) in enumerate(
-        [(xmin, xmax), (ymin, ymax), (-4 * math.pi, 4 * math.pi), (0.0, 4 * problem.iterations * problem.segment_time)]
-    ):
-        bounds.setLow(i, low)
-        bounds.setHigh(i, high)
-    space.setBounds(bounds)
-    controls = oc.RealVectorControlSpace(space, 1)
-    control_bounds = ob.RealVectorBounds(1)
-    control_bounds.setLow(-1.0)
-    control_bounds.setHigh(1.0)
-    controls.setBounds(control_bounds)
-    setup = oc.SimpleSetup(controls)
-
-    def propagate(start, control, duration, result):
-        # The whole segment is tested here, as needlejax tests it; a failed one ends off-limits.
-        end, points = serial.propagate(
-            np.array([start[0], start[1], start[2]]), start[3], 1.0 if control[0] >= 0 else -1.0
-        )
-        feasible = serial.feasible(points)
-        result[0], result[1], result[2] = (end[0], end[1], end[2]) if feasible else (math.nan, math.nan, math.nan)
-        result[3] = start[3] + duration
-
-    def valid(state):
-        return not math.isnan(state[0])
-
-    setup.setStatePropagator(propagate)
-    setup.setStateValidityChecker(valid)
-    info = setup.getSpaceInformation()
-    info.setPropagationStepSize(problem.segment_time)
-    info.setMinMaxControlDuration(1, 1)
-    start = space.allocState()
-    for i, value in enumerate([*problem.entry, 0.0]):
-        start[i] = value
-    first = {}
-
-    class Target(ob.Goal):
-        def isSatisfied(self, state, *args):
-            hit = not math.isnan(state[0]) and serial.in_target(np.array([state[0], state[1]]))
-            if hit and "t" not in first:
-                first["t"] = time.perf_counter()
-            return hit
-
-    setup.setStartState(start)
-    setup.setGoal(Target(info))
-    setup.setPlanner(oc.RRT(info))
-    began = time.perf_counter()
-    setup.solve(limit)
-    return first["t"] - began if "t" in first else None
 
 
 def row(problem, args):
     compile_s, budget_s, plan = problem.needlejax()
     _, first_s, first_plan = problem.needlejax(stop="first_solution")
-    tree, first_tree = plan.tree, first_plan.tree
+    tree = plan.tree
     serial = SerialNumpy(problem)
+    samples = np.asarray(planning.samples(problem.problem(), problem.iterations))
     start = time.perf_counter()
-    serial_nodes, serial_drawn, serial_reach = serial.plan(np.asarray(tree.samples))
+    serial_nodes, serial_drawn, serial_reach = serial.plan(samples)
     serial_s = time.perf_counter() - start
     ompl = (
-        [ompl_first_solution(problem, serial, args.ompl_limit) for _ in range(args.ompl_runs)]
-        if not args.no_ompl
-        else []
+        [] if args.no_ompl else [ompl_first_solution(problem, serial, args.ompl_limit) for _ in range(args.ompl_runs)]
     )
     ompl_found = [t for t in ompl if t is not None]
+    drawn = int(tree.drawn)
     return {
         "name": problem.name, "n": problem.iterations, "compile": compile_s, "budget_ms": budget_s * 1e3,
+        "us_per_step": budget_s / max(drawn, 1) * 1e6, "drawn": drawn,
         "nodes": int(tree.count), "nodes_per_s": int(tree.count) / budget_s, "found": bool(plan.found),
         "reach": float(plan.reach_time) if bool(plan.found) else None,
         "serial_ms": serial_s * 1e3, "serial_nodes": serial_nodes, "serial_reach": serial_reach,
-        "first_ms": first_s * 1e3, "first_found": int(first_tree.best) >= 0,
+        "first_ms": first_s * 1e3, "first_found": bool(first_plan.found),
         "ompl_ms": statistics.median(ompl_found) * 1e3 if ompl_found else None, "ompl_found": f"{len(ompl_found)}/{len(ompl)}",
     }  # fmt: skip
 
@@ -289,7 +127,7 @@ def fmt(value, spec):
 
 def print_rows(rows):
     header = (
-        f"{'problem':<26} {'n':>5} {'compile s':>9} {'plan ms':>8} {'nodes':>6} {'nodes/s':>9} {'found':>5} {'reach s':>7} | "
+        f"{'problem':<26} {'n':>5} {'compile s':>9} {'plan ms':>8} {'us/step':>7} {'nodes':>6} {'found':>5} {'reach s':>7} | "
         f"{'serial ms':>9} {'same tree':>9} {'speedup':>7} | {'1st ms':>7} {'OMPL 1st ms':>11} {'OMPL ok':>7} {'speedup':>7}"
     )
     print(header)
@@ -298,10 +136,104 @@ def print_rows(rows):
         same = r["serial_nodes"] == r["nodes"] and r["serial_reach"] == r["reach"]
         speedup_ompl = r["ompl_ms"] / r["first_ms"] if r["ompl_ms"] is not None and r["first_found"] else None
         print(
-            f"{r['name']:<26} {r['n']:>5} {r['compile']:>9.2f} {r['budget_ms']:>8.1f} {r['nodes']:>6} {r['nodes_per_s']:>9,.0f} "
+            f"{r['name']:<26} {r['n']:>5} {r['compile']:>9.2f} {r['budget_ms']:>8.1f} {r['us_per_step']:>7.1f} {r['nodes']:>6} "
             f"{'yes' if r['found'] else 'no':>5} {fmt(r['reach'], '7.0f')} | {r['serial_ms']:>9.0f} {'yes' if same else 'NO':>9} "
-            f"{r['serial_ms'] / r['budget_ms']:>6.0f}x | {r['first_ms']:>7.1f} {fmt(r['ompl_ms'], '11.1f')} {r['ompl_found']:>7} {fmt(speedup_ompl, '6.0f')}{'x' if speedup_ompl else ''}"
+            f"{r['serial_ms'] / r['budget_ms']:>6.0f}x | {r['first_ms']:>7.1f} {fmt(r['ompl_ms'], '11.1f')} {r['ompl_found']:>7} "
+            f"{fmt(speedup_ompl, '6.0f')}{'x' if speedup_ompl else ''}"
         )
+
+
+def step_cost(repeat: int) -> None:
+    """µs per step on plan_single_obstacle.toml, batch 1, 4 steps, goal "end", float64."""
+    problem = Problem.from_file(ROOT / "scenarios" / "plan_single_obstacle.toml")
+    p, c = problem.problem(), problem.config()
+    jax.block_until_ready(nj.plan(p, config=c))
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        plan = jax.block_until_ready(nj.plan(p, config=c))
+        times.append(time.perf_counter() - start)
+    drawn = int(plan.tree.drawn)
+    print(
+        f"\none step, plan_single_obstacle, n = {drawn}, batch 1, 4 RK4 steps, goal = end, float64 (of {repeat} runs):"
+        f"\n  median {statistics.median(times) * 1e3:.2f} ms = {statistics.median(times) / drawn * 1e6:.1f} us/step; "
+        f"best {min(times) * 1e3:.2f} ms = {min(times) / drawn * 1e6:.1f} us/step (target <= 10 us/step, about 4 ms a plan)"
+    )
+
+
+def vmapped(repeat: int) -> None:
+    """K seeds of plan_single_obstacle in one vmapped call against K single calls."""
+    problem = Problem.from_file(ROOT / "scenarios" / "plan_single_obstacle.toml")
+    print("\nmany problems per call: K seeds of plan_single_obstacle, one jax.vmap call against K single calls")
+    for stop in ("budget", "first_solution"):
+        config = problem.config(stop=stop)
+        for K in (8, 64):
+            problems = [problem.problem(key=seed) for seed in range(K)]
+            stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *problems)
+            batched = eqx.filter_jit(jax.vmap(lambda p, c=config: nj.plan(p, config=c)))
+
+            def singles(problems=problems, config=config):
+                return [jax.block_until_ready(nj.plan(p, config=config)) for p in problems]
+
+            jax.block_until_ready(batched(stacked))
+            singles()
+            ratios, batched_s, singles_s = [], [], []
+            for _ in range(repeat):  # interleaved: the machine is noisy
+                start = time.perf_counter()
+                jax.block_until_ready(batched(stacked))
+                batched_s.append(time.perf_counter() - start)
+                start = time.perf_counter()
+                singles()
+                singles_s.append(time.perf_counter() - start)
+                ratios.append(batched_s[-1] / singles_s[-1])
+            print(
+                f"  stop = {stop:<15} K = {K:>2}: one call {statistics.median(batched_s) * 1e3:7.1f} ms, "
+                f"{K} calls {statistics.median(singles_s) * 1e3:7.1f} ms, ratio {statistics.median(ratios):.2f}"
+                + (" (target <= 1.0)" if stop == "budget" else " (trees stop at different steps: reported only)")
+            )
+
+
+def budgets(repeat: int) -> None:
+    """iterations = 10^6 against 400 on a workspace whose tree is exhausted early."""
+    problem = Problem.from_file(ROOT / "scenarios" / "plan_two_obstacles_found.toml")
+    p = problem.problem()
+    results = {}
+    for n in (400, 1_000_000):
+        config = problem.config(iterations=n)
+        jax.block_until_ready(nj.plan(p, config=config))
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            plan = jax.block_until_ready(nj.plan(p, config=config))
+            times.append(time.perf_counter() - start)
+        results[n] = (statistics.median(times), plan)
+    (small_s, small), (large_s, large) = results[400], results[1_000_000]
+    count = int(small.tree.count)
+    same = int(large.tree.count) == count and np.array_equal(
+        np.asarray(small.tree.parent[:count]), np.asarray(large.tree.parent[:count])
+    )
+    print(
+        f"\nbudgets that scale, plan_two_obstacles_found (exhausted after {int(small.tree.drawn)} samples):"
+        f"\n  iterations = 400: {small_s * 1e3:.2f} ms; iterations = 1,000,000: {large_s * 1e3:.2f} ms "
+        f"({large_s / small_s:.2f}x, target <= 3x); node arrays {large.tree.time.shape[0]}; same tree: {'yes' if same else 'NO'}"
+    )
+
+
+def command(repeat: int) -> None:
+    """`needlejax plan ... --json`'s plan_seconds against the library's plan time."""
+    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
+    reported = []
+    for _ in range(repeat):
+        result = subprocess.run(
+            [sys.executable, "-m", "needlejax", "plan", str(path), "--json"], capture_output=True, text=True, check=True
+        )
+        reported.append(json.loads(result.stdout)["plan_seconds"])
+    problem = Problem.from_file(path)
+    _, library, _ = problem.needlejax(repeat=repeat)
+    print(
+        f"\nthe command, plan_single_obstacle: plan_seconds median {statistics.median(reported) * 1e3:.2f} ms "
+        f"against the library's {library * 1e3:.2f} ms ({statistics.median(reported) / library:.2f}x, target <= 1.2x)"
+    )
 
 
 def main():
@@ -313,6 +245,8 @@ def main():
         "--ompl-runs", type=int, default=3, help="OMPL runs (seeds) per Chapter 4 problem; 1 per random one"
     )
     parser.add_argument("--no-ompl", action="store_true")
+    parser.add_argument("--no-vmap", action="store_true", help="skip the vmapped-K measurement")
+    parser.add_argument("--repeat", type=int, default=5, help="timed runs per measurement")
     args = parser.parse_args()
     if not args.no_ompl:
         from ompl import util as ou
@@ -320,8 +254,13 @@ def main():
         ou.setLogLevel(ou.LOG_WARN)
         ou.RNG.setSeed(1)  # once, before any sampling: the OMPL runs are repeatable
     print(
-        f"jax {jax.__version__} on {jax.devices()[0].platform}; needlejax batch = {rrt.PlannerConfig().batch}, {STEPS} RK4 steps a segment"
+        f"jax {jax.__version__} on {jax.devices()[0].platform}; needlejax batch = 1, 4 RK4 steps a segment, goal = end"
     )
+    step_cost(max(args.repeat, 21))
+    budgets(args.repeat)
+    command(args.repeat)
+    if not args.no_vmap:
+        vmapped(args.repeat)
     print("\nChapter 4 scenarios (plan ms: full budget after compile, median of 5; 1st ms: stop = first_solution)")
     rows = [row(Problem.from_file(path), args) for path in sorted((ROOT / "scenarios").glob("plan_*.toml"))]
     print_rows(rows)
@@ -335,16 +274,9 @@ def main():
         for seed in range(args.random):
             w = random_workspace(seed)
             problem = Problem(
-                f"random {seed}",
-                w.bounds,
-                w.obstacles,
-                w.target,
-                w.entry,
-                args.random_iterations,
-                needle,
-                0.2,
-                math.pi / 24,
-            )
+                f"random {seed}", w.bounds, w.obstacles, w.target, w.entry, args.random_iterations, needle,
+                0.2, math.pi / 24,
+            )  # fmt: skip
             random_rows.append(row(problem, single))
         found = [r for r in random_rows if r["found"]]
         serial_found = [r for r in random_rows if r["serial_reach"] is not None]
@@ -352,8 +284,8 @@ def main():
         both = [r for r in random_rows if r["ompl_ms"] is not None and r["first_found"]]
         print(
             f"  needlejax: success {len(found)}/{len(random_rows)}, median reach {statistics.median([r['reach'] for r in found]) if found else None} s, "
-            f"median plan {statistics.median([r['budget_ms'] for r in random_rows]):.1f} ms (compile {random_rows[0]['compile']:.2f} s once, then reused), "
-            f"median nodes/s {statistics.median([r['nodes_per_s'] for r in random_rows]):,.0f}"
+            f"median plan {statistics.median([r['budget_ms'] for r in random_rows]):.1f} ms, "
+            f"median {statistics.median([r['us_per_step'] for r in random_rows]):.1f} us/step"
         )
         print(
             f"  serial:    success {len(serial_found)}/{len(random_rows)}, median reach {statistics.median([r['serial_reach'] for r in serial_found]) if serial_found else None} s, "
@@ -362,10 +294,13 @@ def main():
             f"median speedup {statistics.median([r['serial_ms'] / r['budget_ms'] for r in random_rows]):.0f}x"
         )
         if not args.no_ompl:
+            fast = [r for r in both if r["ompl_ms"] < 1000]
             print(
                 f"  first solution: needlejax median {statistics.median([r['first_ms'] for r in random_rows]):.1f} ms; OMPL found {len(ompl_times)}/{len(random_rows)} "
                 f"within {args.ompl_limit} s, median {statistics.median(ompl_times) if ompl_times else float('nan'):.0f} ms; "
-                f"median speedup where both found {statistics.median([r['ompl_ms'] / r['first_ms'] for r in both]) if both else float('nan'):.0f}x"
+                f"median speedup where both found {statistics.median([r['ompl_ms'] / r['first_ms'] for r in both]) if both else float('nan'):.0f}x; "
+                f"where OMPL took under 1 s: least {min([r['ompl_ms'] / r['first_ms'] for r in fast], default=float('nan')):.0f}x "
+                f"over {len(fast)} workspaces (target >= 50x)"
             )
     os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit
 

@@ -172,6 +172,24 @@ def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
     return jnp.sum(crosses & (left * dy < 0), axis=-1) % 2 == 1
 
 
+def boundary_distance2(p: Point, polys: Polygons) -> Float[Array, " P"]:
+    """Squared distance from `p` to each polygon's boundary (no square root).
+
+    Args:
+        p: a point, cm.
+        polys: the polygons.
+
+    Returns:
+        One squared distance per polygon, cm².
+    """
+    a, b = polys.starts, polys.ends
+    ab, ap = b - a, p - a
+    length2 = dot(ab, ab)
+    s = jnp.clip(dot(ap, ab) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    offset = p - (a + s[..., None] * ab)
+    return jnp.min(dot(offset, offset), axis=-1)
+
+
 def boundary_distance(p: Point, polys: Polygons) -> Float[Array, " P"]:
     """Distance from `p` to each polygon's boundary.
 

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .geometry import dot, in_target, target_distance
+from .geometry import boundary_distance2, dot, in_target
 from .planning import (
     _GOALS,
     SAMPLE_BLOCK,
@@ -155,50 +155,59 @@ def _cut(path: TipPath, index) -> TipPath:
     )
 
 
-@eqx.filter_jit
-def grow(
-    problem: PlanningProblem,
-    *,
-    config: PlannerConfig = PlannerConfig(),
-    capacity: int | None = None,
-    on_step: Callable | None = None,
-    propagate: Callable[..., TipPath] = propagate_segment,
-    valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
-    goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
-) -> "Plan":
-    """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
+class _Growth(NamedTuple):
+    """The loop's state: the node array and four counters."""
 
-    Args:
-        problem: the `PlanningProblem`.
-        config: the static settings.
-        capacity: node capacity (default `config.nodes`); a tree that fills stops with
-            `Stop.capacity`.
-        on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
-        propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
-        valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
-        goal: `goal(path, problem) -> (hit, index)`; by default the test `config.goal` names.
+    nodes: Float[Array, "C F"]
+    count: Int[Array, ""]
+    drawn: Int[Array, ""]
+    stop: Int[Array, ""]
+    unexpanded: Int[Array, ""]
+    """Nodes neither expanded nor goals: none left means the tree is exhausted."""
 
-    Returns:
-        The `Plan`, with its `Tree`.
-    """
-    goal_test = goal or _GOALS[config.goal]
-    truncates = goal_test is not goal_at_end  # the end test never cuts a segment short
-    psi, needle, space = problem.tissue, problem.needle, problem.workspace
+
+def _layout(problem: PlanningProblem) -> _Columns:
+    entry = jnp.asarray(problem.entry)
+    return _Columns.of(entry.shape[0], problem.needle.position(entry).shape[0])
+
+
+def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _Growth:
+    """A tree holding the entry alone, in node arrays of `capacity` rows."""
     entry = jnp.asarray(problem.entry)
     dtype = entry.dtype
-    n, batch = config.iterations, config.batch
-    capacity = capacity or config.nodes
-    options = children(problem.segment_times.astype(dtype))
-    width = options.bevel.shape[0]  # children per expansion
-    root_position = needle.position(entry)
-    columns = _Columns.of(entry.shape[0], root_position.shape[0])
-    end_width = columns.time + 1  # a child's end: state, position, time
-    root_goal = in_target(root_position, space.target)
+    root_position = problem.needle.position(entry)
+    root_goal = in_target(root_position, problem.workspace.target)
     root = jnp.concatenate(
         [entry, root_position, jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, root_goal]).astype(dtype)]
     )
-    nodes = jnp.zeros((capacity, columns.width), dtype).at[0].set(root)
-    first_stop = jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running)
+    nodes = jnp.zeros((capacity, _layout(problem).width), dtype).at[0].set(root)
+    stop = jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running)
+    return _Growth(nodes, jnp.int32(1), jnp.int32(0), stop.astype(jnp.int32), (~root_goal).astype(jnp.int32))
+
+
+def _widen(state: _Growth, capacity: int) -> _Growth:
+    """The same tree in node arrays of `capacity` rows, growing again (the step that found the
+    arrays full changed nothing, so it runs again as if nothing had happened)."""
+    nodes = jnp.zeros((capacity, state.nodes.shape[1]), state.nodes.dtype).at[: state.nodes.shape[0]].set(state.nodes)
+    return state._replace(nodes=nodes, stop=jnp.int32(Stop.running))
+
+
+def _advance(
+    state: _Growth, problem: PlanningProblem, config: PlannerConfig, on_step, propagate, valid, goal, aligned=True
+) -> _Growth:
+    """Grow until the budget, exhaustion, the first solution, or full node arrays. `aligned`
+    (static) promises that `state.drawn` is a multiple of `CHUNK·batch`, as it is from the
+    start; a loop resumed after growing its arrays may be anywhere."""
+    goal_test = goal or _GOALS[config.goal]
+    truncates = goal_test is not goal_at_end  # the end test never cuts a segment short
+    psi, needle = problem.tissue, problem.needle
+    dtype = state.nodes.dtype
+    n, batch = config.iterations, config.batch
+    capacity = state.nodes.shape[0]
+    options = children(problem.segment_times.astype(dtype))
+    width = options.bevel.shape[0]  # children per expansion
+    columns = _layout(problem)
+    end_width = columns.time + 1  # a child's end: state, position, time
     slots = jnp.arange(capacity)
 
     def expand(rows):
@@ -268,25 +277,36 @@ def grow(
         ).astype(jnp.int32)
         if on_step is not None:
             jax.debug.callback(lambda d, c, r: on_step(d, c) if r else None, drawn, count, stepped, ordered=True)
-        return (nodes, count, drawn, stop, unexpanded), None
+        return _Growth(nodes, count, drawn, stop, unexpanded), None
 
     def chunk(carry):
-        # A chunk of CHUNK steps starts at a multiple of CHUNK·batch samples: whole blocks.
-        first_block = carry[2] // SAMPLE_BLOCK
-        blocks = CHUNK * batch // SAMPLE_BLOCK
+        # Aligned, a chunk of CHUNK steps starts at a multiple of CHUNK·batch samples: whole
+        # blocks. Otherwise one block more, and the chunk's window cut out of them.
+        count = CHUNK * batch
+        blocks = count // SAMPLE_BLOCK + (0 if aligned else 1)
         points = jax.vmap(lambda b: sample_block(problem, b, candidates=config.candidates))(
-            first_block + jnp.arange(blocks)
-        )
+            carry.drawn // SAMPLE_BLOCK + jnp.arange(blocks)
+        ).reshape(-1, 2)
+        if not aligned:
+            points = jax.lax.dynamic_slice_in_dim(points, carry.drawn % SAMPLE_BLOCK, count)
         return jax.lax.scan(step, carry, points.reshape(CHUNK, batch, 2))[0]
 
-    carry = (nodes, jnp.int32(1), jnp.int32(0), first_stop.astype(jnp.int32), (~root_goal).astype(jnp.int32))
-    nodes, count, drawn, stop, _ = jax.lax.while_loop(lambda c: (c[3] == Stop.running) & (c[2] < n), chunk, carry)
-    stop = jnp.where(stop == Stop.running, Stop.budget, stop).astype(jnp.int32)
-    is_node = slots < count
+    return jax.lax.while_loop(lambda c: (c.stop == Stop.running) & (c.drawn < n), chunk, state)
+
+
+def _finish(state: _Growth, problem: PlanningProblem) -> "Plan":
+    """The `Tree` of a finished loop, and its best plan."""
+    columns = _layout(problem)
+    nodes, count = state.nodes, state.count
+    is_node = jnp.arange(nodes.shape[0]) < count
     is_goal = is_node & (nodes[:, columns.goal] > 0)
     time = nodes[:, columns.time]
     best = jnp.where(jnp.any(is_goal), jnp.argmin(jnp.where(is_goal, time, jnp.inf)), -1).astype(jnp.int32)
-    distances = jax.vmap(lambda p: target_distance(p, space.target))(nodes[:, columns.position])
+    # Only goal nodes lie in the target: elsewhere the distance is to its boundary. Squared
+    # distances, one square root of their least.
+    target = problem.workspace.target
+    gap2 = jax.vmap(lambda p: boundary_distance2(p, target)[0])(nodes[:, columns.position])
+    closest = jnp.where(jnp.any(is_goal), 0.0, jnp.sqrt(jnp.min(jnp.where(is_node, gap2, jnp.inf))))
     tree = Tree(
         canonical=nodes[:, columns.state],
         time=time,
@@ -295,12 +315,54 @@ def grow(
         expanded=nodes[:, columns.expanded] > 0,
         goal=nodes[:, columns.goal] > 0,
         count=count,
-        drawn=drawn,
-        stop=stop,
+        drawn=state.drawn,
+        stop=jnp.where(state.stop == Stop.running, Stop.budget, state.stop).astype(jnp.int32),
         best=best,
-        closest=jnp.min(jnp.where(is_node, distances, jnp.inf)),
+        closest=closest,
     )
     return _extract(tree)
+
+
+@eqx.filter_jit
+def grow(
+    problem: PlanningProblem,
+    *,
+    config: PlannerConfig = PlannerConfig(),
+    capacity: int | None = None,
+    on_step: Callable | None = None,
+    propagate: Callable[..., TipPath] = propagate_segment,
+    valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
+    goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
+) -> "Plan":
+    """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
+
+    Args:
+        problem: the `PlanningProblem`.
+        config: the static settings.
+        capacity: node capacity (default `config.nodes`); a tree that fills stops with
+            `Stop.capacity`.
+        on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
+        propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
+        valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
+        goal: `goal(path, problem) -> (hit, index)`; by default the test `config.goal` names.
+
+    Returns:
+        The `Plan`, with its `Tree`.
+    """
+    state = _begin(problem, config, capacity or config.nodes)
+    return _finish(_advance(state, problem, config, on_step, propagate, valid, goal), problem)
+
+
+@eqx.filter_jit
+def _first(problem, config, capacity, on_step, propagate, valid, goal):
+    """The whole run at the first capacity in one call, and the loop's state to resume from
+    should the arrays have filled."""
+    state = _advance(_begin(problem, config, capacity), problem, config, on_step, propagate, valid, goal)
+    return state, _finish(state, problem)
+
+
+_advance_jit = eqx.filter_jit(_advance)
+_finish_jit = eqx.filter_jit(_finish)
 
 
 def _traced(tree) -> bool:
@@ -328,7 +390,8 @@ def plan(
 
     The cost follows the samples drawn and the nodes made, not `iterations`: samples are
     drawn a chunk at a time inside the loop, and (called from Python, with
-    `config.capacity = None`) the node capacity starts small and doubles when it fills.
+    `config.capacity = None`) the node capacity starts small and doubles when it fills, the
+    loop continuing where it stopped.
 
     Args:
         problem: the `PlanningProblem`.
@@ -347,11 +410,12 @@ def plan(
     if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
         return grow(problem, config=config, capacity=config.nodes, **pieces)
     capacity = config.first_capacity
-    while True:
-        result = grow(problem, config=config, capacity=capacity, **pieces)
-        if int(result.tree.stop) != Stop.capacity or capacity >= config.nodes:
-            return result
+    state, result = _first(problem, config, capacity, *pieces.values())
+    while int(state.stop) == Stop.capacity and capacity < config.nodes:
         capacity = min(2 * capacity, config.nodes)
+        state = _advance_jit(_widen(state, capacity), problem, config, *pieces.values(), aligned=False)
+        result = _finish_jit(state, problem)
+    return result
 
 
 def _extract(tree: Tree) -> Plan:

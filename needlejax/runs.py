@@ -373,13 +373,18 @@ def plan_scenario(
     config = scenario.planner_config()
     phase("compile")
     start = time.perf_counter()
-    # The first capacity's compilation, timed apart; `plan` then finds it compiled (and
-    # compiles again only if the tree outgrows that capacity).
-    grow.lower(problem, config=config, capacity=config.first_capacity, on_step=on_step).compile()
+    # The planner at its first capacity, compiled and timed apart and then called as it is
+    # (a call through `plan` would look the executable up again: 0.8 s when it comes from
+    # the persistent cache). A tree that outgrows it is planned again by `plan`, which
+    # grows the capacity (and compiles again, inside plan_seconds).
+    capacity = config.first_capacity
+    compiled = grow.lower(problem, config=config, capacity=capacity, on_step=on_step).compile()
     compile_seconds = time.perf_counter() - start
     phase("plan")
     start = time.perf_counter()
-    planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
+    planned = jax.block_until_ready(compiled(problem, config=config, capacity=capacity, on_step=on_step))
+    if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes:
+        planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start
     tree, found = planned.tree, bool(planned.found)
     result = {

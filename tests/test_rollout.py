@@ -322,3 +322,23 @@ def test_max_steps_is_a_status():
         )
     )()
     assert nj.Status(int(end.status)).name == "max_steps"
+
+
+@pytest.mark.parametrize("psi", [nj.PeriodicStretch(0.2, 2.0), collapsing], ids=["periodic", "collapsing"])
+def test_propagate_is_one_segment_of_simulate_path(psi):
+    """The planner's propagator has its own loop (an (n,) carry, cheaper for a handful of
+    children); it must be the fixed-step rollout of that one segment, singular maps included."""
+    q, t = jnp.array([1.0, 2.0, 0.4]), 0.5
+    for bevel, duration in [(1.0, 4.0), (-1.0, 3.0)]:
+        ours = jax.jit(lambda q, t, b=bevel, d=duration: nj.propagate(psi, THESIS, (b, d), q, t, steps=8))(q, t)
+        theirs = jax.jit(
+            lambda q, t, b=bevel, d=duration: nj.simulate_path(
+                psi, THESIS, nj.controls([(b, d)]), q, t, solver=nj.FixedStep(8)
+            )
+        )(q, t)
+        for name in ("t", "canonical", "position", "valid", "status"):
+            np.testing.assert_allclose(
+                np.asarray(getattr(ours, name)), np.asarray(getattr(theirs, name)), rtol=1e-13, err_msg=name
+            )
+        np.testing.assert_array_equal(ours.control.bevel, theirs.control.bevel)
+    assert (psi is collapsing) == (int(ours.status) == nj.Status.singular_map)  # collapsing folds at t = 2 s

@@ -426,3 +426,34 @@ def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner()
     line = LineString(np.asarray(path.position))
     assert all(line.distance(Polygon(o)) > 0 for o in single.obstacles)
     assert Polygon(single.target).contains(Point(np.asarray(path.position[-1])))
+
+
+# --- budgets that scale --------------------------------------------------------------------
+
+
+def test_a_huge_budget_costs_the_tree_not_the_budget():
+    """n = 10⁶ on a workspace whose tree is exhausted after a few hundred samples: the same
+    tree as n = 400, in node arrays sized by the tree (1,024 rows, not 2·10⁶ + 1), samples
+    drawn as needed. `benchmarks/plan.py` prints the times (1.1x in its last run)."""
+    problem = Problem.from_scenario(ROOT / "scenarios" / "plan_two_obstacles_found.toml")
+    small = problem.plan()
+    problem.config = planning.PlannerConfig(iterations=1_000_000, goal="end")
+    large = problem.plan()
+    assert large.tree.time.shape[0] == planning.INITIAL_CAPACITY
+    assert nj.Stop(int(large.tree.stop)) is nj.Stop.exhausted and int(large.tree.drawn) == int(small.tree.drawn)
+    count = int(small.tree.count)
+    assert int(large.tree.count) == count
+    np.testing.assert_array_equal(np.asarray(large.tree.parent[:count]), np.asarray(small.tree.parent[:count]))
+    np.testing.assert_array_equal(np.asarray(large.tree.canonical[:count]), np.asarray(small.tree.canonical[:count]))
+
+
+def test_capacity_grows_and_continues_to_the_same_tree():
+    """A tree of 1,500 nodes outgrows the first 1,024 rows: the loop continues in 2,001 rows
+    and ends with the tree a fixed 2,001-row planner grows, node for node."""
+    problem = Problem.from_scenario(ROOT / "scenarios" / "plan_complex_obstacle_found.toml")
+    grown = problem.plan()
+    assert grown.tree.time.shape[0] == 2 * problem.config.iterations + 1 and int(grown.tree.count) > 1024
+    fixed = nj.plan(problem.problem(), config=planning.PlannerConfig(iterations=1000, goal="end", capacity=2001))
+    for name, a, b in zip(grown.tree._fields, grown.tree, fixed.tree):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert bool(grown.found) and float(grown.reach_time) == float(fixed.reach_time)
