@@ -298,10 +298,18 @@ def main():
             print(
                 f"  first solution: needlejax median {statistics.median([r['first_ms'] for r in random_rows]):.1f} ms; OMPL found {len(ompl_times)}/{len(random_rows)} "
                 f"within {args.ompl_limit} s, median {statistics.median(ompl_times) if ompl_times else float('nan'):.0f} ms; "
-                f"median speedup where both found {statistics.median([r['ompl_ms'] / r['first_ms'] for r in both]) if both else float('nan'):.0f}x; "
-                f"where OMPL took under 1 s: least {min([r['ompl_ms'] / r['first_ms'] for r in fast], default=float('nan')):.0f}x "
-                f"over {len(fast)} workspaces (target >= 50x)"
+                f"median speedup where both found {statistics.median([r['ompl_ms'] / r['first_ms'] for r in both]) if both else float('nan'):.0f}x"
             )
+            if fast:
+                ratios = sorted(r["ompl_ms"] / r["first_ms"] for r in fast)
+                low, middle, high = np.quantile(ratios, [0.1, 0.5, 0.9])
+                slowest = sorted(fast, key=lambda r: r["ompl_ms"] / r["first_ms"])[:3]
+                worst = ", ".join(f"OMPL {r['ompl_ms']:.0f} ms, needlejax {r['first_ms']:.1f} ms" for r in slowest)
+                print(
+                    f"  where OMPL took under 1 s ({len(fast)} workspaces, one OMPL run each): speedup 10/50/90 % "
+                    f"{low:.0f}x / {middle:.0f}x / {high:.0f}x; at least 50x on {sum(x >= 50 for x in ratios)}/"
+                    f"{len(fast)} (target: all); the three lowest: {worst}"
+                )
     os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit
 
 
