@@ -68,24 +68,25 @@ class Problem:
             path.stem.removeprefix("plan_"), d["workspace"]["bounds"], d["workspace"]["obstacles"], s.target_outline(),
             [d["entry"][k] for k in ("x", "y", "angle")], settings["iterations"],
             nj.Needle(d["needle"]["curvature"], d["needle"]["speed"]), d["tissue"]["amplitude"], d["tissue"]["omega"],
-            settings["segment_time"], settings["clearance"], settings["goal_bias"],
+            settings["segment_times"][0], settings["clearance"], settings["goal_bias"],
         )  # fmt: skip
 
-    def problem(self, key=0):
+    def problem(self, key=0, segment_times=None, rotation_time=0.0):
         return nj.PlanningProblem(
             tissue=nj.PeriodicStretch(amplitude=self.amplitude, omega=self.omega),
-            needle=nj.Needle(self.curvature, self.speed), entry=jnp.asarray(self.entry), workspace=self.space,
-            entry_time=0.0, segment_times=self.segment_time, goal_bias=self.goal_bias, clearance=self.clearance, key=key,
+            needle=nj.Needle(self.curvature, self.speed, rotation_time=rotation_time), entry=jnp.asarray(self.entry),
+            workspace=self.space, entry_time=0.0, segment_times=segment_times or self.segment_time,
+            goal_bias=self.goal_bias, clearance=self.clearance, key=key,
         )  # fmt: skip
 
-    def config(self, stop="budget", batch=1, iterations=None):
-        return planning.PlannerConfig(iterations=iterations or self.iterations, stop=stop, batch=batch, goal="end")
+    def config(self, stop="budget", batch=1, iterations=None, goal="end"):
+        return planning.PlannerConfig(iterations=iterations or self.iterations, stop=stop, batch=batch, goal=goal)
 
     def needlejax(self, stop="budget", batch=1, repeat=5):
         """Compile seconds (the first capacity), median plan seconds, and the plan."""
         problem, config = self.problem(), self.config(stop, batch)
         start = time.perf_counter()
-        rrt.grow.lower(problem, config=config, capacity=config.first_capacity).compile()
+        rrt.grow.lower(problem, config=config, capacity=config.first_capacity(problem.segment_times.shape[0])).compile()
         compile_s = time.perf_counter() - start
         jax.block_until_ready(nj.plan(problem, config=config))
         times = []
@@ -94,6 +95,21 @@ class Problem:
             plan = jax.block_until_ready(nj.plan(problem, config=config))
             times.append(time.perf_counter() - start)
         return compile_s, statistics.median(times), plan
+
+
+def random_problem(seed: int, iterations: int) -> Problem:
+    w = random_workspace(seed)
+    return Problem(
+        f"random {seed}",
+        w.bounds,
+        w.obstacles,
+        w.target,
+        w.entry,
+        iterations,
+        nj.Needle(0.0468, 1.0),
+        0.2,
+        math.pi / 24,
+    )
 
 
 def row(problem, args):
@@ -236,6 +252,38 @@ def command(repeat: int) -> None:
     )
 
 
+SETTINGS = {
+    "thesis (goal end, 4 s, no pause)": {},
+    'goal = "along"': {"goal": "along"},
+    "segment_times = [2, 4, 8]": {"segment_times": [2.0, 4.0, 8.0]},
+    "rotation_time = 2 s": {"rotation_time": 2.0},
+}
+
+
+def settings_table(problems) -> None:
+    """Success, median reach time and median plan time of each setting beyond the thesis,
+    one setting changed at a time from the thesis's."""
+    print(f"\n{'setting':<34} {'found':>9} {'median reach s':>15} {'median plan ms':>15}")
+    for name, change in SETTINGS.items():
+        found, reach, seconds = 0, [], []
+        for problem in problems:
+            p = problem.problem(
+                segment_times=change.get("segment_times"), rotation_time=change.get("rotation_time", 0.0)
+            )
+            config = problem.config(goal=change.get("goal", "end"))
+            jax.block_until_ready(nj.plan(p, config=config))  # compile (once a shape) and warm
+            start = time.perf_counter()
+            plan = jax.block_until_ready(nj.plan(p, config=config))
+            seconds.append(time.perf_counter() - start)
+            if bool(plan.found):
+                found += 1
+                reach.append(float(plan.reach_time))
+        print(
+            f"{name:<34} {found:>4}/{len(problems):<4} {fmt(statistics.median(reach) if reach else None, '15.1f')} "
+            f"{statistics.median(seconds) * 1e3:>15.1f}"
+        )
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--random", type=int, default=100, help="random workspaces (seeds 0..N-1)")
@@ -264,20 +312,19 @@ def main():
     print("\nChapter 4 scenarios (plan ms: full budget after compile, median of 5; 1st ms: stop = first_solution)")
     rows = [row(Problem.from_file(path), args) for path in sorted((ROOT / "scenarios").glob("plan_*.toml"))]
     print_rows(rows)
+    print("\nbeyond the thesis, on the Chapter 4 scenarios (each file's budget):")
+    settings_table([Problem.from_file(path) for path in sorted((ROOT / "scenarios").glob("plan_*.toml"))])
+    if args.random:
+        print(f"\nbeyond the thesis, on {args.random} random workspaces, n = {args.random_iterations}:")
+        settings_table([random_problem(seed, args.random_iterations) for seed in range(args.random)])
     if args.random:
         print(
             f"\n{args.random} random workspaces (needlejax.workspaces.random_workspace, seeds 0..{args.random - 1}), n = {args.random_iterations}"
         )
         single = argparse.Namespace(**{**vars(args), "ompl_runs": 1})
-        needle = nj.Needle(0.0468, 1.0)
         random_rows = []
         for seed in range(args.random):
-            w = random_workspace(seed)
-            problem = Problem(
-                f"random {seed}", w.bounds, w.obstacles, w.target, w.entry, args.random_iterations, needle,
-                0.2, math.pi / 24,
-            )  # fmt: skip
-            random_rows.append(row(problem, single))
+            random_rows.append(row(random_problem(seed, args.random_iterations), single))
         found = [r for r in random_rows if r["found"]]
         serial_found = [r for r in random_rows if r["serial_reach"] is not None]
         ompl_times = [r["ompl_ms"] for r in random_rows if r["ompl_ms"] is not None]

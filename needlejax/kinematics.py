@@ -114,7 +114,8 @@ class Needle(AbstractNeedle):
     """The planar bevel-tip needle of the thesis, and how it is driven.
 
     State `(x_c, y_c, θ_c)` (cm, cm, rad); control `Controls(bevel, duration)` with bevel
-    `s = +1` (counter-clockwise) or `−1`.
+    `s = +1` (counter-clockwise), `−1`, or `0`: a pause, the needle not inserted (speed 0)
+    while time, and the tissue, go on.
 
     Args:
         curvature: `κ`, 1/cm: curvature of the arc the tip follows relative to the tissue.
@@ -130,7 +131,9 @@ class Needle(AbstractNeedle):
     """The pause at a bevel change, s."""
 
     def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
-        return canonical_rate_and_determinant(psi, self, control.bevel, q, t)
+        rate, det = canonical_rate_and_determinant(psi, self, control.bevel, q, t)
+        # Bevel 0 is a pause (thesis 5.2): not inserted, the tip holds its canonical state.
+        return rate * jnp.abs(control.bevel), det
 
     def to_real(self, psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
         return to_real(psi, q, t)

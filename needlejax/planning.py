@@ -36,10 +36,11 @@ class Stop(enum.IntEnum):
 
 STOP_RULES = ("budget", "first_solution")
 """The values `PlannerConfig.stop` accepts."""
-GOAL_TESTS = ("end",)
+GOAL_TESTS = ("along", "end")
+"""The values `PlannerConfig.goal` accepts: `"along"` tests every step end of a segment (the
+library's default), `"end"` only the segment's end (the thesis's test)."""
 INITIAL_CAPACITY = 1024
 """Where a growing node capacity starts (`PlannerConfig.capacity = None`)."""
-"""The values `PlannerConfig.goal` accepts: `"end"` is the thesis's test on node ends."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,17 +53,24 @@ class PlannerConfig:
             CPU the serial tree is the fastest per sample (`benchmarks/plan.py`).
         stop: `"budget"` grows the tree to the budget; `"first_solution"` ends at the first
             goal node.
-        goal: the built-in goal test when `plan` is given none: `"end"` (the thesis's test
-            on the segment's end).
-        steps: RK4 steps per segment; every step end is checked, and the chords between
-            them. A chord of length `c` strays at most `c²κ_c/8` from the arc (κ_c the
-            canonical curvature, here below 0.07 1/cm): for the thesis's 4 cm segments in 4
-            steps, < 0.01 cm, inside the default clearance of 0.05 cm.
+        goal: the built-in goal test when `plan` is given none: `"along"` (a segment reaches
+            the target at the first step end inside it, and is cut there) or `"end"` (the
+            thesis's test on the segment's end).
+        steps: RK4 steps for the shortest segment time; every step end is checked, and the
+            chords between them. A chord of length `c` strays at most `c²κ_c/8` from the arc
+            (κ_c the canonical curvature, here below 0.07 1/cm): for the thesis's 4 cm
+            segments in 4 steps, < 0.01 cm, inside the default clearance of 0.05 cm. A child
+            of duration `d` takes `ceil(steps·d/min d)` steps, so every chord is as short.
+        max_steps: the steps of the longest segment time, `ceil(steps·max d/min d)`: with
+            several segment times it fixes the paths' length at compile time (the durations
+            themselves are traced). `plan` works it out from concrete segment times; inside
+            `jax.jit` or `jax.vmap` give it. Default `steps` (one segment time).
         capacity: node capacity. `None` (the default) grows it: a call from Python starts
             at `min(2·iterations + 1, 1024)` and plans again with double the capacity
             whenever the arrays fill (the same samples give the same tree); inside
-            `jax.jit` or `jax.vmap`, where shapes are fixed, it is `2·iterations + 1`,
-            which never fills. An integer fixes it (a tree that fills stops: `capacity`).
+            `jax.jit` or `jax.vmap`, where shapes are fixed, it is `2·D·iterations + 1` (D
+            segment times), which never fills. An integer fixes it (a tree that fills stops:
+            `capacity`).
         candidates: rejection-sampling tries per sample for a point outside the obstacles
             (or inside a polygonal target); the last try is kept if all fail.
 
@@ -73,8 +81,9 @@ class PlannerConfig:
     iterations: int = 400
     batch: int = 1
     stop: str = "budget"
-    goal: str = "end"
+    goal: str = "along"
     steps: int = 4
+    max_steps: int | None = None
     capacity: int | None = None
     candidates: int = 16
 
@@ -87,18 +96,33 @@ class PlannerConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"PlannerConfig.{name}: expected a positive integer, got {value!r}")
+        if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < self.steps):
+            raise ValueError(f"PlannerConfig.max_steps: expected an integer >= steps, got {self.max_steps!r}")
         if self.capacity is not None and (not isinstance(self.capacity, int) or self.capacity < 1):
             raise ValueError(f"PlannerConfig.capacity: expected a positive integer or None, got {self.capacity!r}")
 
-    @property
-    def nodes(self) -> int:
-        """The largest node capacity: `capacity`, or `2·iterations + 1`, which never fills."""
-        return self.capacity if self.capacity is not None else 2 * self.iterations + 1
+    def nodes(self, durations: int = 1) -> int:
+        """The largest node capacity.
 
-    @property
-    def first_capacity(self) -> int:
-        """The capacity a call from Python starts with."""
-        return self.capacity if self.capacity is not None else min(self.nodes, INITIAL_CAPACITY)
+        Args:
+            durations: how many segment times the problem has.
+
+        Returns:
+            `capacity`, or `2·durations·iterations + 1`, which never fills (every sample
+            adds at most the `2·durations` children of one node).
+        """
+        return self.capacity if self.capacity is not None else 2 * durations * self.iterations + 1
+
+    def first_capacity(self, durations: int = 1) -> int:
+        """The capacity a call from Python starts with.
+
+        Args:
+            durations: how many segment times the problem has.
+
+        Returns:
+            `capacity`, or `min(nodes(durations), INITIAL_CAPACITY)`.
+        """
+        return self.capacity if self.capacity is not None else min(self.nodes(durations), INITIAL_CAPACITY)
 
 
 def _as_key(seed):
@@ -176,7 +200,24 @@ def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""
     return in_target(path.position[last], problem.workspace.target), jnp.int32(last)
 
 
-_GOALS = {"end": goal_at_end}
+def goal_along(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""], Int[Array, ""]]:
+    """The goal test along a segment: its first step end inside the target (only step ends
+    count, not points on the chords). The planner cuts the segment there.
+
+    Args:
+        path: a segment's `TipPath`.
+        problem: the planning problem (its `workspace.target`).
+
+    Returns:
+        `(hit, index)`: whether a step end lies in the target, and the first that does (the
+        last point when none does).
+    """
+    hits = jax.vmap(lambda p: in_target(p, problem.workspace.target))(path.position) & path.valid
+    last = path.t.shape[0] - 1
+    return jnp.any(hits), jnp.where(jnp.any(hits), jnp.argmax(hits), last).astype(jnp.int32)
+
+
+_GOALS = {"along": goal_along, "end": goal_at_end}
 
 
 SAMPLE_BLOCK = 16
@@ -251,6 +292,22 @@ def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Fl
     blocks = -(-count // SAMPLE_BLOCK)
     drawn = jax.vmap(lambda b: sample_block(problem, b, candidates=candidates))(jnp.arange(blocks))
     return drawn.reshape(-1, 2)[:count]
+
+
+def child_steps(segment_times: Float[Array, " D"], config: PlannerConfig) -> Int[Array, " D"]:
+    """Fixed steps per segment time: `ceil(steps·d/min d)`, at most `max_steps`.
+
+    Args:
+        segment_times: the durations, s.
+        config: the planner's settings (`steps`, `max_steps`).
+
+    Returns:
+        One step count per duration.
+    """
+    ratio = segment_times / jnp.min(segment_times)
+    # Ratios such as 8/4 are exact; a rounding of 2.0000000000000004 must not add a step.
+    steps = jnp.ceil(config.steps * ratio - 1e-9).astype(jnp.int32)
+    return jnp.minimum(steps, config.max_steps or config.steps)
 
 
 def children(segment_times: Float[Array, " D"]) -> Controls:

@@ -25,7 +25,8 @@ def edge_paths(
     tree: Tree, problem: PlanningProblem, *, steps: int = 4, propagate: Callable[..., TipPath] = propagate_segment
 ) -> TipPath:
     """The segment that led to each node, propagated again as the planner propagated it (the
-    tree stores no paths). The root's, and those of unused slots, have zero duration.
+    tree stores no paths), from the end of any bevel-rotation pause. The root's, and those of
+    unused slots, have zero duration.
 
     Args:
         tree: a grown `Tree`.
@@ -37,9 +38,10 @@ def edge_paths(
         A `TipPath` whose leaves have a leading axis of the tree's capacity.
     """
     parent = jnp.maximum(tree.parent, 0)
-    duration = jnp.where(tree.parent >= 0, tree.time - tree.time[parent], 0.0)
+    start = tree.time[parent] + jnp.where(tree.parent >= 0, tree.pause, 0.0)  # after any bevel-rotation pause
+    duration = jnp.where(tree.parent >= 0, tree.time - start, 0.0)
     return jax.vmap(lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=steps))(
-        tree.canonical[parent], tree.time[parent], Controls(tree.bevel, duration)
+        tree.canonical[parent], start, Controls(tree.bevel, duration)
     )
 
 

@@ -12,6 +12,22 @@ from .geometry import FAR
 from .trajectory import Trajectory
 
 
+def _pauses(trajectory: Trajectory) -> list[tuple[float, float]]:
+    """The bevel-rotation pauses (bevel-0 segments) of a trajectory, as time intervals, s."""
+    t, bevel = np.asarray(trajectory.t), np.asarray(trajectory.bevel)
+    paused = (bevel == 0) & np.asarray(trajectory.valid)
+    intervals = []
+    for start in np.flatnonzero(paused & ~np.roll(paused, 1)):
+        stop = start + int(np.argmin(paused[start:])) if not paused[start:].all() else len(paused)
+        intervals.append((float(t[max(start - 1, 0)]), float(t[stop - 1])))
+    return intervals
+
+
+def _shade_pauses(ax, intervals, label=True) -> None:
+    for i, (start, stop) in enumerate(intervals):
+        ax.axvspan(start, stop, color="0.85", zorder=0, label="bevel rotation (pause)" if label and i == 0 else None)
+
+
 def _mark_ends(ax, xy):
     ax.plot(xy[0, 0], xy[0, 1], "kx", markersize=9, label="entry")
     ax.plot(xy[-1, 0], xy[-1, 1], "ko", markerfacecolor="none", markersize=9, label="tip")
@@ -54,10 +70,13 @@ def angle_and_curvature(trajectory: Trajectory) -> Figure:
     top.plot(t, np.asarray(trajectory.canonical)[valid, 2], label="canonical θ_c")
     top.plot(t, np.asarray(trajectory.real)[valid, 2], "--", label="real θ_r")
     top.set(ylabel="tip angle (rad)")
+    pauses = _pauses(trajectory)
+    _shade_pauses(top, pauses)
     top.legend()
     bottom.plot(t, np.asarray(trajectory.canonical_curvature)[valid], label="canonical")
     bottom.plot(t, np.asarray(trajectory.real_curvature)[valid], "--", label="real")
     bottom.set(xlabel="time (s)", ylabel="tip-trace curvature (1/cm)")
+    _shade_pauses(bottom, pauses, label=False)
     bottom.legend()
     fig.tight_layout()
     return fig
@@ -109,8 +128,15 @@ def insertion_length(trajectory: Trajectory, speed: float) -> Figure:
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     top.plot(t, length)
     top.set(ylabel="insertion length L (cm)")
-    bottom.plot(t, length - speed * (t - t[0]))
-    bottom.set(xlabel="time (s)", ylabel="L − v (t − t0) (cm)")
+    # While paused the driver pushes nothing in, but still follows the tissue.
+    inserted = np.concatenate([[0.0], np.cumsum(np.diff(t) * (np.asarray(trajectory.bevel)[valid][1:] != 0))])
+    bottom.plot(t, length - speed * inserted)
+    bottom.set(xlabel="time (s)", ylabel="L − v · (time inserting) (cm)")
+    pauses = _pauses(trajectory)
+    _shade_pauses(top, pauses)
+    _shade_pauses(bottom, pauses, label=False)
+    if pauses:
+        top.legend()
     fig.tight_layout()
     return fig
 
@@ -213,7 +239,7 @@ def _tissue_grid(space, count=9):
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def _snapshot(ax, path, psi, space, t, grid):
+def _snapshot(ax, path, psi, space, t, grid, pauses=()):
     import jax
     import jax.numpy as jnp
 
@@ -228,10 +254,11 @@ def _snapshot(ax, path, psi, space, t, grid):
         ax.plot(body[:, 0], body[:, 1], "k-", linewidth=2)
         ax.plot(body[-1, 0], body[-1, 1], "ko", markerfacecolor="none")
         ax.plot(body[0, 0], body[0, 1], "bo", markersize=4)
-    ax.set(title=f"t = {t:g} s", aspect="equal")
+    pausing = any(start <= t <= stop for start, stop in pauses)
+    ax.set(title=f"t = {t:g} s" + (" (bevel rotation)" if pausing else ""), aspect="equal")
 
 
-def snapshots_figure(path, psi, space, times) -> Figure:
+def snapshots_figure(path, psi, space, times, pauses=()) -> Figure:
     """Real-space snapshots (thesis figs 4.2, 4.4, 4.8, 4.11): the tissue as a moving grid of
     crosses, obstacles and target moving with it, the needle body inserted so far.
 
@@ -240,6 +267,7 @@ def snapshots_figure(path, psi, space, times) -> Figure:
         psi: the tissue map.
         space: the workspace (canonical).
         times: snapshot times, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s; their snapshots say so.
 
     Returns:
         The `Figure`.
@@ -249,7 +277,7 @@ def snapshots_figure(path, psi, space, times) -> Figure:
     rows = -(-len(times) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 5 * rows), squeeze=False)
     for ax, t in zip(axes.ravel(), times):
-        _snapshot(ax, path, psi, space, float(t), grid)
+        _snapshot(ax, path, psi, space, float(t), grid, pauses)
     used = axes.ravel()[: len(times)]
     x_limits = [ax.get_xlim() for ax in used]
     y_limits = [ax.get_ylim() for ax in used]
@@ -294,7 +322,12 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
         path = plan_path(plan, problem, steps=config.steps)
         end = float(plan.reach_time)
     times = list(np.arange(t0, end, period)) + [end]
-    fig = snapshots_figure(path, psi, space, times)
+    pauses, clock = [], t0
+    for bevel, duration in plan.segments():
+        if bevel == 0:
+            pauses.append((clock, clock + duration))
+        clock += duration
+    fig = snapshots_figure(path, psi, space, times, pauses)
     fig.savefig(directory / "snapshots.png", dpi=90)
     plt.close(fig)
     written.append(directory / "snapshots.png")
@@ -306,7 +339,7 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     def frame(t):
         nonlocal limits
         ax.clear()
-        _snapshot(ax, path, psi, space, float(t), grid)
+        _snapshot(ax, path, psi, space, float(t), grid, pauses)
         if limits is None:
             limits = (ax.get_xlim(), ax.get_ylim())
         ax.set_xlim(*limits[0])

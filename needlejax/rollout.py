@@ -139,11 +139,11 @@ Solver = Adaptive | FixedStep
 
 class Controls(NamedTuple):
     """Piecewise-constant controls of the planar needle: segment `i` runs bevel `bevel[i]`
-    (`+1`, `−1`) for `duration[i]` seconds. Another motion model brings its own control type;
-    every control type has a `duration` field."""
+    (`+1`, `−1`, or `0` for a pause) for `duration[i]` seconds. Another motion model brings
+    its own control type; every control type has a `duration` field."""
 
     bevel: Float[Array, " segments"]
-    """`s = ±1` per segment."""
+    """`s = ±1` per segment, or `0`: a pause (not inserted; the tissue keeps moving)."""
     duration: Float[Array, " segments"]
     """Seconds per segment (0 runs nothing: padding)."""
 
@@ -214,21 +214,24 @@ def _as_dtype(leaf, dtype):
     return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
 
 
-def _fixed_step(needle, psi, control, solver, t, duration, h, min_determinant):
-    """One fixed step of a segment from `t` lasting `duration`, as a function of the state,
-    the step's start time, the status and the step's number."""
+def _fixed_step(needle, psi, control, method, t, duration, count, min_determinant):
+    """One fixed step of a segment from `t` lasting `duration` in `count` steps, as a function
+    of the state, the step's start time, the status and the step's number; steps from
+    `count` on are not taken (they pad a segment to a longer one's step count)."""
+    h = duration / count
 
     def rate(s, y):
         return needle.rate(psi, control, y, s)
 
     def advance(y, s, status, i):
-        y_next, least = solver.method.step(rate, s, y, h)
+        y_next, least = method.step(rate, s, y, h)
+        taken = i < count
         # A stage that met det J ≤ threshold spoils the step: stop before it.
-        moving = (status == Status.ok) & (least > min_determinant)
+        moving = (status == Status.ok) & (least > min_determinant) & taken
         y = jnp.where(moving, y_next, y)
         # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
-        s = jnp.where(moving, jnp.where(i == solver.steps - 1, t + duration, t + (i + 1) * h), s)
-        status = jnp.where(moving | (status != Status.ok), status, Status.singular_map)
+        s = jnp.where(moving, jnp.where(i == count - 1, t + duration, t + (i + 1) * h), s)
+        status = jnp.where(moving | (status != Status.ok) | ~taken, status, Status.singular_map)
         return y, s, status, moving
 
     return advance
@@ -263,8 +266,7 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         return sol.ys[last], sol.ts[last], _result_status(sol.result), (ts, ys, jnp.isfinite(ts))
 
     def fixed_segment(q, t, duration, control):
-        h = duration / solver.steps
-        advance = _fixed_step(needle, psi, control, solver, t, duration, h, min_determinant)
+        advance = _fixed_step(needle, psi, control, solver.method, t, duration, solver.steps, min_determinant)
 
         def step(carry, i):
             components, s, status = carry
@@ -410,6 +412,7 @@ def propagate(
     t: ScalarLike,
     *,
     steps: int = 4,
+    count: Any = None,
     method: AbstractFixedMethod = RK4(),
     min_determinant: float = 1e-9,
 ) -> TipPath:
@@ -423,7 +426,10 @@ def propagate(
         control: one segment's control with scalar leaves, or a plain `(bevel, duration)`.
         q: canonical state at `t`.
         t: time, s.
-        steps: fixed steps over the segment.
+        steps: fixed steps over the segment: the path's length (static).
+        count: steps actually taken, at most `steps` (may be traced); the path then holds
+            `steps + 1` points, the last `steps - count` repeating the end (`valid = False`).
+            Default `steps`.
         method: the fixed-step method.
         min_determinant: the `det J` that ends the rollout as `Status.singular_map`.
 
@@ -436,9 +442,8 @@ def propagate(
     dtype = q.dtype
     t = jnp.asarray(t, dtype)
     control = jax.tree.map(lambda leaf: _as_dtype(leaf, dtype), control)
-    solver = FixedStep(steps, method)
-    h = control.duration / steps
-    advance = _fixed_step(needle, psi, control, solver, t, control.duration, h, min_determinant)
+    count = steps if count is None else count
+    advance = _fixed_step(needle, psi, control, method, t, control.duration, count, min_determinant)
 
     def step(carry, i):
         y, s, status, moving = advance(*carry, i)

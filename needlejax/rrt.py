@@ -16,6 +16,7 @@ A `PlanningProblem` is a pytree, so `jax.vmap(lambda p: plan(p, config=c))` plan
 problems (entry angles, entry times, map parameters, seeds) in one call.
 """
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -32,6 +33,7 @@ from .planning import (
     PlannerConfig,
     PlanningProblem,
     Stop,
+    child_steps,
     children,
     goal_at_end,
     sample_block,
@@ -56,6 +58,9 @@ class Tree(NamedTuple):
     """Parent index (-1 for the root)."""
     bevel: Float[Array, " C"]
     """Bevel of the segment that led to the node (0 for the root)."""
+    pause: Float[Array, " C"]
+    """The bevel-rotation pause (s) before that segment: `rotation_time` where the bevel
+    changed, else 0."""
     expanded: Bool[Array, " C"]
     """Whether the node's children were rolled out."""
     goal: Bool[Array, " C"]
@@ -82,9 +87,10 @@ class Plan(NamedTuple):
 
     found: Bool[Array, ""]
     """Whether a goal node exists."""
-    controls: Float[Array, "C 2"]
-    """`(bevel, duration s)` rows, consecutive equal bevels merged; durations are differences
-    of node times."""
+    controls: Float[Array, "2C 2"]
+    """`(bevel, duration s)` rows, consecutive equal bevels merged, each bevel-rotation pause a
+    row `(0, rotation_time)` before the segment that needed it; durations are differences of
+    node times."""
     count: Int[Array, ""]
     """Rows of `controls` in use."""
     reach_time: Float[Array, ""]
@@ -123,6 +129,7 @@ class _Columns(NamedTuple):
     time: int
     parent: int
     bevel: int
+    pause: int
     expanded: int
     goal: int
     width: int
@@ -130,7 +137,7 @@ class _Columns(NamedTuple):
     @classmethod
     def of(cls, n: int, d: int) -> "_Columns":
         base = n + d
-        return cls(slice(0, n), slice(n, base), base, base + 1, base + 2, base + 3, base + 4, base + 5)
+        return cls(slice(0, n), slice(n, base), *range(base, base + 7))
 
 
 def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
@@ -178,7 +185,7 @@ def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _G
     root_position = problem.needle.position(entry)
     root_goal = in_target(root_position, problem.workspace.target)
     root = jnp.concatenate(
-        [entry, root_position, jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, root_goal]).astype(dtype)]
+        [entry, root_position, jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal]).astype(dtype)]
     )
     nodes = jnp.zeros((capacity, _layout(problem).width), dtype).at[0].set(root)
     stop = jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running)
@@ -204,26 +211,41 @@ def _advance(
     dtype = state.nodes.dtype
     n, batch = config.iterations, config.batch
     capacity = state.nodes.shape[0]
-    options = children(problem.segment_times.astype(dtype))
+    segment_times = problem.segment_times.astype(dtype)
+    options = children(segment_times)
     width = options.bevel.shape[0]  # children per expansion
+    several = segment_times.shape[0] > 1
+    if several and config.max_steps is None:
+        raise ValueError(
+            "several segment times: give PlannerConfig.max_steps = ceil(steps·max/min of them) "
+            "(plan works it out from concrete segment times; under jit or vmap they are traced)"
+        )
+    counts = jnp.tile(child_steps(segment_times, config), 2)  # per child, as `options`
+    length = (config.max_steps or config.steps) if several else config.steps
+    rotation = jnp.asarray(getattr(needle, "rotation_time", 0.0), dtype)
     columns = _layout(problem)
     end_width = columns.time + 1  # a child's end: state, position, time
     slots = jnp.arange(capacity)
 
     def expand(rows):
-        """The children of node rows: their ends, whether each is valid, whether it hits."""
+        """The children of node rows: their ends, pauses, whether each is valid, whether it hits."""
 
-        def one(q, t, control):
-            path = propagate(psi, needle, control, q, t, steps=config.steps)
+        def one(q, t, previous, control, count):
+            # Turning the bevel takes `rotation`: the tip holds its state, the tissue moves on.
+            pause = jnp.where((previous != 0) & (control.bevel != previous), rotation, 0.0)
+            steps = {"steps": length, "count": count} if several else {"steps": length}
+            path = propagate(psi, needle, control, q, t + pause, **steps)
             hit, first = goal_test(path, problem)
             cut = jnp.where(hit, first, path.t.shape[0] - 1)
             if truncates:
                 path = _cut(path, cut)
             end = jnp.concatenate([path.canonical[cut], path.position[cut], path.t[cut][None]])
-            return end, valid(path, problem), hit
+            return end, pause, valid(path, problem), hit
 
-        every = jax.vmap(one, in_axes=(None, None, 0))  # children of one node
-        return jax.vmap(every, in_axes=(0, 0, None))(rows[:, columns.state], rows[:, columns.time], options)
+        every = jax.vmap(one, in_axes=(None, None, None, 0, 0))  # children of one node
+        return jax.vmap(every, in_axes=(0, 0, 0, None, None))(
+            rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options, counts
+        )
 
     def step(carry, points):
         nodes, count, drawn, stop, unexpanded = carry
@@ -237,8 +259,8 @@ def _advance(
         earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
         effective = active & ~jnp.any(earlier & active[None, :], axis=1)
         picked = nodes[pick]
-        child_end, child_ok, hit = expand(picked)
-        child_end, hit = child_end.reshape(-1, end_width), hit.reshape(-1)
+        child_end, pause, child_ok, hit = expand(picked)
+        child_end, pause, hit = child_end.reshape(-1, end_width), pause.reshape(-1), hit.reshape(-1)
         feasible = jnp.repeat(effective, width) & child_ok.reshape(-1)
         order = _running_count(feasible)
         added = order[-1]
@@ -249,7 +271,8 @@ def _advance(
             [
                 child_end,
                 jnp.stack(
-                    [jnp.repeat(pick, width).astype(dtype), bevel, jnp.zeros_like(bevel), hit.astype(dtype)], axis=1
+                    [jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype)],
+                    axis=1,
                 ),
             ],
             axis=1,
@@ -312,6 +335,7 @@ def _finish(state: _Growth, problem: PlanningProblem) -> "Plan":
         time=time,
         parent=nodes[:, columns.parent].astype(jnp.int32),
         bevel=nodes[:, columns.bevel],
+        pause=nodes[:, columns.pause],
         expanded=nodes[:, columns.expanded] > 0,
         goal=nodes[:, columns.goal] > 0,
         count=count,
@@ -339,7 +363,7 @@ def grow(
     Args:
         problem: the `PlanningProblem`.
         config: the static settings.
-        capacity: node capacity (default `config.nodes`); a tree that fills stops with
+        capacity: node capacity (default `config.nodes(D)`); a tree that fills stops with
             `Stop.capacity`.
         on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
         propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
@@ -349,7 +373,7 @@ def grow(
     Returns:
         The `Plan`, with its `Tree`.
     """
-    state = _begin(problem, config, capacity or config.nodes)
+    state = _begin(problem, config, capacity or config.nodes(problem.segment_times.shape[0]))
     return _finish(_advance(state, problem, config, on_step, propagate, valid, goal), problem)
 
 
@@ -407,12 +431,17 @@ def plan(
         The `Plan`, with its `Tree`.
     """
     pieces = {"on_step": on_step, "propagate": propagate, "valid": valid, "goal": goal}
+    durations = problem.segment_times.shape[0]
+    if problem.segment_times.shape[0] > 1 and config.max_steps is None and not _traced(problem):
+        times = np.asarray(problem.segment_times)
+        steps = int(np.ceil(config.steps * times.max() / times.min() - 1e-9))
+        config = dataclasses.replace(config, max_steps=steps)
     if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
-        return grow(problem, config=config, capacity=config.nodes, **pieces)
-    capacity = config.first_capacity
+        return grow(problem, config=config, capacity=config.nodes(durations), **pieces)
+    capacity = config.first_capacity(durations)
     state, result = _first(problem, config, capacity, *pieces.values())
-    while int(state.stop) == Stop.capacity and capacity < config.nodes:
-        capacity = min(2 * capacity, config.nodes)
+    while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
+        capacity = min(2 * capacity, config.nodes(durations))
         state = _advance_jit(_widen(state, capacity), problem, config, *pieces.values(), aligned=False)
         result = _finish_jit(state, problem)
     return result
@@ -437,17 +466,25 @@ def _extract(tree: Tree) -> Plan:
     bevel = tree.bevel[node]
     starts_run = edge & ((position == 1) | (bevel != jnp.roll(bevel, 1)))
     run = jnp.where(edge, jnp.cumsum(starts_run) - 1, capacity)  # out of range: dropped
-    count = jnp.sum(starts_run).astype(jnp.int32)
+    runs = jnp.sum(starts_run).astype(jnp.int32)
     start = jnp.full(capacity, jnp.inf, tree.time.dtype).at[run].min(tree.time[before], mode="drop")
     end = jnp.full(capacity, -jnp.inf, tree.time.dtype).at[run].max(tree.time[node], mode="drop")
-    used = position < count
-    controls = jnp.stack(
-        [
-            jnp.zeros(capacity, tree.bevel.dtype).at[run].set(bevel, mode="drop"),
-            jnp.where(used, end - start, 0.0),
-        ],
-        axis=1,
+    run_bevel = jnp.zeros(capacity, tree.bevel.dtype).at[run].set(bevel, mode="drop")
+    # A run (a bevel change) that began with a rotation pause is listed as [0, pause] first.
+    pause = (
+        jnp.zeros(capacity, tree.time.dtype).at[jnp.where(starts_run, run, capacity)].set(tree.pause[node], mode="drop")
     )
+    paused = (position < runs) & (pause > 0)
+    row = position + jnp.cumsum(paused)  # each run's own row, after its pause's
+    inserting = jnp.where(position < runs, row, 2 * capacity)  # out of range: dropped
+    controls = (
+        jnp.zeros((2 * capacity, 2), tree.time.dtype)
+        .at[inserting]
+        .set(jnp.stack([run_bevel, end - start - pause], axis=1), mode="drop")
+        .at[jnp.where(paused, row - 1, 2 * capacity)]
+        .set(jnp.stack([jnp.zeros_like(pause), pause], axis=1), mode="drop")
+    )
+    count = (runs + jnp.sum(paused)).astype(jnp.int32)
     found = tree.best >= 0
     goal = jnp.maximum(tree.best, 0)
     return Plan(

@@ -377,13 +377,14 @@ def plan_scenario(
     # (a call through `plan` would look the executable up again: 0.8 s when it comes from
     # the persistent cache). A tree that outgrows it is planned again by `plan`, which
     # grows the capacity (and compiles again, inside plan_seconds).
-    capacity = config.first_capacity
+    durations = problem.segment_times.shape[0]
+    capacity = config.first_capacity(durations)
     compiled = grow.lower(problem, config=config, capacity=capacity, on_step=on_step).compile()
     compile_seconds = time.perf_counter() - start
     phase("plan")
     start = time.perf_counter()
     planned = jax.block_until_ready(compiled(problem, config=config, capacity=capacity, on_step=on_step))
-    if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes:
+    if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
         planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start
     tree, found = planned.tree, bool(planned.found)

@@ -33,7 +33,7 @@ _REQUIRED = object()
 
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
 _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
-    "needle": {"curvature": (_NUMBER, _REQUIRED), "speed": (_NUMBER, _REQUIRED)},
+    "needle": {"curvature": (_NUMBER, _REQUIRED), "speed": (_NUMBER, _REQUIRED), "rotation_time": (_NUMBER, 0.0)},
     "entry": {
         "x": (_NUMBER, _REQUIRED),
         "y": (_NUMBER, _REQUIRED),
@@ -48,7 +48,9 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "polygon": ("a polygon [[x, y], ...]", None),
     },
     "planner": {
-        "segment_time": (_NUMBER, 4.0),
+        "segment_time": (_NUMBER, None),
+        "segment_times": ("a non-empty list of positive times (s)", None),
+        "goal": ('"along" or "end"', "along"),
         "iterations": ("an integer", 400),
         "batch": ("an integer", 1),
         "goal_bias": (_NUMBER, 0.1),
@@ -114,7 +116,8 @@ class Scenario:
         values: dict[str, float] = {}
         for section in ("entry", "needle"):
             for key, value in self.data.get(section, {}).items():
-                values[f"{section}.{key}"] = float(value)
+                if (section, key) != ("needle", "rotation_time"):  # the planner's, not a rollout's
+                    values[f"{section}.{key}"] = float(value)
         for key, value in self.data.get("tissue", {}).items():
             if key != "map" and _is_number(value):
                 values[f"tissue.{key}"] = float(value)
@@ -160,7 +163,11 @@ class Scenario:
         """
         self.require("needle", "tissue", "entry", "insertion")
         merged = {**self.parameters(), **(values or {})}
-        needle = Needle(curvature=merged["needle.curvature"], speed=merged["needle.speed"])
+        needle = Needle(
+            curvature=merged["needle.curvature"],
+            speed=merged["needle.speed"],
+            rotation_time=self.data["needle"]["rotation_time"],
+        )
         entry = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
         segments = self.data["insertion"]["segments"]
         ctrl = Controls(
@@ -189,26 +196,34 @@ class Scenario:
         data, settings = self.data, self.planner_settings()
         return PlanningProblem(
             tissue=self.tissue_map(),
-            needle=Needle(curvature=data["needle"]["curvature"], speed=data["needle"]["speed"]),
+            needle=Needle(
+                curvature=data["needle"]["curvature"],
+                speed=data["needle"]["speed"],
+                rotation_time=data["needle"]["rotation_time"],
+            ),  # fmt: skip
             entry=jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float),
             workspace=self.workspace(),
             entry_time=float(data["entry"]["time"]),
-            segment_times=float(settings["segment_time"]),
+            segment_times=[float(d) for d in settings["segment_times"]],
             goal_bias=float(settings["goal_bias"]),
             clearance=float(settings["clearance"]),
             key=settings["seed"],
         )
 
     def planner_settings(self) -> dict[str, Any]:
-        """Every `[planner]` key, defaults filled in."""
-        return {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
+        """Every `[planner]` key, defaults filled in; `segment_times` is always the list (from
+        `segment_time` when only that is given, default `[4.0]`)."""
+        settings = {key: default for key, (_, default) in _SCHEMA["planner"].items()} | self.data.get("planner", {})
+        if settings["segment_times"] is None:
+            settings["segment_times"] = [settings["segment_time"] if settings["segment_time"] is not None else 4.0]
+        return settings
 
     def planner_config(self) -> PlannerConfig:
         """The `[planner]` section's static settings (the others are traced arguments)."""
         settings = self.planner_settings()
         return PlannerConfig(
             iterations=settings["iterations"], batch=settings["batch"], stop=settings["stop"],
-            steps=settings["steps"], capacity=settings["capacity"],
+            goal=settings["goal"], steps=settings["steps"], max_steps=_max_steps(settings), capacity=settings["capacity"],
         )  # fmt: skip
 
     def solver(self, *, batch: bool = False) -> Solver:
@@ -361,6 +376,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
 
     if "needle" in data and data["needle"]["speed"] <= 0:
         raise fail("needle.speed", "a positive speed (cm/s)", data["needle"]["speed"])
+    if "needle" in data and data["needle"]["rotation_time"] < 0:
+        raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
     if "tissue" in data:
         _validate_tissue(data["tissue"], fail)
     if "insertion" in data:
@@ -407,8 +424,8 @@ def _validate_segments(segments, fail):
         for name in segment:
             if name not in ("bevel", "duration"):
                 raise fail(f"{key}.{name}", "a known key of a segment (bevel, duration)")
-        if "bevel" not in segment or segment["bevel"] not in (1, -1) or isinstance(segment["bevel"], bool):
-            raise fail(f"{key}.bevel", "1 or -1", segment.get("bevel"))
+        if "bevel" not in segment or segment["bevel"] not in (1, -1, 0) or isinstance(segment["bevel"], bool):
+            raise fail(f"{key}.bevel", "1, -1, or 0 (a pause)", segment.get("bevel"))
         duration = segment.get("duration")
         if not _is_number(duration):
             raise fail(f"{key}.duration", "a number of seconds", duration)
@@ -427,6 +444,14 @@ def _validate_solver(table, fail):
             raise fail(f"solver.{key}", "a positive tolerance", table[key])
 
 
+def _max_steps(settings) -> int | None:
+    """`PlannerConfig.max_steps` for several segment times: `ceil(steps·max/min)`."""
+    times = settings["segment_times"]
+    if len(times) < 2:
+        return None
+    return max(settings["steps"], math.ceil(settings["steps"] * max(times) / min(times) - 1e-9))
+
+
 def _validate_planner(table, fail):
     for key in ("iterations", "batch"):
         if not _is_integer(table[key]) or table[key] < 1:
@@ -437,8 +462,16 @@ def _validate_planner(table, fail):
         raise fail("planner.capacity", "a positive integer", table["capacity"])
     if not _is_integer(table["seed"]):
         raise fail("planner.seed", "an integer", table["seed"])
-    if table["segment_time"] <= 0:
+    if "segment_time" in table and "segment_times" in table:
+        raise fail("planner.segment_times", "either segment_time or segment_times, not both")
+    if "segment_time" in table and table["segment_time"] <= 0:
         raise fail("planner.segment_time", "a positive time (s)", table["segment_time"])
+    if "segment_times" in table:
+        times = table["segment_times"]
+        if not (isinstance(times, list) and times and all(_is_number(d) and d > 0 for d in times)):
+            raise fail("planner.segment_times", "a non-empty list of positive times (s)", times)
+    if table["goal"] not in ("along", "end"):
+        raise fail("planner.goal", '"along" or "end"', table["goal"])
     if not 0 <= table["goal_bias"] <= 1:
         raise fail("planner.goal_bias", "a probability in [0, 1]", table["goal_bias"])
     if table["clearance"] < 0:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._custom_types import Scalar, ScalarLike, TissueMap
-from .kinematics import Needle, canonical_rate, to_real
+from .kinematics import Needle, to_real
 from .rollout import Endpoint, TipPath
 from .tissue import jacobian
 
@@ -29,7 +29,7 @@ class Trajectory(NamedTuple):
     real: Float[Array, "m 3"]
     """Real configurations `(x_r, y_r, θ_r)` (thesis 3.6)."""
     bevel: Float[Array, " m"]
-    """The bevel of the segment that led to each point."""
+    """The bevel of the segment that led to each point (0: a pause)."""
     valid: Bool[Array, " m"]
     """Whether each point was reached before any early stop."""
     status: Int[Array, ""]
@@ -37,9 +37,9 @@ class Trajectory(NamedTuple):
     insertion_length: Float[Array, " m"]
     """`L(t)`, cm: the length of the needle body at each saved time, what the driver pushed."""
     canonical_curvature: Float[Array, " m"]
-    """Curvature of the canonical tip trace, 1/cm."""
+    """Curvature of the canonical tip trace, 1/cm (0 during pauses)."""
     real_curvature: Float[Array, " m"]
-    """Curvature of the real tip trace, 1/cm."""
+    """Curvature of the real tip trace, 1/cm (0 during pauses)."""
     body: Float[Array, "m 2"]
     """The needle body in real space at the final time: `psi(p_c(τ), t_end)` at saved `τ`."""
     body_curvature: Float[Array, " m"]
@@ -56,19 +56,21 @@ class Trajectory(NamedTuple):
         return Endpoint(self.t[-1], self.canonical[-1], self.real[-1], self.status)
 
 
-def _flow_jet(psi, needle, bevel, q, t):
+def _flow_jet(psi, needle, control, q, t):
     """Rate and acceleration of the canonical configuration along the flow."""
 
     def rate(q_, t_):
-        return canonical_rate(psi, needle, bevel, q_, t_)
+        return needle.rate(psi, control, q_, t_)[0]
 
     qdot = rate(q, t)
     return qdot, jax.jvp(rate, (q, t), (qdot, jnp.ones_like(t)))[1]
 
 
 def _curvature(velocity, acceleration):
+    """`(ẋÿ − ẏẍ)/|ṗ|³`, and 0 where the trace stands still (a pause), never NaN."""
     cross = velocity[0] * acceleration[1] - velocity[1] * acceleration[0]
-    return cross / jnp.hypot(velocity[0], velocity[1]) ** 3
+    speed = jnp.hypot(velocity[0], velocity[1])
+    return jnp.where(speed > 0, cross / jnp.where(speed > 0, speed, 1.0) ** 3, 0.0)
 
 
 def _length(psi, t, positions, rates, at):
@@ -97,7 +99,7 @@ def insertion_length(psi: TissueMap, needle: Needle, path: TipPath, t: ScalarLik
     Returns:
         `L(t) = ∫ |J(p_c(τ), t) ṗ_c(τ)| dτ` over the saved `τ ≤ t` (trapezoid rule), cm.
     """
-    rates = jax.vmap(lambda b, q, s: canonical_rate(psi, needle, b, q, s))(path.control.bevel, path.canonical, path.t)
+    rates = jax.vmap(lambda c, q, s: needle.rate(psi, c, q, s)[0])(path.control, path.canonical, path.t)
     return _length(psi, path.t, path.position, rates[:, :2], t)
 
 
@@ -114,7 +116,7 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     """
     t, canonical, bevel = path.t, path.canonical, path.control.bevel
     real = jax.vmap(lambda q, s: to_real(psi, q, s))(canonical, t)
-    qdot, qddot = jax.vmap(lambda b, q, s: _flow_jet(psi, needle, b, q, s))(bevel, canonical, t)
+    qdot, qddot = jax.vmap(lambda c, q, s: _flow_jet(psi, needle, c, q, s))(path.control, canonical, t)
 
     def real_jet(q, s, qd, qdd):
         def real_velocity(q_, s_, qd_):
@@ -123,7 +125,10 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
         vel, acc = jax.jvp(real_velocity, (q, s, qd), (qd, jnp.ones_like(s), qdd))
         return _curvature(vel, acc)
 
-    real_curvature = jax.vmap(real_jet)(canonical, t, qdot, qddot)
+    # During a pause the real tip still moves with the tissue; its trace has no needle
+    # curvature to show, so it is masked like the canonical one.
+    inserting = bevel != 0
+    real_curvature = jnp.where(inserting, jax.vmap(real_jet)(canonical, t, qdot, qddot), 0.0)
     canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
 
     # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ at every saved t_j: O(m²).

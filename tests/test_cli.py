@@ -231,6 +231,11 @@ def test_plan_not_found_is_a_result():
         (["--set", 'planner.stop="never"'], "planner.stop"),
         (["--set", "entry.x=16", "--set", "entry.y=-10"], "workspace.obstacles.0"),  # the entry inside it
         (["--set", "target.center.0=99"], "target"),
+        (["--set", 'planner.goal="middle"'], "planner.goal"),
+        (["--set", "planner.segment_times=[]"], "planner.segment_times"),
+        (["--set", "planner.segment_times=[2.0, -1.0]"], "planner.segment_times"),
+        (["--set", "planner.segment_times=[2.0, 4.0]"], "planner.segment_times"),  # beside segment_time
+        (["--set", "needle.rotation_time=-1.0"], "needle.rotation_time"),
     ],
 )
 def test_plan_bad_input_exits_2(args, key):

@@ -15,4 +15,4 @@ def test_readme_python_examples_run(monkeypatch):
     for block in blocks:
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - the README's own code
     plan = namespace["plan"]
-    assert bool(plan.found) and plan.segments() == [(1, 12.0), (-1, 24.0)]  # what the README says
+    assert bool(plan.found) and plan.segments() == [(1, 12.0), (-1, 20.0), (1, 1.0)]  # what the README says

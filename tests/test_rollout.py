@@ -342,3 +342,29 @@ def test_propagate_is_one_segment_of_simulate_path(psi):
             )
         np.testing.assert_array_equal(ours.control.bevel, theirs.control.bevel)
     assert (psi is collapsing) == (int(ours.status) == nj.Status.singular_map)  # collapsing folds at t = 2 s
+
+
+def test_a_bevel_zero_segment_is_a_pause():
+    """Bevel 0: not inserted (speed 0); the canonical tip holds while time, and the tissue, go
+    on; curvatures there are 0, never NaN; the insertion length follows the tissue."""
+    psi = nj.PeriodicStretch(amplitude=0.2, omega=0.5)
+    ctrl = nj.controls([(1, 5.0), (0, 3.0), (-1, 4.0)])
+    trajectory = jax.jit(lambda: nj.simulate(psi, THESIS, ctrl, jnp.array([1.0, 0.0, 0.3])))()
+    paused = np.asarray(trajectory.bevel) == 0
+    held = np.asarray(trajectory.canonical)[np.flatnonzero(paused).min() - 1 : np.flatnonzero(paused).max() + 1]
+    assert np.ptp(held, axis=0).max() == 0.0 and np.ptp(np.asarray(trajectory.t)[paused]) > 2.9
+    for name in ("canonical_curvature", "real_curvature", "body_curvature", "insertion_length"):
+        assert np.all(np.isfinite(np.asarray(getattr(trajectory, name)))), name
+    np.testing.assert_array_equal(np.asarray(trajectory.canonical_curvature)[paused], 0.0)
+    np.testing.assert_array_equal(np.asarray(trajectory.real_curvature)[paused], 0.0)
+    assert np.ptp(np.asarray(trajectory.real)[paused, 0]) > 0.1  # the tissue moves the held tip
+    # The same insertion without the pause, its second segment shifted by 3 s, ends in the same
+    # canonical configuration: the pause changed nothing relative to the tissue but time.
+    without = jax.jit(
+        lambda: nj.simulate_endpoint(
+            nj.Identity(), THESIS, nj.controls([(1, 5.0), (-1, 4.0)]), jnp.array([1.0, 0.0, 0.3])
+        )
+    )()
+    held_identity = jax.jit(lambda: nj.simulate_endpoint(nj.Identity(), THESIS, ctrl, jnp.array([1.0, 0.0, 0.3])))()
+    np.testing.assert_allclose(held_identity.canonical, without.canonical, atol=1e-12)
+    assert float(held_identity.t) == pytest.approx(float(without.t) + 3.0)

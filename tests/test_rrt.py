@@ -2,6 +2,8 @@
 checked with shapely in both spaces, the thesis's pattern, success rates, many problems in
 one call, no retracing, and a motion model from outside the library."""
 
+import functools
+import math
 from pathlib import Path
 
 import equinox as eqx
@@ -28,20 +30,9 @@ class Problem:
     """A planning problem as plain lists (for shapely) and as a `Workspace` (for needlejax)."""
 
     def __init__(
-        self,
-        bounds,
-        obstacles,
-        target,
-        entry,
-        t0=0.0,
-        iterations=400,
-        segment_time=4.0,
-        clearance=0.05,
-        goal_bias=0.1,
-        seed=0,
-        stop="budget",
-        batch=1,
-    ):
+        self, bounds, obstacles, target, entry, t0=0.0, iterations=400, segment_times=(4.0,), clearance=0.05,
+        goal_bias=0.1, seed=0, stop="budget", batch=1, goal="end", rotation_time=0.0,
+    ):  # fmt: skip
         self.bounds, self.obstacles, self.target = (
             list(bounds),
             [list(map(list, o)) for o in obstacles],
@@ -49,8 +40,15 @@ class Problem:
         )
         self.entry, self.t0 = np.asarray(entry, float), float(t0)
         self.space = g.workspace(self.bounds, self.obstacles, self.target)
-        self.config = planning.PlannerConfig(iterations=iterations, batch=batch, stop=stop, goal="end")
-        self.segment_time, self.clearance, self.goal_bias, self.seed = segment_time, clearance, goal_bias, seed
+        self.segment_times = [float(d) for d in np.atleast_1d(segment_times)]
+        steps = planning.PlannerConfig().steps
+        self.steps = [math.ceil(steps * d / min(self.segment_times) - 1e-9) for d in self.segment_times]
+        self.config = planning.PlannerConfig(
+            iterations=iterations, batch=batch, stop=stop, goal=goal,
+            max_steps=max(self.steps) if len(self.steps) > 1 else None,
+        )  # fmt: skip
+        self.needle = nj.Needle(0.0468, 1.0, rotation_time=rotation_time)
+        self.clearance, self.goal_bias, self.seed = clearance, goal_bias, seed
 
     @classmethod
     def from_scenario(cls, path, **changes):
@@ -59,23 +57,19 @@ class Problem:
         settings = scenario.planner_settings()
         planner = {
             key: settings[key]
-            for key in ("iterations", "segment_time", "clearance", "goal_bias", "seed", "stop", "batch")
+            for key in ("iterations", "segment_times", "clearance", "goal_bias", "seed", "stop", "batch", "goal")
         }
         entry = [data["entry"][k] for k in ("x", "y", "angle")]
         return cls(
-            data["workspace"]["bounds"],
-            data["workspace"]["obstacles"],
-            target,
-            entry,
-            data["entry"]["time"],
-            **{**planner, **changes},
-        )
+            data["workspace"]["bounds"], data["workspace"]["obstacles"], target, entry, data["entry"]["time"],
+            **{**planner, "rotation_time": data["needle"]["rotation_time"], **changes},
+        )  # fmt: skip
 
     def problem(self, **changes):
         return nj.PlanningProblem(
             **{
-                "tissue": PSI, "needle": NEEDLE, "entry": jnp.asarray(self.entry), "workspace": self.space,
-                "entry_time": self.t0, "segment_times": self.segment_time, "goal_bias": self.goal_bias,
+                "tissue": PSI, "needle": self.needle, "entry": jnp.asarray(self.entry), "workspace": self.space,
+                "entry_time": self.t0, "segment_times": self.segment_times, "goal_bias": self.goal_bias,
                 "clearance": self.clearance, "key": self.seed, **changes,
             }
         )  # fmt: skip
@@ -94,35 +88,51 @@ def from_random(seed, **changes):
 
 # --- a pure-Python Algorithm 1 ----------------------------------------------------------
 
-_propagate = jax.jit(
-    lambda q, t, s, duration: nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=planning.PlannerConfig().steps)
-)
+
+@functools.partial(jax.jit, static_argnames=("steps",))
+def _propagate(q, t, s, duration, count, *, steps):
+    return nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=steps, count=count)
 
 
 def reference_tree(problem, samples):
-    """Algorithm 1 as model.md states it, one node at a time, feasibility by shapely."""
+    """Algorithm 1 and the settings beyond it, as docs/model.md states them, one node at a
+    time, feasibility and the target by shapely: goal "end" or "along", every (bevel,
+    duration) child in the order (+1, d1 … dk), (−1, d1 … dk), each duration in
+    ceil(steps·d/min d) steps, a rotation pause where the bevel changes, the batched
+    frontier."""
     obstacles = [Polygon(o) for o in problem.obstacles]
     target = Polygon(problem.target)
     xmin, ymin, xmax, ymax = problem.bounds
+    along, rotation = problem.config.goal == "along", float(problem.needle.rotation_time)
+    length = max(problem.steps)
     nodes = [
         {
-            "q": problem.entry,
-            "t": problem.t0,
-            "parent": -1,
-            "bevel": 0.0,
-            "expanded": False,
-            "goal": target.contains(Point(problem.entry[:2])),
+            "q": problem.entry, "t": problem.t0, "parent": -1, "bevel": 0.0, "pause": 0.0,
+            "expanded": False, "goal": target.contains(Point(problem.entry[:2])),
         }
-    ]
+    ]  # fmt: skip
     n, batch, drawn = problem.config.iterations, problem.config.batch, 0
 
-    def feasible(path):
-        points = np.asarray(path.canonical)[:, :2]
-        inside = np.all(
-            (points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax)
+    def child(parent, bevel, duration, steps):
+        pause = rotation if parent["bevel"] != 0 and bevel != parent["bevel"] else 0.0
+        path = _propagate(jnp.asarray(parent["q"]), parent["t"] + pause, bevel, duration, steps, steps=length)
+        points, times = np.asarray(path.canonical)[: steps + 1], np.asarray(path.t)[: steps + 1]
+        inside = [target.contains(Point(p[:2])) for p in points]
+        cut = inside.index(True) if along and any(inside) else steps
+        prefix = points[: cut + 1, :2]
+        in_bounds = np.all(
+            (prefix[:, 0] >= xmin) & (prefix[:, 0] <= xmax) & (prefix[:, 1] >= ymin) & (prefix[:, 1] <= ymax)
         )
-        line = LineString(points)
-        return int(path.status) == 0 and inside and all(line.distance(o) >= problem.clearance for o in obstacles)
+        line = LineString(prefix) if len(prefix) > 1 else Point(prefix[0])
+        clear = all(line.distance(o) >= problem.clearance for o in obstacles) and not any(
+            o.contains(Point(prefix[0])) for o in obstacles
+        )
+        if not (int(path.status) == 0 and in_bounds and clear):
+            return None
+        return {
+            "q": points[cut], "t": float(times[cut]), "bevel": bevel, "pause": pause, "expanded": False,
+            "goal": inside[cut],
+        }  # fmt: skip
 
     while drawn < n:
         expandable = [i for i, node in enumerate(nodes) if not node["expanded"] and not node["goal"]]
@@ -136,22 +146,12 @@ def reference_tree(problem, samples):
         for pick in picks:
             if pick is None:
                 continue
-            parent = nodes[pick]
             for bevel in (1.0, -1.0):
-                path = _propagate(jnp.asarray(parent["q"]), parent["t"], bevel, problem.segment_time)
-                if feasible(path):
-                    end = np.asarray(path.canonical[-1])
-                    children.append(
-                        {
-                            "q": end,
-                            "t": parent["t"] + problem.segment_time,
-                            "parent": pick,
-                            "bevel": bevel,
-                            "expanded": False,
-                            "goal": target.contains(Point(end[:2])),
-                        }
-                    )
-            parent["expanded"] = True
+                for duration, steps in zip(problem.segment_times, problem.steps):
+                    made = child(nodes[pick], bevel, duration, steps)
+                    if made is not None:
+                        children.append({**made, "parent": pick})
+            nodes[pick]["expanded"] = True
         nodes.extend(children)
         drawn = min(drawn + batch, n)
         if problem.config.stop == "first_solution" and any(c["goal"] for c in children):
@@ -166,8 +166,18 @@ def reference_tree(problem, samples):
         ("plan_single_obstacle", {"iterations": 150}),  # budget, goal nodes as leaves
         ("plan_single_obstacle", {"iterations": 400, "stop": "first_solution"}),
         ("plan_single_obstacle", {"iterations": 150, "batch": 8}),  # the batched frontier
+        ("plan_single_obstacle", {"iterations": 300, "goal": "along"}),
+        ("plan_single_obstacle", {"iterations": 150, "goal": "along", "batch": 8}),
+        ("plan_single_obstacle", {"iterations": 120, "segment_times": [2.0, 4.0, 8.0]}),
+        ("plan_single_obstacle", {"iterations": 60, "segment_times": [2.0, 4.0, 8.0], "batch": 8, "goal": "along"}),
+        ("plan_single_obstacle", {"iterations": 200, "rotation_time": 2.0}),
+        ("plan_narrow_passage_found", {"iterations": 200, "rotation_time": 2.0, "batch": 8, "goal": "along"}),
     ],
-)
+    ids=[
+        "exhausted", "budget", "first-solution", "batch-8", "along", "along-batch-8", "segment-times",
+        "segment-times-batch-8-along", "rotation", "rotation-batch-8-along",
+    ],
+)  # fmt: skip
 def test_tree_matches_python_reference(name, changes):
     problem = Problem.from_scenario(ROOT / "scenarios" / f"{name}.toml", **changes)
     tree = problem.tree()
@@ -178,6 +188,7 @@ def test_tree_matches_python_reference(name, changes):
     assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.bevel[:count]), [node["bevel"] for node in nodes])
+    np.testing.assert_array_equal(np.asarray(tree.pause[:count]), [node["pause"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.expanded[:count]), [node["expanded"] for node in nodes])
     np.testing.assert_allclose(
@@ -187,6 +198,7 @@ def test_tree_matches_python_reference(name, changes):
     goals = [i for i, node in enumerate(nodes) if node["goal"]]
     expected_best = min(goals, key=lambda i: (nodes[i]["t"], i)) if goals else -1
     assert int(tree.best) == expected_best
+    assert count > 20  # a real tree
 
 
 # --- plans you can trust ------------------------------------------------------------------
@@ -211,14 +223,27 @@ def check_plan_independently(problem, plan):
     segments = plan.segments()
     reach_time = float(plan.reach_time)
     assert reach_time == pytest.approx(problem.t0 + sum(d for _, d in segments))
-    assert len(segments) == int(plan.count) and all(b in (1, -1) for b, _ in segments)
+    assert len(segments) == int(plan.count) and all(b in (1, -1, 0) for b, _ in segments)
     assert all(a != b for (a, _), (b, _) in zip(segments, segments[1:]))  # equal bevels merged
+    rotation = float(problem.needle.rotation_time)
+    for before, (bevel, duration), after in zip(segments, segments[1:], segments[2:]):
+        if bevel == 0:  # a pause: rotation_time long, between two different bevels
+            assert duration == pytest.approx(rotation) and before[0] == -after[0] != 0
+    if rotation == 0:
+        assert 0 not in [b for b, _ in segments]
     np.testing.assert_array_equal(np.asarray(plan.controls)[len(segments) :], 0.0)  # inert padding
     padding = MAX_SEGMENTS - len(segments)
     bevel = jnp.asarray([b for b, _ in segments] + [1.0] * padding)
     duration = jnp.asarray([d for _, d in segments] + [0.0] * padding)
     path = _accurate_path(bevel, duration, jnp.asarray(problem.entry), problem.t0)
     assert path.status == nj.Status.ok and bool(path.valid.all())
+    paused = np.asarray(path.control.bevel) == 0
+    starts = np.flatnonzero(paused & ~np.roll(paused, 1))
+    for start in starts:  # each pause re-simulated as one: the canonical tip holds while time goes on
+        stop = start + np.argmin(paused[start:]) if not paused[start:].all() else len(paused)
+        held = np.asarray(path.canonical)[start - 1 : stop]
+        assert np.ptp(held, axis=0).max() < 1e-12
+        assert float(path.t[stop - 1] - path.t[start - 1]) == pytest.approx(rotation)
     points = np.asarray(path.canonical)[:, :2]
     xmin, ymin, xmax, ymax = problem.bounds
     assert np.all((points[:, 0] >= xmin) & (points[:, 0] <= xmax) & (points[:, 1] >= ymin) & (points[:, 1] <= ymax))
@@ -268,6 +293,24 @@ def test_plans_on_random_workspaces_are_trustworthy(random_trees):
             check_plan_independently(problem, plan)
             checked += 1
     assert checked >= 45
+
+
+@pytest.mark.parametrize(
+    "mode",
+    [{"goal": "along"}, {"goal": "along", "segment_times": [2.0, 4.0, 8.0]}, {"goal": "along", "rotation_time": 2.0}],
+    ids=["along", "segment-times", "rotation"],
+)
+def test_plans_in_every_mode_are_trustworthy(mode):
+    """Beyond the thesis too, every plan re-simulated accurately is clear and in the target;
+    a goal along a segment cuts its last segment short, a pause holds the tip."""
+    checked = 0
+    for seed in range(12):
+        problem = from_random(seed, **mode)
+        plan = problem.plan()
+        if bool(plan.found):
+            check_plan_independently(problem, plan)
+            checked += 1
+    assert checked >= 10
 
 
 def test_success_rate_on_random_workspaces(random_trees):
@@ -348,7 +391,7 @@ def test_capacity_stops_instead_of_crashing():
     "change, message",
     [
         ({"stop": "first"}, "PlannerConfig.stop: expected one of budget, first_solution, got 'first'"),
-        ({"goal": "middle"}, "PlannerConfig.goal: expected one of end"),
+        ({"goal": "middle"}, "PlannerConfig.goal: expected one of along, end"),
         ({"iterations": 0}, "PlannerConfig.iterations: expected a positive integer"),
         ({"batch": 2.5}, "PlannerConfig.batch: expected a positive integer"),
     ],

@@ -66,7 +66,7 @@ def test_overrides():
         ("entry.angle", "true", "entry.angle: expected a number, got True"),
         ("insertion.segments.0.duration", 0, "insertion.segments.0.duration: expected a positive duration"),
         ("insertion.segments.0.duration", -2.0, "insertion.segments.0.duration: expected a positive duration"),
-        ("insertion.segments.1.bevel", 0, "insertion.segments.1.bevel: expected 1 or -1"),
+        ("insertion.segments.1.bevel", 2, "insertion.segments.1.bevel: expected 1, -1, or 0"),
         ("insertion.segments.1.speed", 3, "insertion.segments.1.speed: expected a known key of a segment"),
         ("tissue.map", '"wobble"', "tissue.map: expected a known map, not 'wobble'"),
         ("tissue.frequency", 3, "tissue.frequency: expected a parameter of map 'periodic_stretch'"),
