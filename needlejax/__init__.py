@@ -19,6 +19,11 @@ _EXPORTS = {
         "RK4", "AbstractFixedMethod", "Adaptive", "Controls", "Endpoint", "FixedStep", "Status", "TipPath",
         "controls", "needle_body", "propagate", "simulate", "simulate_endpoint", "simulate_path",
     ],
+    "optimize": [
+        "Descent", "Freedom", "Insertion", "Objective", "Optimised", "descend", "gradient_mode", "insertion_loss",
+        "optimize_insertion", "value_and_gradient",
+    ],
+    "outcomes": ["bounds_penalty", "clearance_penalty", "closest_approach", "final_distance2", "path_length"],
     "planning": ["PlannerConfig", "PlanningProblem", "Stop"],
     "plans": ["PlanCheck", "check_plan", "edge_paths", "plan_path"],
     "rrt": ["Plan", "Tree", "plan"],
@@ -62,6 +67,21 @@ if TYPE_CHECKING:
     from .kinematics import relative_speed as relative_speed
     from .kinematics import tissue_turn_rate as tissue_turn_rate
     from .kinematics import to_real as to_real
+    from .optimize import Descent as Descent
+    from .optimize import Freedom as Freedom
+    from .optimize import Insertion as Insertion
+    from .optimize import Objective as Objective
+    from .optimize import Optimised as Optimised
+    from .optimize import descend as descend
+    from .optimize import gradient_mode as gradient_mode
+    from .optimize import insertion_loss as insertion_loss
+    from .optimize import optimize_insertion as optimize_insertion
+    from .optimize import value_and_gradient as value_and_gradient
+    from .outcomes import bounds_penalty as bounds_penalty
+    from .outcomes import clearance_penalty as clearance_penalty
+    from .outcomes import closest_approach as closest_approach
+    from .outcomes import final_distance2 as final_distance2
+    from .outcomes import path_length as path_length
     from .planning import PlannerConfig as PlannerConfig
     from .planning import PlanningProblem as PlanningProblem
     from .planning import Stop as Stop

@@ -49,6 +49,14 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument(
         "--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there"
     )
+    optimize = commands.add_parser(
+        "optimize", parents=[common], help="choose the entry (angle, point, time) and durations by gradients"
+    )
+    optimize.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the objective history, the landscape, the plan's figures and optimize.json there",
+    )
     return parser
 
 
@@ -156,6 +164,14 @@ def _run(scenario, args, progress):
                 total=scenario.planner_config().iterations if name == "plan" else None,
             ),
         )
+    if args.command == "optimize":
+        from .entry import optimize_scenario
+
+        names = {
+            "compile": "compiling", "plan": "planning from every candidate entry", "optimize": "optimising every start",
+            "verify": "verifying", "refine": "refining the entry and durations",
+        }  # fmt: skip
+        return optimize_scenario(scenario, on_phase=lambda name: progress.phase(names[name]))
     if args.sweep:
         if args.grad:
             raise runs.RunError("--grad and --sweep cannot be combined")
@@ -171,6 +187,8 @@ def _report(run, args) -> None:
     result = run.result
     if isinstance(run, PlanRun) and result.get("verified") is False:
         print(f"needlejax: warning: the plan re-simulated accurately misses: {run.check}", file=sys.stderr)
+    if result.get("reason"):
+        print(f"needlejax: {result['reason']}", file=sys.stderr)
     if result.get("n", 0) > SWEEP_ROWS_PRINTED and not args.out:
         print(
             f"needlejax: {result['n']} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz",

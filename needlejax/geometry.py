@@ -216,20 +216,51 @@ def signed_distance(p: Point, polys: Polygons):
     return jnp.min(jnp.where(inside(p, polys), -1.0, 1.0) * boundary_distance(p, polys))
 
 
-def smooth_signed_distance(p: Point, polys: Polygons, sharpness: ScalarLike = 10.0):
-    """A soft minimum over the polygons of each one's exact signed distance, for gradients:
-    continuous, differentiable almost everywhere (not on a polygon's medial axis), and below
-    `signed_distance` by at most `log(P)/sharpness`.
+def smooth_boundary_distance(p: Point, polys: Polygons, power: ScalarLike = 16.0) -> Float[Array, " P"]:
+    """A smooth distance from `p` to each polygon's boundary: the power mean
+    `(Σ_i d_i^-power)^(-1/power)` of the distances `d_i` to its edges, where the exact distance
+    is their minimum. It is 0 on the boundary, between `E^(-1/power)` times the exact
+    distance and the exact distance (`E` the polygon's edges), and has no kink where the
+    nearest edge changes (the medial axis); continuously differentiable off the boundary.
+
+    Args:
+        p: a point, cm.
+        polys: the polygons (padding edges of zero length are left out).
+        power: the mean's exponent; larger is nearer the exact distance.
+
+    Returns:
+        One distance per polygon, cm (`FAR` for a padding polygon).
+    """
+    a, b = polys.starts, polys.ends
+    ab, ap = b - a, p - a
+    length2 = dot(ab, ab)
+    edge = length2 > 0
+    s = jnp.clip(dot(ap, ab) / jnp.where(edge, length2, 1.0), 0.0, 1.0)
+    offset = p - (a + s[..., None] * ab)
+    distance2 = dot(offset, offset)
+    # In logarithms: d^-power overflows near the boundary, its logarithm does not.
+    logs = jnp.where(edge, -0.5 * power * jnp.log(jnp.where(edge, distance2, 1.0)), -jnp.inf)
+    real = jnp.any(edge, axis=-1)
+    mean = jnp.exp(-jax.nn.logsumexp(jnp.where(real[..., None], logs, 0.0), axis=-1) / power)
+    return jnp.where(real, mean, FAR)
+
+
+def smooth_signed_distance(p: Point, polys: Polygons, sharpness: ScalarLike = 10.0, power: ScalarLike = 16.0):
+    """A smooth signed distance to the polygons, for gradients: negative inside one. Each
+    polygon's `smooth_boundary_distance`, signed, then a soft minimum over the polygons
+    (below their least by at most `log(P)/sharpness`). Outside every polygon it is below the
+    exact `signed_distance`: a clearance it reports is kept.
 
     Args:
         p: a point, cm.
         polys: the polygons.
-        sharpness: the soft minimum's sharpness, 1/cm.
+        sharpness: the soft minimum's sharpness over polygons, 1/cm.
+        power: the power mean's exponent over each polygon's edges.
 
     Returns:
         The smooth signed distance, cm.
     """
-    signed = jnp.where(inside(p, polys), -1.0, 1.0) * boundary_distance(p, polys)
+    signed = jnp.where(inside(p, polys), -1.0, 1.0) * smooth_boundary_distance(p, polys, power)
     return -jax.nn.logsumexp(-sharpness * signed) / sharpness
 
 

@@ -290,14 +290,27 @@ def snapshots_figure(path, psi, space, times, pauses=()) -> Figure:
     return fig
 
 
-def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list[Path]:
-    """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
-    the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`.
+def _pause_intervals(segments, t0: float) -> list[tuple[float, float]]:
+    """The pauses (bevel-0 rows) of `(bevel, duration)` rows from `t0`, as time intervals, s."""
+    pauses, clock = [], t0
+    for bevel, duration in segments:
+        if bevel == 0:
+            pauses.append((clock, clock + duration))
+        clock += duration
+    return pauses
+
+
+def save_motion(path, psi, space, t0: float, end: float, pauses, directory, *, period: float = 12.0) -> list[Path]:
+    """Write `snapshots.png` (every `period` s from `t0` to `end`, the thesis's 0, 12, 24, 36,
+    48 s…) and `insertion.gif` of a path moving with the tissue.
 
     Args:
-        plan: the `Plan` from `needlejax.plan`.
-        problem: its `PlanningProblem`.
-        config: its `PlannerConfig`.
+        path: the insertion's `TipPath` (or `None`: the tissue alone).
+        psi: the tissue map.
+        space: the workspace (canonical).
+        t0: the entry time, s.
+        end: the last time shown, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s.
         directory: where to write; created if missing.
         period: time between snapshots, s.
 
@@ -306,31 +319,12 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .plans import plan_path
-
-    psi, space = problem.tissue, problem.workspace
-    t0 = float(problem.entry_time)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    written = []
-    fig = tree_figure(plan, problem, config)
-    fig.savefig(directory / "tree.png", dpi=110)
-    plt.close(fig)
-    written.append(directory / "tree.png")
-    path, end = None, t0 + 4 * period
-    if bool(plan.found):
-        path = plan_path(plan, problem, steps=config.steps)
-        end = float(plan.reach_time)
     times = list(np.arange(t0, end, period)) + [end]
-    pauses, clock = [], t0
-    for bevel, duration in plan.segments():
-        if bevel == 0:
-            pauses.append((clock, clock + duration))
-        clock += duration
     fig = snapshots_figure(path, psi, space, times, pauses)
     fig.savefig(directory / "snapshots.png", dpi=90)
     plt.close(fig)
-    written.append(directory / "snapshots.png")
 
     grid = _tissue_grid(space)
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -349,5 +343,151 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     animation = FuncAnimation(fig, frame, frames=frames)
     animation.save(directory / "insertion.gif", writer=PillowWriter(fps=8), dpi=60)
     plt.close(fig)
-    written.append(directory / "insertion.gif")
-    return written
+    return [directory / "snapshots.png", directory / "insertion.gif"]
+
+
+def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list[Path]:
+    """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
+    the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`.
+
+    Args:
+        plan: the `Plan` from `needlejax.plan`.
+        problem: its `PlanningProblem`.
+        config: its `PlannerConfig`.
+        directory: where to write; created if missing.
+        period: time between snapshots, s.
+
+    Returns:
+        The paths written.
+    """
+    from .plans import plan_path
+
+    t0 = float(problem.entry_time)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    fig = tree_figure(plan, problem, config)
+    fig.savefig(directory / "tree.png", dpi=110)
+    plt.close(fig)
+    path, end = None, t0 + 4 * period
+    if bool(plan.found):
+        path = plan_path(plan, problem, steps=config.steps)
+        end = float(plan.reach_time)
+    pauses = _pause_intervals(plan.segments(), t0)
+    motion = save_motion(path, problem.tissue, problem.workspace, t0, end, pauses, directory, period=period)
+    return [directory / "tree.png", *motion]
+
+
+# --- the entry optimiser ----------------------------------------------------------------------
+
+
+def objective_figure(history) -> Figure:
+    """The objective at each optimiser step of the returned start (log scale).
+
+    Args:
+        history: the objective per step, cm².
+
+    Returns:
+        The `Figure`.
+    """
+    history = np.asarray(history)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    positive = np.where(history > 0, history, np.nan)
+    ax.semilogy(np.arange(len(history)), positive, color="tab:blue")
+    ax.set(
+        title="objective of the returned start",
+        xlabel="optimiser step",
+        ylabel="distance² to target centre + penalties (cm²)",
+    )
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def landscape_figure(landscape: dict, chosen: dict) -> Figure:
+    """The final tip's distance to the target centre against the entry angle (and, when the
+    entry time is free, against both), everything else as returned; infeasible entries
+    (leaving the bounds or within the margin of an obstacle) greyed.
+
+    Args:
+        landscape: `OptimizeRun.landscape()`.
+        chosen: the returned entry, `{"angle": rad, "time": s}`.
+
+    Returns:
+        The `Figure`.
+    """
+    angle, distance, feasible = landscape["angle"], landscape["distance"], landscape["feasible"]
+    grid = "distance_grid" in landscape
+    fig, axes = plt.subplots(1, 2 if grid else 1, figsize=(12 if grid else 7, 4.5), squeeze=False)
+    ax = axes[0, 0]
+    ax.plot(angle, distance, color="0.7", linewidth=1, label="infeasible")
+    ax.plot(angle, np.where(feasible, distance, np.nan), color="tab:blue", linewidth=2, label="feasible")
+    ax.axvline(chosen["angle"], color="tab:red", linestyle="--", label=f"chosen {chosen['angle']:.3f} rad")
+    ax.set(
+        title=f"entry time {chosen['time']:g} s",
+        xlabel="entry angle (rad)",
+        ylabel="final distance to target centre (cm)",
+        yscale="log",
+    )
+    ax.legend(loc="best")
+    if grid:
+        ax = axes[0, 1]
+        times = landscape["time"]
+        shown = np.where(landscape["feasible_grid"], np.log10(np.maximum(landscape["distance_grid"], 1e-6)), np.nan)
+        extent = (angle[0], angle[-1], times[0], times[-1])
+        ax.imshow(np.zeros_like(shown), extent=extent, origin="lower", aspect="auto", cmap="Greys", vmin=-1, vmax=4)
+        image = ax.imshow(shown, extent=extent, origin="lower", aspect="auto", cmap="viridis")
+        fig.colorbar(image, ax=ax, label="log10 final distance (cm); grey: infeasible")
+        ax.plot(chosen["angle"], chosen["time"], "r*", markersize=14, label="chosen")
+        ax.set(title="against entry angle and entry time", xlabel="entry angle (rad)", ylabel="entry time (s)")
+        ax.legend(loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def save_optimization(run, directory) -> list[Path]:
+    """Write `objective.png`, `landscape.png`, and the returned insertion's `snapshots.png`
+    and `insertion.gif` (mode `"plan"`: also the chosen candidate's `tree.png`).
+
+    Args:
+        run: an `OptimizeRun`.
+        directory: where to write; created if missing.
+
+    Returns:
+        The paths written.
+    """
+    from .geometry import Workspace
+    from .rollout import FixedStep, simulate_path
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    if len(run.history):
+        fig = objective_figure(run.history)
+        fig.savefig(directory / "objective.png", dpi=100)
+        plt.close(fig)
+        written.append(directory / "objective.png")
+    if run.plan is not None:
+        fig = tree_figure(run.plan, run.problem, run.config)
+        fig.savefig(directory / "tree.png", dpi=110)
+        plt.close(fig)
+        written.append(directory / "tree.png")
+    if run.insertion is None:
+        return written
+    fig = landscape_figure(run.landscape(), run.result["entry"])
+    fig.savefig(directory / "landscape.png", dpi=100)
+    plt.close(fig)
+    written.append(directory / "landscape.png")
+    insertion, psi = run.insertion, run.scenario.tissue_map()
+    needle = run.problem.needle if run.problem is not None else run.scenario.problem()[1]
+    path = simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=FixedStep(16))
+    space = run.space
+    if np.any(np.abs(np.asarray(space.bounds)) >= FAR):  # unbounded: frame the path and the target
+        points = np.vstack([np.asarray(path.position), np.asarray(space.target.vertices[0])])
+        low, high = points.min(axis=0), points.max(axis=0)
+        pad = 0.1 * (high - low).max() + 1.0
+        space = Workspace(np.asarray([*(low - pad), *(high + pad)]), space.obstacles, space.target)
+    t0 = float(insertion.entry_time)
+    rows = zip(np.asarray(insertion.controls.bevel), np.asarray(insertion.controls.duration), strict=True)
+    pauses = _pause_intervals([(b, d) for b, d in rows if d > 0], t0)
+    end = float(run.result["reach_time"])
+    return written + save_motion(path, psi, space, t0, end, pauses, directory)

@@ -68,8 +68,20 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "max_steps": ("an integer", 65536),
         "steps": ("an integer", 64),
     },
+    "optimize": {
+        "mode": ('"plan" or "aim"', "plan"),
+        "free": ("a non-empty list of free values", ["entry.angle"]),
+        "angle_range": ("[lo, hi] (rad)", [-math.pi / 2, math.pi / 2]),
+        "time_range": ("[lo, hi] (s)", [0.0, 48.0]),
+        "entry_edge": ("[[x0, y0], [x1, y1]]", None),
+        "starts": ("an integer", 64),
+        "steps": ("an integer", 200),
+        "optimizer": ('"adam" or "lbfgs"', "adam"),
+        "learning_rate": (_NUMBER, 0.01),
+        "seed": ("an integer", 0),
+    },
 }
-_SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver")
+_SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize")
 
 
 def _is_number(value) -> bool:
@@ -225,6 +237,22 @@ class Scenario:
             iterations=settings["iterations"], batch=settings["batch"], stop=settings["stop"],
             goal=settings["goal"], steps=settings["steps"], max_steps=_max_steps(settings), capacity=settings["capacity"],
         )  # fmt: skip
+
+    def optimize_settings(self) -> dict[str, Any]:
+        """Every `[optimize]` key, defaults filled in (the section may be absent)."""
+        defaults = {key: copy.deepcopy(default) for key, (_, default) in _SCHEMA["optimize"].items()}
+        return defaults | self.data.get("optimize", {})
+
+    def target_center(self) -> list[float]:
+        """The `[target]`'s centre, cm: `center`, or a polygon's centroid."""
+        self.require("target")
+        target = self.data["target"]
+        if "polygon" not in target:
+            return [float(c) for c in target["center"]]
+        import shapely
+
+        centroid = shapely.Polygon(target["polygon"]).centroid
+        return [centroid.x, centroid.y]
 
     def solver(self, *, batch: bool = False) -> Solver:
         """The rollout method: `[solver] method`, else adaptive for one trajectory and the
@@ -388,6 +416,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         _validate_planner(data["planner"], fail)
     if "workspace" in data:
         _validate_workspace(data, fail)
+    if "optimize" in data:
+        _validate_optimize(data["optimize"], fail)
     return Scenario(data=data, source=source)
 
 
@@ -478,6 +508,42 @@ def _validate_planner(table, fail):
         raise fail("planner.clearance", "a non-negative distance (cm)", table["clearance"])
     if table["stop"] not in ("budget", "first_solution"):
         raise fail("planner.stop", '"budget" or "first_solution"', table["stop"])
+
+
+def _validate_optimize(table, fail):
+    from .optimize import FREE_VALUES
+
+    if table["mode"] not in ("plan", "aim"):
+        raise fail("optimize.mode", '"plan" or "aim"', table["mode"])
+    free = table["free"]
+    if not isinstance(free, list) or not free:
+        raise fail("optimize.free", f"a non-empty list of {', '.join(FREE_VALUES)}", free)
+    for index, name in enumerate(free):
+        if name not in FREE_VALUES:
+            raise fail(f"optimize.free.{index}", f"one of {', '.join(FREE_VALUES)}", name)
+    if len(set(free)) < len(free):
+        raise fail("optimize.free", "each free value once", free)
+    for key in ("angle_range", "time_range"):
+        value = table[key]
+        if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+            raise fail(f"optimize.{key}", "[lo, hi] numbers", value)
+        if value[0] >= value[1]:
+            raise fail(f"optimize.{key}", "lo < hi", value)
+    if "entry_edge" in table:
+        edge = _points(table["entry_edge"], "optimize.entry_edge", fail, "[[x0, y0], [x1, y1]]")
+        if len(edge) != 2 or edge[0] == edge[1]:
+            raise fail("optimize.entry_edge", "two distinct points [[x0, y0], [x1, y1]]", table["entry_edge"])
+    elif "entry.along" in free:
+        raise fail("optimize.entry_edge", "a segment [[x0, y0], [x1, y1]] (entry.along is free)")
+    for key in ("starts", "steps"):
+        if not _is_integer(table[key]) or table[key] < 1:
+            raise fail(f"optimize.{key}", "a positive integer", table[key])
+    if table["optimizer"] not in ("adam", "lbfgs"):
+        raise fail("optimize.optimizer", '"adam" or "lbfgs"', table["optimizer"])
+    if table["learning_rate"] <= 0:
+        raise fail("optimize.learning_rate", "a positive learning rate", table["learning_rate"])
+    if not _is_integer(table["seed"]):
+        raise fail("optimize.seed", "an integer", table["seed"])
 
 
 def _points(value, key, fail, expected):

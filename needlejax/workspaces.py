@@ -131,3 +131,46 @@ def random_workspace(
         else:
             witness.append((int(bevel), segment_time))
     return RandomWorkspace(list(bounds), [p.tolist() for p in placed], target, entry.tolist(), witness)
+
+
+def block_entry(w: RandomWorkspace, *, ahead: float = 2.0, depth: float = 1.0, width: float = 3.0) -> RandomWorkspace:
+    """The workspace with a bar across the entry's heading, `ahead` cm in front of it: the
+    needle, which turns at most κ = 0.0468 1/cm, cannot pass it from the entry angle as it
+    is (for choosing the entry: `needlejax.entry`).
+
+    Args:
+        w: a `RandomWorkspace`.
+        ahead: distance from the entry to the bar's near side, cm.
+        depth: the bar's extent along the heading, cm.
+        width: its extent across the heading, cm.
+
+    Returns:
+        The `RandomWorkspace` with the bar first among its obstacles (its witness is blocked).
+    """
+    x, y, angle = w.entry
+    c, s = float(np.cos(angle)), float(np.sin(angle))
+    corners = [(ahead, -width / 2), (ahead + depth, -width / 2), (ahead + depth, width / 2), (ahead, width / 2)]
+    bar = [[x + u * c - v * s, y + u * s + v * c] for u, v in corners]
+    return w._replace(obstacles=[bar, *w.obstacles])
+
+
+def scenario_data(w: RandomWorkspace, **sections: dict) -> dict:
+    """A random workspace as a scenario's tables (`needlejax.scenario.validate` reads them),
+    with the thesis's needle and Chapter 4 tissue.
+
+    Args:
+        w: a `RandomWorkspace`.
+        **sections: more tables by section name (`planner={...}`, `optimize={...}`).
+
+    Returns:
+        The tables.
+    """
+    x, y, angle = w.entry
+    return {
+        "needle": {"curvature": 0.0468, "speed": 1.0},
+        "tissue": {"map": "periodic_stretch", "amplitude": 0.2, "omega": float(np.pi / 24)},
+        "entry": {"x": x, "y": y, "angle": angle},
+        "workspace": {"bounds": list(w.bounds), "obstacles": w.obstacles},
+        "target": {"polygon": w.target},
+        **sections,
+    }

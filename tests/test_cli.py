@@ -47,7 +47,7 @@ def run_json(*args):
 
 
 SIMULATE = [p for p in SCENARIOS if "insertion" in load(p).data]
-PLAN = [p for p in SCENARIOS if p not in SIMULATE]
+PLAN = [p for p in SCENARIOS if p.stem in CHAPTER_4]  # the optimize_* files have tests of their own
 
 
 @pytest.mark.parametrize("path", SIMULATE, ids=[p.stem for p in SIMULATE])
@@ -292,3 +292,47 @@ def test_the_cache_can_be_turned_off(tmp_path):
         NEEDLEJAX_CACHE_DIR=str(off), NEEDLEJAX_COMPILATION_CACHE="0",
     )  # fmt: skip
     assert result.returncode == 0 and not off.exists()
+
+
+# --- optimize ----------------------------------------------------------------------------------
+
+
+def test_optimize_chooses_when_to_enter(tmp_path):
+    """At the file's entry time no plan exists; over the next breathing period one does."""
+    path = ROOT / "scenarios" / "optimize_entry_time.toml"
+    _, fixed = run_json("plan", path)
+    assert fixed["status"] == "not_found"
+    result, output = run_json("optimize", path, "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["verified"] is True and output["mode"] == "plan"
+    assert 30.0 < output["entry"]["time"] <= 78.0 and output["entry"]["angle"] == 0.3
+    assert abs(output["reach_time"] - output["entry"]["time"] - sum(d for _, d in output["controls"])) < 1e-9
+    assert output["candidates"] == 64 and 1 <= output["candidates_found"] <= 64
+    assert len(output["objective"]) == 200 and output["clearance"] > 0
+    written = {p.name for p in tmp_path.iterdir()}
+    assert {"objective.png", "landscape.png", "tree.png", "snapshots.png", "insertion.gif", "optimize.json"} <= written
+    assert json.loads((tmp_path / "optimize.json").read_text())["entry"] == output["entry"]
+
+
+def test_optimize_aims_an_insertion():
+    args = ["--set", "optimize.starts=4", "--set", "optimize.steps=30"]
+    result, output = run_json("optimize", ROOT / "scenarios" / "optimize_aim.toml", *args)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["mode"] == "aim" and output["verified"] is True
+    assert output["target_distance"] < 1e-6 and output["clearance"] is None
+    assert [b for b, _ in output["controls"]] == [1, -1] and -1.0 <= output["entry"]["angle"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", "optimize.free=[]"], "optimize.free"),
+        (["--set", 'optimize.free=["entry.depth"]'], "optimize.free.0"),
+        (["--set", "optimize.angle_range=[1.0, 0.5]"], "optimize.angle_range"),
+        (["--set", 'optimize.free=["entry.along"]'], "optimize.entry_edge"),
+        (["--set", "optimize.starts=0"], "optimize.starts"),
+    ],
+)
+def test_optimize_bad_input_exits_2(args, key):
+    result, output = run_json("optimize", ROOT / "scenarios" / "plan_two_obstacles_blocked.toml", *args)
+    assert result.returncode == 2 and key in output["error"] and key in result.stderr

@@ -66,9 +66,14 @@ def test_smooth_signed_distance_is_a_smooth_lower_bound():
     packed = g.polygons([g.rectangle([0, 0], [2, 1]), [[3, 3], [4, 3], [3.5, 4]]], count=2)
     points = jnp.asarray(np.random.default_rng(0).uniform(-5, 5, (500, 2)))
     exact = jax.vmap(lambda p: g.signed_distance(p, packed))(points)
-    smooth = jax.vmap(lambda p: g.smooth_signed_distance(p, packed, 20.0))(points)
-    assert np.all(np.asarray(smooth) <= np.asarray(exact) + 1e-12)
-    assert np.max(np.asarray(exact - smooth)) <= np.log(2) / 20 + 1e-12  # at most log(polygons)/sharpness below
+    smooth = np.asarray(jax.vmap(lambda p: g.smooth_signed_distance(p, packed, 20.0))(points))
+    exact = np.asarray(exact)
+    outside = exact > 0
+    assert np.all(smooth[outside] <= exact[outside] + 1e-12)  # a clearance it reports is kept
+    # Within a factor 4^(-1/16) of each polygon's exact distance (4 edges each), and
+    # log(polygons)/sharpness below the least.
+    assert np.all(np.abs(smooth - exact) <= (1 - 4 ** (-1 / 16)) * np.abs(exact) + np.log(2) / 20 + 1e-12)
+    assert np.all(np.abs(smooth - exact)[outside & (exact < 0.5)] <= 0.1)  # close to the exact one near the boundary
     grads = jax.vmap(jax.grad(lambda p: g.smooth_signed_distance(p, packed, 20.0)))(points)
     assert np.all(np.isfinite(np.asarray(grads)))
 

@@ -1,0 +1,165 @@
+"""Gradients and the entry optimiser: what a derivative costs beside a rollout, in forward
+and reverse mode, on the fast and the adaptive path; the mode table behind
+`FORWARD_MODE_MAX_PARAMETERS`; optimising 1,024 starts in one call; and the success rate
+of a fixed entry against an optimised one on random workspaces whose entry is blocked.
+
+    python benchmarks/optimize.py                  # everything (~10 minutes on 2 cores)
+    python benchmarks/optimize.py --workspaces 10  # fewer workspaces
+"""
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import diffrax  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import needlejax as nj  # noqa: E402
+from needlejax import entry, scenario  # noqa: E402
+from needlejax.optimize import FORWARD_MODE_MAX_PARAMETERS  # noqa: E402
+from needlejax.workspaces import block_entry, random_workspace, scenario_data  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PSI = nj.PeriodicStretch(0.2, 2.0)
+NEEDLE = nj.Needle(0.0468, 10.0)
+CONTROLS = nj.controls([(1, 2.0), (-1, 2.0)])
+TARGET = jnp.array([30.0, 32.0])
+
+
+def timed(function, *args, repeat=7):
+    """Median wall time (s) of a compiled call, after one warm-up call."""
+    jax.block_until_ready(function(*args))
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        jax.block_until_ready(function(*args))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def outcome(angles, solver):
+    """The final squared distance to a point, for each entry angle (a batch)."""
+
+    def one(angle):
+        path = nj.simulate_path(PSI, NEEDLE, CONTROLS, jnp.stack([0.0, 30.0, angle]), solver=solver)
+        return nj.final_distance2(path, TARGET)
+
+    return jax.vmap(one)(angles)
+
+
+def derivative_costs(count: int) -> None:
+    print(f"\none derivative against one rollout (final distance² by entry angle; fast path: N = {count:,} batched)")
+    print(f"{'path':<34}{'rollout':>12}{'forward (jvp)':>16}{'reverse (grad)':>16}")
+    angles = jnp.linspace(-0.5, 0.5, count)
+    for name, solver, n in (
+        ("fast, FixedStep(64)", nj.FixedStep(64), count),
+        ("adaptive, Tsit5 rtol 1e-10, one", nj.Adaptive(saves=8), 1),
+    ):
+        batch = angles[:n]
+        forward = jax.jit(lambda a, s=solver: outcome(a, s))
+        adjoint = eqx.tree_at(lambda s: s.adjoint, solver, diffrax.ForwardMode()) if n == 1 else solver
+        tangent = jax.jit(lambda a, s=adjoint: jax.jvp(lambda b: outcome(b, s), (a,), (jnp.ones_like(a),))[1])
+        reverse = jax.jit(lambda a, s=solver: jax.grad(lambda b: jnp.sum(outcome(b, s)))(a))
+        base = timed(forward, batch)
+        ratios = [timed(f, batch) / base for f in (tangent, reverse)]
+        print(f"{name:<34}{base * 1e3:>9.2f} ms{ratios[0]:>15.2f}×{ratios[1]:>15.2f}×")
+    print("target: forward mode of one scalar parameter on the fast path <= 3x")
+
+
+def mode_table() -> None:
+    """Forward against reverse mode by parameter count, one insertion, as the optimiser uses it."""
+    print("\nthe gradient of one insertion's objective by P scalars (P - 1 durations and the angle), ms")
+    print(f"{'P':>4}{'value':>10}{'forward':>10}{'reverse':>10}  faster")
+    objective = nj.Objective(TARGET)
+    for parameters in (1, 2, 4, 8, 16, 32):
+        segments = max(parameters - 1, 1)
+        base = nj.Insertion(
+            jnp.array([0.0, 30.0, 0.2]), jnp.asarray(0.0), nj.controls([(1, 4.0 / segments)] * segments)
+        )
+        names = ("entry.angle", "insertion.durations") if parameters > 1 else ("entry.angle",)
+        freedom = nj.Freedom(names)
+        z = freedom.unconstrained(base)
+
+        def loss(z, freedom=freedom, base=base):
+            return nj.insertion_loss(PSI, NEEDLE, freedom.apply(z, base), objective)
+
+        value = timed(jax.jit(loss), z)
+        forward = timed(jax.jit(nj.value_and_gradient(loss, mode="forward")), z)
+        reverse = timed(jax.jit(nj.value_and_gradient(loss, mode="reverse")), z)
+        faster = "forward" if forward < reverse else "reverse"
+        print(f"{parameters:>4}{value * 1e3:>10.3f}{forward * 1e3:>10.3f}{reverse * 1e3:>10.3f}  {faster}")
+    print(f"needlejax uses forward mode up to {FORWARD_MODE_MAX_PARAMETERS} scalars")
+
+
+def many_starts(starts: int) -> None:
+    sc = scenario.load(ROOT / "scenarios" / "optimize_aim.toml")
+    psi, needle, controls, start, t0 = sc.problem()
+    base = nj.Insertion(start, jnp.asarray(t0), controls)
+    objective = nj.Objective(jnp.asarray(sc.target_center()))
+    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.0, 1.0))
+    for count in (1, starts):
+        run = eqx.filter_jit(
+            lambda b, n=count: nj.optimize_insertion(psi, needle, b, objective, freedom, starts=n, steps=200)
+        )
+        begin = time.perf_counter()
+        jax.block_until_ready(run(base))
+        compile_and_run = time.perf_counter() - begin
+        seconds = timed(run, base, repeat=3)
+        result = run(base)
+        best = float(jnp.min(result.value))
+        print(
+            f"  {count:>5} starts x 200 Adam steps (optimize_aim.toml): {seconds:.2f} s "
+            f"(first call with compile {compile_and_run:.1f} s), best loss {best:.2e} cm²"
+        )
+
+
+def success_rate(count: int) -> None:
+    print(
+        f"\nrandom workspaces with a bar across the entry's heading (block_entry), first {count} the fixed entry fails"
+    )
+    tried = fixed_found = optimised = 0
+    seconds, seed = [], 0
+    while tried < count:
+        tables = scenario_data(block_entry(random_workspace(seed)), planner={"iterations": 400})
+        seed += 1
+        try:
+            sc = scenario.validate(tables, f"random {seed - 1}")
+        except scenario.ScenarioError:
+            continue
+        if bool(nj.plan(sc.planning_problem(), config=sc.planner_config()).found):
+            fixed_found += 1
+            continue
+        tried += 1
+        start = time.perf_counter()
+        result = entry.optimize_scenario(sc).result
+        seconds.append(time.perf_counter() - start)
+        optimised += result["status"] == "found"
+    print(f"  fixed entry angle: found {fixed_found}/{fixed_found + tried} (those that failed are the {tried} below)")
+    print(f"  optimised entry (64 candidates, angle free in [-pi/2, pi/2]): verified plans on {optimised}/{tried}")
+    print(
+        f"  optimize_scenario wall time: median {statistics.median(seconds):.2f} s (compilations included on the first)"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--count", type=int, default=10_000, help="batch of the fast-path derivative costs")
+    parser.add_argument("--starts", type=int, default=1024)
+    parser.add_argument("--workspaces", type=int, default=30)
+    args = parser.parse_args()
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}, float64")
+    derivative_costs(args.count)
+    mode_table()
+    print("\noptimising many starts in one call")
+    many_starts(args.starts)
+    success_rate(args.workspaces)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,357 @@
+"""Choosing the entry: what `needlejax optimize` does, as a library function a notebook can
+call and get the numbers the command prints.
+
+    from needlejax import entry, scenario
+    run = entry.optimize_scenario(scenario.load("scenarios/plan_two_obstacles_blocked.toml"))
+    run.result            # what `needlejax optimize ... --json` prints
+    run.save("out/")      # what `--out out/` writes
+
+Mode `"plan"` plans from `starts` candidate entries in one vmapped call, keeps the verified
+plan reached earliest and refines its entry and durations by gradients; mode `"aim"` runs
+no planner and optimises the `[insertion]` itself from `starts` multi-starts.
+`docs/model.md` ("Choosing the entry") states both.
+"""
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .geometry import Workspace, workspace
+from .optimize import UNBOUNDED, Freedom, Insertion, Objective, descend, insertion_loss, optimize_insertion
+from .planning import PlannerConfig, PlanningProblem
+from .plans import PlanCheck, check_plan
+from .rollout import Controls, FixedStep, simulate_path
+from .rrt import Plan, plan
+from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _write_json
+from .scenario import Scenario
+
+OPTIMIZE_SOLVER = FixedStep(64)
+"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
+ENTRY_VALUES = ("entry.angle", "entry.time", "entry.along")
+"""The free values that move the entry (the candidates of mode `"plan"`)."""
+
+
+@dataclasses.dataclass
+class OptimizeRun:
+    """One scenario optimised: what `needlejax optimize` prints, and the arrays behind it."""
+
+    scenario: Scenario
+    """The scenario."""
+    insertion: Insertion | None
+    """The returned insertion (controls padded with zero-length rows), or `None`."""
+    history: np.ndarray
+    """The objective at each optimiser step of the returned start, cm²."""
+    freedom: Freedom
+    """The free values and their ranges."""
+    objective: Objective
+    """What was minimised."""
+    space: Workspace
+    """The workspace the result was verified in."""
+    result: dict
+    """What `optimize --json` prints."""
+    plan: Plan | None = None
+    """Mode `"plan"`: the chosen candidate's plan and tree."""
+    problem: PlanningProblem | None = None
+    """Mode `"plan"`: the chosen candidate's planning problem."""
+    config: PlannerConfig | None = None
+    """Mode `"plan"`: the planner's settings."""
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write `objective.png`, `landscape.png`, the chosen insertion's `snapshots.png` and
+        `insertion.gif` (and, mode `"plan"`, the candidate's `tree.png`) and
+        `optimize.json`, as `--out` does.
+
+        Args:
+            directory: where to write; created if missing.
+
+        Returns:
+            The paths written.
+        """
+        from .plotting import save_optimization
+
+        directory = Path(directory)
+        written = save_optimization(self, directory)
+        _write_json(directory / "optimize.json", self.result)
+        return [*written, directory / "optimize.json"]
+
+    def landscape(self, count: int = 181) -> dict[str, np.ndarray]:
+        """The final tip's distance to the target centre (cm) against the entry angle, and
+        against the entry time when it is free, with everything else as returned: one
+        batched sweep on the fast path.
+
+        Args:
+            count: grid points per swept value.
+
+        Returns:
+            `{"angle": (count,), "distance": (count,), "feasible": (count,)}`, and with the
+            entry time free also `"time"` and the grids `"distance_grid"`, `"feasible_grid"`
+            of shape `(count_time, count)`.
+        """
+        psi, needle = self.scenario.tissue_map(), _needle(self.scenario)
+        base = self.insertion
+        angles = np.linspace(*np.asarray(self.freedom.angle_range), count)
+        times = np.asarray([float(base.entry_time)])
+        if "entry.time" in self.freedom.names:
+            times = np.linspace(*np.asarray(self.freedom.time_range), max(count // 3, 2))
+        distance, feasible = (np.asarray(a) for a in _landscape(psi, needle, base, self.objective, angles, times))
+        out = {"angle": angles, "distance": distance[0], "feasible": feasible[0]}
+        if len(times) > 1:
+            index = int(np.argmin(np.abs(times - float(base.entry_time))))
+            out |= {"time": times, "distance": distance[index], "feasible": feasible[index]}
+            out |= {"distance_grid": distance, "feasible_grid": feasible}
+        return out
+
+
+@eqx.filter_jit
+def _landscape(psi, needle, base, objective, angles, times):
+    def one(angle, t):
+        insertion = base._replace(entry=base.entry.at[2].set(angle), entry_time=t)
+        path = simulate_path(psi, needle, insertion.controls, insertion.entry, t, solver=OPTIMIZE_SOLVER)
+        distance = jnp.linalg.norm(path.position[-1] - objective.center)
+        outside = insertion_loss(psi, needle, insertion, objective, solver=OPTIMIZE_SOLVER) - distance**2
+        return distance, outside <= 1e-12
+
+    return jax.vmap(lambda t: jax.vmap(lambda a: one(a, t))(angles))(times)
+
+
+def _needle(scenario):
+    return scenario.planning_problem().needle if "workspace" in scenario.data else scenario.problem()[1]
+
+
+def _optimizer(settings) -> optax.GradientTransformation:
+    return _make_optimizer(settings["optimizer"], float(settings["learning_rate"]))
+
+
+@functools.cache
+def _make_optimizer(name: str, learning_rate: float) -> optax.GradientTransformation:
+    # One object per setting: an optimizer is a static argument, and a new one would compile again.
+    return optax.lbfgs() if name == "lbfgs" else optax.adam(learning_rate)
+
+
+def _freedom(settings, names) -> Freedom:
+    return Freedom(
+        tuple(names), angle_range=settings["angle_range"], time_range=settings["time_range"],
+        entry_edge=settings.get("entry_edge"),
+    )  # fmt: skip
+
+
+@eqx.filter_jit
+def _verify(psi, needle, insertions: Insertion, space: Workspace) -> PlanCheck:
+    """Every insertion (leading axis) re-simulated accurately and checked."""
+    return jax.vmap(lambda i: check_plan(psi, needle, i.controls, i.entry, i.entry_time, space, solver=VERIFY_SOLVER))(
+        insertions
+    )
+
+
+@eqx.filter_jit
+def _plan_candidates(problem, entries, times, keys, config):
+    def one(entry, t, key):
+        return plan(eqx.tree_at(lambda p: (p.entry, p.entry_time, p.key), problem, (entry, t, key)), config=config)
+
+    return jax.vmap(one)(entries, times, keys)
+
+
+@eqx.filter_jit
+def _refine(psi, needle, base, objective, freedom, optimizer, steps):
+    def loss(z):
+        return insertion_loss(psi, needle, freedom.apply(z, base), objective, solver=OPTIMIZE_SOLVER)
+
+    descent = descend(loss, freedom.unconstrained(base), optimizer=optimizer, steps=steps)
+    return freedom.apply(descent.z, base), descent
+
+
+def _take(tree, index):
+    return jax.tree.map(lambda leaf: leaf[index], tree)
+
+
+def _rows(controls: Controls) -> list[list[float]]:
+    bevel, duration = np.asarray(controls.bevel), np.asarray(controls.duration)
+    return [[int(b), float(d)] for b, d in zip(bevel, duration, strict=True) if d > 0]
+
+
+def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | None = None) -> OptimizeRun:
+    """Choose a scenario's entry (and durations) by `[optimize]`, and verify the result.
+
+    Args:
+        scenario: a loaded scenario: `[needle]`, `[tissue]`, `[entry]`, `[target]`, and
+            `[workspace]` (mode `"plan"`) or `[insertion]` (mode `"aim"`).
+        on_phase: called with `"compile"`, `"plan"`, `"optimize"`, `"verify"` and
+            `"refine"` as each begins.
+
+    Returns:
+        The `OptimizeRun`; `result["compile_seconds"]` times the compilations, and
+        `result["seconds"]` everything else.
+    """
+    phase = on_phase or (lambda name: None)
+    settings = scenario.optimize_settings()
+    if settings["mode"] == "aim":
+        return _aim(scenario, settings, phase)
+    return _plan_mode(scenario, settings, phase)
+
+
+def _result(scenario, insertion, check, space, objective, mode, starts, found, history, seconds):
+    psi, needle = scenario.tissue_map(), _needle(scenario)
+    final = np.asarray(check.final_canonical)
+    reach = float(insertion.entry_time) + float(jnp.sum(insertion.controls.duration))
+    has_obstacles = "workspace" in scenario.data and bool(scenario.data["workspace"]["obstacles"])
+    return {
+        "status": "found" if bool(check.ok) else "not_found",
+        "mode": mode,
+        "entry": dict(zip(("x", "y", "angle"), _floats(insertion.entry), strict=True))
+        | {"time": float(insertion.entry_time)},
+        "controls": _rows(insertion.controls),
+        "reach_time": reach,
+        "final_canonical": _floats(final),
+        "final_real": _floats(_final_real(needle, psi, jnp.asarray(final), reach)),
+        "target_distance": float(np.linalg.norm(final[:2] - np.asarray(objective.center))),
+        "clearance": float(check.clearance) if has_obstacles else None,
+        "verified": bool(check.ok),
+        "candidates": starts,
+        "candidates_found": found,
+        "objective": _floats(history),
+        "compile_seconds": seconds[0],
+        "seconds": seconds[1],
+    }
+
+
+def _aim(scenario, settings, phase) -> OptimizeRun:
+    scenario.require("needle", "tissue", "entry", "insertion", "target")
+    psi, needle, controls, entry, t0 = scenario.problem()
+    base = Insertion(entry, jnp.asarray(t0, float), controls)
+    if "workspace" in scenario.data:
+        space = scenario.workspace()
+    else:
+        space = workspace([UNBOUNDED[0], UNBOUNDED[1], UNBOUNDED[2], UNBOUNDED[3]], [], scenario.target_outline())
+    objective = Objective(center=scenario.target_center(), obstacles=space.obstacles, bounds=space.bounds)
+    freedom = _freedom(settings, settings["free"])
+    key = jax.random.key(settings["seed"])
+    options = {"starts": settings["starts"], "steps": settings["steps"], "optimizer": _optimizer(settings)}
+    phase("compile")
+    start = time.perf_counter()
+    run = eqx.filter_jit(optimize_insertion)
+    compiled = run.lower(psi, needle, base, objective, freedom, key=key, solver=OPTIMIZE_SOLVER, **options).compile()
+    compile_seconds = time.perf_counter() - start
+    phase("optimize")
+    start = time.perf_counter()
+    starts = jax.block_until_ready(compiled(psi, needle, base, objective, freedom, key=key, **options))
+    phase("verify")
+    checks = _verify(psi, needle, starts.insertion, space)
+    ok = np.asarray(checks.ok) & np.asarray(starts.finite)
+    distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :2] - np.asarray(objective.center), axis=1)
+    # The verified start nearest the centre; with none verified, the lowest loss (reported not_found).
+    best = int(np.argmin(np.where(ok, distance, np.inf))) if ok.any() else int(np.nanargmin(np.asarray(starts.value)))
+    insertion, check = _take(starts.insertion, best), _take(checks, best)
+    seconds = (compile_seconds, time.perf_counter() - start)
+    history = np.asarray(starts.history[best])
+    result = _result(
+        scenario, insertion, check, space, objective, "aim", settings["starts"], int(ok.sum()), history, seconds
+    )
+    if not ok.any():
+        result["reason"] = _why_not(np.asarray(starts.finite), checks)
+    return OptimizeRun(scenario, insertion, history, freedom, objective, space, result)
+
+
+def _why_not(finite, checks) -> str:
+    if not finite.any():
+        return "every start diverged (a non-finite loss or gradient)"
+    misses = []
+    if not np.asarray(checks.inside_bounds).any():
+        misses.append("every start leaves the bounds")
+    if not (np.asarray(checks.clearance) > 0).any():
+        misses.append("every start meets an obstacle")
+    if not np.asarray(checks.in_target).any():
+        misses.append("no start ends in the target")
+    return "; ".join(misses) or "no start is feasible, clear and in the target at once"
+
+
+def _plan_mode(scenario, settings, phase) -> OptimizeRun:
+    scenario.require("needle", "tissue", "entry", "workspace", "target")
+    problem, config = scenario.planning_problem(), scenario.planner_config()
+    psi, needle, space = problem.tissue, problem.needle, problem.workspace
+    # Twice the planner's clearance: the refined path, whose penalty lets it graze that
+    # margin, still keeps the clearance itself.
+    objective = Objective(
+        center=scenario.target_center(), obstacles=space.obstacles, bounds=space.bounds, margin=2 * problem.clearance
+    )
+    entry_names = [name for name in settings["free"] if name in ENTRY_VALUES]
+    count = settings["starts"]
+    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), Controls(jnp.zeros(1), jnp.zeros(1)))
+    if entry_names:
+        draws = _freedom(settings, entry_names)
+        z = draws.draw(jax.random.key(settings["seed"]), origin, count)
+        candidates = jax.vmap(lambda z: draws.apply(z, origin))(z)
+        entries, times = candidates.entry, candidates.entry_time
+    else:  # only the durations are free: the candidates differ by their samples alone
+        entries, times = jnp.tile(problem.entry, (count, 1)), jnp.full(count, origin.entry_time)
+    # Candidate 0 is the file's own entry and seed: it plans what `needlejax plan` plans.
+    keys = jax.vmap(lambda i: jax.random.fold_in(problem.key, i))(jnp.arange(count))
+    keys = keys.at[0].set(problem.key)
+
+    phase("compile")
+    start = time.perf_counter()
+    compiled = _plan_candidates.lower(problem, entries, times, keys, config).compile()
+    compile_seconds = time.perf_counter() - start
+    phase("plan")
+    start = time.perf_counter()
+    plans = jax.block_until_ready(compiled(problem, entries, times, keys, config))
+    found, counts = np.asarray(plans.found), np.asarray(plans.count)
+    rows = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
+    padded = np.array(plans.controls[:, :rows])
+    padded[np.arange(rows)[None, :] >= counts[:, None]] = 0.0
+    insertions = Insertion(entries, times, Controls(jnp.asarray(padded[..., 0]), jnp.asarray(padded[..., 1])))
+    phase("verify")
+    checks = _verify(psi, needle, insertions, space)
+    ok = found & np.asarray(checks.ok)
+    refine = _freedom(settings, [*entry_names, "insertion.durations"])
+    if not ok.any():
+        best = int(np.argmin(np.asarray(plans.tree.closest)))
+        insertion, check = _take(insertions, best), _take(checks, best)
+        result = _result(
+            scenario, insertion, check, space, objective, "plan", count, 0, np.zeros(0),
+            (compile_seconds, time.perf_counter() - start),
+        )  # fmt: skip
+        empty = ("reach_time", "final_canonical", "final_real", "target_distance", "clearance")
+        result |= {"controls": []} | dict.fromkeys(empty)
+        result["reason"] = (
+            f"none of the {count} candidate entries gave a verified plan "
+            f"(planned: {int(found.sum())}; the closest tree came {float(np.min(np.asarray(plans.tree.closest))):.3g} cm)"
+        )
+        return OptimizeRun(scenario, None, np.zeros(0), refine, objective, space, result, config=config)
+    reach = np.where(ok, np.asarray(plans.reach_time), np.inf)
+    best = int(np.argmin(reach))
+    chosen, chosen_check = _take(insertions, best), _take(checks, best)
+
+    phase("refine")
+    refine_start = time.perf_counter()
+    arguments = (psi, needle, chosen, objective, refine, _optimizer(settings), settings["steps"])
+    refine_compiled = _refine.lower(*arguments).compile()
+    refine_compile = time.perf_counter() - refine_start
+    refined, descent = refine_compiled(*arguments)
+    refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
+
+    def distance(check):
+        return float(np.linalg.norm(np.asarray(check.final_canonical)[:2] - np.asarray(objective.center)))
+
+    # Refined means verified, nearer the centre, and as clear as the planner asks (or as
+    # the unrefined plan was, if that was less).
+    keeps = float(refined_check.clearance) >= min(float(problem.clearance), float(chosen_check.clearance))
+    improved = bool(refined_check.ok) and keeps and distance(refined_check) < distance(chosen_check)
+    insertion, check = (refined, refined_check) if improved else (chosen, chosen_check)
+    history = np.asarray(descent.history)
+    seconds = (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile)
+    result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
+    result["refined"] = improved
+    chosen_problem = eqx.tree_at(
+        lambda p: (p.entry, p.entry_time, p.key), problem, (entries[best], times[best], keys[best])
+    )  # fmt: skip
+    return OptimizeRun(
+        scenario, insertion, history, refine, objective, space, result, _take(plans, best), chosen_problem, config
+    )

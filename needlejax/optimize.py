@@ -1,0 +1,411 @@
+"""The entry optimiser: gradient descent (optax) on a differentiable insertion outcome over
+the values left free — entry angle, entry time, entry point along an edge, segment
+durations — from many starts in one vmapped call.
+
+Free values live in unconstrained coordinates `z` and reach their ranges through smooth maps
+(a scaled sigmoid for a range, a softplus for a duration), so the optimiser never clips:
+
+    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.0, 1.0))
+    objective = nj.Objective(center=jnp.array([20.0, 25.0]))
+    result = nj.optimize_insertion(psi, needle, base, objective, freedom, key=jax.random.key(0))
+
+`docs/model.md` ("Choosing the entry") states the objective and the modes.
+"""
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+from jaxtyping import Array, Bool, Float, PyTree
+
+from ._custom_types import Scalar, State, TissueMap
+from .geometry import FAR, Polygons, polygons
+from .kinematics import AbstractNeedle
+from .outcomes import bounds_penalty, clearance_penalty, final_distance2
+from .rollout import Controls, FixedStep, Solver, TipPath, simulate_path
+
+FREE_VALUES = ("entry.angle", "entry.time", "entry.along", "insertion.durations")
+"""The names `Freedom` accepts (the scenario's `[optimize].free`)."""
+FORWARD_MODE_MAX_PARAMETERS = 8
+"""Up to this many scalar parameters, `value_and_gradient(mode="auto")` differentiates in
+forward mode (one `jvp` a parameter, vmapped), above it in reverse mode: on the fast path
+one forward-mode derivative costs ~2× a rollout and a reverse-mode gradient ~6–7×
+(`benchmarks/optimize.py` prints the table)."""
+UNBOUNDED = (-FAR, -FAR, FAR, FAR)
+"""Bounds that bound nothing (an aim problem without `[workspace]`)."""
+
+
+class Insertion(NamedTuple):
+    """An insertion as an optimiser changes it: where and when it enters, and its controls."""
+
+    entry: State
+    """Canonical entry state `(x, y, θ)`, cm, cm, rad."""
+    entry_time: Scalar
+    """When the needle enters, s."""
+    controls: Controls
+    """The segments; rows of zero duration are padding."""
+
+
+# --- smooth maps onto the ranges ---------------------------------------------------------
+
+
+def _to_range(z, bounds):
+    return bounds[0] + (bounds[1] - bounds[0]) * jax.nn.sigmoid(z)
+
+
+def _from_range(value, bounds):
+    fraction = jnp.clip((value - bounds[0]) / (bounds[1] - bounds[0]), 1e-6, 1 - 1e-6)
+    return jnp.log(fraction) - jnp.log1p(-fraction)
+
+
+def _from_positive(value):
+    value = jnp.maximum(value, 1e-6)
+    return value + jnp.log(-jnp.expm1(-value))  # the inverse of softplus, stably
+
+
+def _free_duration(controls: Controls) -> Bool[Array, " S"]:
+    # Pauses keep the rotation time they need, and padding stays empty.
+    return (controls.bevel != 0) & (controls.duration > 0)
+
+
+class Freedom(eqx.Module):
+    """Which values of an `Insertion` an optimiser may change, and their ranges.
+
+    Args:
+        names: any of `FREE_VALUES`: `"entry.angle"` (rad, in `angle_range`), `"entry.time"`
+            (s, in `time_range`), `"entry.along"` (a fraction in [0, 1] of `entry_edge`:
+            the entry point slides on that segment) and `"insertion.durations"` (every
+            inserting segment's duration, s, positive).
+        angle_range: `(lo, hi)` of the entry angle, rad.
+        time_range: `(lo, hi)` of the entry time, s.
+        entry_edge: `[[x0, y0], [x1, y1]]`, cm, the segment `entry.along` moves on.
+
+    Raises:
+        ValueError: for an unknown or repeated name, an empty `names`, or `entry.along`
+            without an edge.
+    """
+
+    names: tuple[str, ...] = eqx.field(static=True)
+    """The free values, in `FREE_VALUES`."""
+    angle_range: Array = eqx.field(converter=jnp.asarray, default=(-math.pi / 2, math.pi / 2))
+    """Entry-angle range, rad."""
+    time_range: Array = eqx.field(converter=jnp.asarray, default=(0.0, 48.0))
+    """Entry-time range, s."""
+    entry_edge: Array | None = eqx.field(converter=lambda e: None if e is None else jnp.asarray(e), default=None)
+    """The entry point's segment, cm."""
+
+    def __check_init__(self):
+        if not self.names:
+            raise ValueError("Freedom.names: expected at least one free value")
+        for name in self.names:
+            if name not in FREE_VALUES:
+                raise ValueError(f"Freedom.names: expected names from {', '.join(FREE_VALUES)}, got {name!r}")
+        if len(set(self.names)) < len(self.names):
+            raise ValueError(f"Freedom.names: a name repeats in {self.names}")
+        if "entry.along" in self.names and self.entry_edge is None:
+            raise ValueError("Freedom: entry.along needs entry_edge")
+
+    def apply(self, z: dict[str, Array], base: Insertion) -> Insertion:
+        """The insertion at unconstrained coordinates `z`.
+
+        Args:
+            z: one unconstrained value per free name (durations: one per segment).
+            base: the insertion whose other values are kept.
+
+        Returns:
+            The `Insertion`.
+        """
+        x, y, angle = base.entry[0], base.entry[1], base.entry[2]
+        entry_time, controls = base.entry_time, base.controls
+        if "entry.angle" in z:
+            angle = _to_range(z["entry.angle"], self.angle_range)
+        if "entry.along" in z:
+            start, end = self.entry_edge[0], self.entry_edge[1]
+            x, y = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
+        if "entry.time" in z:
+            entry_time = _to_range(z["entry.time"], self.time_range)
+        if "insertion.durations" in z:
+            free = _free_duration(controls)
+            controls = controls._replace(
+                duration=jnp.where(free, jax.nn.softplus(z["insertion.durations"]), controls.duration)
+            )
+        return Insertion(jnp.stack([x, y, angle]), jnp.asarray(entry_time, base.entry.dtype), controls)
+
+    def unconstrained(self, base: Insertion) -> dict[str, Array]:
+        """The coordinates `z` of `base` itself (values outside a range are moved just
+        inside it).
+
+        Args:
+            base: an insertion.
+
+        Returns:
+            `z`, for `apply(z, base)` to give `base` back.
+        """
+        z = {}
+        for name in self.names:
+            if name == "entry.angle":
+                z[name] = _from_range(base.entry[2], self.angle_range)
+            elif name == "entry.time":
+                z[name] = _from_range(base.entry_time, self.time_range)
+            elif name == "entry.along":
+                start, end = self.entry_edge[0], self.entry_edge[1]
+                edge = end - start
+                along = jnp.dot(base.entry[:2] - start, edge) / jnp.dot(edge, edge)
+                z[name] = _from_range(along, jnp.array([0.0, 1.0]))
+            else:
+                z[name] = _from_positive(base.controls.duration)
+        return z
+
+    def draw(self, key: Array, base: Insertion, count: int) -> dict[str, Array]:
+        """`count` starting points: the first is `base` itself, the others uniform over the
+        ranges (durations: `base`'s scaled by a factor in [e^-½, e^½]).
+
+        Args:
+            key: a JAX PRNG key.
+            base: the insertion to start from.
+            count: how many starts.
+
+        Returns:
+            `z` with a leading axis of `count`.
+        """
+        first = self.unconstrained(base)
+        keys = dict(zip(self.names, jax.random.split(key, len(self.names)), strict=True))
+        z = {}
+        for name, value in first.items():
+            if name == "insertion.durations":
+                factor = jnp.exp(jax.random.uniform(keys[name], (count, *value.shape), minval=-0.5, maxval=0.5))
+                drawn = _from_positive(base.controls.duration * factor)
+            else:
+                drawn = jax.random.logistic(keys[name], (count,))  # sigmoid(z) uniform in (0, 1)
+            z[name] = drawn.at[0].set(value)
+        return z
+
+
+class Objective(eqx.Module):
+    """The loss of an insertion's path: the final tip's squared distance to `center`, plus
+    `penalty` times the clearance and bounds penalties (`outcomes.clearance_penalty`,
+    `outcomes.bounds_penalty`), all in canonical space.
+
+    Args:
+        center: the target's centre, cm.
+        obstacles: the obstacles (default none).
+        bounds: `xmin, ymin, xmax, ymax`, cm (default unbounded).
+        margin: clearance kept from the obstacles, cm.
+        penalty: weight of the penalties (their unit, cm², is the distance term's).
+        sharpness: the smooth signed distance's sharpness, 1/cm.
+    """
+
+    center: Array = eqx.field(converter=jnp.asarray)
+    """The target's centre, cm."""
+    obstacles: Polygons = eqx.field(default_factory=lambda: polygons([]))
+    """The obstacles."""
+    bounds: Array = eqx.field(converter=jnp.asarray, default=UNBOUNDED)
+    """The bounds, cm."""
+    margin: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    """Clearance kept, cm."""
+    penalty: Array = eqx.field(converter=jnp.asarray, default=1e4)
+    """The penalties' weight."""
+    sharpness: Array = eqx.field(converter=jnp.asarray, default=10.0)
+    """Soft-minimum sharpness, 1/cm."""
+
+    def __call__(self, path: TipPath) -> Scalar:
+        """The loss of `path`, cm².
+
+        Args:
+            path: a rollout's `TipPath`.
+
+        Returns:
+            The loss.
+        """
+        infeasible = clearance_penalty(path, self.obstacles, margin=self.margin, sharpness=self.sharpness)
+        return final_distance2(path, self.center) + self.penalty * (infeasible + bounds_penalty(path, self.bounds))
+
+
+def insertion_loss(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    insertion: Insertion,
+    objective: Callable[[TipPath], Scalar],
+    *,
+    solver: Solver = FixedStep(64),
+) -> Scalar:
+    """The objective of one insertion's rolled-out path.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        insertion: the `Insertion`.
+        objective: `objective(path) -> loss`, e.g. an `Objective`.
+        solver: the rollout's solver.
+
+    Returns:
+        The loss.
+    """
+    path = simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=solver)
+    return objective(path)
+
+
+# --- derivatives and descent ---------------------------------------------------------------
+
+
+def gradient_mode(parameters: int) -> str:
+    """The differentiation mode for this many scalar parameters (`FORWARD_MODE_MAX_PARAMETERS`).
+
+    Args:
+        parameters: how many scalars are differentiated.
+
+    Returns:
+        `"forward"` or `"reverse"`.
+    """
+    return "forward" if parameters <= FORWARD_MODE_MAX_PARAMETERS else "reverse"
+
+
+def value_and_gradient(function: Callable[[PyTree], Scalar], *, mode: str = "auto") -> Callable:
+    """`jax.value_and_grad`, in forward or reverse mode.
+
+    For the adaptive path, match the diffrax adjoint to the mode:
+    `Adaptive(adjoint=diffrax.ForwardMode())` in forward mode, the default in reverse.
+
+    Args:
+        function: a scalar function of a pytree.
+        mode: `"forward"` (`jax.jacfwd`), `"reverse"` (`jax.grad`), or `"auto"`
+            (`gradient_mode` of the parameter count).
+
+    Returns:
+        `z -> (value, gradient)`.
+
+    Raises:
+        ValueError: for an unknown mode.
+    """
+    if mode not in ("auto", "forward", "reverse"):
+        raise ValueError(f"mode: expected 'auto', 'forward' or 'reverse', got {mode!r}")
+
+    def evaluate(z):
+        chosen = mode
+        if chosen == "auto":
+            chosen = gradient_mode(sum(leaf.size for leaf in jax.tree.leaves(z)))
+        if chosen == "reverse":
+            return jax.value_and_grad(function)(z)
+        gradient, value = jax.jacfwd(lambda w: (function(w), function(w)), has_aux=True)(z)
+        return value, gradient
+
+    return evaluate
+
+
+class Descent(NamedTuple):
+    """One start's descent."""
+
+    z: PyTree
+    """The best point met (lowest finite loss), unconstrained."""
+    value: Scalar
+    """Its loss."""
+    history: Float[Array, " steps"]
+    """The loss at each step, before its update."""
+    finite: Bool[Array, ""]
+    """Whether every loss and gradient stayed finite (a diverging start is not)."""
+
+
+def descend(
+    loss: Callable[[PyTree], Scalar],
+    z: PyTree,
+    *,
+    optimizer: optax.GradientTransformation,
+    steps: int,
+    mode: str = "auto",
+) -> Descent:
+    """Minimise `loss` from `z` for `steps` optimiser steps (a `lax.scan`), keeping the best
+    point met. Works with any optax transformation, including `optax.lbfgs()`, whose line
+    search is given the loss.
+
+    Args:
+        loss: a scalar function of the unconstrained pytree.
+        z: the starting point.
+        optimizer: the optax transformation (`optax.adam(0.01)`, `optax.lbfgs()`).
+        steps: optimiser steps (static).
+        mode: the gradient's mode (`value_and_gradient`).
+
+    Returns:
+        The `Descent`.
+    """
+    evaluate = value_and_gradient(loss, mode=mode)
+    optimizer = optax.with_extra_args_support(optimizer)
+
+    def step(carry, _):
+        z, state, best, best_value, finite = carry
+        value, gradient = evaluate(z)
+        ok = jnp.isfinite(value) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(gradient)]))
+        better = ok & (value < best_value)
+        best = jax.tree.map(lambda new, old: jnp.where(better, new, old), z, best)
+        best_value = jnp.where(better, value, best_value)
+        updates, state = optimizer.update(gradient, state, z, value=value, grad=gradient, value_fn=loss)
+        return (optax.apply_updates(z, updates), state, best, best_value, finite & ok), value
+
+    inf = jnp.asarray(jnp.inf, jnp.result_type(*jax.tree.leaves(z)))
+    carry = (z, optimizer.init(z), z, inf, jnp.asarray(True))
+    (z_last, _, best, best_value, finite), history = jax.lax.scan(step, carry, None, length=steps)
+    last = loss(z_last)
+    better = jnp.isfinite(last) & (last < best_value)
+    best = jax.tree.map(lambda new, old: jnp.where(better, new, old), z_last, best)
+    return Descent(best, jnp.where(better, last, best_value), history, finite & jnp.isfinite(last))
+
+
+class Optimised(NamedTuple):
+    """Every start of `optimize_insertion`, best point each (leading axis: the starts)."""
+
+    insertion: Insertion
+    """Each start's best insertion."""
+    value: Float[Array, " starts"]
+    """Its loss."""
+    history: Float[Array, "starts steps"]
+    """Each start's loss history."""
+    finite: Bool[Array, " starts"]
+    """Whether each start stayed finite."""
+
+
+def optimize_insertion(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    base: Insertion,
+    objective: Callable[[TipPath], Scalar],
+    freedom: Freedom,
+    *,
+    key: Any = None,
+    starts: int = 64,
+    steps: int = 200,
+    optimizer: optax.GradientTransformation | None = None,
+    solver: Solver = FixedStep(64),
+    mode: str = "auto",
+) -> Optimised:
+    """Optimise the free values of an insertion from `starts` points (`Freedom.draw`) in one
+    vmapped call. Pure: `jax.jit` it (`eqx.filter_jit`), the settings static.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        base: the insertion whose free values are optimised (and the first start).
+        objective: `objective(path) -> loss` (an `Objective`).
+        freedom: the free values and their ranges.
+        key: a JAX PRNG key for the other starts (default `jax.random.key(0)`).
+        starts: how many starts.
+        steps: optimiser steps.
+        optimizer: an optax transformation (default `optax.adam(0.01)`).
+        solver: the rollout's solver (the fast path by default).
+        mode: the gradient's mode (`value_and_gradient`).
+
+    Returns:
+        The `Optimised` starts.
+    """
+    key = jax.random.key(0) if key is None else key
+    optimizer = optax.adam(0.01) if optimizer is None else optimizer
+    z0 = freedom.draw(key, base, starts)
+
+    def loss(z):
+        return insertion_loss(psi, needle, freedom.apply(z, base), objective, solver=solver)
+
+    runs = jax.vmap(lambda z: descend(loss, z, optimizer=optimizer, steps=steps, mode=mode))(z0)
+    insertions = jax.vmap(lambda z: freedom.apply(z, base))(runs.z)
+    return Optimised(insertions, runs.value, runs.history, runs.finite)

@@ -1,0 +1,105 @@
+"""Differentiable insertion outcomes: smooth scalar functions of a rollout's `TipPath`.
+
+Each is a plain function of the path (and of the workspace pieces it needs), so
+`jax.grad`, `jax.jacfwd` and `jax.vmap` go through it and through the rollout behind it, to
+the entry, the needle's parameters, the segment durations and the map's parameters alike.
+Everything is measured in canonical space, where the target and the obstacles are fixed.
+
+    path = nj.simulate_path(psi, needle, controls, entry, t0)
+    loss = nj.final_distance2(path, center) + 10.0 * nj.clearance_penalty(path, obstacles, margin=0.05)
+"""
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._custom_types import Scalar, ScalarLike
+from .geometry import Polygons, dot, smooth_signed_distance
+from .rollout import TipPath
+from .trajectory import insertion_length as insertion_length
+
+
+def final_distance2(path: TipPath, center: Float[Array, "2"]) -> Scalar:
+    """Squared distance of the final tip to a point (the target's centre).
+
+    Args:
+        path: a rollout's `TipPath`.
+        center: the point, cm (canonical).
+
+    Returns:
+        `|p(t_end) - center|²`, cm².
+    """
+    offset = path.position[-1] - center
+    return dot(offset, offset)
+
+
+def closest_approach(path: TipPath, center: Float[Array, "2"], *, sharpness: ScalarLike = 10.0) -> Scalar:
+    """The closest approach of the tip to a point along the whole path, as a soft minimum over
+    the saved points (below the exact minimum by at most `log(m)/sharpness`).
+
+    Args:
+        path: a rollout's `TipPath`; points after an early stop are left out.
+        center: the point, cm (canonical).
+        sharpness: the soft minimum's sharpness, 1/cm.
+
+    Returns:
+        The soft-minimum distance, cm.
+    """
+    offset = path.position - center
+    # sqrt(d² + ε²): smooth where the path passes through the point itself.
+    distance = jnp.sqrt(dot(offset, offset) + 1e-12)
+    return -jax.nn.logsumexp(jnp.where(path.valid, -sharpness * distance, -jnp.inf)) / sharpness
+
+
+def clearance_penalty(
+    path: TipPath, obstacles: Polygons, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+) -> Scalar:
+    """How far the path goes inside `margin` of the obstacles: the mean over the saved points
+    of `max(0, margin - d)²`, with `d` the smooth signed distance to the obstacles
+    (`geometry.smooth_signed_distance`). Zero on a path that keeps the margin; continuously
+    differentiable.
+
+    Args:
+        path: a rollout's `TipPath`.
+        obstacles: the obstacles (canonical).
+        margin: the clearance to keep, cm.
+        sharpness: the soft minimum's sharpness over obstacles, 1/cm.
+
+    Returns:
+        The penalty, cm².
+    """
+    distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
+    return jnp.mean(jnp.where(path.valid, jnp.maximum(margin - distance, 0.0) ** 2, 0.0))
+
+
+def bounds_penalty(path: TipPath, bounds: Float[Array, "4"]) -> Scalar:
+    """How far the path leaves the bounds: the mean over the saved points of the squared
+    distance outside `xmin, ymin, xmax, ymax`. Zero inside; continuously differentiable.
+
+    Args:
+        path: a rollout's `TipPath`.
+        bounds: `xmin, ymin, xmax, ymax`, cm.
+
+    Returns:
+        The penalty, cm².
+    """
+    low = jnp.maximum(bounds[:2] - path.position, 0.0)
+    high = jnp.maximum(path.position - bounds[2:], 0.0)
+    outside = dot(low, low) + dot(high, high)
+    return jnp.mean(jnp.where(path.valid, outside, 0.0))
+
+
+def path_length(path: TipPath) -> Scalar:
+    """The length of the tip's canonical trace (chords between saved points): how far the tip
+    went through the tissue at rest.
+
+    Args:
+        path: a rollout's `TipPath`.
+
+    Returns:
+        The length, cm.
+    """
+    step = jnp.diff(path.position, axis=0)
+    # sqrt(|Δ|² + ε²) - ε: smooth through pauses, where consecutive points coincide.
+    chords = jnp.sqrt(dot(step, step) + 1e-24) - 1e-12
+    return jnp.sum(jnp.where(path.valid[1:], chords, 0.0))
