@@ -43,8 +43,18 @@ def timed(function, *args, repeat=7):
     return statistics.median(times)
 
 
-def outcome(angles, solver):
-    """The final squared distance to a point, for each entry angle (a batch)."""
+def final_x(angles, solver):
+    """The final real x, for each entry angle (a batch): the end alone."""
+
+    def one(angle):
+        return nj.simulate_endpoint(PSI, NEEDLE, CONTROLS, jnp.stack([0.0, 30.0, angle]), solver=solver).real[0]
+
+    return jax.vmap(one)(angles)
+
+
+def final_distance2(angles, solver):
+    """The final squared distance to a point, for each entry angle (a batch): the whole path
+    saved, as the optimiser's objective needs it."""
 
     def one(angle):
         path = nj.simulate_path(PSI, NEEDLE, CONTROLS, jnp.stack([0.0, 30.0, angle]), solver=solver)
@@ -54,21 +64,22 @@ def outcome(angles, solver):
 
 
 def derivative_costs(count: int) -> None:
-    print(f"\none derivative against one rollout (final distance² by entry angle; fast path: N = {count:,} batched)")
-    print(f"{'path':<34}{'rollout':>12}{'forward (jvp)':>16}{'reverse (grad)':>16}")
+    print(f"\none derivative by the entry angle against one rollout (fast path: N = {count:,} batched; median of 7)")
+    print(f"{'path':<54}{'rollout':>12}{'forward (jvp)':>16}{'reverse (grad)':>16}")
     angles = jnp.linspace(-0.5, 0.5, count)
-    for name, solver, n in (
-        ("fast, FixedStep(64)", nj.FixedStep(64), count),
-        ("adaptive, Tsit5 rtol 1e-10, one", nj.Adaptive(saves=8), 1),
+    for name, outcome, solver, n in (
+        ("fast, FixedStep(64), final x (simulate_endpoint)", final_x, nj.FixedStep(64), count),
+        ("fast, FixedStep(64), final distance² (simulate_path)", final_distance2, nj.FixedStep(64), count),
+        ("adaptive, Tsit5 rtol 1e-10, one, final x", final_x, nj.Adaptive(), 1),
     ):
         batch = angles[:n]
-        forward = jax.jit(lambda a, s=solver: outcome(a, s))
+        forward = jax.jit(lambda a, s=solver, f=outcome: f(a, s))
         adjoint = eqx.tree_at(lambda s: s.adjoint, solver, diffrax.ForwardMode()) if n == 1 else solver
-        tangent = jax.jit(lambda a, s=adjoint: jax.jvp(lambda b: outcome(b, s), (a,), (jnp.ones_like(a),))[1])
-        reverse = jax.jit(lambda a, s=solver: jax.grad(lambda b: jnp.sum(outcome(b, s)))(a))
+        tangent = jax.jit(lambda a, s=adjoint, f=outcome: jax.jvp(lambda b: f(b, s), (a,), (jnp.ones_like(a),))[1])
+        reverse = jax.jit(lambda a, s=solver, f=outcome: jax.grad(lambda b: jnp.sum(f(b, s)))(a))
         base = timed(forward, batch)
         ratios = [timed(f, batch) / base for f in (tangent, reverse)]
-        print(f"{name:<34}{base * 1e3:>9.2f} ms{ratios[0]:>15.2f}×{ratios[1]:>15.2f}×")
+        print(f"{name:<54}{base * 1e3:>9.2f} ms{ratios[0]:>15.2f}×{ratios[1]:>15.2f}×")
     print("target: forward mode of one scalar parameter on the fast path <= 3x")
 
 
@@ -77,7 +88,7 @@ def mode_table() -> None:
     print("\nthe gradient of one insertion's objective by P scalars (P - 1 durations and the angle), ms")
     print(f"{'P':>4}{'value':>10}{'forward':>10}{'reverse':>10}  faster")
     objective = nj.Objective(TARGET)
-    for parameters in (1, 2, 4, 8, 16, 32):
+    for parameters in (1, 2, 4, 8, 16, 32, 64, 128):
         segments = max(parameters - 1, 1)
         base = nj.Insertion(
             jnp.array([0.0, 30.0, 0.2]), jnp.asarray(0.0), nj.controls([(1, 4.0 / segments)] * segments)

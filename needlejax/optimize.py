@@ -30,10 +30,12 @@ from .rollout import Controls, FixedStep, Solver, TipPath, simulate_path
 
 FREE_VALUES = ("entry.angle", "entry.time", "entry.along", "insertion.durations")
 """The names `Freedom` accepts (the scenario's `[optimize].free`)."""
-FORWARD_MODE_MAX_PARAMETERS = 8
+FORWARD_MODE_MAX_PARAMETERS = 64
 """Up to this many scalar parameters, `value_and_gradient(mode="auto")` differentiates in
-forward mode (one `jvp` a parameter, vmapped), above it in reverse mode: on the fast path
-one forward-mode derivative costs ~2× a rollout and a reverse-mode gradient ~6–7×
+forward mode (one `jvp` a parameter, vmapped), above it in reverse mode. On the fast path
+one forward-mode derivative costs ~2–3× a rollout and a reverse-mode gradient ~8–12×
+(reverse mode through a `lax.scan` stores and re-reads every step); for one insertion's
+objective forward mode stays the faster up to ~128 parameters on a 2-core CPU
 (`benchmarks/optimize.py` prints the table)."""
 UNBOUNDED = (-FAR, -FAR, FAR, FAR)
 """Bounds that bound nothing (an aim problem without `[workspace]`)."""
@@ -290,7 +292,12 @@ def value_and_gradient(function: Callable[[PyTree], Scalar], *, mode: str = "aut
             chosen = gradient_mode(sum(leaf.size for leaf in jax.tree.leaves(z)))
         if chosen == "reverse":
             return jax.value_and_grad(function)(z)
-        gradient, value = jax.jacfwd(lambda w: (function(w), function(w)), has_aux=True)(z)
+
+        def value_twice(w):  # the value rides along as jacfwd's aux: one evaluation
+            value = function(w)
+            return value, value
+
+        gradient, value = jax.jacfwd(value_twice, has_aux=True)(z)
         return value, gradient
 
     return evaluate
