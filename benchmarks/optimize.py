@@ -137,7 +137,7 @@ def success_rate(count: int) -> None:
     tried = fixed_found = optimised = 0
     seconds, seed = [], 0
     while tried < count:
-        tables = scenario_data(block_entry(random_workspace(seed)), planner={"iterations": 400})
+        tables = scenario_data(block_entry(random_workspace(seed, obstacles=7)), planner={"iterations": 400})
         seed += 1
         try:
             sc = scenario.validate(tables, f"random {seed - 1}")

@@ -57,6 +57,16 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="write the objective history, the landscape, the plan's figures and optimize.json there",
     )
+    figures = commands.add_parser(
+        "figures", help="write every figure that applies to a scenario, or (--thesis) the thesis's whole set"
+    )
+    figures.add_argument("scenario", nargs="?", help="scenario file (TOML); omit with --thesis")
+    figures.add_argument("--thesis", action="store_true", help="regenerate every thesis figure from scenarios/")
+    figures.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scalar by dotted path"
+    )
+    figures.add_argument("--out", metavar="DIR", required=True, help="where to write the figures")
+    figures.add_argument("--scenarios", metavar="DIR", default="scenarios", help="the shipped scenarios (--thesis)")
     return parser
 
 
@@ -128,7 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         The exit status: 0 done, 2 bad input or a singular map, 1 the solver failed.
     """
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command == "figures" and args.thesis == (args.scenario is not None):
+        parser.error("figures: give a SCENARIO or --thesis, not both")
+    if args.command == "figures":
+        return _figures(args)
     with _Progress(sys.stderr.isatty()) as progress:
         progress.phase("importing JAX")
         _configure_jax()
@@ -150,6 +165,32 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
     _report(run, args)
     return EXIT_FAILURE if run.result["status"] in ("max_steps", "solver_failed") else EXIT_OK
+
+
+def _figures(args) -> int:
+    """`needlejax figures`: write the figures, print one path a line."""
+    with _Progress(sys.stderr.isatty()) as progress:
+        progress.phase("importing JAX")
+        _configure_jax()
+        _headless()
+        from . import figures
+        from .runs import RunError
+        from .scenario import ScenarioError, load
+
+        progress.phase("computing and drawing")
+        try:
+            if args.thesis:
+                if not Path(args.scenarios).is_dir():
+                    raise RunError(f"--scenarios {args.scenarios}: no such folder (run from the repository's root)")
+                written = figures.thesis_figures(args.out, args.scenarios)
+            else:
+                written = figures.scenario_figures(load(args.scenario, args.set), args.out)
+        except (ScenarioError, RunError) as error:
+            print(f"needlejax: {error}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    for path in written:
+        print(path)
+    return EXIT_OK
 
 
 def _run(scenario, args, progress):

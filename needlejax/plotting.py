@@ -12,8 +12,15 @@ from .geometry import FAR
 from .trajectory import Trajectory
 
 
-def _pauses(trajectory: Trajectory) -> list[tuple[float, float]]:
-    """The bevel-rotation pauses (bevel-0 segments) of a trajectory, as time intervals, s."""
+def trajectory_pauses(trajectory: Trajectory) -> list[tuple[float, float]]:
+    """The bevel-rotation pauses (bevel-0 segments) of a trajectory.
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+
+    Returns:
+        The pauses as `(start, end)` time intervals, s.
+    """
     t, bevel = np.asarray(trajectory.t), np.asarray(trajectory.bevel)
     paused = (bevel == 0) & np.asarray(trajectory.valid)
     intervals = []
@@ -54,6 +61,29 @@ def tip_trace(trajectory: Trajectory) -> Figure:
     return fig
 
 
+def tip_coordinates(trajectory: Trajectory) -> Figure:
+    """The tip's x and y against time in both spaces (thesis fig 3.18).
+
+    Args:
+        trajectory: a `Trajectory` from `simulate`.
+
+    Returns:
+        The `Figure`.
+    """
+    valid = np.asarray(trajectory.valid)
+    t = np.asarray(trajectory.t)[valid]
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, index, name in zip(axes, (0, 1), ("x", "y"), strict=True):
+        ax.plot(t, np.asarray(trajectory.canonical)[valid, index], label=f"canonical {name}_c")
+        ax.plot(t, np.asarray(trajectory.real)[valid, index], "--", label=f"real {name}_r")
+        ax.set(ylabel=f"tip {name} (cm)")
+        _shade_pauses(ax, trajectory_pauses(trajectory), label=index == 0)
+        ax.legend(loc="best")
+    axes[1].set(xlabel="time (s)")
+    fig.tight_layout()
+    return fig
+
+
 def angle_and_curvature(trajectory: Trajectory) -> Figure:
     """Tip angle and tip-trace curvature against time in both spaces (thesis figs 3.6, 3.9,
     3.10, 3.12, 3.13, 3.21, 3.22).
@@ -70,7 +100,7 @@ def angle_and_curvature(trajectory: Trajectory) -> Figure:
     top.plot(t, np.asarray(trajectory.canonical)[valid, 2], label="canonical θ_c")
     top.plot(t, np.asarray(trajectory.real)[valid, 2], "--", label="real θ_r")
     top.set(ylabel="tip angle (rad)")
-    pauses = _pauses(trajectory)
+    pauses = trajectory_pauses(trajectory)
     _shade_pauses(top, pauses)
     top.legend()
     bottom.plot(t, np.asarray(trajectory.canonical_curvature)[valid], label="canonical")
@@ -132,7 +162,7 @@ def insertion_length(trajectory: Trajectory, speed: float) -> Figure:
     inserted = np.concatenate([[0.0], np.cumsum(np.diff(t) * (np.asarray(trajectory.bevel)[valid][1:] != 0))])
     bottom.plot(t, length - speed * inserted)
     bottom.set(xlabel="time (s)", ylabel="L − v · (time inserting) (cm)")
-    pauses = _pauses(trajectory)
+    pauses = trajectory_pauses(trajectory)
     _shade_pauses(top, pauses)
     _shade_pauses(bottom, pauses, label=False)
     if pauses:
@@ -222,7 +252,7 @@ def tree_figure(plan, problem, config) -> Figure:
                 ax.plot(arcs[node][:, 0], arcs[node][:, 1], color="tab:blue", linewidth=2.5)
     x, y, angle = np.asarray(tree.canonical[0])[:3]
     ax.plot(x, y, "bo")
-    ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "k--", linewidth=1)
+    ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "r--", linewidth=1.5)
     status = f"found, reach time {float(plan.reach_time):g} s" if bool(plan.found) else "not found"
     ax.set(
         title=f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}",
@@ -233,61 +263,154 @@ def tree_figure(plan, problem, config) -> Figure:
     return fig
 
 
-def _tissue_grid(space, count=9):
-    xmin, ymin, xmax, ymax = np.asarray(space.bounds)
-    gx, gy = np.meshgrid(np.linspace(xmin, xmax, count), np.linspace(ymin, ymax, count))
-    return np.stack([gx.ravel(), gy.ravel()], axis=1)
-
-
-def _snapshot(ax, path, psi, space, t, grid, pauses=()):
-    import jax
-    import jax.numpy as jnp
-
-    from .rollout import needle_body
-
-    crosses = np.asarray(jax.vmap(lambda p: psi(p, t))(jnp.asarray(grid)))
-    ax.plot(crosses[:, 0], crosses[:, 1], "x", color="tab:blue", markersize=4, alpha=0.6)
-    _draw_workspace(ax, space, psi, t)
-    if path is not None:
-        body, inserted = needle_body(psi, path, t)
-        body = np.asarray(body)[np.asarray(inserted)]
-        ax.plot(body[:, 0], body[:, 1], "k-", linewidth=2)
-        ax.plot(body[-1, 0], body[-1, 1], "ko", markerfacecolor="none")
-        ax.plot(body[0, 0], body[0, 1], "bo", markersize=4)
-    pausing = any(start <= t <= stop for start, stop in pauses)
-    ax.set(title=f"t = {t:g} s" + (" (bevel rotation)" if pausing else ""), aspect="equal")
-
-
-def snapshots_figure(path, psi, space, times, pauses=()) -> Figure:
-    """Real-space snapshots (thesis figs 4.2, 4.4, 4.8, 4.11): the tissue as a moving grid of
-    crosses, obstacles and target moving with it, the needle body inserted so far.
+class Scene:
+    """Everything a real-space picture draws, at each of `times`, mapped through the tissue
+    map in one batched call: the tissue as a grid of crosses, the bounds, obstacles and
+    target, the entry point with its initial direction, and the needle body inserted so far.
 
     Args:
-        path: the plan's `TipPath` (or `None`: the tissue alone).
         psi: the tissue map.
-        space: the workspace (canonical).
-        times: snapshot times, s.
-        pauses: bevel-rotation pauses as `(start, end)` times, s; their snapshots say so.
-
-    Returns:
-        The `Figure`.
+        space: the workspace (canonical), or `None` (a rollout without one: the grid covers
+            the path).
+        path: the insertion's `TipPath` or `Trajectory` (or `None`: the tissue alone).
+        entry: the canonical entry `(x, y, θ)`.
+        times: the times, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s.
     """
-    grid = _tissue_grid(space)
-    columns = min(3, len(times))
-    rows = -(-len(times) // columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 5 * rows), squeeze=False)
-    for ax, t in zip(axes.ravel(), times):
-        _snapshot(ax, path, psi, space, float(t), grid, pauses)
-    used = axes.ravel()[: len(times)]
-    x_limits = [ax.get_xlim() for ax in used]
-    y_limits = [ax.get_ylim() for ax in used]
-    for ax in used:  # one frame for all: the tissue's motion shows
-        ax.set_xlim(min(a for a, _ in x_limits), max(b for _, b in x_limits))
-        ax.set_ylim(min(a for a, _ in y_limits), max(b for _, b in y_limits))
-    for ax in axes.ravel()[len(times) :]:
-        ax.axis("off")
-    fig.tight_layout()
-    return fig
+
+    def __init__(self, psi, space, path, entry, times, pauses=()):
+        import jax
+        import jax.numpy as jnp
+
+        from .geometry import real_outline, rectangle
+        from .rollout import needle_body
+
+        self.times = np.asarray(times, dtype=float)
+        self.pauses = list(pauses)
+        entry = np.asarray(entry, dtype=float)
+        if space is not None:
+            box = np.asarray(space.bounds, dtype=float)
+        else:
+            points = np.asarray(path.position if hasattr(path, "position") else path.canonical[:, :2])[:, :2]
+            low, high = points.min(axis=0), points.max(axis=0)
+            pad = 0.15 * float((high - low).max()) + 1.0
+            box = np.concatenate([low - pad, high + pad])
+        gx, gy = np.meshgrid(np.linspace(box[0], box[2], 9), np.linspace(box[1], box[3], 9))
+        grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        direction = entry[:2] + np.outer(np.linspace(0.0, 3.0, 8), [np.cos(entry[2]), np.sin(entry[2])])
+        rings = [
+            np.asarray(
+                rectangle(
+                    [(box[0] + box[2]) / 2, (box[1] + box[3]) / 2], [(box[2] - box[0]) / 2, (box[3] - box[1]) / 2]
+                )
+            )
+        ]
+        self.obstacles = 0
+        if space is not None:
+            real = [v for v in np.asarray(space.obstacles.vertices) if np.all(np.abs(v) < FAR)]
+            self.obstacles = len(real)
+            rings += [np.asarray(space.target.vertices[0])[:-1], *(v[:-1] for v in real)]
+        width = max(len(r) for r in rings)
+        packed = np.stack([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r in rings])
+
+        @jax.jit
+        def at(t):
+            mapped = jax.vmap(lambda p: psi(p, t))
+            outlines = jax.vmap(lambda ring: real_outline(psi, ring, t, density=8))(jnp.asarray(packed))
+            frame = {
+                "crosses": mapped(jnp.asarray(grid)),
+                "outlines": outlines,
+                "direction": mapped(jnp.asarray(direction)),
+            }
+            if path is not None:
+                frame["body"], frame["inserted"] = needle_body(psi, path, t)
+            return frame
+
+        frames = jax.vmap(at)(jnp.asarray(self.times))
+        self.frames = {key: np.asarray(value) for key, value in frames.items()}
+        self.has_workspace = space is not None
+        self.has_path = path is not None
+        every = np.concatenate([self.frames["crosses"].reshape(-1, 2), self.frames["outlines"].reshape(-1, 2)])
+        low, high = every.min(axis=0), every.max(axis=0)
+        pad = 0.04 * (high - low)
+        self.limits = ((low[0] - pad[0], high[0] + pad[0]), (low[1] - pad[1], high[1] + pad[1]))
+
+    def title(self, k: int) -> str:
+        """The time stamp of a frame, and whether the bevel is being turned.
+
+        Args:
+            k: the frame's index in `times`.
+
+        Returns:
+            `"t = 12.0 s"`, with `" (bevel rotation)"` during a pause.
+        """
+        t = float(self.times[k])
+        pausing = any(start <= t <= stop for start, stop in self.pauses)
+        return f"t = {t:.1f} s" + (" (bevel rotation)" if pausing else "")
+
+    def draw(self, ax, k: int) -> dict:
+        """Draw a frame.
+
+        Args:
+            ax: the matplotlib `Axes` to draw on.
+            k: the frame's index in `times`.
+
+        Returns:
+            The artists by name, for `update`.
+        """
+        frame = {key: value[k] for key, value in self.frames.items()}
+        outlines = frame["outlines"]
+        artists = {
+            "crosses": ax.plot(
+                *frame["crosses"].T, "x", color="tab:blue", markersize=4, alpha=0.6, label="tissue (grid at rest)"
+            )[0],
+            "bounds": ax.plot(
+                *outlines[0].T, color="0.5", linewidth=0.8, label="bounds" if self.has_workspace else None
+            )[0],
+            "direction": ax.plot(*frame["direction"].T, "k--", linewidth=1, label="entry and initial direction")[0],
+            "entry": ax.plot(*frame["direction"][0], "bo", markersize=5)[0],
+        }
+        if self.has_workspace:
+            artists["target"] = ax.plot(*outlines[1].T, "g--", linewidth=1.5, label="target")[0]
+            artists["obstacles"] = [
+                ax.fill(*ring.T, color="0.35", alpha=0.8, label="obstacle" if i == 0 else None)[0]
+                for i, ring in enumerate(outlines[2 : 2 + self.obstacles])
+            ]
+        if self.has_path:
+            body = frame["body"][frame["inserted"]]
+            artists["body"] = ax.plot(*body.T, "k-", linewidth=2, label="needle")[0]
+            artists["tip"] = ax.plot(*body[-1], "ko", markerfacecolor="none")[0]
+        ax.set(xlim=self.limits[0], ylim=self.limits[1], aspect="equal", xlabel="x (cm)", ylabel="y (cm)")
+        ax.set_title(self.title(k))
+        return artists
+
+    def update(self, ax, artists: dict, k: int) -> list:
+        """Move the artists to another frame (nothing is drawn afresh).
+
+        Args:
+            ax: the `Axes` that `draw` drew on.
+            artists: what `draw` returned.
+            k: the frame's index in `times`.
+
+        Returns:
+            The artists moved.
+        """
+        frame = {key: value[k] for key, value in self.frames.items()}
+        outlines = frame["outlines"]
+        artists["crosses"].set_data(*frame["crosses"].T)
+        artists["bounds"].set_data(*outlines[0].T)
+        artists["direction"].set_data(*frame["direction"].T)
+        artists["entry"].set_data([frame["direction"][0, 0]], [frame["direction"][0, 1]])
+        if self.has_workspace:
+            artists["target"].set_data(*outlines[1].T)
+            for patch, ring in zip(artists["obstacles"], outlines[2 : 2 + self.obstacles], strict=True):
+                patch.set_xy(ring)
+        if self.has_path:
+            body = frame["body"][frame["inserted"]]
+            artists["body"].set_data(*body.T)
+            artists["tip"].set_data([body[-1, 0]], [body[-1, 1]])
+        ax.set_title(self.title(k))
+        return [a for value in artists.values() for a in (value if isinstance(value, list) else [value])]
 
 
 def _pause_intervals(segments, t0: float) -> list[tuple[float, float]]:
@@ -300,48 +423,160 @@ def _pause_intervals(segments, t0: float) -> list[tuple[float, float]]:
     return pauses
 
 
-def save_motion(path, psi, space, t0: float, end: float, pauses, directory, *, period: float = 12.0) -> list[Path]:
-    """Write `snapshots.png` (every `period` s from `t0` to `end`, the thesis's 0, 12, 24, 36,
-    48 s…) and `insertion.gif` of a path moving with the tissue.
+def _filled_times(times) -> np.ndarray:
+    """Snapshot times that fill whole rows of three: the given ones, or as many evenly
+    spaced between the first and the last as fill the rows."""
+    times = np.asarray(times, dtype=float)
+    if len(times) <= 3 or len(times) % 3 == 0:
+        return times
+    return np.linspace(times[0], times[-1], 3 * -(-len(times) // 3))
+
+
+def snapshots_figure(path, psi, space, times, pauses=(), entry=None) -> Figure:
+    """Real-space snapshots (thesis figs 3.15, 3.17, 4.2, 4.4, 4.8, 4.11): the tissue as a
+    moving grid of crosses, the obstacles and target moving with it, the entry point and
+    its initial direction, the needle body inserted so far. The panels fill whole rows
+    (times are respaced evenly when they would leave a panel empty) and share axes and one
+    legend.
 
     Args:
-        path: the insertion's `TipPath` (or `None`: the tissue alone).
+        path: the insertion's `TipPath` or `Trajectory` (or `None`: the tissue alone).
         psi: the tissue map.
-        space: the workspace (canonical).
+        space: the workspace (canonical), or `None`.
+        times: snapshot times, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s; their snapshots say so.
+        entry: the canonical entry `(x, y, θ)` (default the path's first state).
+
+    Returns:
+        The `Figure`.
+    """
+    times = _filled_times(times)
+    entry = np.asarray(path.canonical[0]) if entry is None else entry
+    scene = Scene(psi, space, path, entry, times, pauses)
+    columns = min(3, len(times))
+    rows = -(-len(times) // columns)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(4.6 * columns, 4.2 * rows + 0.6), squeeze=False, sharex=True, sharey=True
+    )
+    for k, ax in enumerate(axes.ravel()):
+        scene.draw(ax, k)
+        ax.label_outer()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    fig.suptitle("real space")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig
+
+
+def insertion_animation(path, psi, space, t0: float, end: float, pauses=(), entry=None, *, step: float = 1.0):
+    """The insertion in real space as a matplotlib animation: the tissue breathing, the
+    needle body following it, a time stamp, rotation pauses named. One frame per `step`
+    seconds of tissue time; the artists are drawn once and moved.
+
+    Args:
+        path: the insertion's `TipPath` or `Trajectory`.
+        psi: the tissue map.
+        space: the workspace (canonical), or `None`.
+        t0: the entry time, s.
+        end: the last time, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s.
+        entry: the canonical entry (default the path's first state).
+        step: tissue time between frames, s.
+
+    Returns:
+        `(animation, figure)`: a `FuncAnimation` (`.save(...)`, or `.to_jshtml()` in a
+        notebook) and its `Figure`.
+    """
+    from matplotlib.animation import FuncAnimation
+
+    fig, update, count = animated(path, psi, space, t0, end, pauses, entry, step)
+    return FuncAnimation(fig, update, frames=count, interval=125), fig
+
+
+def animated(path, psi, space, t0: float, end: float, pauses=(), entry=None, step: float = 1.0):
+    """The pieces of `insertion_animation`, for `write_gif`.
+
+    Args:
+        path: the insertion's `TipPath` or `Trajectory`.
+        psi: the tissue map.
+        space: the workspace (canonical), or `None`.
+        t0: the entry time, s.
+        end: the last time, s.
+        pauses: bevel-rotation pauses as `(start, end)` times, s.
+        entry: the canonical entry (default the path's first state).
+        step: tissue time between frames, s.
+
+    Returns:
+        `(figure, update, frames)`: `update(k)` moves the artists to frame `k`.
+    """
+    times = np.append(np.arange(t0, end, step), end)
+    entry = np.asarray(path.canonical[0]) if entry is None else entry
+    scene = Scene(psi, space, path, entry, times, pauses)
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    artists = scene.draw(ax, 0)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig, lambda k: scene.update(ax, artists, k), len(times)
+
+
+def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Path:
+    """Write an animation as a GIF with Pillow, fast: every frame drawn once on the figure's
+    own canvas and mapped onto the first frame's palette (matplotlib's `PillowWriter`
+    quantises each frame afresh, which costs more than drawing it).
+
+    Args:
+        fig: the animated figure.
+        update: `update(k)` moves the artists to frame `k`.
+        frames: how many frames.
+        path: the file to write.
+        fps: frames per second.
+
+    Returns:
+        The path.
+    """
+    from PIL import Image
+
+    images = []
+    for frame in range(frames):
+        update(frame)
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+    palette = images[0].quantize(colors=96, method=Image.Quantize.FASTOCTREE)
+    frames = [image.quantize(palette=palette, dither=Image.Dither.NONE) for image in images]
+    path = Path(path)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
+def save_motion(
+    path, psi, space, t0: float, end: float, pauses, directory, *, period: float = 12.0, entry=None
+) -> list[Path]:
+    """Write `snapshots.png` (every `period` s from `t0` to `end`, the thesis's 0, 12, 24,
+    36, 48 s…, respaced to fill whole rows) and `insertion.gif` (`insertion_animation`, 650
+    px, a frame a second of tissue time, 8 frames a second, `write_gif`).
+
+    Args:
+        path: the insertion's `TipPath` or `Trajectory`.
+        psi: the tissue map.
+        space: the workspace (canonical), or `None`.
         t0: the entry time, s.
         end: the last time shown, s.
         pauses: bevel-rotation pauses as `(start, end)` times, s.
         directory: where to write; created if missing.
         period: time between snapshots, s.
+        entry: the canonical entry (default the path's first state).
 
     Returns:
         The paths written.
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     times = list(np.arange(t0, end, period)) + [end]
-    fig = snapshots_figure(path, psi, space, times, pauses)
+    fig = snapshots_figure(path, psi, space, times, pauses, entry)
     fig.savefig(directory / "snapshots.png", dpi=90)
     plt.close(fig)
-
-    grid = _tissue_grid(space)
-    fig, ax = plt.subplots(figsize=(6, 6))
-    limits = None
-
-    def frame(t):
-        nonlocal limits
-        ax.clear()
-        _snapshot(ax, path, psi, space, float(t), grid, pauses)
-        if limits is None:
-            limits = (ax.get_xlim(), ax.get_ylim())
-        ax.set_xlim(*limits[0])
-        ax.set_ylim(*limits[1])
-
-    frames = np.linspace(t0, end, max(2, int((end - t0) / 2.0) + 1))
-    animation = FuncAnimation(fig, frame, frames=frames)
-    animation.save(directory / "insertion.gif", writer=PillowWriter(fps=8), dpi=60)
+    fig, update, count = animated(path, psi, space, t0, end, pauses, entry, 1.0)
+    write_gif(fig, update, count, directory / "insertion.gif")
     plt.close(fig)
     return [directory / "snapshots.png", directory / "insertion.gif"]
 
@@ -373,7 +608,9 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
         path = plan_path(plan, problem, steps=config.steps)
         end = float(plan.reach_time)
     pauses = _pause_intervals(plan.segments(), t0)
-    motion = save_motion(path, problem.tissue, problem.workspace, t0, end, pauses, directory, period=period)
+    motion = save_motion(
+        path, problem.tissue, problem.workspace, t0, end, pauses, directory, period=period, entry=problem.entry
+    )
     return [directory / "tree.png", *motion]
 
 
@@ -395,7 +632,7 @@ def objective_figure(history) -> Figure:
     ax.semilogy(np.arange(len(history)), positive, color="tab:blue")
     ax.set(
         title="objective of the returned start",
-        xlabel="optimiser step",
+        xlabel="optimiser step (iterations)",
         ylabel="distance² to target centre + penalties (cm²)",
     )
     ax.grid(True, which="both", alpha=0.3)
@@ -423,7 +660,7 @@ def landscape_figure(landscape: dict, chosen: dict) -> Figure:
     ax.plot(angle, np.where(feasible, distance, np.nan), color="tab:blue", linewidth=2, label="feasible")
     ax.axvline(chosen["angle"], color="tab:red", linestyle="--", label=f"chosen {chosen['angle']:.3f} rad")
     ax.set(
-        title=f"entry time {chosen['time']:g} s",
+        title=f"entry time {chosen['time']:.1f} s",
         xlabel="entry angle (rad)",
         ylabel="final distance to target centre (cm)",
         yscale="log",
@@ -490,4 +727,4 @@ def save_optimization(run, directory) -> list[Path]:
     rows = zip(np.asarray(insertion.controls.bevel), np.asarray(insertion.controls.duration), strict=True)
     pauses = _pause_intervals([(b, d) for b, d in rows if d > 0], t0)
     end = float(run.result["reach_time"])
-    return written + save_motion(path, psi, space, t0, end, pauses, directory)
+    return written + save_motion(path, psi, space, t0, end, pauses, directory, entry=insertion.entry)

@@ -8,8 +8,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # Distribution names where they differ from the module imported.
-MODULE = {"pytest-xdist": "xdist", "nbmake": "nbmake", "ruff": "ruff"}
-USED_WITHOUT_IMPORT = {"pytest-xdist", "nbmake", "ruff"}  # pytest plugins (addopts) and a tool
+MODULE = {"pytest-xdist": "xdist", "nbmake": "nbmake", "ruff": "ruff", "pillow": "PIL"}
+# pytest plugins (addopts), a tool, and the documentation build (a subprocess)
+USED_WITHOUT_IMPORT = {
+    "pytest-xdist",
+    "nbmake",
+    "ruff",
+    "mkdocs",
+    "mkdocs-material",
+    "mkdocstrings-python",
+    "mkdocs-jupyter",
+}
 
 
 def imported(folder: str) -> set[str]:
@@ -20,7 +29,7 @@ def imported(folder: str) -> set[str]:
                 names.update(alias.name.split(".")[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names.add(node.module.split(".")[0])
-    return names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines"}  # ours
+    return names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "test_cli"}  # ours
 
 
 def declared(requirements: list[str]) -> set[str]:
@@ -40,7 +49,7 @@ def test_dependencies_are_the_imports():
     assert core <= package, f"declared but not imported by needlejax: {core - package}"
     tests = imported("tests")
     assert tests <= core | extras["test"], tests - core - extras["test"]
-    assert extras["test"] - {MODULE[n] for n in USED_WITHOUT_IMPORT} <= tests
+    assert extras["test"] - {MODULE.get(n, n) for n in USED_WITHOUT_IMPORT} <= tests
     bench = imported("benchmarks")
     assert bench <= core | extras["bench"], bench - core - extras["bench"]
     assert extras["bench"] <= bench

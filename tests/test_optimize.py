@@ -198,7 +198,7 @@ def test_the_thesis_failures_come_out_as_verified_plans(name):
 
 def blocked_workspace(seed):
     """A random workspace with a bar across the entry's heading: the fixed angle cannot pass."""
-    w = block_entry(random_workspace(seed))
+    w = block_entry(random_workspace(seed, obstacles=7))  # with the bar, 8 or fewer: one compilation
     tables = scenario_data(w, planner={"iterations": 400}, optimize={"starts": 16, "steps": 10})
     return scenario.validate(tables, f"random workspace {seed}")
 

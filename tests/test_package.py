@@ -16,6 +16,7 @@ import needlejax as nj
 MODULES = [
     "needlejax.tissue", "needlejax.kinematics", "needlejax.rollout", "needlejax.trajectory",
     "needlejax.geometry", "needlejax.rrt", "needlejax.workspaces", "needlejax.scenario", "needlejax.plotting",
+    "needlejax.outcomes", "needlejax.optimize", "needlejax.entry", "needlejax.figures",
 ]  # fmt: skip
 
 

@@ -1,0 +1,142 @@
+"""Every figure that applies to a scenario, and the thesis's whole figure set from the shipped
+scenarios: what `needlejax figures` writes.
+
+    from needlejax import figures, scenario
+    figures.scenario_figures(scenario.load("scenarios/linear_stretch.toml"), "out/")
+    figures.thesis_figures("thesis/")      # every thesis figure, and README.md listing them
+"""
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+
+from .scenario import Scenario, load
+
+THESIS = {
+    "identity_circle": {"tip_trace": "3.4"},
+    "identity_double_bend": {"tip_trace": "3.5", "angle_curvature": "3.6"},
+    "scale_stretched": {"tip_trace": "3.7", "angle_curvature": "3.9, 3.10"},
+    "scale_compressed": {"tip_trace": "3.8", "angle_curvature": "3.9, 3.10"},
+    "linear_stretch": {
+        "tip_trace": "3.11", "angle_curvature": "3.12, 3.13", "needle_body": "3.14", "snapshots": "3.15",
+    },
+    "periodic_rigid": {"tip_trace": "3.16", "snapshots": "3.17", "tip_coordinates": "3.18"},
+    "periodic_bevel": {"tip_trace": "3.19", "needle_body": "3.20, 3.23", "angle_curvature": "3.21, 3.22"},
+    "plan_single_obstacle": {"tree": "4.1", "snapshots": "4.2"},
+    "plan_two_obstacles_found": {"tree": "4.3", "snapshots": "4.4"},
+    "plan_two_obstacles_blocked": {"tree": "4.5"},
+    "plan_narrow_passage_found": {"tree": "4.6", "snapshots": "4.8"},
+    "plan_narrow_passage_blocked": {"tree": "4.7"},
+    "plan_complex_obstacle_found": {"tree": "4.9", "snapshots": "4.11"},
+    "plan_complex_obstacle_not_found": {"tree": "4.10"},
+}  # fmt: skip
+"""Shipped scenario → figure kind → the thesis figures it corresponds to."""
+
+
+def _save(fig, path: Path, dpi: int = 100) -> Path:
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str = "") -> list[Path]:
+    """Write every figure that applies to a scenario: with `[insertion]`, the rollout's (tip
+    trace, tip coordinates, angles and curvatures, needle body and its curvature, insertion
+    length, real-space snapshots and an animation of 41 frames or a frame a second); with `[workspace]` and `[target]`, the
+    plan's (tree, snapshots, animation); with `[optimize]`, the optimiser's (history,
+    landscape).
+
+    Args:
+        scenario: a loaded scenario.
+        directory: where to write; created if missing.
+        prefix: put before every file name (`"linear_stretch_"`).
+
+    Returns:
+        The paths written.
+    """
+    from . import plotting
+    from .entry import optimize_scenario
+    from .runs import plan_scenario, simulate_scenario
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    data = scenario.data
+    if "insertion" in data:
+        trajectory = simulate_scenario(scenario).trajectory()
+        psi, speed = scenario.tissue_map(), float(data["needle"]["speed"])
+        for name, fig in (
+            ("tip_trace", plotting.tip_trace(trajectory)),
+            ("tip_coordinates", plotting.tip_coordinates(trajectory)),
+            ("angle_curvature", plotting.angle_and_curvature(trajectory)),
+            ("needle_body", plotting.needle_body(trajectory)),
+            ("insertion_length", plotting.insertion_length(trajectory, speed)),
+        ):
+            written.append(_save(fig, directory / f"{prefix}{name}.png"))
+        t0, end = float(trajectory.t[0]), float(trajectory.t[-1])
+        space = scenario.workspace() if "workspace" in data and "target" in data else None
+        pauses = plotting.trajectory_pauses(trajectory)
+        times = [t0 + (end - t0) * k / 5 for k in range(6)]
+        written.append(
+            _save(
+                plotting.snapshots_figure(trajectory, psi, space, times, pauses),
+                directory / f"{prefix}snapshots.png",
+                90,
+            )
+        )
+        fig, update, count = plotting.animated(trajectory, psi, space, t0, end, pauses, step=min(1.0, (end - t0) / 40))
+        written.append(plotting.write_gif(fig, update, count, directory / f"{prefix}insertion.gif"))
+        plt.close(fig)
+    elif "workspace" in data and "target" in data:
+        run = plan_scenario(scenario)
+        written += plotting.save_plan(run.plan, run.problem, run.config, directory)
+        for path in written[-3:]:
+            path.rename(path.with_name(prefix + path.name))
+        written[-3:] = [path.with_name(prefix + path.name) for path in written[-3:]]
+    if "optimize" in data:
+        run = optimize_scenario(scenario)
+        if len(run.history):
+            written.append(_save(plotting.objective_figure(run.history), directory / f"{prefix}objective.png"))
+        if run.insertion is not None:
+            fig = plotting.landscape_figure(run.landscape(), run.result["entry"])
+            written.append(_save(fig, directory / f"{prefix}landscape.png"))
+    return written
+
+
+def thesis_figures(directory: str | Path, scenarios: str | Path = "scenarios") -> list[Path]:
+    """Regenerate the thesis's figure set (Chapters 3 and 4) from the shipped scenarios into
+    one folder, with a `README.md` listing each file against the thesis figure it
+    corresponds to.
+
+    Args:
+        directory: where to write; created if missing.
+        scenarios: the folder of the shipped scenario files.
+
+    Returns:
+        The paths written, `README.md` last.
+    """
+    directory = Path(directory)
+    written: list[Path] = []
+    rows = []
+    for stem, kinds in THESIS.items():
+        paths = scenario_figures(load(Path(scenarios) / f"{stem}.toml"), directory, prefix=f"{stem}_")
+        written += paths
+        for kind, figure in kinds.items():
+            rows.append(f"| {figure} | [`{stem}_{kind}.png`]({stem}_{kind}.png) | `{stem}.toml` |")
+    text = "\n".join(
+        [
+            "# The thesis's figures, regenerated by needlejax",
+            "",
+            "`needlejax figures --thesis --out DIR` wrote these from the shipped scenarios. The thesis",
+            "only draws the geometry of its Chapter 4 workspaces; each scenario file says how its",
+            "obstacles were chosen. Every scenario's other figures and its animation are here too.",
+            "",
+            "| thesis figure | file | scenario |",
+            "|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
+    readme = directory / "README.md"
+    readme.write_text(text)
+    return [*written, readme]

@@ -1,0 +1,180 @@
+"""The figures, the animation, `needlejax figures`, the notebooks' hygiene and the docs build:
+each checked for what it shows, not just that it returns."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from PIL import Image  # noqa: E402
+from test_cli import run  # noqa: E402
+
+import needlejax as nj  # noqa: E402
+from needlejax import plotting, runs, scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def trajectory():
+    """The thesis's periodic-bevel rollout (3.4.4.2): 4 s at 10 cm/s."""
+    return runs.simulate_scenario(scenario.load(ROOT / "scenarios" / "periodic_bevel.toml")).trajectory()
+
+
+@pytest.fixture(scope="module")
+def planned():
+    return runs.plan_scenario(scenario.load(ROOT / "scenarios" / "plan_single_obstacle.toml"))
+
+
+def _labels_have_units(ax):
+    """Both labels name a unit; an x label may be left to the panel below (shared axes)."""
+    labels = [ax.get_ylabel()] + (
+        [ax.get_xlabel()] if ax.get_xlabel() or not ax.get_shared_x_axes().get_siblings(ax)[1:] else []
+    )
+    for label in labels:
+        assert "(" in label and label.endswith(")"), label
+
+
+def _contains(ax, xy):
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert x0 <= xy[:, 0].min() and xy[:, 0].max() <= x1 and y0 <= xy[:, 1].min() and xy[:, 1].max() <= y1
+
+
+def test_rollout_figures_show_the_rollout(trajectory):
+    valid = np.asarray(trajectory.valid)
+    fig = plotting.tip_trace(trajectory)
+    for ax, q in zip(fig.axes, (trajectory.canonical, trajectory.real), strict=True):
+        _labels_have_units(ax)
+        _contains(ax, np.asarray(q)[valid, :2])
+        assert len(ax.lines) == 3  # the trace, the entry, the tip
+        np.testing.assert_allclose(ax.lines[0].get_xydata(), np.asarray(q)[valid, :2])
+    for make, panels in (
+        (plotting.angle_and_curvature, 2),
+        (plotting.tip_coordinates, 2),
+        (lambda tr: plotting.insertion_length(tr, 10.0), 2),
+        (plotting.needle_body, 3),
+    ):
+        fig = make(trajectory)
+        assert len(fig.axes) == panels
+        for ax in fig.axes:
+            _labels_have_units(ax)
+            assert ax.lines
+        plt.close(fig)
+    fig = plotting.needle_body(trajectory)
+    body = np.asarray(trajectory.body)[valid]
+    _contains(fig.axes[1], body)
+    arc = fig.axes[2].lines[0].get_xdata()
+    assert arc[-1] == pytest.approx(np.sum(np.hypot(*np.diff(body, axis=0).T)))  # curvature along the whole body
+    plt.close("all")
+
+
+def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
+    path = nj.plan_path(planned.plan, planned.problem, steps=planned.config.steps)
+    reach = float(planned.plan.reach_time)
+    fig = plotting.snapshots_figure(
+        path,
+        planned.problem.tissue,
+        planned.problem.workspace,
+        [0.0, 12.0, 24.0, 36.0, reach],
+        entry=planned.problem.entry,
+    )
+    assert len(fig.axes) == 6  # five times respaced to fill two rows of three: no empty panel
+    times = [float(ax.get_title().split("=")[1].split("s")[0]) for ax in fig.axes]
+    np.testing.assert_allclose(times, np.linspace(0.0, reach, 6), atol=0.05)
+    limits = {(ax.get_xlim(), ax.get_ylim()) for ax in fig.axes}
+    assert len(limits) == 1  # shared axes
+    assert len(fig.legends) == 1 and not any(ax.get_legend() for ax in fig.axes)
+    last = fig.axes[-1]
+    needle = [line for line in last.lines if line.get_label() == "needle"][0].get_xydata()
+    tip = np.asarray(planned.problem.tissue(jnp.asarray(planned.plan.final_canonical[:2]), reach))
+    np.testing.assert_allclose(needle[-1], tip, atol=1e-6)  # the body ends at the tip, in real space
+    assert len(last.patches) == 1  # the obstacle
+    _labels_have_units(fig.axes[3])
+    plt.close(fig)
+
+
+def test_tree_and_optimiser_figures(planned):
+    fig = plotting.tree_figure(planned.plan, planned.problem, planned.config)
+    ax = fig.axes[0]
+    _labels_have_units(ax)
+    assert len(ax.lines) > int(planned.plan.tree.count)  # every edge, then the plan over it
+    _contains(ax, np.asarray(planned.plan.tree.canonical)[: int(planned.plan.tree.count), :2])
+    plt.close(fig)
+    fig = plotting.objective_figure(np.geomspace(10.0, 1e-6, 50))
+    assert fig.axes[0].get_yscale() == "log" and len(fig.axes[0].lines[0].get_xdata()) == 50
+    _labels_have_units(fig.axes[0])
+    plt.close(fig)
+
+
+def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
+    path = nj.plan_path(planned.plan, planned.problem, steps=planned.config.steps)
+    reach = float(planned.plan.reach_time)
+    fig, update, count = plotting.animated(path, planned.problem.tissue, planned.problem.workspace, 0.0, reach)
+    assert count == int(np.ceil(reach)) + 1  # a frame a second of tissue time, and the end
+    update(count - 1)
+    assert fig.axes[0].get_title() == f"t = {reach:.1f} s"
+    written = plotting.write_gif(fig, update, count, tmp_path / "insertion.gif")
+    plt.close(fig)
+    gif = Image.open(written)
+    assert gif.n_frames == count and max(gif.size) >= 600
+
+
+def test_figures_command_writes_every_figure(tmp_path):
+    result = run("figures", ROOT / "scenarios" / "linear_stretch.toml", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    names = {p.name for p in tmp_path.iterdir()}
+    pngs = {"tip_trace", "tip_coordinates", "angle_curvature", "needle_body", "insertion_length", "snapshots"}
+    assert {f"{n}.png" for n in pngs} | {"insertion.gif"} == names
+    for name in names:
+        image = Image.open(tmp_path / name)
+        image.verify()
+        assert (tmp_path / name).stat().st_size > 10_000
+    gif = Image.open(tmp_path / "insertion.gif")
+    assert gif.n_frames == 41 and gif.size == (650, 650)  # 2 s in 40 steps, and the end
+    assert {Path(line).name for line in result.stdout.split()} == names
+
+
+def test_figures_command_needs_a_scenario_or_thesis(tmp_path):
+    assert run("figures", "--out", tmp_path).returncode == 2
+    assert run("figures", ROOT / "scenarios" / "linear_stretch.toml", "--thesis", "--out", tmp_path).returncode == 2
+
+
+def test_the_thesis_table_names_shipped_scenarios_and_figure_kinds():
+    from needlejax.figures import THESIS
+
+    kinds = {"tip_trace", "tip_coordinates", "angle_curvature", "needle_body", "snapshots", "tree"}
+    figures = [f.strip() for k in THESIS.values() for v in k.values() for f in v.split(",")]
+    for stem, table in THESIS.items():
+        assert (ROOT / "scenarios" / f"{stem}.toml").exists() and set(table) <= kinds
+    # Every numbered figure of the thesis's Chapters 3 (3.4-3.23) and 4 (4.1-4.11), once.
+    expected = [f"3.{i}" for i in range(4, 24)] + [f"4.{i}" for i in range(1, 12)]
+    assert sorted(set(figures), key=lambda f: tuple(map(int, f.split(".")))) == expected
+
+
+def test_notebooks_are_committed_without_outputs():
+    notebooks = sorted((ROOT / "notebooks").glob("*.ipynb"))
+    assert [p.stem[:2] for p in notebooks] == ["01", "02", "03"]
+    for path in notebooks:
+        for cell in json.loads(path.read_text())["cells"]:
+            if cell["cell_type"] == "code":
+                assert cell["outputs"] == [] and cell["execution_count"] is None, path.name
+
+
+def test_the_documentation_builds_strictly(tmp_path):
+    """Every docstring the API reference renders, every page and link; the notebooks are
+    converted but not executed here (nbmake runs them, once)."""
+    env = {**os.environ, "NEEDLEJAX_DOCS_EXECUTE": "false", "NO_MKDOCS_2_WARNING": "1"}
+    command = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    api = (tmp_path / "site" / "api" / "index.html").read_text()
+    assert "optimize_insertion" in api and "PlanningProblem" in api
+    assert (tmp_path / "site" / "notebooks" / "03_gradients_and_entry_choice" / "index.html").exists()
