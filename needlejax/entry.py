@@ -30,7 +30,7 @@ from .planning import PlannerConfig, PlanningProblem
 from .plans import PlanCheck, check_plan
 from .rollout import Controls, FixedStep, simulate_path
 from .rrt import Plan, plan
-from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _write_json
+from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _write_json, compiled
 from .scenario import Scenario
 
 OPTIMIZE_SOLVER = FixedStep(64)
@@ -143,6 +143,9 @@ def _freedom(settings, names) -> Freedom:
     )  # fmt: skip
 
 
+_optimize = eqx.filter_jit(optimize_insertion)
+
+
 @eqx.filter_jit
 def _verify(psi, needle, insertions: Insertion, space: Workspace) -> PlanCheck:
     """Every insertion (leading axis) re-simulated accurately and checked."""
@@ -235,13 +238,11 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     key = jax.random.key(settings["seed"])
     options = {"starts": settings["starts"], "steps": settings["steps"], "optimizer": _optimizer(settings)}
     phase("compile")
-    start = time.perf_counter()
-    run = eqx.filter_jit(optimize_insertion)
-    compiled = run.lower(psi, needle, base, objective, freedom, key=key, solver=OPTIMIZE_SOLVER, **options).compile()
-    compile_seconds = time.perf_counter() - start
+    arguments = (psi, needle, base, objective, freedom)
+    executable, compile_seconds = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
     phase("optimize")
     start = time.perf_counter()
-    starts = jax.block_until_ready(compiled(psi, needle, base, objective, freedom, key=key, **options))
+    starts = jax.block_until_ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
     checks = _verify(psi, needle, starts.insertion, space)
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
@@ -296,12 +297,10 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     keys = keys.at[0].set(problem.key)
 
     phase("compile")
-    start = time.perf_counter()
-    compiled = _plan_candidates.lower(problem, entries, times, keys, config).compile()
-    compile_seconds = time.perf_counter() - start
+    executable, compile_seconds = compiled(_plan_candidates, problem, entries, times, keys, config)
     phase("plan")
     start = time.perf_counter()
-    plans = jax.block_until_ready(compiled(problem, entries, times, keys, config))
+    plans = jax.block_until_ready(executable(problem, entries, times, keys, config))
     found, counts = np.asarray(plans.found), np.asarray(plans.count)
     rows = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
     padded = np.array(plans.controls[:, :rows])
@@ -330,11 +329,9 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     chosen, chosen_check = _take(insertions, best), _take(checks, best)
 
     phase("refine")
-    refine_start = time.perf_counter()
     arguments = (psi, needle, chosen, objective, refine, _optimizer(settings), settings["steps"])
-    refine_compiled = _refine.lower(*arguments).compile()
-    refine_compile = time.perf_counter() - refine_start
-    refined, descent = refine_compiled(*arguments)
+    executable, refine_compile = compiled(_refine, *arguments)
+    refined, descent = executable(*arguments)
     refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
 
     def distance(check):

@@ -112,32 +112,49 @@ def angle_and_curvature(trajectory: Trajectory) -> Figure:
     return fig
 
 
-def needle_body(trajectory: Trajectory) -> Figure:
-    """The needle at the final time: its body in canonical and real space, and its curvature
-    along the body (thesis figs 3.5, 3.14, 3.20, 3.23).
+def needle_body(trajectory: Trajectory, psi=None, t: float | None = None) -> Figure:
+    """The needle in canonical and real space, and its curvature along the body (thesis figs
+    3.5, 3.14, 3.20, 3.23): at the final time, or at any time `t` of the insertion when the
+    tissue map is given (then without the curvature panel, which the trajectory holds for
+    the final body only).
 
     Args:
         trajectory: a `Trajectory` from `simulate`.
+        psi: the tissue map (needed with `t`).
+        t: the time, s (default the final time).
 
     Returns:
         The `Figure`.
     """
     valid = np.asarray(trajectory.valid)
-    body = np.asarray(trajectory.body)[valid]
-    canonical = np.asarray(trajectory.canonical)[valid, :2]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    final = t is None or t >= float(np.asarray(trajectory.t)[valid][-1])
+    if final:
+        body = np.asarray(trajectory.body)[valid]
+        canonical = np.asarray(trajectory.canonical)[valid, :2]
+        t = float(trajectory.t[-1])
+    else:
+        from .rollout import needle_body as body_at
+
+        if psi is None:
+            raise ValueError("needle_body: give the tissue map psi with a time t before the end")
+        points, inserted = body_at(psi, trajectory, t)
+        inserted = np.asarray(inserted)
+        body = np.asarray(points)[inserted]
+        canonical = np.asarray(trajectory.canonical)[inserted, :2]
+    fig, axes = plt.subplots(1, 3 if final else 2, figsize=(15 if final else 10, 4.5))
     for ax, name, xy in zip(axes[:2], ("canonical", "real"), (canonical, body)):
         ax.plot(xy[:, 0], xy[:, 1], "k-", linewidth=2)
         _mark_ends(ax, xy)
         ax.set(
-            title=f"needle body at t = {float(trajectory.t[-1]):.3g} s, {name} space",
+            title=f"needle body at t = {t:.3g} s, {name} space",
             xlabel="x (cm)",
             ylabel="y (cm)",
             aspect="equal",
         )
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(body, axis=0).T))])
-    axes[2].plot(arc, np.asarray(trajectory.body_curvature)[valid])
-    axes[2].set(title="curvature along the body", xlabel="arc length from entry (cm)", ylabel="curvature (1/cm)")
+    if final:
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(body, axis=0).T))])
+        axes[2].plot(arc, np.asarray(trajectory.body_curvature)[valid])
+        axes[2].set(title="curvature along the body", xlabel="arc length from entry (cm)", ylabel="curvature (1/cm)")
     fig.tight_layout()
     return fig
 

@@ -65,6 +65,40 @@ def _timed_compile(function: Callable, *args, **kwargs):
     return compiled, time.perf_counter() - start
 
 
+_EXECUTABLES: dict = {}
+
+
+def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
+    """`function` (an `eqx.filter_jit` function) compiled for these arguments' shapes, and the
+    seconds it took; kept, so that a second call with arguments of the same shapes and static
+    values reuses it (0 s), as a jitted call would, while the first is timed apart.
+
+    Args:
+        function: an `eqx.filter_jit`-wrapped function, defined once (its identity is part of
+            the key).
+        *args: its arguments.
+        **kwargs: its keyword arguments.
+
+    Returns:
+        `(executable, compile_seconds)`; call the executable with the same arguments.
+    """
+    dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+    leaves, treedef = jax.tree.flatten(dynamic)
+    key = (function, treedef, tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves), static)
+    try:
+        executable = _EXECUTABLES.get(key)
+    except TypeError:  # a static argument that cannot be hashed: compile every time
+        key, executable = None, None
+    if executable is not None:
+        return executable, 0.0
+    start = time.perf_counter()
+    executable = function.lower(*args, **kwargs).compile()
+    seconds = time.perf_counter() - start
+    if key is not None:
+        _EXECUTABLES[key] = executable
+    return executable, seconds
+
+
 def write_atomically(path: Path, write: Callable[[Path], Any]) -> None:
     """Write a file under a temporary name beside it, then rename: never half a file.
 
@@ -379,11 +413,10 @@ def plan_scenario(
     # grows the capacity (and compiles again, inside plan_seconds).
     durations = problem.segment_times.shape[0]
     capacity = config.first_capacity(durations)
-    compiled = grow.lower(problem, config=config, capacity=capacity, on_step=on_step).compile()
-    compile_seconds = time.perf_counter() - start
+    executable, compile_seconds = compiled(grow, problem, config=config, capacity=capacity, on_step=on_step)
     phase("plan")
     start = time.perf_counter()
-    planned = jax.block_until_ready(compiled(problem, config=config, capacity=capacity, on_step=on_step))
+    planned = jax.block_until_ready(executable(problem, config=config, capacity=capacity, on_step=on_step))
     if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
         planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start

@@ -315,11 +315,13 @@ def test_optimize_chooses_when_to_enter(tmp_path):
 
 
 def test_optimize_aims_an_insertion():
-    args = ["--set", "optimize.starts=4", "--set", "optimize.steps=30"]
+    # Adam here (the file says L-BFGS, whose compilation is the longer; tests/test_optimize.py runs it)
+    args = ["--set", "optimize.starts=4", "--set", "optimize.steps=300", "--set", 'optimize.optimizer="adam"']
+    args += ["--set", "optimize.learning_rate=0.05"]
     result, output = run_json("optimize", ROOT / "scenarios" / "optimize_aim.toml", *args)
     assert result.returncode == 0, result.stderr
     assert output["status"] == "found" and output["mode"] == "aim" and output["verified"] is True
-    assert output["target_distance"] < 1e-6 and output["clearance"] is None
+    assert output["target_distance"] < 1e-4 and output["clearance"] is None
     assert [b for b, _ in output["controls"]] == [1, -1] and -1.0 <= output["entry"]["angle"] <= 1.0
 
 

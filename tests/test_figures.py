@@ -73,6 +73,12 @@ def test_rollout_figures_show_the_rollout(trajectory):
     _contains(fig.axes[1], body)
     arc = fig.axes[2].lines[0].get_xdata()
     assert arc[-1] == pytest.approx(np.sum(np.hypot(*np.diff(body, axis=0).T)))  # curvature along the whole body
+    psi = nj.PeriodicStretch(0.2, 2.0)
+    fig = plotting.needle_body(trajectory, psi, 2.0)  # half way: the body inserted by then, in the tissue then
+    real = fig.axes[1].lines[0].get_xydata()
+    tip = np.asarray(psi(trajectory.canonical[np.searchsorted(np.asarray(trajectory.t), 2.0), :2], 2.0))
+    np.testing.assert_allclose(real[-1], tip, atol=1e-9)
+    assert len(fig.axes) == 2 and "t = 2 s" in fig.axes[1].get_title()
     plt.close("all")
 
 

@@ -4,6 +4,7 @@ and the entry chosen where a fixed entry fails (docs/model.md, "Choosing the ent
 import math
 from pathlib import Path
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -95,8 +96,8 @@ def test_adaptive_gradient_matches_the_fixed_step_one():
 
     fixed = jax.jit(jax.grad(lambda v: final(v, nj.FixedStep(256))))(values)
     for adaptive, derivative in (
-        (nj.Adaptive(), jax.grad),
-        (nj.Adaptive(adjoint=__import__("diffrax").ForwardMode()), jax.jacfwd),
+        (nj.Adaptive(saves=4), jax.grad),
+        (nj.Adaptive(saves=4, adjoint=diffrax.ForwardMode()), jax.jacfwd),
     ):
         accurate = jax.jit(derivative(lambda v, a=adaptive: final(v, a)))(values)
         for key in PARAMETERS:
