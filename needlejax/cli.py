@@ -151,12 +151,13 @@ def main(argv: list[str] | None = None) -> int:
         from .scenario import ScenarioError, load
 
         try:
+            check_out(args.out)
             scenario = load(args.scenario, args.set)
             run = _run(scenario, args, progress)
             if args.out:
                 progress.phase("writing figures")
                 _headless()
-                run.save(args.out)
+                save_whole(run.save, args.out)
         except (ScenarioError, RunError) as error:
             status = getattr(error, "status", "error")
             print(f"needlejax: {error}", file=sys.stderr)
@@ -164,7 +165,53 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps({"status": status, "error": str(error)}))
             return EXIT_BAD_INPUT
     _report(run, args)
-    return EXIT_FAILURE if run.result["status"] in ("max_steps", "solver_failed") else EXIT_OK
+    status = run.result["status"]
+    if status == "singular_map":  # a sweep row's (a single rollout's raised above)
+        return EXIT_BAD_INPUT
+    return EXIT_FAILURE if status in ("max_steps", "solver_failed") else EXIT_OK
+
+
+def check_out(out: str | None) -> None:
+    """Refuse an `--out` that cannot be written, before any work is done.
+
+    Args:
+        out: the `--out` folder, or `None`.
+
+    Raises:
+        RunError: naming `--out` and why.
+    """
+    from .runs import RunError
+
+    if out is None:
+        return
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise RunError(f"--out {out}: exists and is not a folder")
+    existing = next(p for p in [path, *path.absolute().parents] if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise RunError(f"--out {out}: cannot write in {existing}")
+
+
+def save_whole(save, out: str) -> None:
+    """Write `--out` whole or not at all: `save` writes into a temporary folder beside it,
+    whose files are then renamed into place.
+
+    Args:
+        save: `save(folder)` writes the files.
+        out: the `--out` folder.
+    """
+    import shutil
+    import tempfile
+
+    target = Path(out)
+    target.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=target, prefix=".needlejax-"))
+    try:
+        save(staging)
+        for path in staging.iterdir():
+            os.replace(path, target / path.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _figures(args) -> int:
@@ -178,18 +225,21 @@ def _figures(args) -> int:
         from .scenario import ScenarioError, load
 
         progress.phase("computing and drawing")
+        written = []
         try:
+            check_out(args.out)
             if args.thesis:
                 if not Path(args.scenarios).is_dir():
                     raise RunError(f"--scenarios {args.scenarios}: no such folder (run from the repository's root)")
-                written = figures.thesis_figures(args.out, args.scenarios)
+                save_whole(lambda folder: written.extend(figures.thesis_figures(folder, args.scenarios)), args.out)
             else:
-                written = figures.scenario_figures(load(args.scenario, args.set), args.out)
+                scenario = load(args.scenario, args.set)
+                save_whole(lambda folder: written.extend(figures.scenario_figures(scenario, folder)), args.out)
         except (ScenarioError, RunError) as error:
             print(f"needlejax: {error}", file=sys.stderr)
             return EXIT_BAD_INPUT
     for path in written:
-        print(path)
+        print(Path(args.out) / path.name)
     return EXIT_OK
 
 
@@ -230,6 +280,14 @@ def _report(run, args) -> None:
         print(f"needlejax: warning: the plan re-simulated accurately misses: {run.check}", file=sys.stderr)
     if result.get("reason"):
         print(f"needlejax: {result['reason']}", file=sys.stderr)
+    if result["status"] == "max_steps":
+        print(
+            "needlejax: the adaptive solver ran out of steps on a segment: raise solver.max_steps, "
+            'or use solver.method = "fixed"',
+            file=sys.stderr,
+        )
+    elif result["status"] == "singular_map":
+        print("needlejax: a sweep row met a singular map (det J <= 0): see statuses", file=sys.stderr)
     if result.get("n", 0) > SWEEP_ROWS_PRINTED and not args.out:
         print(
             f"needlejax: {result['n']} rows are more than {SWEEP_ROWS_PRINTED}: give --out DIR to get them in DIR/sweep.npz",

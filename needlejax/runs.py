@@ -326,12 +326,15 @@ def sweep_scenario(scenario: Scenario, sweeps: Iterable[str]) -> SweepRun:
     counts = np.bincount(codes, minlength=len(Status))
     status_counts = {status.name: int(counts[status]) for status in Status if counts[status]}
     ok = codes == Status.ok
+    names = [Status(int(code)).name for code in codes]
     result = {
-        "status": "ok",
+        # ok only when every row is; otherwise the first row's that is not (interface.md)
+        "status": "ok" if ok.all() else names[int(np.argmin(ok))],
         "n": n,
         "compile_seconds": compile_seconds,
         "seconds": seconds,
         "real": real.tolist() if n <= SWEEP_ROWS_PRINTED else None,
+        "statuses": names if n <= SWEEP_ROWS_PRINTED else None,
         "status_counts": status_counts,
         "summary": {
             "real_min": _floats(real[ok].min(axis=0)) if ok.any() else None,
@@ -435,6 +438,10 @@ def plan_scenario(
         "plan_seconds": plan_seconds,
     }
     check = None
+    if not found:
+        reason = _singular_reason(problem, tree)
+        if reason:
+            result["reason"] = reason
     if found:
         phase("verify")
         final_real = _final_real(problem.needle, problem.tissue, planned.final_canonical, planned.reach_time)
@@ -446,6 +453,30 @@ def plan_scenario(
         )  # fmt: skip
         result["verified"] = bool(check.ok)
     return PlanRun(problem, config, planned, check, result)
+
+
+def _singular_reason(problem: PlanningProblem, tree) -> str | None:
+    """Where the map folds in the region and time the planner explored, if it does: the
+    children that met it failed, which is why nothing was found."""
+    horizon = float(np.max(np.asarray(tree.time)[: int(tree.count)])) + float(np.max(np.asarray(problem.segment_times)))
+    t, x, y, det = (float(v) for v in _least_determinant(problem, horizon))
+    if det > 1e-9:
+        return None
+    return f"singular_map at t = {t:.4g} s, canonical point ({x:.4g}, {y:.4g}): the children that reach it fail"
+
+
+@eqx.filter_jit
+def _least_determinant(problem, horizon):
+    from .tissue import determinant
+
+    xmin, ymin, xmax, ymax = problem.workspace.bounds
+    gx, gy = jnp.meshgrid(jnp.linspace(xmin, xmax, 24), jnp.linspace(ymin, ymax, 24))
+    points = jnp.stack([gx.ravel(), gy.ravel()], axis=1)
+    times = problem.entry_time + jnp.linspace(0.0, 1.0, 97) * (horizon - problem.entry_time)
+    dets = jax.vmap(lambda t: jax.vmap(lambda p: determinant(problem.tissue, p, t))(points))(times)
+    first = jnp.argmax(jnp.any(dets <= 1e-9, axis=1))  # the first time it folds (0 if never)
+    j = jnp.argmin(dets[first])
+    return times[first], points[j, 0], points[j, 1], jnp.min(dets)
 
 
 @eqx.filter_jit

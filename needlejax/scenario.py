@@ -28,7 +28,7 @@ class ScenarioError(ValueError):
     """A scenario that cannot be used; `str(error)` is the one-line message for the user."""
 
 
-_NUMBER = "a number"
+_NUMBER = "a finite number"
 _REQUIRED = object()
 
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
@@ -159,7 +159,7 @@ class Scenario:
         """
         values = values or {}
         table = dict(self.data["tissue"])
-        factory = resolve_map(table.pop("map"))
+        factory = resolve_map(table.pop("map"), near=Path(self.source).parent)
         kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
         return factory(**kwargs)
 
@@ -295,6 +295,12 @@ def load(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
             raw = tomllib.load(file)
     except FileNotFoundError:
         raise ScenarioError(f"{source}: no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{source}: a folder, not a scenario file") from None
+    except PermissionError:
+        raise ScenarioError(f"{source}: cannot be read (permission denied)") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{source}: not UTF-8 text (TOML files are UTF-8)") from None
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{source}: not valid TOML: {error}") from None
     for override in overrides:
@@ -407,7 +413,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "needle" in data and data["needle"]["rotation_time"] < 0:
         raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
     if "tissue" in data:
-        _validate_tissue(data["tissue"], fail)
+        _validate_tissue(data["tissue"], fail, source)
     if "insertion" in data:
         _validate_segments(data["insertion"]["segments"], fail)
     if "solver" in data:
@@ -421,27 +427,52 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     return Scenario(data=data, source=source)
 
 
-def _validate_tissue(table, fail):
+def _validate_tissue(table, fail, source):
     if "map" not in table:
         raise fail("tissue.map", "a value (this key is required)")
     if not isinstance(table["map"], str):
         raise fail("tissue.map", "a map name or 'module:factory'", table["map"])
     try:
-        factory = resolve_map(table["map"])
+        factory = resolve_map(table["map"], near=Path(source).parent)
     except ValueError as error:
-        raise fail("tissue.map", str(error).replace("unknown map", "a known map, not")) from None
-    accepted = map_parameters(factory)
+        if str(error).startswith("unknown map"):
+            raise fail("tissue.map", str(error).replace("unknown map", "a known map, not")) from None
+        raise ScenarioError(f"{source}: tissue.map: {error}") from None
+    try:
+        accepted = map_parameters(factory)
+    except (TypeError, ValueError):
+        raise fail("tissue.map", f"a Module class or a factory of maps, not {table['map']!r}") from None
     takes_any = any(p.kind == p.VAR_KEYWORD for p in inspect.signature(factory).parameters.values())
+    given = [key for key in table if key != "map"]
+    if given and not takes_any and not accepted:
+        # It takes no parameters by name at all: the map, not the parameters, is the mistake.
+        raise fail("tissue.map", f"a map class or factory taking {', '.join(given)} ({table['map']!r} takes none)")
     for key, value in table.items():
         if key == "map":
             continue
         if key not in accepted and not takes_any:
             raise fail(f"tissue.{key}", f"a parameter of map {table['map']!r} ({', '.join(accepted) or 'none'})")
-        if isinstance(value, bool) or (isinstance(value, int | float) and not _is_number(value)):
+        if not _is_number(value):
             raise fail(f"tissue.{key}", "a finite number", value)
     missing = [k for k, d in accepted.items() if d is inspect.Parameter.empty and k not in table]
     if missing:
         raise fail(f"tissue.{missing[0]}", f"a value (map {table['map']!r} requires it)")
+    _check_map(factory, {k: v for k, v in table.items() if k != "map"}, table["map"], fail)
+
+
+def _check_map(factory, parameters, name, fail):
+    """Build the map and trace one call (no computation): a callable that is not a map
+    factory fails here, with the key, rather than inside JAX."""
+    import jax
+
+    try:
+        psi = factory(**parameters)
+        shape = jax.eval_shape(psi, jax.ShapeDtypeStruct((2,), float), 0.0).shape
+    except Exception as error:  # whatever a user's factory raises
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise fail("tissue.map", f"a map factory whose map takes psi(p, t) ({name!r} fails: {message})") from None
+    if shape != (2,):
+        raise fail("tissue.map", f"a map psi(p, t) returning a point of shape (2,), not {shape}")
 
 
 def _validate_segments(segments, fail):
@@ -490,8 +521,8 @@ def _validate_planner(table, fail):
         raise fail("planner.steps", "a positive integer", table["steps"])
     if "capacity" in table and (not _is_integer(table["capacity"]) or table["capacity"] < 1):
         raise fail("planner.capacity", "a positive integer", table["capacity"])
-    if not _is_integer(table["seed"]):
-        raise fail("planner.seed", "an integer", table["seed"])
+    if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
+        raise fail("planner.seed", "an integer in [0, 2^31)", table["seed"])
     if "segment_time" in table and "segment_times" in table:
         raise fail("planner.segment_times", "either segment_time or segment_times, not both")
     if "segment_time" in table and table["segment_time"] <= 0:
@@ -542,8 +573,8 @@ def _validate_optimize(table, fail):
         raise fail("optimize.optimizer", '"adam" or "lbfgs"', table["optimizer"])
     if table["learning_rate"] <= 0:
         raise fail("optimize.learning_rate", "a positive learning rate", table["learning_rate"])
-    if not _is_integer(table["seed"]):
-        raise fail("optimize.seed", "an integer", table["seed"])
+    if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
+        raise fail("optimize.seed", "an integer in [0, 2^31)", table["seed"])
 
 
 def _points(value, key, fail, expected):

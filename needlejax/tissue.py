@@ -10,7 +10,9 @@ JAX function `psi(p, t)` is a map too.
 import abc
 import importlib
 import inspect
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import equinox as eqx
@@ -138,12 +140,16 @@ BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
 """The scenario files' map names and the classes they build."""
 
 
-def resolve_map(name: str) -> Callable[..., TissueMap]:
+def resolve_map(name: str, near: str | Path | None = None) -> Callable[..., TissueMap]:
     """The map class or factory named `name`.
+
+    A module that is not importable as it is is looked for in the working folder and in
+    `near` (the scenario file's folder), which are then put on `sys.path`.
 
     Args:
         name: a built-in name (`BUILTIN_MAPS`) or `"package.module:name"`, where `name` is a
             Module class or a factory returning a map.
+        near: a folder to look in too.
 
     Returns:
         The class or factory; calling it with the map's parameters gives the map.
@@ -159,8 +165,15 @@ def resolve_map(name: str) -> Callable[..., TissueMap]:
     module_name, _, attr = name.partition(":")
     try:
         module = importlib.import_module(module_name)
-    except ImportError as error:
-        raise ValueError(f"cannot import map module {module_name!r}: {error}") from None
+    except ImportError:
+        folders = [str(Path.cwd())] + ([str(Path(near).resolve())] if near is not None else [])
+        for folder in folders:
+            if folder not in sys.path:
+                sys.path.append(folder)
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as error:
+            raise ValueError(f"cannot import the map's module {module_name!r} ({error})") from None
     factory = getattr(module, attr, None)
     if not callable(factory):
         raise ValueError(f"module {module_name!r} has no callable {attr!r}")

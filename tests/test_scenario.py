@@ -61,16 +61,16 @@ def test_overrides():
     "path, value, message",
     [
         ("needle.stiffness", 3, r"needle.stiffness: expected a known key of \[needle\]"),
-        ("needle.curvature", '"high"', "needle.curvature: expected a number, got 'high'"),
+        ("needle.curvature", '"high"', "needle.curvature: expected a finite number, got 'high'"),
         ("needle.speed", 0, "needle.speed: expected a positive speed"),
-        ("entry.angle", "true", "entry.angle: expected a number, got True"),
+        ("entry.angle", "true", "entry.angle: expected a finite number, got True"),
         ("insertion.segments.0.duration", 0, "insertion.segments.0.duration: expected a positive duration"),
         ("insertion.segments.0.duration", -2.0, "insertion.segments.0.duration: expected a positive duration"),
         ("insertion.segments.1.bevel", 2, "insertion.segments.1.bevel: expected 1, -1, or 0"),
         ("insertion.segments.1.speed", 3, "insertion.segments.1.speed: expected a known key of a segment"),
         ("tissue.map", '"wobble"', "tissue.map: expected a known map, not 'wobble'"),
         ("tissue.frequency", 3, "tissue.frequency: expected a parameter of map 'periodic_stretch'"),
-        ("tissue.amplitude", '"big"', None),  # strings reach the factory; not a number → not differentiable
+        ("tissue.amplitude", '"big"', "tissue.amplitude: expected a finite number, got 'big'"),
         ("planner.stop", '"never"', 'planner.stop: expected "budget" or "first_solution"'),
         ("planner.iterations", 0, "planner.iterations: expected a positive integer"),
         ("solver.method", '"euler"', 'solver.method: expected "adaptive" or "fixed"'),
@@ -79,9 +79,6 @@ def test_overrides():
 )
 def test_validation_messages_name_the_key(path, value, message):
     raw = with_change(path, value)
-    if message is None:
-        assert "tissue.amplitude" not in validate(raw).parameters()
-        return
     with pytest.raises(ScenarioError, match=message):
         validate(raw, "bad.toml")
 
