@@ -84,6 +84,14 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
 _SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize")
 
 
+def _did_you_mean(name: str, known) -> str:
+    """`"; did you mean 'x'?"` for the closest known name, or nothing."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 def _is_number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -386,7 +394,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     data: dict[str, Any] = {}
     for section, table in raw.items():
         if section not in _SECTIONS:
-            raise fail(section, f"a known section ({', '.join(_SECTIONS)})")
+            raise fail(section, f"a known section ({', '.join(_SECTIONS)}){_did_you_mean(section, _SECTIONS)}")
         if not isinstance(table, dict):
             raise fail(section, "a table", table)
         data[section] = copy.deepcopy(table)
@@ -397,7 +405,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         table = data[section]
         for key in table:
             if key not in schema:
-                raise fail(f"{section}.{key}", f"a known key of [{section}] ({', '.join(schema)})")
+                known = f"a known key of [{section}] ({', '.join(schema)})"
+                raise fail(f"{section}.{key}", known + _did_you_mean(key, schema))
         for key, (_, default) in schema.items():
             if key not in table:
                 if default is _REQUIRED:
@@ -484,7 +493,8 @@ def _validate_segments(segments, fail):
             raise fail(key, "a table {bevel = ±1, duration = seconds}", segment)
         for name in segment:
             if name not in ("bevel", "duration"):
-                raise fail(f"{key}.{name}", "a known key of a segment (bevel, duration)")
+                known = "a known key of a segment (bevel, duration)"
+                raise fail(f"{key}.{name}", known + _did_you_mean(name, ("bevel", "duration")))
         if "bevel" not in segment or segment["bevel"] not in (1, -1, 0) or isinstance(segment["bevel"], bool):
             raise fail(f"{key}.bevel", "1, -1, or 0 (a pause)", segment.get("bevel"))
         duration = segment.get("duration")

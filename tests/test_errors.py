@@ -121,3 +121,18 @@ def test_running_out_of_steps_says_which_key_to_raise():
     result = run("simulate", BEVEL, "--set", "solver.max_steps=3", "--json")
     assert result.returncode == 1 and json.loads(result.stdout)["status"] == "max_steps"
     assert "solver.max_steps" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    "change, key, suggestion",
+    [
+        ("needle.curvatur=0.05", "needle.curvatur", "did you mean 'curvature'?"),
+        ("planner.iteration=10", "planner.iteration", "did you mean 'iterations'?"),
+        ("insertion.segments.0.bevell=1", "insertion.segments.0.bevell", "did you mean 'bevel'?"),
+    ],
+)
+def test_an_unknown_key_suggests_the_known_one(change, key, suggestion):
+    path = PLAN if change.startswith("planner") else BEVEL
+    result = run("plan" if path == PLAN else "simulate", path, "--set", change, "--json")
+    refused(result, key)
+    assert suggestion in result.stderr
