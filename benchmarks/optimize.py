@@ -132,7 +132,8 @@ def many_starts(starts: int) -> None:
 
 def success_rate(count: int) -> None:
     print(
-        f"\nrandom workspaces with a bar across the entry's heading (block_entry), first {count} the fixed entry fails"
+        f"\nrandom workspaces (7 obstacles) with a bar across the entry's heading (block_entry): "
+        f"the first {count} where the fixed entry fails, as in tests/test_optimize.py"
     )
     tried = fixed_found = optimised = 0
     seconds, seed = [], 0

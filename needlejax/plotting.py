@@ -218,14 +218,13 @@ def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path)
 # --- plans --------------------------------------------------------------------------------
 
 
-def _draw_workspace(ax, space, psi=None, t=0.0):
-    """Bounds, obstacles and target; mapped to real space at `t` when `psi` is given."""
-    from .geometry import real_outline
+def _draw_workspace(ax, space):
+    """Bounds, obstacles and target, in canonical space (the tree's)."""
 
     def outline(vertices):
         vertices = np.asarray(vertices)
         ring = vertices[: np.nonzero(np.any(vertices != vertices[0], axis=1))[0].max() + 1]
-        return np.asarray(real_outline(psi, ring, t)) if psi is not None else np.vstack([ring, ring[:1]])
+        return np.vstack([ring, ring[:1]])
 
     xmin, ymin, xmax, ymax = np.asarray(space.bounds)
     bounds = [[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]

@@ -91,13 +91,18 @@ def test_gradients_match_central_differences(derivatives, key):
 def test_adaptive_gradient_matches_the_fixed_step_one():
     values = {k: jnp.asarray(v) for k, v in PARAMETERS.items()}
 
-    def final(values, solver):
-        return outcomes(values, solver)[0]
+    def final(values, solver):  # the final distance alone: the other outcomes depend on the saves
+        psi = nj.PeriodicStretch(values["tissue.amplitude"], values["tissue.omega"])
+        needle = nj.Needle(values["needle.curvature"], values["needle.speed"])
+        controls = nj.Controls(jnp.array([1.0, -1.0]), jnp.stack([values["duration.0"], values["duration.1"]]))
+        start = jnp.stack([values["entry.x"], values["entry.y"], values["entry.angle"]])
+        end = nj.simulate_endpoint(psi, needle, controls, start, values["entry.time"], solver=solver)
+        return jnp.sum((end.canonical[:2] - CENTER) ** 2)
 
     fixed = jax.jit(jax.grad(lambda v: final(v, nj.FixedStep(256))))(values)
     for adaptive, derivative in (
-        (nj.Adaptive(saves=4), jax.grad),
-        (nj.Adaptive(saves=4, adjoint=diffrax.ForwardMode()), jax.jacfwd),
+        (nj.Adaptive(saves=1), jax.grad),
+        (nj.Adaptive(saves=1, adjoint=diffrax.ForwardMode()), jax.jacfwd),
     ):
         accurate = jax.jit(derivative(lambda v, a=adaptive: final(v, a)))(values)
         for key in PARAMETERS:
