@@ -1,4 +1,19 @@
-import jax
+import os
+import tempfile
+from pathlib import Path
+
+# One persistent compilation cache for the whole run: the test workers, the notebooks'
+# kernels and the command's subprocesses (tests/test_cli.py gives it the same folder) then
+# compile each function of each shape once, not once per process. JAX reads these when it
+# is imported, and caches no executable holding a host callback, which Equinox's runtime
+# checks are: as under the command line, they report NaN instead (the rollouts report
+# their failures as statuses anyway).
+CACHE = Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 # The library never flips this; the tests and the command line do.
 jax.config.update("jax_enable_x64", True)

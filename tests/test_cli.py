@@ -29,8 +29,11 @@ CACHE = Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
 
 def run(*args, cwd=None, **env_changes):
     """The command as a subprocess; `result.wall` is its wall time, s."""
+    # As a user runs it: the command sets up JAX's cache and Equinox's checks itself
+    # (conftest.py sets them for the test processes).
+    ours = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "EQX_ON_ERROR")
     env = {
-        **os.environ,
+        **{key: value for key, value in os.environ.items() if key not in ours},
         "PYTHONPATH": str(Path(__file__).parent),  # for "maps:collapsing"
         "NEEDLEJAX_CACHE_DIR": str(CACHE),
         **env_changes,
