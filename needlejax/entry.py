@@ -30,7 +30,7 @@ from .planning import PlannerConfig, PlanningProblem
 from .plans import PlanCheck, check_plan
 from .rollout import Controls, FixedStep, simulate_path
 from .rrt import Plan, plan
-from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _write_json, compiled
+from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _save, compiled
 from .scenario import Scenario
 
 OPTIMIZE_SOLVER = FixedStep(64)
@@ -77,10 +77,7 @@ class OptimizeRun:
         """
         from .plotting import save_optimization
 
-        directory = Path(directory)
-        written = save_optimization(self, directory)
-        _write_json(directory / "optimize.json", self.result)
-        return [*written, directory / "optimize.json"]
+        return _save(directory, lambda d: save_optimization(self, d), "optimize.json", self.result)
 
     def landscape(self, count: int = 181) -> dict[str, np.ndarray]:
         """The final tip's distance to the target centre (cm) against the entry angle, and
@@ -95,7 +92,7 @@ class OptimizeRun:
             entry time free also `"time"` and the grids `"distance_grid"`, `"feasible_grid"`
             of shape `(count_time, count)`.
         """
-        psi, needle = self.scenario.tissue_map(), _needle(self.scenario)
+        psi, needle = self.scenario.tissue_map(), self.scenario.needle()
         base = self.insertion
         angles = np.linspace(*np.asarray(self.freedom.angle_range), count)
         times = np.asarray([float(base.entry_time)])
@@ -116,14 +113,9 @@ def _landscape(psi, needle, base, objective, angles, times):
         insertion = base._replace(entry=base.entry.at[2].set(angle), entry_time=t)
         path = simulate_path(psi, needle, insertion.controls, insertion.entry, t, solver=OPTIMIZE_SOLVER)
         distance = jnp.linalg.norm(path.position[-1] - objective.center)
-        outside = insertion_loss(psi, needle, insertion, objective, solver=OPTIMIZE_SOLVER) - distance**2
-        return distance, outside <= 1e-12
+        return distance, objective(path) - distance**2 <= 1e-12  # no penalty: feasible
 
     return jax.vmap(lambda t: jax.vmap(lambda a: one(a, t))(angles))(times)
-
-
-def _needle(scenario):
-    return scenario.planning_problem().needle if "workspace" in scenario.data else scenario.problem()[1]
 
 
 def _optimizer(settings) -> optax.GradientTransformation:
@@ -201,7 +193,7 @@ def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | N
 
 
 def _result(scenario, insertion, check, space, objective, mode, starts, found, history, seconds):
-    psi, needle = scenario.tissue_map(), _needle(scenario)
+    psi, needle = scenario.tissue_map(), scenario.needle()
     final = np.asarray(check.final_canonical)
     reach = float(insertion.entry_time) + float(jnp.sum(insertion.controls.duration))
     has_obstacles = "workspace" in scenario.data and bool(scenario.data["workspace"]["obstacles"])

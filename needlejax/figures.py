@@ -65,14 +65,8 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     if "insertion" in data:
         trajectory = simulate_scenario(scenario).trajectory()
         psi, speed = scenario.tissue_map(), float(data["needle"]["speed"])
-        for name, fig in (
-            ("tip_trace", plotting.tip_trace(trajectory)),
-            ("tip_coordinates", plotting.tip_coordinates(trajectory)),
-            ("angle_curvature", plotting.angle_and_curvature(trajectory)),
-            ("needle_body", plotting.needle_body(trajectory)),
-            ("insertion_length", plotting.insertion_length(trajectory, speed)),
-        ):
-            written.append(_save(fig, directory / f"{prefix}{name}.png"))
+        written += plotting.save_simulation(trajectory, speed, directory, prefix=prefix)
+        written.append(_save(plotting.tip_coordinates(trajectory), directory / f"{prefix}tip_coordinates.png"))
         t0, end = float(trajectory.t[0]), float(trajectory.t[-1])
         space = scenario.workspace() if "workspace" in data and "target" in data else None
         pauses = plotting.trajectory_pauses(trajectory)
@@ -89,10 +83,7 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
         plt.close(fig)
     elif "workspace" in data and "target" in data:
         run = plan_scenario(scenario)
-        written += plotting.save_plan(run.plan, run.problem, run.config, directory)
-        for path in written[-3:]:
-            path.rename(path.with_name(prefix + path.name))
-        written[-3:] = [path.with_name(prefix + path.name) for path in written[-3:]]
+        written += plotting.save_plan(run.plan, run.problem, run.config, directory, prefix=prefix)
     if "optimize" in data:
         run = optimize_scenario(scenario)
         if len(run.history):

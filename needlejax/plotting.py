@@ -188,13 +188,14 @@ def insertion_length(trajectory: Trajectory, speed: float) -> Figure:
     return fig
 
 
-def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path) -> list[Path]:
-    """Write every figure of a rollout as PNG.
+def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path, *, prefix: str = "") -> list[Path]:
+    """Write the rollout's figures as PNG (what `simulate --out` writes).
 
     Args:
         trajectory: a `Trajectory` from `simulate`.
         speed: the insertion speed `v`, cm/s.
         directory: where to write; created if missing.
+        prefix: put before every file name.
 
     Returns:
         The paths written.
@@ -208,7 +209,7 @@ def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path)
         ("needle_body", needle_body(trajectory)),
         ("insertion_length", insertion_length(trajectory, speed)),
     ):
-        path = directory / f"{name}.png"
+        path = directory / f"{prefix}{name}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
@@ -565,7 +566,7 @@ def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Pa
 
 
 def save_motion(
-    path, psi, space, t0: float, end: float, pauses, directory, *, period: float = 12.0, entry=None
+    path, psi, space, t0: float, end: float, pauses, directory, *, period: float = 12.0, entry=None, prefix: str = ""
 ) -> list[Path]:
     """Write `snapshots.png` (every `period` s from `t0` to `end`, the thesis's 0, 12, 24,
     36, 48 s…, respaced to fill whole rows) and `insertion.gif` (`insertion_animation`, 650
@@ -581,23 +582,25 @@ def save_motion(
         directory: where to write; created if missing.
         period: time between snapshots, s.
         entry: the canonical entry (default the path's first state).
+        prefix: put before every file name.
 
     Returns:
         The paths written.
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
+    snapshots, gif = directory / f"{prefix}snapshots.png", directory / f"{prefix}insertion.gif"
     times = list(np.arange(t0, end, period)) + [end]
     fig = snapshots_figure(path, psi, space, times, pauses, entry)
-    fig.savefig(directory / "snapshots.png", dpi=90)
+    fig.savefig(snapshots, dpi=90)
     plt.close(fig)
     fig, update, count = animated(path, psi, space, t0, end, pauses, entry, 1.0)
-    write_gif(fig, update, count, directory / "insertion.gif")
+    write_gif(fig, update, count, gif)
     plt.close(fig)
-    return [directory / "snapshots.png", directory / "insertion.gif"]
+    return [snapshots, gif]
 
 
-def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list[Path]:
+def save_plan(plan, problem, config, directory, *, period: float = 12.0, prefix: str = "") -> list[Path]:
     """Write `tree.png`, `snapshots.png` (every `period` s from the entry to the reach time,
     the thesis's 0, 12, 24, 36, 48 s…) and `insertion.gif` into `directory`.
 
@@ -607,6 +610,7 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
         config: its `PlannerConfig`.
         directory: where to write; created if missing.
         period: time between snapshots, s.
+        prefix: put before every file name.
 
     Returns:
         The paths written.
@@ -616,18 +620,20 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0) -> list
     t0 = float(problem.entry_time)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
+    tree = directory / f"{prefix}tree.png"
     fig = tree_figure(plan, problem, config)
-    fig.savefig(directory / "tree.png", dpi=110)
+    fig.savefig(tree, dpi=110)
     plt.close(fig)
     path, end = None, t0 + 4 * period
     if bool(plan.found):
         path = plan_path(plan, problem, steps=config.steps)
         end = float(plan.reach_time)
     pauses = _pause_intervals(plan.segments(), t0)
+    space, entry = problem.workspace, problem.entry
     motion = save_motion(
-        path, problem.tissue, problem.workspace, t0, end, pauses, directory, period=period, entry=problem.entry
+        path, problem.tissue, space, t0, end, pauses, directory, period=period, entry=entry, prefix=prefix
     )
-    return [directory / "tree.png", *motion]
+    return [tree, *motion]
 
 
 # --- the entry optimiser ----------------------------------------------------------------------
@@ -731,7 +737,7 @@ def save_optimization(run, directory) -> list[Path]:
     plt.close(fig)
     written.append(directory / "landscape.png")
     insertion, psi = run.insertion, run.scenario.tissue_map()
-    needle = run.problem.needle if run.problem is not None else run.scenario.problem()[1]
+    needle = run.scenario.needle()
     path = simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=FixedStep(16))
     space = run.space
     if np.any(np.abs(np.asarray(space.bounds)) >= FAR):  # unbounded: frame the path and the target

@@ -124,6 +124,14 @@ def _write_json(path: Path, result: Mapping) -> None:
     write_atomically(path, lambda p: p.write_text(json.dumps(result, indent=2)))
 
 
+def _save(directory: str | Path, figures: Callable[[Path], list[Path]], name: str, result: Mapping) -> list[Path]:
+    """What every run's `save` does: its figures, then its result as `name`; the paths."""
+    directory = Path(directory)
+    written = figures(directory)
+    _write_json(directory / name, result)
+    return [*written, directory / name]
+
+
 # --- simulate -------------------------------------------------------------------------------
 
 
@@ -167,10 +175,8 @@ class SimulationRun:
         """
         from .plotting import save_simulation
 
-        directory = Path(directory)
-        written = save_simulation(self.trajectory(), float(self.scenario.data["needle"]["speed"]), directory)
-        _write_json(directory / "result.json", self.result)
-        return [*written, directory / "result.json"]
+        speed = float(self.scenario.data["needle"]["speed"])
+        return _save(directory, lambda d: save_simulation(self.trajectory(), speed, d), "result.json", self.result)
 
 
 def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> SimulationRun:
@@ -382,10 +388,7 @@ class PlanRun:
         """
         from .plotting import save_plan
 
-        directory = Path(directory)
-        written = save_plan(self.plan, self.problem, self.config, directory)
-        _write_json(directory / "plan.json", self.result)
-        return [*written, directory / "plan.json"]
+        return _save(directory, lambda d: save_plan(self.plan, self.problem, self.config, d), "plan.json", self.result)
 
 
 def plan_scenario(

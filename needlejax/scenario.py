@@ -171,6 +171,24 @@ class Scenario:
         kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
         return factory(**kwargs)
 
+    def needle(self, values: Mapping[str, Any] | None = None) -> Needle:
+        """The `[needle]` section's `Needle`.
+
+        Args:
+            values: `needle.curvature` and `needle.speed` by dotted path, replacing the file's
+                (traced or not).
+
+        Returns:
+            The `Needle`.
+        """
+        self.require("needle")
+        table, values = self.data["needle"], values or {}
+        return Needle(
+            curvature=values.get("needle.curvature", table["curvature"]),
+            speed=values.get("needle.speed", table["speed"]),
+            rotation_time=table["rotation_time"],
+        )
+
     def problem(self, values: Mapping[str, Any] | None = None) -> tuple[TissueMap, Needle, Controls, Any, Any]:
         """The arguments of the rollout functions.
 
@@ -183,11 +201,7 @@ class Scenario:
         """
         self.require("needle", "tissue", "entry", "insertion")
         merged = {**self.parameters(), **(values or {})}
-        needle = Needle(
-            curvature=merged["needle.curvature"],
-            speed=merged["needle.speed"],
-            rotation_time=self.data["needle"]["rotation_time"],
-        )
+        needle = self.needle(merged)
         entry = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
         segments = self.data["insertion"]["segments"]
         ctrl = Controls(
@@ -216,11 +230,7 @@ class Scenario:
         data, settings = self.data, self.planner_settings()
         return PlanningProblem(
             tissue=self.tissue_map(),
-            needle=Needle(
-                curvature=data["needle"]["curvature"],
-                speed=data["needle"]["speed"],
-                rotation_time=data["needle"]["rotation_time"],
-            ),  # fmt: skip
+            needle=self.needle(),
             entry=jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float),
             workspace=self.workspace(),
             entry_time=float(data["entry"]["time"]),
