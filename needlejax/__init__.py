@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 _EXPORTS = {
     "geometry": ["Workspace", "rectangle", "workspace"],
+    "needle3d": ["Controls3", "Needle3", "controls3", "entry_state"],
     "kinematics": ["AbstractNeedle", "Needle", "canonical_rate", "real_rate", "relative_speed", "tissue_turn_rate", "to_real"],
     "rollout": [
         "RK4", "AbstractFixedMethod", "Adaptive", "Controls", "Endpoint", "FixedStep", "Status", "TipPath",
@@ -28,10 +29,11 @@ _EXPORTS = {
     "plans": ["PlanCheck", "check_plan", "edge_paths", "plan_path"],
     "rrt": ["Plan", "Tree", "plan"],
     "tissue": [
-        "AbstractMap", "FunctionMap", "Identity", "Jet", "LinearStretch", "PeriodicStretch", "Scale",
-        "determinant", "jacobian", "jacobian_derivative", "jacobian_rate", "jet",
+        "AbstractMap", "Breathing", "FunctionMap", "Identity", "Identity3", "Jet", "LinearStretch", "PeriodicStretch",
+        "PeriodicStretch3", "Scale", "Scale3", "determinant", "jacobian", "jacobian_derivative", "jacobian_rate", "jet",
     ],
     "trajectory": ["Trajectory", "insertion_length"],
+    "trajectory3d": ["Trajectory3"],
 }  # fmt: skip
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = sorted(_MODULE_OF)
@@ -67,6 +69,10 @@ if TYPE_CHECKING:
     from .kinematics import relative_speed as relative_speed
     from .kinematics import tissue_turn_rate as tissue_turn_rate
     from .kinematics import to_real as to_real
+    from .needle3d import Controls3 as Controls3
+    from .needle3d import Needle3 as Needle3
+    from .needle3d import controls3 as controls3
+    from .needle3d import entry_state as entry_state
     from .optimize import Descent as Descent
     from .optimize import Freedom as Freedom
     from .optimize import Insertion as Insertion
@@ -107,12 +113,16 @@ if TYPE_CHECKING:
     from .rrt import Tree as Tree
     from .rrt import plan as plan
     from .tissue import AbstractMap as AbstractMap
+    from .tissue import Breathing as Breathing
     from .tissue import FunctionMap as FunctionMap
     from .tissue import Identity as Identity
+    from .tissue import Identity3 as Identity3
     from .tissue import Jet as Jet
     from .tissue import LinearStretch as LinearStretch
     from .tissue import PeriodicStretch as PeriodicStretch
+    from .tissue import PeriodicStretch3 as PeriodicStretch3
     from .tissue import Scale as Scale
+    from .tissue import Scale3 as Scale3
     from .tissue import determinant as determinant
     from .tissue import jacobian as jacobian
     from .tissue import jacobian_derivative as jacobian_derivative
@@ -120,3 +130,4 @@ if TYPE_CHECKING:
     from .tissue import jet as jet
     from .trajectory import Trajectory as Trajectory
     from .trajectory import insertion_length as insertion_length
+    from .trajectory3d import Trajectory3 as Trajectory3

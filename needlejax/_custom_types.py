@@ -8,7 +8,7 @@ from jaxtyping import Array, ArrayLike, Float
 Scalar: TypeAlias = Float[Array, ""]
 ScalarLike: TypeAlias = Float[ArrayLike, ""]
 Point: TypeAlias = Float[Array, " d"]
-"""A position in cm: `(x, y)` in the plane."""
+"""A position in cm: `(x, y)` in the plane, `(x, y, z)` in 3D."""
 State: TypeAlias = Float[Array, " n"]
 """A canonical needle state, whose layout the motion model defines (planar: `(x, y, θ)`)."""
 Configuration: TypeAlias = Float[Array, "3"]

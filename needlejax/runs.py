@@ -32,6 +32,7 @@ from .rollout import Controls, Endpoint, FixedStep, Status, simulate, simulate_e
 from .rrt import Plan, grow, plan
 from .scenario import Scenario
 from .trajectory import Trajectory, insertion_length
+from .trajectory3d import Trajectory3
 
 VERIFY_SOLVER = FixedStep(1024)
 """The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
@@ -154,11 +155,11 @@ class SimulationRun:
     compile_seconds: float
     """Compiling the rollout, s."""
 
-    def trajectory(self) -> Trajectory:
+    def trajectory(self) -> Trajectory | Trajectory3:
         """The whole `Trajectory` (computed on demand: the figures need it, the result not).
 
         Returns:
-            The scenario's `Trajectory`, with the scenario's solver.
+            The scenario's `Trajectory` (`Trajectory3` in 3D), with the scenario's solver.
         """
         psi, needle, controls, entry, t0 = self.scenario.problem()
         solver = self.scenario.solver()
@@ -173,9 +174,18 @@ class SimulationRun:
         Returns:
             The paths written.
         """
+        speed = float(self.scenario.data["needle"]["speed"])
+        if self.scenario.dimension == 3:
+            from .plotting3d import save_simulation3
+
+            psi, curvature = self.scenario.tissue_map(), float(self.scenario.data["needle"]["curvature"])
+
+            def figures(folder):
+                return save_simulation3(self.trajectory(), psi, folder, curvature=curvature)
+
+            return _save(directory, figures, "result.json", self.result)
         from .plotting import save_simulation
 
-        speed = float(self.scenario.data["needle"]["speed"])
         return _save(directory, lambda d: save_simulation(self.trajectory(), speed, d), "result.json", self.result)
 
 
@@ -206,32 +216,52 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     compiled, compile_seconds = _timed_compile(run, base)
     end, length = compiled(base)
     status = Status(int(end.status)).name
-    t_end, canonical = float(end.t), _floats(end.canonical)
+    t_end = float(end.t)
     if status == "singular_map":
+        point = ", ".join(f"{x:.6g}" for x in _floats(end.canonical[: scenario.dimension]))
         raise RunError(
             f"{scenario.source}: tissue: the map is singular or orientation-reversing (det J <= 0) "
-            f"at t = {t_end:.6g} s, canonical point ({canonical[0]:.6g}, {canonical[1]:.6g})",
+            f"at t = {t_end:.6g} s, canonical point ({point})",
             status="singular_map",
         )
+    three = scenario.dimension == 3
     result = {
         "status": status,
         "t": t_end,
-        "canonical": canonical,
-        "real": _floats(end.real),
+        "canonical": _frame(end.canonical, canonical=True) if three else _floats(end.canonical),
+        "real": _frame(end.real) if three else _floats(end.real),
         "insertion_length": float(length),
     }
     if grad:
 
         def ends(selected):
-            psi, needle, controls, entry, t0 = scenario.problem({**base, **selected})
+            psi, needle, controls, entry, t0 = scenario.problem({**base, **selected}, varying=grad)
             end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
+            if three:  # interface.md: the real position and tangent
+                return {"real": {"position": end.real[:3], "tangent": end.real[3:6]}}
             return {"real": end.real, "canonical": end.canonical}
 
         jacobian = eqx.filter_jit(jax.jacrev(ends))({key: base[key] for key in grad})
-        result["grad"] = {
-            key: {space: _floats(jacobian[space][key]) for space in ("real", "canonical")} for key in grad
-        }
+        floats = jax.tree.map(_floats, jacobian)
+        result["grad"] = {key: {space: _pick(floats[space], key) for space in floats} for key in grad}
     return SimulationRun(scenario, end, result, compile_seconds)
+
+
+def _pick(derivatives, key):
+    """`key`'s derivatives out of a result's `{part: {key: values}}` or `{key: values}`."""
+    return derivatives[key] if key in derivatives else {part: values[key] for part, values in derivatives.items()}
+
+
+def _frame(state, canonical: bool = False) -> dict[str, list[float]]:
+    """A 3D configuration as printed: position, tangent and bevel; a canonical bevel is made
+    unit and perpendicular to the tangent (its other parts are gauge)."""
+    state = np.asarray(state)
+    position, tangent, bevel = state[:3], state[3:6], state[6:9]
+    if canonical:
+        tangent = tangent / np.linalg.norm(tangent)
+        bevel = bevel - (bevel @ tangent) * tangent
+        bevel = bevel / np.linalg.norm(bevel)
+    return {"position": _floats(position), "tangent": _floats(tangent), "bevel": _floats(bevel)}
 
 
 # --- sweep ----------------------------------------------------------------------------------
@@ -319,7 +349,7 @@ def sweep_scenario(scenario: Scenario, sweeps: Iterable[str]) -> SweepRun:
     base = scenario.parameters()
 
     def one(row):
-        psi, needle, controls, entry, t0 = scenario.problem({**base, **row})
+        psi, needle, controls, entry, t0 = scenario.problem({**base, **row}, varying=keys)
         end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
         return end.real, end.canonical, end.status
 

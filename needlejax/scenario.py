@@ -19,9 +19,10 @@ import jax.numpy as jnp
 
 from .geometry import Workspace, rectangle, workspace
 from .kinematics import Needle
+from .needle3d import Controls3, Needle3, entry_state
 from .planning import PlannerConfig, PlanningProblem
 from .rollout import Adaptive, Controls, FixedStep, Solver
-from .tissue import TissueMap, map_parameters, resolve_map
+from .tissue import TissueMap, map_parameters, resolve_map, static_parameters
 
 
 class ScenarioError(ValueError):
@@ -83,6 +84,19 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
 }
 _SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize")
 
+# A scenario is 3D when [entry] has z (docs/model3d.md): its entry and segments differ.
+_ENTRY_3D: dict[str, tuple[str, Any]] = {
+    "x": (_NUMBER, _REQUIRED),
+    "y": (_NUMBER, _REQUIRED),
+    "z": (_NUMBER, _REQUIRED),
+    "direction": ("[dx, dy, dz] (the canonical tangent)", _REQUIRED),
+    "bevel": ("[bx, by, bz] (the side the needle curves towards)", _REQUIRED),
+    "time": (_NUMBER, 0.0),
+}
+_SEGMENT_2D = ("bevel", "duration")
+_SEGMENT_3D = ("duration", "roll", "spin")
+_PLANAR_ONLY = ("workspace", "target", "planner", "optimize")
+
 
 def _did_you_mean(name: str, known) -> str:
     """`"; did you mean 'x'?"` for the closest known name, or nothing."""
@@ -121,8 +135,17 @@ class Scenario:
         """
         return ScenarioError(f"{self.source}: {key}: {expected}")
 
+    @property
+    def dimension(self) -> int:
+        """3 when `[entry]` has `z` (a 3D scenario, `docs/model3d.md`), else 2."""
+        return 3 if "z" in self.data.get("entry", {}) else 2
+
     def require(self, *sections: str) -> None:
         """Raise unless every named section is present (what a command needs)."""
+        if self.dimension == 3 and set(sections) & set(_PLANAR_ONLY):
+            raise self.fail(
+                "entry.z", "a planar scenario for this command: 3D scenarios simulate (plan and optimize are planar)"
+            )
         for section in sections:
             if section not in self.data:
                 raise self.fail(f"[{section}]", f"this command needs the [{section}] section")
@@ -136,13 +159,18 @@ class Scenario:
         values: dict[str, float] = {}
         for section in ("entry", "needle"):
             for key, value in self.data.get(section, {}).items():
-                if (section, key) != ("needle", "rotation_time"):  # the planner's, not a rollout's
+                if isinstance(value, list):  # a 3D entry's direction and bevel, item by item
+                    values.update({f"{section}.{key}.{i}": float(v) for i, v in enumerate(value)})
+                elif (section, key) != ("needle", "rotation_time"):  # the planner's, not a rollout's
                     values[f"{section}.{key}"] = float(value)
-        for key, value in self.data.get("tissue", {}).items():
-            if key != "map" and _is_number(value):
+        tissue = self.data.get("tissue", {})
+        static = static_parameters(resolve_map(tissue["map"], near=Path(self.source).parent)) if tissue else set()
+        for key, value in tissue.items():
+            if key != "map" and key not in static and _is_number(value):
                 values[f"tissue.{key}"] = float(value)
+        keys = _SEGMENT_3D if self.dimension == 3 else ("duration",)
         for index, segment in enumerate(self.data.get("insertion", {}).get("segments", [])):
-            values[f"insertion.segments.{index}.duration"] = float(segment["duration"])
+            values.update({f"insertion.segments.{index}.{key}": float(segment[key]) for key in keys})
         return values
 
     def check_parameter(self, key: str) -> None:
@@ -171,30 +199,35 @@ class Scenario:
         kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
         return factory(**kwargs)
 
-    def needle(self, values: Mapping[str, Any] | None = None) -> Needle:
-        """The `[needle]` section's `Needle`.
+    def needle(self, values: Mapping[str, Any] | None = None) -> Needle | Needle3:
+        """The `[needle]` section's `Needle` (`Needle3` in a 3D scenario).
 
         Args:
             values: `needle.curvature` and `needle.speed` by dotted path, replacing the file's
                 (traced or not).
 
         Returns:
-            The `Needle`.
+            The `Needle` or `Needle3`.
         """
         self.require("needle")
         table, values = self.data["needle"], values or {}
-        return Needle(
+        return (Needle3 if self.dimension == 3 else Needle)(
             curvature=values.get("needle.curvature", table["curvature"]),
             speed=values.get("needle.speed", table["speed"]),
             rotation_time=table["rotation_time"],
         )
 
-    def problem(self, values: Mapping[str, Any] | None = None) -> tuple[TissueMap, Needle, Controls, Any, Any]:
+    def problem(
+        self, values: Mapping[str, Any] | None = None, *, varying: Iterable[str] = ()
+    ) -> tuple[TissueMap, Needle | Needle3, Controls | Controls3, Any, Any]:
         """The arguments of the rollout functions.
 
         Args:
             values: any scalar of `parameters()` by dotted path, replacing the file's
                 (traced or not).
+            varying: the keys that sweeps or gradients vary. A 3D segment pauses for its roll
+                (with `needle.rotation_time > 0`) when the file's roll is not 0 or its roll
+                varies.
 
         Returns:
             `(psi, needle, controls, entry, t0)`.
@@ -202,6 +235,8 @@ class Scenario:
         self.require("needle", "tissue", "entry", "insertion")
         merged = {**self.parameters(), **(values or {})}
         needle = self.needle(merged)
+        if self.dimension == 3:
+            return self._problem3(needle, merged, values, set(varying))
         entry = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
         segments = self.data["insertion"]["segments"]
         ctrl = Controls(
@@ -210,6 +245,26 @@ class Scenario:
                 [jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]
             ),
         )
+        return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
+
+    def _problem3(self, needle, merged, values, varying):
+        def vector(key):
+            return jnp.stack([jnp.asarray(merged[f"{key}.{i}"], dtype=float) for i in range(3)])
+
+        position = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in "xyz"])
+        entry = entry_state(position, vector("entry.direction"), vector("entry.bevel"))
+        segs = self.data["insertion"]["segments"]
+        count = len(segs)
+
+        def column(key):
+            return jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.{key}"], dtype=float) for i in range(count)])
+
+        duration = column("duration")
+        ctrl = Controls3(column("roll"), column("spin"), duration, jnp.ones_like(duration))
+        if self.data["needle"]["rotation_time"] > 0:
+            # A pause where a segment rolls, or may (its roll is given as a value: swept, traced).
+            rolls = [s["roll"] != 0 or f"insertion.segments.{i}.roll" in varying for i, s in enumerate(segs)]
+            ctrl = needle.with_pauses(ctrl, where=rolls)
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
     def target_outline(self) -> list[list[float]]:
@@ -409,7 +464,14 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
             raise fail(section, "a table", table)
         data[section] = copy.deepcopy(table)
 
-    for section, schema in _SCHEMA.items():
+    three = isinstance(data.get("entry"), dict) and "z" in data["entry"]
+    if three:
+        for section in _PLANAR_ONLY:
+            if section in data:
+                raise fail(f"[{section}]", "no such section in a 3D scenario (entry.z given): 3D scenarios simulate; "
+                           "planning and optimising are planar")  # fmt: skip
+    schemas = {**_SCHEMA, "entry": _ENTRY_3D} if three else _SCHEMA
+    for section, schema in schemas.items():
         if section not in data:
             continue
         table = data[section]
@@ -431,10 +493,12 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         raise fail("needle.speed", "a positive speed (cm/s)", data["needle"]["speed"])
     if "needle" in data and data["needle"]["rotation_time"] < 0:
         raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
+    if three:
+        _validate_entry3(data["entry"], fail)
     if "tissue" in data:
-        _validate_tissue(data["tissue"], fail, source)
+        _validate_tissue(data["tissue"], fail, source, 3 if three else 2)
     if "insertion" in data:
-        _validate_segments(data["insertion"]["segments"], fail)
+        _validate_segments(data["insertion"]["segments"], fail, three)
     if "solver" in data:
         _validate_solver(data["solver"], fail)
     if "planner" in data:
@@ -446,7 +510,23 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     return Scenario(data=data, source=source)
 
 
-def _validate_tissue(table, fail, source):
+def _validate_entry3(entry, fail):
+    vectors = {}
+    for key in ("direction", "bevel"):
+        value = entry[key]
+        if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) for v in value)):
+            raise fail(f"entry.{key}", "[x, y, z] finite numbers", value)
+        if math.hypot(*value) == 0:
+            raise fail(f"entry.{key}", "a vector of non-zero length", value)
+        vectors[key] = [float(v) for v in value]
+    (dx, dy, dz), (bx, by, bz) = vectors["direction"], vectors["bevel"]
+    cross = math.hypot(dy * bz - dz * by, dz * bx - dx * bz, dx * by - dy * bx)
+    if cross <= 1e-9 * math.hypot(dx, dy, dz) * math.hypot(bx, by, bz):
+        raise fail("entry.bevel", "a vector not parallel to entry.direction (its perpendicular part is the side "
+                   "the needle curves towards)", entry["bevel"])  # fmt: skip
+
+
+def _validate_tissue(table, fail, source, dimension):
     if "map" not in table:
         raise fail("tissue.map", "a value (this key is required)")
     if not isinstance(table["map"], str):
@@ -476,36 +556,50 @@ def _validate_tissue(table, fail, source):
     missing = [k for k, d in accepted.items() if d is inspect.Parameter.empty and k not in table]
     if missing:
         raise fail(f"tissue.{missing[0]}", f"a value (map {table['map']!r} requires it)")
-    _check_map(factory, {k: v for k, v in table.items() if k != "map"}, table["map"], fail)
+    _check_map(factory, {k: v for k, v in table.items() if k != "map"}, table["map"], fail, dimension)
 
 
-def _check_map(factory, parameters, name, fail):
+def _check_map(factory, parameters, name, fail, dimension):
     """Build the map and trace one call (no computation): a callable that is not a map
     factory fails here, with the key, rather than inside JAX."""
     import jax
 
     try:
         psi = factory(**parameters)
-        shape = jax.eval_shape(psi, jax.ShapeDtypeStruct((2,), float), 0.0).shape
+        shape = jax.eval_shape(psi, jax.ShapeDtypeStruct((dimension,), float), 0.0).shape
     except Exception as error:  # whatever a user's factory raises
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise fail("tissue.map", f"a map factory whose map takes psi(p, t) ({name!r} fails: {message})") from None
-    if shape != (2,):
-        raise fail("tissue.map", f"a map psi(p, t) returning a point of shape (2,), not {shape}")
+        kind = f"a {dimension}D map psi(p, t)" + (" (entry.z makes the scenario 3D)" if dimension == 3 else "")
+        raise fail("tissue.map", f"{kind} ({name!r} fails on a point of shape ({dimension},): {message})") from None
+    if shape != (dimension,):
+        raise fail("tissue.map", f"a map psi(p, t) returning a point of shape ({dimension},), not {shape}")
 
 
-def _validate_segments(segments, fail):
+def _validate_segments(segments, fail, three=False):
+    keys, shape = (_SEGMENT_3D, "{duration, roll, spin}") if three else (_SEGMENT_2D, "{bevel, duration}")
     if not isinstance(segments, list) or not segments:
-        raise fail("insertion.segments", "a non-empty list of {bevel, duration} tables", segments)
+        raise fail("insertion.segments", f"a non-empty list of {shape} tables", segments)
     for index, segment in enumerate(segments):
         key = f"insertion.segments.{index}"
         if not isinstance(segment, dict):
-            raise fail(key, "a table {bevel = ±1, duration = seconds}", segment)
+            raise fail(key, f"a table {shape}", segment)
         for name in segment:
-            if name not in ("bevel", "duration"):
-                known = "a known key of a segment (bevel, duration)"
-                raise fail(f"{key}.{name}", known + _did_you_mean(name, ("bevel", "duration")))
-        if "bevel" not in segment or segment["bevel"] not in (1, -1, 0) or isinstance(segment["bevel"], bool):
+            if name in keys:
+                continue
+            if three and name == "bevel":
+                raise fail(f"{key}.bevel", "no bevel = ±1 in a 3D segment: turn the bevel with roll (rad), spin "
+                           "(rad/s)")  # fmt: skip
+            if not three and name in _SEGMENT_3D:
+                raise fail(f"{key}.{name}", "a key of a planar segment (bevel, duration); roll and spin belong to "
+                           "3D scenarios, whose entry has z")  # fmt: skip
+            raise fail(f"{key}.{name}", f"a known key of a segment ({', '.join(keys)})" + _did_you_mean(name, keys))
+        if three:
+            for name in ("roll", "spin"):
+                segment.setdefault(name, 0.0)
+                if not _is_number(segment[name]):
+                    raise fail(f"{key}.{name}", "a finite number" + (" (rad)" if name == "roll" else " (rad/s)"),
+                               segment[name])  # fmt: skip
+        elif "bevel" not in segment or segment["bevel"] not in (1, -1, 0) or isinstance(segment["bevel"], bool):
             raise fail(f"{key}.bevel", "1, -1, or 0 (a pause)", segment.get("bevel"))
         duration = segment.get("duration")
         if not _is_number(duration):

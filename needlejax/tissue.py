@@ -8,6 +8,7 @@ JAX function `psi(p, t)` is a map too.
 """
 
 import abc
+import dataclasses
 import importlib
 import inspect
 import sys
@@ -100,6 +101,88 @@ class PeriodicStretch(AbstractMap):
         return jnp.stack([(1.0 + self.amplitude * jnp.sin(self.omega * t)) * p[0], p[1]])
 
 
+class Identity3(AbstractMap):
+    """The stationary, undeformed 3D tissue: `psi(p, t) = p`."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        return p
+
+
+class Scale3(AbstractMap):
+    """A constant scaling `(sx·x, sy·y, sz·z)`.
+
+    Args:
+        sx: scale factor along x (dimensionless, > 0).
+        sy: scale factor along y (dimensionless, > 0).
+        sz: scale factor along z (dimensionless, > 0).
+    """
+
+    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along x."""
+    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along y."""
+    sz: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along z."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        return jnp.stack([self.sx * p[0], self.sy * p[1], self.sz * p[2]])
+
+
+def _axis(value) -> int:
+    if value not in (0, 1, 2):
+        raise ValueError(f"axis must be 0, 1 or 2, got {value!r}")
+    return int(value)
+
+
+class PeriodicStretch3(AbstractMap):
+    """The thesis's periodic stretch along one axis of 3D tissue: that coordinate times
+    `1 + amplitude·sin(omega·t)`, the others unchanged.
+
+    Args:
+        amplitude: relative stretch amplitude (dimensionless, |amplitude| < 1 keeps it a
+            diffeomorphism).
+        omega: angular frequency, rad/s.
+        axis: the stretched axis, 0 (x), 1 (y) or 2 (z); static, so a new axis recompiles.
+    """
+
+    amplitude: Array = eqx.field(converter=jnp.asarray, default=0.2)
+    """Relative stretch amplitude."""
+    omega: Array = eqx.field(converter=jnp.asarray, default=2.0)
+    """Angular frequency, rad/s."""
+    axis: int = eqx.field(static=True, default=0, converter=lambda axis: _axis(axis))
+    """The stretched axis (0, 1 or 2)."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        factor = 1.0 + self.amplitude * jnp.sin(self.omega * t)
+        return p.at[self.axis].multiply(factor)
+
+
+class Breathing(AbstractMap):
+    """A respiratory-like displacement along z that fades away from the z axis:
+    `p + amplitude·sin²(omega·t/2)·exp(−(x² + y²)/width²)·e_z`.
+
+    A shear (det J = 1 everywhere): a diffeomorphism for every parameter value. Typical
+    values: amplitude 1.5 cm, omega 2π/4 rad/s (a 4 s breath), width 10 cm.
+
+    Args:
+        amplitude: the largest displacement, on the axis at full inhalation, cm.
+        omega: angular frequency, rad/s (the breath lasts 2π/omega).
+        width: how far from the axis the displacement reaches, cm.
+    """
+
+    amplitude: Array = eqx.field(converter=jnp.asarray, default=1.5)
+    """Largest displacement, cm."""
+    omega: Array = eqx.field(converter=jnp.asarray, default=2 * 3.141592653589793 / 4)
+    """Angular frequency, rad/s."""
+    width: Array = eqx.field(converter=jnp.asarray, default=10.0)
+    """Reach from the axis, cm."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        phase = jnp.sin(0.5 * self.omega * t)
+        lift = self.amplitude * phase * phase * jnp.exp(-(p[0] * p[0] + p[1] * p[1]) / (self.width * self.width))
+        return jnp.stack([p[0], p[1], p[2] + lift])
+
+
 class FunctionMap(AbstractMap):
     """A plain function `psi(p, t)` held as a static field, so that a pytree holding the map
     (a `PlanningProblem`) has only arrays as leaves and `jax.vmap` accepts it.
@@ -136,6 +219,10 @@ BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
     "scale": Scale,
     "linear_stretch": LinearStretch,
     "periodic_stretch": PeriodicStretch,
+    "identity3": Identity3,
+    "scale3": Scale3,
+    "periodic_stretch3": PeriodicStretch3,
+    "breathing": Breathing,
 }
 """The scenario files' map names and the classes they build."""
 
@@ -195,6 +282,21 @@ def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, Any]:
         for name, parameter in signature.parameters.items()
         if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY)
     }
+
+
+def static_parameters(factory: Callable[..., TissueMap]) -> set[str]:
+    """The parameters of a map class that are static fields (`eqx.field(static=True)`, such
+    as `PeriodicStretch3.axis`): settings, not values that gradients or sweeps reach.
+
+    Args:
+        factory: a map class or factory.
+
+    Returns:
+        Their names (none for a factory that is not a Module class).
+    """
+    if not (isinstance(factory, type) and issubclass(factory, eqx.Module)):
+        return set()
+    return {field.name for field in dataclasses.fields(factory) if field.metadata.get("static", False)}
 
 
 def jacobian(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:
@@ -266,8 +368,11 @@ def determinant(psi: TissueMap, p: Point, t: ScalarLike) -> Scalar:
         `det J` (dimensionless).
     """
     J = jacobian(psi, p, t)
-    if J.shape == (2, 2):  # written out: fuses under vmap, unlike a batched LU
+    # Written out: fuses under vmap, unlike a batched LU.
+    if J.shape == (2, 2):
         return J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    if J.shape == (3, 3):
+        return jnp.sum(J[:, 0] * jnp.cross(J[:, 1], J[:, 2]))
     return jnp.linalg.det(J)
 
 

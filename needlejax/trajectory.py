@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._custom_types import Scalar, ScalarLike, TissueMap
-from .kinematics import Needle, to_real
+from .kinematics import AbstractNeedle, Needle, to_real
 from .rollout import Endpoint, TipPath
 from .tissue import jacobian
 
@@ -79,20 +79,20 @@ def _length(psi, t, positions, rates, at):
 
     def speed(p, pdot):
         J = jacobian(psi, p, at)
-        return jnp.hypot(*(J @ pdot))
+        return jnp.sqrt(jnp.sum((J @ pdot) ** 2))
 
     speeds = jax.vmap(speed)(positions, rates)
     pieces = 0.5 * (speeds[1:] + speeds[:-1]) * jnp.diff(t)
     return jnp.sum(jnp.where(t[1:] <= at, pieces, 0.0))
 
 
-def insertion_length(psi: TissueMap, needle: Needle, path: TipPath, t: ScalarLike) -> Scalar:
+def insertion_length(psi: TissueMap, needle: AbstractNeedle, path: TipPath, t: ScalarLike) -> Scalar:
     """`L(t)`: the length of the needle body at time `t`, what the driver must have pushed
     (with the thesis's compensation the needle stays where it is in the tissue).
 
     Args:
         psi: the tissue map.
-        needle: the planar needle that made `path`.
+        needle: the motion model that made `path` (planar or 3D).
         path: the rollout's `TipPath`.
         t: time, s.
 
@@ -100,7 +100,8 @@ def insertion_length(psi: TissueMap, needle: Needle, path: TipPath, t: ScalarLik
         `L(t) = ∫ |J(p_c(τ), t) ṗ_c(τ)| dτ` over the saved `τ ≤ t` (trapezoid rule), cm.
     """
     rates = jax.vmap(lambda c, q, s: needle.rate(psi, c, q, s)[0])(path.control, path.canonical, path.t)
-    return _length(psi, path.t, path.position, rates[:, :2], t)
+    # The position's rate is the rate's position part: `position` slices the state.
+    return _length(psi, path.t, path.position, jax.vmap(needle.position)(rates), t)
 
 
 def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:

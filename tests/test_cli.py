@@ -2,6 +2,7 @@
 
 import importlib.metadata
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -59,11 +60,48 @@ def test_every_shipped_scenario_simulates(path):
     assert result.returncode == 0, result.stderr
     assert output["status"] == "ok"
     scenario = load(path)
-    duration = sum(s["duration"] for s in scenario.data["insertion"]["segments"])
-    assert output["t"] == pytest.approx(scenario.data["entry"]["time"] + duration)
-    assert len(output["canonical"]) == 3 and len(output["real"]) == 3
-    if scenario.data["tissue"]["map"] in ("identity", "scale"):  # a static tissue: L = v t
+    segments = scenario.data["insertion"]["segments"]
+    duration = sum(s["duration"] for s in segments)
+    if scenario.dimension == 3:  # interface.md's 3D result; a roll pauses rotation_time·|φ|/π
+        pauses = scenario.data["needle"]["rotation_time"] * sum(abs(s["roll"]) for s in segments) / math.pi
+        for space in ("canonical", "real"):
+            assert set(output[space]) == {"position", "tangent", "bevel"}
+            tangent, bevel = (np.asarray(output[space][k]) for k in ("tangent", "bevel"))
+            assert np.linalg.norm(tangent) == pytest.approx(1) and np.linalg.norm(bevel) == pytest.approx(1)
+            assert abs(tangent @ bevel) < 1e-9
+    else:
+        pauses = 0.0
+        assert len(output["canonical"]) == 3 and len(output["real"]) == 3
+    assert output["t"] == pytest.approx(scenario.data["entry"]["time"] + duration + pauses)
+    if scenario.data["tissue"]["map"] in ("identity", "scale", "identity3", "scale3"):  # a static tissue: L = v t
         assert output["insertion_length"] == pytest.approx(scenario.data["needle"]["speed"] * duration)
+
+
+def test_the_planar_3d_scenario_ends_where_the_planar_one_does():
+    three = run_json("simulate", ROOT / "scenarios" / "3d_planar_periodic.toml")[1]
+    two = run_json("simulate", ROOT / "scenarios" / "periodic_bevel.toml")[1]
+    for space in ("canonical", "real"):
+        np.testing.assert_allclose(three[space]["position"], [*two[space][:2], 0.0], atol=1e-8)
+        tangent = three[space]["tangent"]
+        assert math.atan2(tangent[1], tangent[0]) == pytest.approx(two[space][2], abs=1e-9)
+    assert three["insertion_length"] == pytest.approx(two["insertion_length"], rel=1e-9)
+
+
+def test_3d_grad_and_sweep_name_list_items():
+    """--grad entry.direction.1 against central differences of the command's own results, and
+    a sweep over a segment's roll (interface.md, 3D scenarios)."""
+    path, key, h = ROOT / "scenarios" / "3d_breathing.toml", "entry.direction.1", 1e-4
+    result, output = run_json("simulate", path, "--grad", key, "--grad", "insertion.segments.1.roll")
+    assert result.returncode == 0, result.stderr
+    grad = output["grad"][key]["real"]
+    assert set(grad) == {"position", "tangent"}
+    ends = [run_json("simulate", path, "--set", f"{key}={v}")[1]["real"]["position"] for v in (h, -h)]
+    central = (np.asarray(ends[0]) - np.asarray(ends[1])) / (2 * h)
+    np.testing.assert_allclose(grad["position"], central, rtol=1e-5, atol=1e-6)
+    result, sweep = run_json("simulate", path, "--sweep", "insertion.segments.1.roll=0:3:5")
+    assert result.returncode == 0, result.stderr
+    assert sweep["n"] == 5 and sweep["status_counts"] == {"ok": 5}
+    assert np.asarray(sweep["real"]).shape == (5, 9)  # position, tangent, bevel per row
 
 
 @pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])

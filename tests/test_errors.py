@@ -136,3 +136,38 @@ def test_an_unknown_key_suggests_the_known_one(change, key, suggestion):
     result = run("plan" if path == PLAN else "simulate", path, "--set", change, "--json")
     refused(result, key)
     assert suggestion in result.stderr
+
+
+BREATHING = ROOT / "scenarios" / "3d_breathing.toml"
+HELIX = ROOT / "scenarios" / "3d_helix.toml"
+
+
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ("entry.direction=[0.0, 0.0, 0.0]", "entry.direction"),
+        ("entry.direction=[1.0, 0.0]", "entry.direction"),
+        ("entry.bevel=[0, 0, 0]", "entry.bevel"),
+        ("entry.bevel=[2.0, 0.0, 0.4]", "entry.bevel"),  # parallel to the direction
+        ("entry.bevel=[0.0, nan, 1.0]", "entry.bevel"),
+        ("insertion.segments.0.bevel=1", "insertion.segments.0.bevel"),
+        ('insertion.segments.1.roll="a"', "insertion.segments.1.roll"),
+        ("insertion.segments.2.spin=inf", "insertion.segments.2.spin"),
+        ("insertion.segments.0.rol=1", "did you mean 'roll'?"),
+        ('tissue.map="periodic_stretch"', "tissue.map"),  # a 2D map in 3D tissue
+        ("planner.seed=1", "[planner]"),  # planning is planar
+    ],
+)
+def test_a_broken_3d_scenario_names_its_key(change, key, tmp_path):
+    path = HELIX if change.startswith("tissue") else BREATHING  # the helix's map takes no parameters
+    refused(run("simulate", path, "--set", change, "--json", "--out", tmp_path / "out"), key, tmp_path / "out")
+
+
+def test_planning_a_3d_scenario_is_refused_plainly():
+    refused(run("plan", BREATHING, "--json"), "entry.z")
+
+
+def test_a_3d_segment_key_in_a_planar_scenario_says_where_it_belongs():
+    result = run("simulate", BEVEL, "--set", "insertion.segments.0.roll=1.0", "--json")
+    refused(result, "insertion.segments.0.roll")
+    assert "3D" in result.stderr

@@ -1,0 +1,194 @@
+"""The bevel-tip needle in 3D tissue that moves: the thesis's construction one dimension up
+(`docs/model3d.md`).
+
+The canonical state is `q_c = (p_c, t_c, b_c)` in R⁹: the tip position (cm), its tangent
+(unit length in canonical space) and a bevel vector, of which only the direction of the real
+`P⊥(t_r) J b_c` matters. Relative to the tissue, in real space, the tip advances at speed `v`
+along `t_r = J t_c/|J t_c|` and turns towards `n_r = normalize(P⊥(t_r) J b_c)` at rate `κ v`;
+a spin `ω` turns `n_r` about `t_r`. A map acting in the x–y plane, with `t_c` and `b_c` in
+that plane and no spin, gives the thesis's planar model exactly.
+
+`Needle3` is an `AbstractNeedle`: every rollout (`simulate`, `simulate_endpoint`,
+`simulate_path`, `propagate`) takes it as it takes the planar `Needle`. The 3×3 algebra is
+written with cross products (`J⁻¹` by its cofactor rows), which XLA fuses under `vmap`.
+"""
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from ._custom_types import Point, Scalar, ScalarLike, State, TissueMap
+from .kinematics import AbstractNeedle
+from .tissue import jacobian
+
+
+class Controls3(NamedTuple):
+    """Piecewise-constant controls of the 3D needle: segment `i` turns the bevel by `roll[i]`
+    at its start, then inserts for `duration[i]` seconds spinning at `spin[i]`; `insert = 0`
+    makes it a pause (the needle at rest in the tissue, the tissue moving on)."""
+
+    roll: Float[Array, " segments"]
+    """`φ`, rad: the instant turn of the bevel about the tangent at the segment's start."""
+    spin: Float[Array, " segments"]
+    """`ω`, rad/s: the bevel's turning rate about the tangent during the segment."""
+    duration: Float[Array, " segments"]
+    """Seconds per segment (0 runs nothing)."""
+    insert: Float[Array, " segments"]
+    """1 while inserting, 0 during a pause."""
+
+
+def controls3(segments: Sequence[tuple[ArrayLike, ArrayLike, ArrayLike]]) -> Controls3:
+    """`Controls3` from `(roll, spin, duration)` triples, all inserting.
+
+    Args:
+        segments: `(roll rad, spin rad/s, duration s)` per segment.
+
+    Returns:
+        The stacked `Controls3`.
+    """
+    roll, spin, duration = (jnp.stack([jnp.asarray(v, dtype=float) for v in column]) for column in zip(*segments))
+    return Controls3(roll, spin, duration, jnp.ones_like(duration))
+
+
+def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> State:
+    """The canonical state `(p_c, t_c, b_c)` of an entry.
+
+    Args:
+        position: `p_c`, cm.
+        direction: the canonical tangent; normalised here.
+        bevel: the side the needle curves towards; its part perpendicular to the real tangent
+            is what counts.
+
+    Returns:
+        The 9-vector state.
+    """
+    direction = jnp.asarray(direction, dtype=float)
+    return jnp.concatenate(
+        [jnp.asarray(position, dtype=float), direction / jnp.linalg.norm(direction), jnp.asarray(bevel, dtype=float)]
+    )
+
+
+# --- 3-vector algebra, written element-wise --------------------------------------------------
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _norm(a):
+    return jnp.sqrt(_dot(a, a))
+
+
+def _apply(J, v):
+    """`J @ v`."""
+    return J[:, 0] * v[0] + J[:, 1] * v[1] + J[:, 2] * v[2]
+
+
+def _inverse(J):
+    """`J⁻¹` as a function, by the cofactor rows (`c1×c2, c2×c0, c0×c1`)/det, and `det J`."""
+    c0, c1, c2 = J[:, 0], J[:, 1], J[:, 2]
+    r0, r1, r2 = jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)
+    det = _dot(c0, r0)
+    return (lambda x: jnp.stack([_dot(r0, x), _dot(r1, x), _dot(r2, x)]) / det), det
+
+
+def _perpendicular(u, a):
+    """`P⊥(u) a = a − (u·a) u` for a unit `u`."""
+    return a - _dot(u, a) * u
+
+
+def _frame(J, tangent, bevel):
+    """`(|J t_c|, t_r, |P⊥(t_r) J b_c|, n_r)`."""
+    jt = _apply(J, tangent)
+    length = _norm(jt)
+    t_r = jt / length
+    jb = _perpendicular(t_r, _apply(J, bevel))
+    width = _norm(jb)
+    return length, t_r, width, jb / width
+
+
+class Needle3(AbstractNeedle):
+    """The bevel-tip needle in 3D (`docs/model3d.md`).
+
+    State `(p_c, t_c, b_c)` (cm; unit; gauge), control `Controls3(roll, spin, duration,
+    insert)`. A roll costs a pause of `rotation_time·|φ|/π` seconds when `rotation_time > 0`:
+    `with_pauses` puts those pauses into a control sequence.
+
+    Args:
+        curvature: `κ`, 1/cm: curvature of the arc the tip follows relative to the tissue.
+        speed: `v`, cm/s: insertion speed relative to the tissue, in real space.
+        rotation_time: s: the pause a half turn (π) of the bevel takes (default 0).
+    """
+
+    curvature: Array = eqx.field(converter=jnp.asarray)
+    """`κ`, 1/cm."""
+    speed: Array = eqx.field(converter=jnp.asarray)
+    """`v`, cm/s."""
+    rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """The pause a roll of π takes, s."""
+
+    def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
+        p, tangent, bevel = q[:3], q[3:6], q[6:9]
+        # D_pJ is linear in its direction and ṗ_c = step·t_c: one jvp gives J and D_pJ[t_c].
+        J, along = jax.jvp(lambda p_: jacobian(psi, p_, t), (p,), (tangent,))
+        inverse, det = _inverse(J)
+        length, t_r, width, n_r = _frame(J, tangent, bevel)
+        kv = self.curvature * self.speed
+        step = self.speed / length
+        pdot = step * tangent
+        a = inverse(length * kv * n_r - step * _perpendicular(t_r, _apply(along, tangent)))
+        tdot = a - _dot(tangent, a) * tangent  # keeps |t_c| = 1
+        turn = -kv * t_r + control.spin * jnp.cross(t_r, n_r)
+        bdot = inverse(width * turn - step * _apply(along, bevel))
+        # insert = 0 is a pause: not inserted, the tip holds its canonical state.
+        return jnp.concatenate([pdot, tdot, bdot]) * control.insert, det
+
+    def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
+        """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction."""
+        p = q[:3]
+        _, t_r, _, n_r = _frame(jacobian(psi, p, t), q[3:6], q[6:9])
+        return jnp.concatenate([psi(p, t), t_r, n_r])
+
+    def position(self, q: State) -> Point:
+        return q[:3]
+
+    def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
+        """The roll: `n_r ← cos φ n_r + sin φ (t_r × n_r)`, then `b_c ← J⁻¹ n_r`."""
+        p, tangent = q[:3], q[3:6]
+        J = jacobian(psi, p, t)
+        _, t_r, _, n_r = _frame(J, tangent, q[6:9])
+        rolled = jnp.cos(control.roll) * n_r + jnp.sin(control.roll) * jnp.cross(t_r, n_r)
+        return jnp.concatenate([p, tangent, _inverse(J)[0](rolled)])
+
+    def with_pauses(self, controls: Controls3, where: Sequence[bool] | None = None) -> Controls3:
+        """`controls` with a pause of `rotation_time·|roll|/π` before each segment (the roll
+        happens at the pause's end, where the segment starts).
+
+        Args:
+            controls: the inserting segments.
+            where: which segments get a pause (static; default all). A segment that never
+                rolls needs none, and a pause of 0 s would still add saved points.
+
+        Returns:
+            The segments with their pauses in front: up to twice as many.
+        """
+        count = controls.duration.shape[0]
+        where = [True] * count if where is None else list(where)
+        if len(where) != count:
+            raise ValueError(f"where has {len(where)} entries for {count} segments")
+        pauses = Controls3(
+            jnp.zeros_like(controls.roll), jnp.zeros_like(controls.spin),
+            self.rotation_time * jnp.abs(controls.roll) / jnp.pi, jnp.zeros_like(controls.insert),
+        )  # fmt: skip
+        order = [row for i in range(count) for row in ([("pause", i)] if where[i] else []) + [("move", i)]]
+        rows = jnp.asarray([i + (0 if kind == "pause" else count) for kind, i in order])
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b])[rows], pauses, controls)
+
+    def trajectory(self, psi: TissueMap, path: Any) -> Any:
+        from .trajectory3d import describe3  # trajectory3d.py builds on this module
+
+        return describe3(psi, self, path)

@@ -1,0 +1,248 @@
+"""Pictures of a 3D insertion (matplotlib's mplot3d): the tip trace in both spaces, the needle
+body at chosen times, curvature and torsion against time, and an animation of the insertion
+with the tissue drawn as a moving lattice of points.
+
+Every 3D axis has equal aspect, so that a circle looks like one.
+"""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from ._custom_types import TissueMap
+from .plotting import write_gif
+from .rollout import needle_body
+from .trajectory3d import Trajectory3
+
+
+def _equal_aspect(ax, *clouds) -> None:
+    """Equal scale on the three axes around every point of `clouds`."""
+    points = np.vstack([np.asarray(c).reshape(-1, 3) for c in clouds])
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre, half = (low + high) / 2, max(float((high - low).max()) / 2, 1e-3) * 1.05
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    ax.set_zlabel("z (cm)")
+
+
+def _valid(trajectory: Trajectory3, values) -> np.ndarray:
+    return np.asarray(values)[np.asarray(trajectory.valid)]
+
+
+def tip_trace3(trajectory: Trajectory3) -> Figure:
+    """The tip trace in canonical and real space, side by side, start and end marked.
+
+    Args:
+        trajectory: a `Trajectory3` from `simulate`.
+
+    Returns:
+        The figure.
+    """
+    fig = plt.figure(figsize=(11, 5.2))
+    for column, (title, points) in enumerate(
+        (("canonical space", trajectory.position), ("real space", trajectory.real_position))
+    ):
+        ax = fig.add_subplot(1, 2, column + 1, projection="3d")
+        xyz = _valid(trajectory, points)
+        ax.plot(*xyz.T, color="C0", linewidth=1.6, label="tip trace")
+        ax.scatter(*xyz[0], color="C2", s=30, label="entry", depthshade=False)
+        ax.scatter(*xyz[-1], color="C3", s=30, label="end", depthshade=False)
+        _equal_aspect(ax, xyz)
+        ax.set_title(title)
+        if column == 0:
+            ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def body3(trajectory: Trajectory3, psi: TissueMap, times=None) -> Figure:
+    """The needle body in real space at chosen times (with the thesis's compensation it stays
+    where it is in the tissue), and the real tip trace.
+
+    Args:
+        trajectory: a `Trajectory3` from `simulate`.
+        psi: its tissue map.
+        times: the times, s (default: a quarter, half, three quarters and the end).
+
+    Returns:
+        The figure.
+    """
+    t = np.asarray(trajectory.t)
+    times = np.quantile(t, [0.25, 0.5, 0.75, 1.0]) if times is None else np.asarray(times, dtype=float)
+    fig = plt.figure(figsize=(6.5, 6))
+    ax = fig.add_subplot(projection="3d")
+    trace = _valid(trajectory, trajectory.real_position)
+    ax.plot(*trace.T, color="0.6", linewidth=1, linestyle="--", label="real tip trace")
+    bodies = []
+    for k, at in enumerate(times):
+        points, inserted = (np.asarray(a) for a in needle_body(psi, trajectory, at))
+        body = points[inserted]
+        bodies.append(body)
+        ax.plot(*body.T, color=plt.cm.viridis(k / max(len(times) - 1, 1)), linewidth=2.2, label=f"body at {at:.3g} s")
+    _equal_aspect(ax, trace, *bodies)
+    ax.set_title("the needle body in real space")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def pauses3(trajectory: Trajectory3) -> list[tuple[float, float]]:
+    """The pauses (roll pauses, `insert = 0`) as `(start, end)` times, s.
+
+    Args:
+        trajectory: a `Trajectory3`.
+
+    Returns:
+        The intervals of positive length.
+    """
+    t, paused = _valid(trajectory, trajectory.t), _valid(trajectory, trajectory.control.insert) == 0
+    # A point's control is the segment's that led to it: a paused point ends a pause.
+    return [(float(t[i - 1]), float(t[i])) for i in range(1, len(t)) if paused[i] and t[i] > t[i - 1]]
+
+
+def _robust_limits(ax, values) -> None:
+    """y limits from the 1st to the 99th percentile: torsion is singular where a trace runs
+    straight for an instant, and one spike would flatten the rest."""
+    low, high = np.percentile(values, [1, 99])
+    pad = 0.1 * max(high - low, 1e-6)
+    ax.set_ylim(low - pad, high + pad)
+
+
+def curvature_torsion3(trajectory: Trajectory3, curvature: float | None = None) -> Figure:
+    """Curvature and torsion of the tip trace against time: canonical (left) and real (right)
+    each on its own scale; pauses shaded.
+
+    Args:
+        trajectory: a `Trajectory3` from `simulate`.
+        curvature: the needle's `κ`, 1/cm, drawn as a reference line (optional).
+
+    Returns:
+        The figure.
+    """
+    t = _valid(trajectory, trajectory.t)
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    columns = (
+        ("canonical", trajectory.canonical_curvature, trajectory.canonical_torsion, "C0"),
+        ("real", trajectory.real_curvature, trajectory.real_torsion, "C1"),
+    )
+    intervals = pauses3(trajectory)
+    for column, (space, kappa, tau, color) in enumerate(columns):
+        top, bottom = axes[0, column], axes[1, column]
+        top.plot(t, _valid(trajectory, kappa), color=color, label=f"{space} trace")
+        if curvature is not None:
+            top.axhline(curvature, color="0.4", linewidth=0.9, linestyle=":", label="needle κ")
+        torsion = _valid(trajectory, tau)
+        bottom.plot(t, torsion, color=color)
+        _robust_limits(bottom, torsion)
+        top.set_title(f"{space} space")
+        top.set_ylabel("curvature (1/cm)")
+        bottom.set_ylabel("torsion (1/cm)")
+        bottom.set_xlabel("time (s)")
+        for ax in (top, bottom):
+            for k, (start, end) in enumerate(intervals):
+                ax.axvspan(start, end, color="0.85", label="pause" if ax is top and k == 0 else None)
+            ax.grid(alpha=0.3)
+        top.legend(fontsize=8, loc="upper right")
+    fig.suptitle("the tip trace: curvature and torsion")
+    fig.tight_layout()
+    return fig
+
+
+def lattice(trajectory: Trajectory3, count: int = 6) -> np.ndarray:
+    """A lattice of canonical tissue points around the insertion: `count³` points on the box
+    around the canonical trace, grown by a fifth on every side.
+
+    Args:
+        trajectory: a `Trajectory3`.
+        count: points per axis.
+
+    Returns:
+        The points, `(count³, 3)`, cm.
+    """
+    xyz = _valid(trajectory, trajectory.position)
+    low, high = xyz.min(axis=0), xyz.max(axis=0)
+    pad = np.maximum(0.2 * (high - low), 0.5)
+    axes = [np.linspace(lo, hi, count) for lo, hi in zip(low - pad, high + pad, strict=True)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def animated3(trajectory: Trajectory3, psi: TissueMap, *, frames: int = 40, lattice_points: int = 6):
+    """The insertion in real space, frame by frame: the tissue lattice moving with `psi`, the
+    needle body and its tip.
+
+    Args:
+        trajectory: a `Trajectory3` from `simulate`.
+        psi: its tissue map.
+        frames: how many frames, evenly spaced in time.
+        lattice_points: lattice points per axis.
+
+    Returns:
+        `(figure, update, frames)` for `write_gif` (or matplotlib's `FuncAnimation`).
+    """
+    t = _valid(trajectory, trajectory.t)
+    times = np.linspace(t[0], t[-1], frames)
+    points = jnp.asarray(lattice(trajectory, lattice_points))
+    tissue = np.asarray(jax.vmap(lambda at: jax.vmap(lambda p: psi(p, at))(points))(jnp.asarray(times)))
+    bodies = [tuple(np.asarray(a) for a in needle_body(psi, trajectory, at)) for at in times]
+    fig = plt.figure(figsize=(6.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    _equal_aspect(ax, tissue, *(b[0][b[1]] for b in bodies))
+    cloud = ax.scatter(*tissue[0].T, s=6, color="0.55", alpha=0.6, label="tissue", depthshade=False)
+    (body,) = ax.plot([], [], [], color="k", linewidth=2.2, label="needle")
+    (tip,) = ax.plot([], [], [], "o", color="C3", markersize=5, label="tip")
+    stamp = ax.text2D(0.02, 0.95, "", transform=ax.transAxes)
+    ax.set_title("the insertion in real space")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+
+    def update(k):
+        cloud._offsets3d = tuple(tissue[k].T)
+        shown = bodies[k][0][bodies[k][1]]
+        body.set_data_3d(*shown.T)
+        tip.set_data_3d(*shown[-1:].T)
+        stamp.set_text(f"t = {times[k]:.2f} s")
+
+    update(0)
+    return fig, update, frames
+
+
+def save_simulation3(
+    trajectory: Trajectory3, psi: TissueMap, directory: str | Path, *, curvature: float | None = None, prefix: str = ""
+) -> list[Path]:
+    """Write a 3D rollout's figures and animation (what `simulate --out` writes in 3D):
+    `tip_trace.png`, `needle_body.png`, `curvature_torsion.png`, `insertion.gif`.
+
+    Args:
+        trajectory: a `Trajectory3` from `simulate`.
+        psi: its tissue map.
+        directory: where to write; created if missing.
+        curvature: the needle's `κ`, 1/cm, for the reference line.
+        prefix: put before every file name.
+
+    Returns:
+        The paths written.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, fig in (
+        ("tip_trace", tip_trace3(trajectory)),
+        ("needle_body", body3(trajectory, psi)),
+        ("curvature_torsion", curvature_torsion3(trajectory, curvature)),
+    ):
+        path = directory / f"{prefix}{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    fig, update, frames = animated3(trajectory, psi)
+    written.append(write_gif(fig, update, frames, directory / f"{prefix}insertion.gif"))
+    plt.close(fig)
+    return written
