@@ -15,6 +15,7 @@ theme:
 nav:
   - Getting started: index.md
   - The model: model.md
+  - The needle in 3D: model3d.md
   - Scenario files: scenarios.md
   - The command line: cli.md
   - The planner: planner.md
@@ -23,6 +24,7 @@ nav:
       - The model: notebooks/01_model_tour.ipynb
       - Planning in moving tissue: notebooks/02_planning_in_moving_tissue.ipynb
       - Gradients and entry choice: notebooks/03_gradients_and_entry_choice.ipynb
+      - The needle in 3D: notebooks/04_needle_in_3d.ipynb
   - Gallery: gallery.md
   - API reference: api.md
 

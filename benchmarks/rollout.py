@@ -18,8 +18,15 @@ Rows:
 The machine this runs on is shared and noisy, so the JAX rows are timed in interleaved
 rounds: each ratio is the median over rounds of the two times measured back to back.
 
-    python benchmarks/rollout.py                      # N = 1,000 / 10,000 / 100,000 and the sweep
-    python benchmarks/rollout.py --sizes 1000 --scipy-sample 200 --no-sweep
+The 3D table: `Breathing` tissue (1.5 cm, a 4 s breath, width 10 cm), κ = 0.0468 1/cm,
+v = 1 cm/s, 8 s spinning at 0.3 rad/s, RK4 with 64 steps, float64; N entry directions at
+elevations in [-1, 1] rad from (-8, 0, 0). The hand-fused kernel there is the closed form of
+this one map (J, J⁻¹ and D_pJ written out), RK4 in a `lax.scan` over nine separate arrays;
+SciPy runs the same closed form in scalar `math`.
+
+    python benchmarks/rollout.py                      # N = 1,000 / 10,000 / 100,000, the sweep, 3D
+    python benchmarks/rollout.py --sizes 1000 --scipy-sample 200 --no-sweep --no-3d
+    python benchmarks/rollout.py --only-3d
 """
 
 import argparse
@@ -225,6 +232,151 @@ def sweep_rounds(kernel, rounds: int) -> None:
     )
 
 
+# --- 3D: Breathing tissue ----------------------------------------------------------------
+
+B_AMPLITUDE, B_OMEGA, B_WIDTH, B_SPEED, B_SPIN, B_DURATION = 1.5, math.pi / 2, 10.0, 1.0, 0.3, 8.0
+
+
+def breathing_rate(t, q, lib):
+    """The 3D model for `Breathing` in closed form, component by component, with `lib` the
+    math module (`jax.numpy`, or `math` for SciPy): `psi = p + f(x, y, t) e_z`, so
+    `J = I + e_z ∇fᵀ`, `J⁻¹ = I − e_z ∇fᵀ` and `D_pJ[w] u = e_z (uᵀ H w)` with `H` the Hessian
+    of `f`."""
+    px, py, pz, tx, ty, tz, bx, by, bz = q
+    w2 = B_WIDTH * B_WIDTH
+    s = lib.sin(0.5 * B_OMEGA * t)
+    f = B_AMPLITUDE * s * s * lib.exp(-(px * px + py * py) / w2)
+    fx, fy = -2 * px / w2 * f, -2 * py / w2 * f
+    hxx, hxy, hyy = (
+        (-2 / w2 + 4 * px * px / (w2 * w2)) * f,
+        4 * px * py / (w2 * w2) * f,
+        (-2 / w2 + 4 * py * py / (w2 * w2)) * f,
+    )
+    kv = CURVATURE * B_SPEED
+    jtz = tz + fx * tx + fy * ty
+    length = lib.sqrt(tx * tx + ty * ty + jtz * jtz)
+    rx, ry, rz = tx / length, ty / length, jtz / length
+    jbz = bz + fx * bx + fy * by
+    along = rx * bx + ry * by + rz * jbz
+    nx, ny, nz = bx - along * rx, by - along * ry, jbz - along * rz
+    width = lib.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / width, ny / width, nz / width
+    step = B_SPEED / length
+    d_t = step * (tx * (hxx * tx + hxy * ty) + ty * (hxy * tx + hyy * ty))  # e_z (tᵀ H ṗ_c)/step·step
+    d_b = step * (bx * (hxx * tx + hxy * ty) + by * (hxy * tx + hyy * ty))
+    # a = J⁻¹ (|J t| κ v n_r − P⊥(t_r) D t), with D t = d_t e_z
+    ux, uy, uz = (
+        length * kv * nx + d_t * rz * rx,
+        length * kv * ny + d_t * rz * ry,
+        length * kv * nz - d_t + d_t * rz * rz,
+    )
+    uz = uz - fx * ux - fy * uy
+    dot = tx * ux + ty * uy + tz * uz
+    # ḃ = J⁻¹ (|P⊥ J b| (−κ v t_r + ω t_r × n_r) − D b), with D b = d_b e_z
+    cx, cy, cz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx
+    vx, vy = width * (-kv * rx + B_SPIN * cx), width * (-kv * ry + B_SPIN * cy)
+    vz = width * (-kv * rz + B_SPIN * cz) - d_b
+    vz = vz - fx * vx - fy * vy
+    return (step * tx, step * ty, step * tz, ux - dot * tx, uy - dot * ty, uz - dot * tz, vx, vy, vz)
+
+
+def breathing_entries(elevations):
+    """Entries from (-8, 0, 0) heading at `elevations` (rad) in the x–z plane, bevel up."""
+    c, s = jnp.cos(elevations), jnp.sin(elevations)
+    zero = jnp.zeros_like(elevations)
+    return jnp.stack([zero - 8.0, zero, zero, c, zero, s, -s, zero, c], axis=1)
+
+
+def make_hand_fused3(steps):
+    @jax.jit
+    def run(elevations):
+        h = B_DURATION / steps
+
+        def rk4(state, i):
+            t = i * h
+            k1 = breathing_rate(t, state, jnp)
+            k2 = breathing_rate(t + h / 2, tuple(s + h / 2 * k for s, k in zip(state, k1)), jnp)
+            k3 = breathing_rate(t + h / 2, tuple(s + h / 2 * k for s, k in zip(state, k2)), jnp)
+            k4 = breathing_rate(t + h, tuple(s + h * k for s, k in zip(state, k3)), jnp)
+            return tuple(s + h / 6 * (a + 2 * b + 2 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4)), None
+
+        state, _ = jax.lax.scan(rk4, tuple(breathing_entries(elevations).T), jnp.arange(steps, dtype=elevations.dtype))
+        return jnp.stack(state, axis=1)
+
+    return run
+
+
+def _problem3():
+    return (
+        nj.Breathing(B_AMPLITUDE, B_OMEGA, B_WIDTH),
+        nj.Needle3(CURVATURE, B_SPEED),
+        nj.controls3([(0.0, B_SPIN, B_DURATION)]),
+    )
+
+
+def make_needlejax3(steps, solver=None):
+    psi, needle, ctrl = _problem3()
+    solver = solver or nj.FixedStep(steps=steps)
+
+    @jax.jit
+    def run(elevations):
+        end = jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, ctrl, q, solver=solver))(
+            breathing_entries(elevations)
+        )
+        return end.canonical
+
+    return run
+
+
+def scipy_loop3(elevations, rtol=1e-6):
+    ends = []
+    for q in np.asarray(breathing_entries(jnp.asarray(elevations))):
+        sol = solve_ivp(
+            lambda t, y: breathing_rate(t, y, math), (0.0, B_DURATION), q, method="RK45", rtol=rtol, atol=rtol * 1e-3
+        )
+        ends.append(sol.y[:, -1])
+    return np.array(ends)
+
+
+def three_d_table(args) -> None:
+    rows = {"hand-fused": make_hand_fused3(args.steps), "needlejax": make_needlejax3(args.steps)}
+    reference3 = make_needlejax3(args.steps, nj.Adaptive(rtol=1e-12, atol=1e-12))
+    print(
+        f"\n3D: Breathing tissue, float64, RK4 {args.steps} steps, 8 s spinning at 0.3 rad/s (canonical end errors, cm)"
+    )
+    header = (
+        f"{'N':>8} | {'fused /s':>9} | {'needlejax /s':>12} {'x fused':>7} {'compile s':>9} | "
+        f"{'scipy /s':>8} {'nj/scipy':>8} | {'err nj':>7} {'err fused':>9} {'err scipy':>9}"
+    )
+    print(header)
+    print("-" * len(header))
+    for n in args.sizes:
+        elevations = jnp.linspace(-1.0, 1.0, n)
+        start = time.perf_counter()
+        ours = np.asarray(jax.block_until_ready(rows["needlejax"](elevations)))
+        compile_s = time.perf_counter() - start
+        best, ratio = interleaved(rows, elevations, args.rounds)
+        rate = {name: n / seconds for name, seconds in best.items()}
+        sample = np.linspace(0, n - 1, min(n, args.scipy_sample)).astype(int)
+        start = time.perf_counter()
+        scipy_end = scipy_loop3(np.asarray(elevations)[sample])
+        rate_scipy = len(sample) / (time.perf_counter() - start)
+        check = np.linspace(0, n - 1, min(n, args.error_sample)).astype(int)
+        ref, ref_scipy = (np.asarray(reference3(elevations[rows_])) for rows_ in (check, sample))
+
+        def error(ends, reference):
+            return float(np.max(np.linalg.norm(np.asarray(ends)[:, :3] - reference[:, :3], axis=1)))
+
+        fused = np.asarray(rows["hand-fused"](elevations))
+        print(
+            f"{n:>8} | {rate['hand-fused']:>9,.0f} | {rate['needlejax']:>12,.0f} {ratio['needlejax']:>6.2f}x "
+            f"{compile_s:>9.2f} | {rate_scipy:>8,.0f} {rate['needlejax'] / rate_scipy:>7.0f}x | "
+            f"{error(ours[check], ref):>7.1e} {error(fused[check], ref):>9.1e} {error(scipy_end, ref_scipy):>9.1e}"
+        )
+    print("x fused: time over the hand-fused kernel's, median of interleaved rounds (target for needlejax: <= 1.5;")
+    print("nj/scipy target >= 50)")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000])
@@ -234,7 +386,12 @@ def main():
     parser.add_argument("--error-sample", type=int, default=2_000, help="trajectories checked against the reference")
     parser.add_argument("--no-sweep", action="store_true", help="skip the simulate --sweep measurement")
     parser.add_argument("--sweep-rounds", type=int, default=7, help="rounds of the simulate --sweep measurement")
+    parser.add_argument("--no-3d", action="store_true", help="skip the 3D table")
+    parser.add_argument("--only-3d", action="store_true", help="only the 3D table")
     args = parser.parse_args()
+    if args.only_3d:
+        three_d_table(args)
+        return
 
     rows = {
         "hand-fused": make_hand_fused(args.steps),
@@ -277,6 +434,8 @@ def main():
 
     if not args.no_sweep:
         sweep_rounds(rows["hand-fused"], args.sweep_rounds)
+    if not args.no_3d:
+        three_d_table(args)
 
 
 if __name__ == "__main__":

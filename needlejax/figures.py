@@ -44,7 +44,8 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     trace, tip coordinates, angles and curvatures, needle body and its curvature, insertion
     length, real-space snapshots and an animation of 41 frames or a frame a second); with `[workspace]` and `[target]`, the
     plan's (tree, snapshots, animation); with `[optimize]`, the optimiser's (history,
-    landscape).
+    landscape). A 3D scenario's are its rollout's 3D figures and animation
+    (`plotting3d.save_simulation3`).
 
     Args:
         scenario: a loaded scenario.
@@ -62,6 +63,12 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     directory.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     data = scenario.data
+    if scenario.dimension == 3:  # 3D scenarios simulate only
+        from .plotting3d import save_simulation3
+
+        trajectory = simulate_scenario(scenario).trajectory()
+        curvature = float(data["needle"]["curvature"])
+        return save_simulation3(trajectory, scenario.tissue_map(), directory, curvature=curvature, prefix=prefix)
     if "insertion" in data:
         trajectory = simulate_scenario(scenario).trajectory()
         psi, speed = scenario.tissue_map(), float(data["needle"]["speed"])

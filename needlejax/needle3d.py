@@ -10,7 +10,7 @@ that plane and no spin, gives the thesis's planar model exactly.
 
 `Needle3` is an `AbstractNeedle`: every rollout (`simulate`, `simulate_endpoint`,
 `simulate_path`, `propagate`) takes it as it takes the planar `Needle`. The 3×3 algebra is
-written with cross products (`J⁻¹` by its cofactor rows), which XLA fuses under `vmap`.
+written out on scalars (`J⁻¹` by its cofactor rows), which XLA fuses under `vmap`.
 """
 
 from collections.abc import Sequence
@@ -72,43 +72,70 @@ def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> 
     )
 
 
-# --- 3-vector algebra, written element-wise --------------------------------------------------
+# --- 3-vector algebra on tuples of scalars ---------------------------------------------------
+# Vectors are tuples of three scalars and matrices tuples of columns: under vmap every
+# operation is element-wise on the batch, which XLA fuses like a hand-written kernel
+# (slices and stacks of (N, 3) arrays run ~2x slower, benchmarks/rollout.py).
+
+
+def _vector(a):
+    return a[0], a[1], a[2]
+
+
+def _columns(J):
+    return tuple((J[0, j], J[1, j], J[2, j]) for j in range(3))
 
 
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _norm(a):
-    return jnp.sqrt(_dot(a, a))
+def _cross(a, b):
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
-def _apply(J, v):
-    """`J @ v`."""
-    return J[:, 0] * v[0] + J[:, 1] * v[1] + J[:, 2] * v[2]
+def _scale(k, a):
+    return k * a[0], k * a[1], k * a[2]
 
 
-def _inverse(J):
+def _add(a, b):
+    return a[0] + b[0], a[1] + b[1], a[2] + b[2]
+
+
+def _sub(a, b):
+    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
+
+
+def _apply(columns, v):
+    """`J @ v` for `J` given by its columns."""
+    return _add(_add(_scale(v[0], columns[0]), _scale(v[1], columns[1])), _scale(v[2], columns[2]))
+
+
+def _inverse(columns):
     """`J⁻¹` as a function, by the cofactor rows (`c1×c2, c2×c0, c0×c1`)/det, and `det J`."""
-    c0, c1, c2 = J[:, 0], J[:, 1], J[:, 2]
-    r0, r1, r2 = jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)
+    c0, c1, c2 = columns
+    r0, r1, r2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)
     det = _dot(c0, r0)
-    return (lambda x: jnp.stack([_dot(r0, x), _dot(r1, x), _dot(r2, x)]) / det), det
+    return (lambda x: _scale(1 / det, (_dot(r0, x), _dot(r1, x), _dot(r2, x)))), det
 
 
 def _perpendicular(u, a):
     """`P⊥(u) a = a − (u·a) u` for a unit `u`."""
-    return a - _dot(u, a) * u
+    return _sub(a, _scale(_dot(u, a), u))
 
 
-def _frame(J, tangent, bevel):
+def _frame(columns, tangent, bevel):
     """`(|J t_c|, t_r, |P⊥(t_r) J b_c|, n_r)`."""
-    jt = _apply(J, tangent)
-    length = _norm(jt)
-    t_r = jt / length
-    jb = _perpendicular(t_r, _apply(J, bevel))
-    width = _norm(jb)
-    return length, t_r, width, jb / width
+    jt = _apply(columns, tangent)
+    length = jnp.sqrt(_dot(jt, jt))
+    t_r = _scale(1 / length, jt)
+    jb = _perpendicular(t_r, _apply(columns, bevel))
+    width = jnp.sqrt(_dot(jb, jb))
+    return length, t_r, width, _scale(1 / width, jb)
+
+
+def _state(*vectors):
+    return jnp.stack([x for vector in vectors for x in vector])
 
 
 class Needle3(AbstractNeedle):
@@ -132,37 +159,47 @@ class Needle3(AbstractNeedle):
     """The pause a roll of π takes, s."""
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        p, tangent, bevel = q[:3], q[3:6], q[6:9]
-        # D_pJ is linear in its direction and ṗ_c = step·t_c: one jvp gives J and D_pJ[t_c].
-        J, along = jax.jvp(lambda p_: jacobian(psi, p_, t), (p,), (tangent,))
-        inverse, det = _inverse(J)
-        length, t_r, width, n_r = _frame(J, tangent, bevel)
+        p, tangent, bevel = q[:3], _vector(q[3:6]), _vector(q[6:9])
+
+        def second(direction):  # D²psi[t_c, direction] = D_pJ[t_c] direction
+            def first(p_):
+                return jax.jvp(lambda r: psi(r, t), (p_,), (direction,))[1]
+
+            return jax.jvp(first, (p,), (q[3:6],))[1]
+
+        J = jacobian(psi, p, t)
+        bend_t, bend_b = second(q[3:6]), second(q[6:9])
+        # Materialised once: XLA-CPU would otherwise copy the map's derivatives (an exp, a sin)
+        # into every consumer's fusion, 2x the time (benchmarks/rollout.py, 3D table).
+        J, bend_t, bend_b = jax.lax.optimization_barrier((J, bend_t, bend_b))
+        columns = _columns(J)
+        inverse, det = _inverse(columns)
+        length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
         kv = self.curvature * self.speed
         step = self.speed / length
-        pdot = step * tangent
-        a = inverse(length * kv * n_r - step * _perpendicular(t_r, _apply(along, tangent)))
-        tdot = a - _dot(tangent, a) * tangent  # keeps |t_c| = 1
-        turn = -kv * t_r + control.spin * jnp.cross(t_r, n_r)
-        bdot = inverse(width * turn - step * _apply(along, bevel))
+        a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, _vector(bend_t)))))
+        tdot = _sub(a, _scale(_dot(tangent, a), tangent))  # keeps |t_c| = 1
+        turn = _add(_scale(-kv, t_r), _scale(control.spin, _cross(t_r, n_r)))
+        bdot = inverse(_sub(_scale(width, turn), _scale(step, _vector(bend_b))))
         # insert = 0 is a pause: not inserted, the tip holds its canonical state.
-        return jnp.concatenate([pdot, tdot, bdot]) * control.insert, det
+        return _state(_scale(step, tangent), tdot, bdot) * control.insert, det
 
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction."""
         p = q[:3]
-        _, t_r, _, n_r = _frame(jacobian(psi, p, t), q[3:6], q[6:9])
-        return jnp.concatenate([psi(p, t), t_r, n_r])
+        _, t_r, _, n_r = _frame(_columns(jacobian(psi, p, t)), _vector(q[3:6]), _vector(q[6:9]))
+        return jnp.concatenate([psi(p, t), jnp.stack(t_r), jnp.stack(n_r)])
 
     def position(self, q: State) -> Point:
         return q[:3]
 
     def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
         """The roll: `n_r ← cos φ n_r + sin φ (t_r × n_r)`, then `b_c ← J⁻¹ n_r`."""
-        p, tangent = q[:3], q[3:6]
-        J = jacobian(psi, p, t)
-        _, t_r, _, n_r = _frame(J, tangent, q[6:9])
-        rolled = jnp.cos(control.roll) * n_r + jnp.sin(control.roll) * jnp.cross(t_r, n_r)
-        return jnp.concatenate([p, tangent, _inverse(J)[0](rolled)])
+        p = q[:3]
+        columns = _columns(jacobian(psi, p, t))
+        _, t_r, _, n_r = _frame(columns, _vector(q[3:6]), _vector(q[6:9]))
+        rolled = _add(_scale(jnp.cos(control.roll), n_r), _scale(jnp.sin(control.roll), _cross(t_r, n_r)))
+        return jnp.concatenate([p, q[3:6], jnp.stack(_inverse(columns)[0](rolled))])
 
     def with_pauses(self, controls: Controls3, where: Sequence[bool] | None = None) -> Controls3:
         """`controls` with a pause of `rotation_time·|roll|/π` before each segment (the roll

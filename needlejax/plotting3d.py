@@ -104,8 +104,15 @@ def pauses3(trajectory: Trajectory3) -> list[tuple[float, float]]:
         The intervals of positive length.
     """
     t, paused = _valid(trajectory, trajectory.t), _valid(trajectory, trajectory.control.insert) == 0
-    # A point's control is the segment's that led to it: a paused point ends a pause.
-    return [(float(t[i - 1]), float(t[i])) for i in range(1, len(t)) if paused[i] and t[i] > t[i - 1]]
+    intervals: list[tuple[float, float]] = []
+    # A point's control is the segment's that led to it: a paused point ends a paused step.
+    for i in range(1, len(t)):
+        if paused[i] and t[i] > t[i - 1]:
+            if intervals and intervals[-1][1] == t[i - 1]:
+                intervals[-1] = (intervals[-1][0], float(t[i]))
+            else:
+                intervals.append((float(t[i - 1]), float(t[i])))
+    return intervals
 
 
 def _robust_limits(ax, values) -> None:

@@ -73,16 +73,28 @@ def _curvature(velocity, acceleration):
     return jnp.where(speed > 0, cross / jnp.where(speed > 0, speed, 1.0) ** 3, 0.0)
 
 
-def _length(psi, t, positions, rates, at):
+def _piece_starts(psi, needle, path):
+    """Each piece's position rate at its first point under the piece's own segment's control
+    (its later point's): across a pause's end both ends of a piece then move, or neither,
+    and the trapezoid rule stays exact there."""
+
+    def rate(control, q, s):
+        return needle.position(needle.rate(psi, control, q, s)[0])
+
+    later = jax.tree.map(lambda c: c[1:], path.control)
+    return jax.vmap(rate)(later, path.canonical[:-1], path.t[:-1])
+
+
+def _length(psi, t, positions, starts, ends, at):
     """The body's length at time `at`: `∫ |J(p_c(τ), at) ṗ_c(τ)| dτ` over the saved `τ ≤ at`,
-    by the trapezoid rule."""
+    by the trapezoid rule; piece `j` runs from `positions[j]` (rate `starts[j]`) to
+    `positions[j + 1]` (rate `ends[j]`)."""
 
     def speed(p, pdot):
         J = jacobian(psi, p, at)
         return jnp.sqrt(jnp.sum((J @ pdot) ** 2))
 
-    speeds = jax.vmap(speed)(positions, rates)
-    pieces = 0.5 * (speeds[1:] + speeds[:-1]) * jnp.diff(t)
+    pieces = 0.5 * (jax.vmap(speed)(positions[1:], ends) + jax.vmap(speed)(positions[:-1], starts)) * jnp.diff(t)
     return jnp.sum(jnp.where(t[1:] <= at, pieces, 0.0))
 
 
@@ -101,7 +113,8 @@ def insertion_length(psi: TissueMap, needle: AbstractNeedle, path: TipPath, t: S
     """
     rates = jax.vmap(lambda c, q, s: needle.rate(psi, c, q, s)[0])(path.control, path.canonical, path.t)
     # The position's rate is the rate's position part: `position` slices the state.
-    return _length(psi, path.t, path.position, jax.vmap(needle.position)(rates), t)
+    ends = jax.vmap(needle.position)(rates)[1:]
+    return _length(psi, path.t, path.position, _piece_starts(psi, needle, path), ends, t)
 
 
 def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
@@ -133,7 +146,8 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
 
     # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ at every saved t_j: O(m²).
-    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :2], qdot[:, :2], at))(t)
+    starts = _piece_starts(psi, needle, path)
+    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :2], starts, qdot[1:, :2], at))(t)
 
     t_end = t[-1]
 

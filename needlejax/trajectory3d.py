@@ -15,7 +15,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._custom_types import TissueMap
 from .needle3d import Controls3, Needle3
 from .rollout import Endpoint, TipPath
-from .trajectory import _length
+from .trajectory import _length, _piece_starts
 
 
 class Trajectory3(NamedTuple):
@@ -147,7 +147,8 @@ def describe3(psi: TissueMap, needle: Needle3, path: TipPath) -> Trajectory3:
         return jnp.where(inserting, values, 0.0)
 
     # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ at every saved t_j: O(m²).
-    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :3], qdot[:, :3], at))(t)
+    starts = _piece_starts(psi, needle, path)
+    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :3], starts, qdot[1:, :3], at))(t)
     body = jax.vmap(lambda p: psi(p, t[-1]))(canonical[:, :3])
     return Trajectory3(
         t, canonical, real, path.control, path.valid, path.status, lengths,

@@ -82,6 +82,39 @@ def test_rollout_figures_show_the_rollout(trajectory):
     plt.close("all")
 
 
+def test_3d_figures_show_the_3d_rollout(tmp_path):
+    """Both traces in equal-aspect 3D axes, bodies ending at the real tip, curvature against κ,
+    and an animation whose lattice moves with the tissue."""
+    from needlejax import plotting3d
+
+    loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml", ["solver.saves=20"])
+    trajectory = runs.simulate_scenario(loaded).trajectory()
+    psi = loaded.tissue_map()
+    fig = plotting3d.tip_trace3(trajectory)
+    valid = np.asarray(trajectory.valid)
+    for ax, points in zip(fig.axes, (trajectory.position, trajectory.real_position), strict=True):
+        np.testing.assert_allclose(np.asarray(ax.lines[0].get_data_3d()).T, np.asarray(points)[valid])
+        spans = [np.ptp(limits) for limits in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
+        np.testing.assert_allclose(spans, spans[0])  # equal aspect
+        assert all("(cm)" in label for label in (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()))
+    fig = plotting3d.body3(trajectory, psi, [float(trajectory.t[-1])])
+    body = np.asarray(fig.axes[0].lines[1].get_data_3d()).T
+    np.testing.assert_allclose(body[-1], np.asarray(trajectory.real_position)[valid][-1], atol=1e-9)
+    fig = plotting3d.curvature_torsion3(trajectory, 0.0468)
+    assert len(fig.axes) == 4 and all(ax.get_ylabel().endswith("(1/cm)") for ax in fig.axes)
+    assert len(plotting3d.pauses3(trajectory)) == 1  # the quarter roll's 0.25 s pause
+    start, end = plotting3d.pauses3(trajectory)[0]
+    assert (start, end) == pytest.approx((6.0, 6.25))
+    plt.close("all")
+    written = plotting3d.save_simulation3(trajectory, psi, tmp_path, curvature=0.0468)
+    assert [p.name for p in written] == ["tip_trace.png", "needle_body.png", "curvature_torsion.png", "insertion.gif"]
+    with Image.open(tmp_path / "insertion.gif") as gif:
+        assert gif.n_frames == 40 and gif.size == (650, 650)
+        first = np.asarray(gif.convert("RGB"))
+        gif.seek(10)
+        assert np.any(np.asarray(gif.convert("RGB")) != first)  # the tissue and needle move
+
+
 def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
     path = nj.plan_path(planned.plan, planned.problem, steps=planned.config.steps)
     reach = float(planned.plan.reach_time)
@@ -167,7 +200,7 @@ def test_the_thesis_table_names_shipped_scenarios_and_figure_kinds():
 
 def test_notebooks_are_committed_without_outputs():
     notebooks = sorted((ROOT / "notebooks").glob("*.ipynb"))
-    assert [p.stem[:2] for p in notebooks] == ["01", "02", "03"]
+    assert [p.stem[:2] for p in notebooks] == ["01", "02", "03", "04"]
     for path in notebooks:
         for cell in json.loads(path.read_text())["cells"]:
             if cell["cell_type"] == "code":

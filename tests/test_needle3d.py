@@ -166,20 +166,22 @@ def test_batched_equals_looped():
         assert batch.status[i] == one.status == nj.Status.ok
 
 
-@pytest.mark.parametrize("argument", [1, 2, 3], ids=["direction_y", "roll", "entry_time"])
-def test_gradients_match_central_differences(argument):
+def test_gradients_match_central_differences():
+    """Entry direction, a segment's roll and the entry time (the tissue's phase), forward mode."""
     psi = nj.Breathing(1.5, jnp.pi / 2, 10.0)
     args = [psi, jnp.asarray(0.1), jnp.asarray(0.7), jnp.asarray(0.5)]
 
     def real(*a):
         return _end(*a).real
 
-    derivative = eqx.filter_jit(jax.jacfwd(real, argnums=argument))(*args)
+    derivatives = eqx.filter_jit(jax.jacfwd(real, argnums=(1, 2, 3)))(*args)
     h = 1e-5
-    up, down = list(args), list(args)
-    up[argument], down[argument] = args[argument] + h, args[argument] - h
-    central = (real(*up) - real(*down)) / (2 * h)
-    np.testing.assert_allclose(derivative, central, rtol=1e-5, atol=1e-7)
+    for argument, derivative in zip((1, 2, 3), derivatives, strict=True):
+        up, down = list(args), list(args)
+        up[argument], down[argument] = args[argument] + h, args[argument] - h
+        central = (real(*up) - real(*down)) / (2 * h)
+        np.testing.assert_allclose(derivative, central, rtol=1e-5, atol=1e-7)
+        assert np.max(np.abs(derivative)) > 1e-2  # each moves the end
 
 
 def test_gradients_reach_the_breathing_parameters():
@@ -310,3 +312,19 @@ def test_breathing_is_a_shear_with_unit_determinant():
     dets = jax.vmap(lambda p: nj.determinant(psi, p, 1.3))(points)
     np.testing.assert_allclose(dets, 1.0, atol=1e-14)
     np.testing.assert_allclose(psi(jnp.array([0.0, 0.0, 0.0]), 2.0), [0.0, 0.0, 1.5], atol=1e-14)
+
+
+def test_insertion_length_across_pauses_is_what_was_pushed():
+    """Still tissue: L is v times the time spent inserting, pauses excluded, to rounding (the
+    trapezoid rule is exact when each piece's two ends move under its own segment)."""
+    needle = nj.Needle3(KAPPA, 1.0, rotation_time=1.0)
+    ctrl = needle.with_pauses(nj.controls3([(0.0, 0.0, 3.0), (jnp.pi, 0.2, 2.0)]), where=[False, True])
+    entry = nj.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    path = eqx.filter_jit(nj.simulate_path)(nj.Identity3(), needle, ctrl, entry, solver=nj.FixedStep(8))
+    assert float(path.t[-1]) == pytest.approx(6.0)  # 3 s, a 1 s pause for the half turn, 2 s
+    assert float(nj.insertion_length(nj.Identity3(), needle, path, path.t[-1])) == pytest.approx(5.0, rel=1e-12)
+    planar = nj.Needle(KAPPA, 1.0)
+    path2 = eqx.filter_jit(nj.simulate_path)(
+        nj.Identity(), planar, nj.controls([(1, 3.0), (0, 1.0), (-1, 2.0)]), jnp.zeros(3), solver=nj.FixedStep(8)
+    )
+    assert float(nj.insertion_length(nj.Identity(), planar, path2, path2.t[-1])) == pytest.approx(5.0, rel=1e-12)
