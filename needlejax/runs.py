@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -28,7 +29,7 @@ import numpy as np
 
 from .planning import PlannerConfig, PlanningProblem, Stop
 from .plans import PlanCheck, check_plan
-from .rollout import Controls, Endpoint, FixedStep, Status, simulate, simulate_endpoint, simulate_path
+from .rollout import Adaptive, Controls, Endpoint, FixedStep, Status, simulate, simulate_endpoint, simulate_path
 from .rrt import Plan, grow, plan
 from .scenario import Scenario
 from .trajectory import Trajectory, insertion_length
@@ -195,7 +196,7 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     Args:
         scenario: a loaded scenario with `[needle]`, `[tissue]`, `[entry]`, `[insertion]`.
         grad: scenario scalars (`"entry.angle"`, `"tissue.amplitude"`, ...) to differentiate
-            the final configurations by, in reverse mode.
+            the final configurations by, in forward mode.
 
     Returns:
         The `SimulationRun`.
@@ -233,15 +234,20 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
         "insertion_length": float(length),
     }
     if grad:
+        # Forward mode: a few named scalars in, six or nine numbers out; it compiles in about
+        # half the time of reverse mode through the solver's loop.
+        forward = solver
+        if isinstance(solver, Adaptive):
+            forward = dataclasses.replace(solver, adjoint=diffrax.ForwardMode())
 
         def ends(selected):
             psi, needle, controls, entry, t0 = scenario.problem({**base, **selected}, varying=grad)
-            end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
+            end = simulate_endpoint(psi, needle, controls, entry, t0, solver=forward)
             if three:  # interface.md: the real position and tangent
                 return {"real": {"position": end.real[:3], "tangent": end.real[3:6]}}
             return {"real": end.real, "canonical": end.canonical}
 
-        jacobian = eqx.filter_jit(jax.jacrev(ends))({key: base[key] for key in grad})
+        jacobian = eqx.filter_jit(jax.jacfwd(ends))({key: base[key] for key in grad})
         floats = jax.tree.map(_floats, jacobian)
         result["grad"] = {key: {space: _pick(floats[space], key) for space in floats} for key in grad}
     return SimulationRun(scenario, end, result, compile_seconds)

@@ -87,7 +87,7 @@ def test_3d_figures_show_the_3d_rollout(tmp_path):
     and an animation whose lattice moves with the tissue."""
     from needlejax import plotting3d
 
-    loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml", ["solver.saves=20"])
+    loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml", ['solver.method="fixed"', "solver.steps=20"])
     trajectory = runs.simulate_scenario(loaded).trajectory()
     psi = loaded.tissue_map()
     fig = plotting3d.tip_trace3(trajectory)

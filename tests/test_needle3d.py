@@ -78,7 +78,8 @@ def _planar_pair(psi2, x, y, theta, bevel, t0):
 @pytest.mark.parametrize("bevel", [1.0, -1.0])
 def test_the_planar_case_is_the_planar_model(name, bevel):
     psi2 = {"periodic_stretch": nj.PeriodicStretch(0.2, 2.0), "swirl": Swirl()}[name]
-    three, two = _planar_pair(psi2, 1.5, -2.0, 0.4, bevel, 0.7)
+    # Arrays, not Python floats: filter_jit would make those static and compile per bevel.
+    three, two = _planar_pair(psi2, *(jnp.asarray(v) for v in (1.5, -2.0, 0.4, bevel, 0.7)))
     assert three.status == two.status == nj.Status.ok
     for space in ("canonical", "real"):
         q3, q2 = np.asarray(getattr(three, space)), np.asarray(getattr(two, space))
@@ -99,23 +100,31 @@ def test_the_planar_case_is_the_planar_model(name, bevel):
 @eqx.filter_jit
 def _trajectory(psi, spin, direction, bevel, duration):
     entry = nj.entry_state(jnp.array([1.0, -0.5, 0.3]), direction, bevel)
-    return nj.simulate(psi, NEEDLE, nj.controls3([(0.0, spin, duration)]), entry, 0.0, solver=nj.Adaptive(saves=40))
+    # The fast path: curvature and torsion are taken from the flow's jet at each saved state.
+    return nj.simulate(psi, NEEDLE, nj.controls3([(0.0, spin, duration)]), entry, 0.0, solver=nj.FixedStep(200))
 
 
 def test_identity_tissue_gives_a_circle_without_spin():
-    trajectory = _trajectory(nj.Identity3(), 0.0, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]), 6.0)
+    identity = TwistedBulge(amplitude=0.0, twist=0.0)  # one compilation with the bulge's tests
+    # Spin and duration as arrays (traced): a Python float would be static to filter_jit.
+    start = (jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]), jnp.asarray(6.0))
+    trajectory = _trajectory(identity, jnp.asarray(0.0), *start)
     s = np.asarray(trajectory.t) * SPEED
     circle = np.stack([np.sin(KAPPA * s) / KAPPA, (1 - np.cos(KAPPA * s)) / KAPPA, 0 * s], axis=1)
     np.testing.assert_allclose(np.asarray(trajectory.real_position) - [1.0, -0.5, 0.3], circle, atol=1e-8)
     np.testing.assert_allclose(trajectory.real_torsion, 0.0, atol=1e-9)
 
 
-@pytest.mark.parametrize("psi", [nj.Identity3(), TwistedBulge()], ids=["identity", "twisted_bulge"])
+@pytest.mark.parametrize(
+    "psi", [TwistedBulge(amplitude=0.0, twist=0.0), TwistedBulge()], ids=["identity", "twisted_bulge"]
+)
 def test_a_spinning_needle_traces_a_helix_of_curvature_kappa_and_torsion_omega_over_v(psi):
     """Identity tissue, and any static nonlinear map: the real trace has speed v, curvature κ
     and torsion ω/v (a Frenet frame turning as the model says)."""
     spin = 0.05
-    trajectory = _trajectory(psi, spin, jnp.array([0.6, 0.8, 0.0]), jnp.array([0.0, 0.3, 1.0]), 6.0)
+    trajectory = _trajectory(
+        psi, jnp.asarray(spin), jnp.array([0.6, 0.8, 0.0]), jnp.array([0.0, 0.3, 1.0]), jnp.asarray(6.0)
+    )
     assert trajectory.status == nj.Status.ok
     np.testing.assert_allclose(trajectory.real_curvature, KAPPA, rtol=1e-7)
     np.testing.assert_allclose(trajectory.real_torsion, spin / SPEED, rtol=1e-6, atol=1e-9)
@@ -167,30 +176,29 @@ def test_batched_equals_looped():
 
 
 def test_gradients_match_central_differences():
-    """Entry direction, a segment's roll and the entry time (the tissue's phase), forward mode."""
-    psi = nj.Breathing(1.5, jnp.pi / 2, 10.0)
-    args = [psi, jnp.asarray(0.1), jnp.asarray(0.7), jnp.asarray(0.5)]
+    """Entry direction, a segment's roll, the entry time (the tissue's phase) and the map's
+    amplitude, forward mode."""
+    args = [nj.Breathing(1.5, jnp.pi / 2, 10.0), jnp.asarray(0.1), jnp.asarray(0.7), jnp.asarray(0.5)]
 
     def real(*a):
         return _end(*a).real
 
-    derivatives = eqx.filter_jit(jax.jacfwd(real, argnums=(1, 2, 3)))(*args)
+    derivatives = eqx.filter_jit(jax.jacfwd(real, argnums=(0, 1, 2, 3)))(*args)
+    derivatives = (derivatives[0].amplitude, *derivatives[1:])
     h = 1e-5
-    for argument, derivative in zip((1, 2, 3), derivatives, strict=True):
-        up, down = list(args), list(args)
-        up[argument], down[argument] = args[argument] + h, args[argument] - h
-        central = (real(*up) - real(*down)) / (2 * h)
+
+    def moved(argument, step):
+        changed = list(args)
+        if argument == 0:
+            changed[0] = nj.Breathing(1.5 + step, jnp.pi / 2, 10.0)
+        else:
+            changed[argument] = args[argument] + step
+        return real(*changed)
+
+    for argument, derivative in enumerate(derivatives):
+        central = (moved(argument, h) - moved(argument, -h)) / (2 * h)
         np.testing.assert_allclose(derivative, central, rtol=1e-5, atol=1e-7)
         assert np.max(np.abs(derivative)) > 1e-2  # each moves the end
-
-
-def test_gradients_reach_the_breathing_parameters():
-    def height(amplitude):
-        return _end(nj.Breathing(amplitude, jnp.pi / 2, 10.0), 0.1, 0.7, 0.5).real[2]
-
-    derivative = eqx.filter_jit(jax.grad(height))(1.5)
-    central = (height(1.5 + 1e-5) - height(1.5 - 1e-5)) / 2e-5
-    assert derivative == pytest.approx(float(central), rel=1e-6) and abs(derivative) > 0.1
 
 
 # --- 6. a folding map ------------------------------------------------------------------------
