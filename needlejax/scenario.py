@@ -465,6 +465,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         data[section] = copy.deepcopy(table)
 
     three = isinstance(data.get("entry"), dict) and "z" in data["entry"]
+    if not three and isinstance(data.get("entry"), dict) and {"direction", "bevel"} & set(data["entry"]):
+        raise fail("entry.z", "a value (this key is required: direction and bevel make a 3D entry)")
     if three:
         for section in _PLANAR_ONLY:
             if section in data:

@@ -91,11 +91,12 @@ def test_3d_grad_and_sweep_name_list_items():
     """--grad entry.direction.1 against central differences of the command's own results, and
     a sweep over a segment's roll (interface.md, 3D scenarios)."""
     path, key, h = ROOT / "scenarios" / "3d_breathing.toml", "entry.direction.1", 1e-4
-    result, output = run_json("simulate", path, "--grad", key, "--grad", "insertion.segments.1.roll")
+    fixed = ("--set", 'solver.method="fixed"')  # the fast path: the command's gradient, compiled quicker
+    result, output = run_json("simulate", path, *fixed, "--grad", key, "--grad", "insertion.segments.1.roll")
     assert result.returncode == 0, result.stderr
     grad = output["grad"][key]["real"]
     assert set(grad) == {"position", "tangent"}
-    ends = [run_json("simulate", path, "--set", f"{key}={v}")[1]["real"]["position"] for v in (h, -h)]
+    ends = [run_json("simulate", path, *fixed, "--set", f"{key}={v}")[1]["real"]["position"] for v in (h, -h)]
     central = (np.asarray(ends[0]) - np.asarray(ends[1])) / (2 * h)
     np.testing.assert_allclose(grad["position"], central, rtol=1e-5, atol=1e-6)
     result, sweep = run_json("simulate", path, "--sweep", "insertion.segments.1.roll=0:3:5")

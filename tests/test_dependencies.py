@@ -29,7 +29,9 @@ def imported(folder: str) -> set[str]:
                 names.update(alias.name.split(".")[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names.add(node.module.split(".")[0])
-    return names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "test_cli"}  # ours
+    return (
+        names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "test_cli", "test_rrt"}
+    )  # ours
 
 
 def declared(requirements: list[str]) -> set[str]:
