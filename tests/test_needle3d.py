@@ -336,3 +336,22 @@ def test_insertion_length_across_pauses_is_what_was_pushed():
         nj.Identity(), planar, nj.controls([(1, 3.0), (0, 1.0), (-1, 2.0)]), jnp.zeros(3), solver=nj.FixedStep(8)
     )
     assert float(nj.insertion_length(nj.Identity(), planar, path2, path2.t[-1])) == pytest.approx(5.0, rel=1e-12)
+
+
+def test_reverse_mode_equals_forward_mode():
+    """Reverse mode through the 3D rate (its optimisation barriers included) equals forward
+    mode, with respect to the state and the map's parameters (one rate: rollouts are scans
+    of it, which JAX differentiates the same way in 2D)."""
+    ctrl = jax.tree.map(lambda c: c[0], nj.controls3([(0.7, 0.5, 1.0)]))
+    q = nj.entry_state(jnp.array([-3.0, 1.0, 0.5]), jnp.array([1.0, 0.1, 0.2]), jnp.array([0.0, 0.3, 1.0]))
+    weights = jnp.arange(1.0, 10.0)
+
+    def weighted(q, amplitude):
+        rate, det = nj.Needle3(KAPPA, 1.0).rate(nj.Breathing(amplitude, jnp.pi / 2, 10.0), ctrl, q, 0.7)
+        return weights @ rate + det
+
+    reverse = jax.jit(jax.grad(weighted, argnums=(0, 1)))(q, 1.5)
+    forward = jax.jit(jax.jacfwd(weighted, argnums=(0, 1)))(q, 1.5)
+    for r, f in zip(reverse, forward, strict=True):
+        np.testing.assert_allclose(r, f, rtol=1e-12, atol=1e-14)
+    assert abs(float(reverse[1])) > 1e-3
