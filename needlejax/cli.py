@@ -43,6 +43,12 @@ def _parser() -> argparse.ArgumentParser:
         "--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)"
     )
     simulate.add_argument("--out", metavar="DIR", help="write figures and result.json (sweep: sweep.npz) there")
+    simulate.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="shard a sweep over N devices (on CPU: N host devices; default: all there are)",
+    )
     plan = commands.add_parser(
         "plan", parents=[common], help="plan an insertion to [target] around [workspace] obstacles"
     )
@@ -84,10 +90,15 @@ def compilation_cache_directory() -> Path | None:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "needlejax" / "jax"
 
 
-def _configure_jax() -> None:
+def _configure_jax(devices: int | None = None) -> None:
     # Equinox's runtime checks are host callbacks, and JAX never caches an executable that
     # holds one; the rollouts report their failures as statuses (throw=False) instead.
     os.environ.setdefault("EQX_ON_ERROR", "nan")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices and devices > 1 and "xla_force_host_platform_device_count" not in flags:
+        # On CPU, N devices are N host devices, which XLA makes only when asked before JAX
+        # starts; an accelerator's devices are its own (and --devices may not exceed them).
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -146,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         return _figures(args)
     with _Progress(sys.stderr.isatty()) as progress:
         progress.phase("importing JAX")
-        _configure_jax()
+        _configure_jax(getattr(args, "devices", None))
         from .runs import RunError
         from .scenario import ScenarioError, load
 
@@ -267,7 +278,11 @@ def _run(scenario, args, progress):
         if args.grad:
             raise runs.RunError("--grad and --sweep cannot be combined")
         progress.phase("compiling and running the sweep")
-        return runs.sweep_scenario(scenario, args.sweep)
+        if args.devices is not None and args.devices < 1:
+            raise runs.RunError(f"--devices {args.devices}: expected a positive number of devices")
+        return runs.sweep_scenario(scenario, args.sweep, devices=args.devices)
+    if args.devices is not None:
+        raise runs.RunError("--devices shards a sweep: give --sweep too")
     progress.phase("compiling and simulating")
     return runs.simulate_scenario(scenario, grad=args.grad)
 

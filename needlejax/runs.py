@@ -15,8 +15,11 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import tempfile
 import time
+import weakref
+import zipfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -300,23 +303,33 @@ def parse_sweep(scenario: Scenario, text: str) -> tuple[str, np.ndarray]:
     return key, np.linspace(start, stop, count)
 
 
+SWEEP_CHUNK = 128 * 1024
+"""Rows rolled out per call of a large sweep (a multiple of `batches.BLOCK`): what bounds
+its memory. The rows go to disk as they come when there are more than `SWEEP_ROWS_PRINTED`."""
+
+
 @dataclasses.dataclass
 class SweepRun:
-    """A grid of one scenario's scalars rolled out as one batch on the fast path."""
+    """A grid of one scenario's scalars rolled out in batches on the fast path."""
 
     columns: dict[str, np.ndarray]
     """The swept values per row, by key (the row-major product grid, flattened)."""
     real: np.ndarray
-    """Final real configurations, `(n, 3)`."""
+    """Final real configurations, `(n, 3)` (`(n, 9)` in 3D); a read-only memory map of a
+    file on disk for a large sweep."""
     canonical: np.ndarray
-    """Final canonical configurations, `(n, 3)`."""
+    """Final canonical states, `(n, 3)` (`(n, 9)` in 3D)."""
     status: np.ndarray
     """`Status` values per row."""
     result: dict
     """What `simulate --sweep ... --json` prints."""
+    spool: Path | None = None
+    """The folder of a large sweep's row files (`real.npy`, ...), else `None`."""
 
     def save(self, directory: str | Path) -> list[Path]:
         """Write `sweep.npz` (`real`, `canonical`, the swept values, a per-row `status` name).
+        A large sweep's row files are copied into it as they are, in chunks: its memory
+        stays bounded.
 
         Args:
             directory: where to write; created if missing.
@@ -325,32 +338,91 @@ class SweepRun:
             The paths written.
         """
         path = Path(directory) / "sweep.npz"
-        names = np.asarray([status.name for status in Status])[self.status]
-        arrays = {"real": self.real, "canonical": self.canonical, "status": names, **self.columns}
+        if self.spool is not None:
+
+            def write(p):
+                with zipfile.ZipFile(p, "w", zipfile.ZIP_STORED, allowZip64=True) as archive:
+                    for file in sorted(self.spool.glob("*.npy")):
+                        archive.write(file, arcname=file.name)
+
+            write_atomically(path, write)
+            return [path]
+        arrays = {"real": self.real, "canonical": self.canonical, "status": _status_names(self.status), **self.columns}
         write_atomically(path, lambda p: np.savez(p, **arrays))
         return [path]
 
 
-def sweep_scenario(scenario: Scenario, sweeps: Iterable[str]) -> SweepRun:
-    """Roll out the product grid of `--sweep` specifications in one batched, compiled call.
+def _status_names(codes) -> np.ndarray:
+    return np.asarray([status.name for status in Status])[np.asarray(codes)]
+
+
+class _Rows:
+    """A sweep's per-row arrays, filled chunk by chunk in row order: in memory, or appended to
+    `.npy` files in a folder (plain writes, no memory map: the pages do not stay resident)."""
+
+    def __init__(self, n: int, shapes: dict[str, tuple[tuple, Any]], folder: Path | None):
+        self.folder, self.files, self.arrays = folder, {}, {}
+        self.dtypes = {name: np.dtype(dtype) for name, (_, dtype) in shapes.items()}
+        for name, (shape, dtype) in shapes.items():
+            if folder is None:
+                self.arrays[name] = np.empty((n, *shape), dtype)
+                continue
+            handle = open(folder / f"{name}.npy", "wb")  # noqa: SIM115 - closed in finish
+            header = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
+                      "shape": (n, *shape)}  # fmt: skip
+            np.lib.format.write_array_header_2_0(handle, header)
+            self.files[name] = handle
+
+    def write(self, start: int, values: dict[str, np.ndarray]) -> None:
+        for name, value in values.items():
+            if self.folder is None:
+                self.arrays[name][start : start + len(value)] = value
+            else:
+                self.files[name].write(np.ascontiguousarray(value, dtype=self.dtypes[name]).tobytes())
+
+    def finish(self) -> dict[str, np.ndarray]:
+        for handle in self.files.values():
+            handle.close()
+        if self.folder is None:
+            return self.arrays
+        return {name: np.load(self.folder / f"{name}.npy", mmap_mode="r") for name in self.files}
+
+
+def sweep_scenario(
+    scenario: Scenario, sweeps: Iterable[str], *, devices: int | None = None, chunk: int = SWEEP_CHUNK
+) -> SweepRun:
+    """Roll out the product grid of `--sweep` specifications on the fast path, in fixed
+    blocks sharded over `devices` (`batches.blocked`): the rows' results are the same, bit
+    for bit, on any device count. A large grid runs `chunk` rows a call, its rows spooled to
+    disk, so its memory does not grow with its size.
 
     Args:
         scenario: a loaded scenario with `[needle]`, `[tissue]`, `[entry]`, `[insertion]`.
         sweeps: `KEY=START:STOP:N` strings; several form the row-major product grid.
+        devices: how many devices to shard over (default all).
+        chunk: rows per call of a large sweep, a multiple of `batches.BLOCK`.
 
     Returns:
         The `SweepRun`; its `result["seconds"]` excludes compilation.
 
     Raises:
-        RunError: for a malformed or repeated sweep.
+        RunError: for a malformed or repeated sweep, or more devices than there are.
     """
+    from .batches import BLOCK, Blocked, device_mesh, padded_rows
+
     scenario.require("needle", "tissue", "entry", "insertion")
     axes = [parse_sweep(scenario, text) for text in sweeps]
     keys = [key for key, _ in axes]
     if len(set(keys)) != len(keys):
         raise RunError("--sweep: each KEY may be swept once")
-    grid = np.meshgrid(*[values for _, values in axes], indexing="ij")
-    columns = {key: values.reshape(-1) for key, values in zip(keys, grid)}
+    if chunk % BLOCK:
+        raise RunError(f"a sweep's chunk must be a multiple of {BLOCK} rows, got {chunk}")
+    try:
+        mesh = device_mesh(devices)
+    except ValueError as error:
+        raise RunError(f"--devices {devices}: {error}") from None
+    shape = tuple(len(values) for _, values in axes)
+    n = math.prod(shape)
     solver = scenario.solver(batch=True)
     base = scenario.parameters()
 
@@ -359,31 +431,67 @@ def sweep_scenario(scenario: Scenario, sweeps: Iterable[str]) -> SweepRun:
         end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
         return end.real, end.canonical, end.status
 
-    batch = {key: jnp.asarray(values) for key, values in columns.items()}
-    compiled, compile_seconds = _timed_compile(jax.vmap(one), batch)
-    start = time.perf_counter()
-    real, canonical, codes = (np.asarray(a) for a in jax.block_until_ready(compiled(batch)))
-    seconds = time.perf_counter() - start
-    n = len(codes)
-    counts = np.bincount(codes, minlength=len(Status))
+    blocked = Blocked(one, mesh)
+    # Every call has the same rows (a short last chunk is padded): one compilation.
+    rows = min(chunk, padded_rows(n, BLOCK, mesh.devices.size))
+
+    def blocks(start):
+        stop = min(start + rows, n)
+        index = np.unravel_index(np.arange(start, stop), shape)
+        batch = {key: values[i] for (key, values), i in zip(axes, index, strict=True)}
+        padded = {key: np.concatenate([v, np.repeat(v[-1:], rows - len(v))]) for key, v in batch.items()}
+        return stop, batch, blocked.prepare(padded)
+
+    _, _, example = blocks(0)
+    tick = time.perf_counter()
+    executable = blocked.compiled_function.lower(example).compile()
+    compile_seconds = time.perf_counter() - tick
+    folder = Path(tempfile.mkdtemp(prefix="needlejax-sweep-")) if n > SWEEP_ROWS_PRINTED else None
+    width = jax.eval_shape(one, {key: jax.ShapeDtypeStruct((), float) for key in keys})[0].shape[-1]
+    name_width = max(len(status.name) for status in Status)
+    shapes = {"real": ((width,), float), "canonical": ((width,), float), "status": ((), f"<U{name_width}")}
+    rows_out = _Rows(n, {**shapes, "codes": ((), np.int8), **{key: ((), float) for key in keys}}, folder)
+    counts = np.zeros(len(Status), np.int64)
+    low, high = np.full(width, np.inf), np.full(width, -np.inf)
+    seconds, first_bad = 0.0, None
+    for start in range(0, n, rows):
+        stop, batch, prepared = blocks(start)
+        tick = time.perf_counter()
+        r, c, status = (np.asarray(a) for a in blocked.finish(executable(prepared), stop - start))
+        seconds += time.perf_counter() - tick
+        rows_out.write(start, {"real": r, "canonical": c, "status": _status_names(status), "codes": status, **batch})
+        counts += np.bincount(status, minlength=len(Status))
+        ok = status == Status.ok
+        if ok.any():
+            low, high = np.minimum(low, r[ok].min(axis=0)), np.maximum(high, r[ok].max(axis=0))
+        if first_bad is None and not ok.all():  # interface.md: the first row's status that is not ok
+            first_bad = Status(int(status[np.argmin(ok)])).name
+    arrays = rows_out.finish()
+    if folder is not None:
+        (folder / "codes.npy").unlink()  # the archive holds the names; the run keeps a map of them
+    real, canonical, codes = arrays["real"], arrays["canonical"], arrays["codes"]
     status_counts = {status.name: int(counts[status]) for status in Status if counts[status]}
-    ok = codes == Status.ok
-    names = [Status(int(code)).name for code in codes]
+    small = n <= SWEEP_ROWS_PRINTED
+    names = [Status(int(code)).name for code in codes] if small else None
     result = {
         # ok only when every row is; otherwise the first row's that is not (interface.md)
-        "status": "ok" if ok.all() else names[int(np.argmin(ok))],
+        "status": "ok" if first_bad is None else first_bad,
         "n": n,
+        "devices": int(mesh.devices.size),
         "compile_seconds": compile_seconds,
         "seconds": seconds,
-        "real": real.tolist() if n <= SWEEP_ROWS_PRINTED else None,
-        "statuses": names if n <= SWEEP_ROWS_PRINTED else None,
+        "real": np.asarray(real).tolist() if small else None,
+        "statuses": names,
         "status_counts": status_counts,
         "summary": {
-            "real_min": _floats(real[ok].min(axis=0)) if ok.any() else None,
-            "real_max": _floats(real[ok].max(axis=0)) if ok.any() else None,
+            "real_min": _floats(low) if counts[Status.ok] else None,
+            "real_max": _floats(high) if counts[Status.ok] else None,
         },
     }
-    return SweepRun(columns, real, canonical, codes, result)
+    run = SweepRun({key: arrays[key] for key in keys}, real, canonical, codes, result, folder)
+    if folder is not None:  # the row files live as long as the run
+        weakref.finalize(run, shutil.rmtree, folder, ignore_errors=True)
+    return run
 
 
 # --- plan -----------------------------------------------------------------------------------

@@ -1,0 +1,94 @@
+"""Sweeps in fixed blocks over several devices, and large sweeps streamed in chunks: every
+row the same, bit for bit, on 1, 2 or 4 devices (forced host devices, in subprocesses); a
+chunked sweep equal to a whole one; a million rows in bounded memory."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from test_cli import CACHE, ROOT, run
+
+from needlejax import runs, scenario
+
+BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"
+BREATHING = ROOT / "scenarios" / "3d_breathing.toml"
+
+
+def _sweep(path, spec, devices, *extra):
+    result = run("simulate", path, "--sweep", spec, "--devices", str(devices), "--json", *extra)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+@pytest.mark.parametrize(
+    "path, spec, counts",
+    [(BEVEL, "entry.angle=-1:1:1001", (1, 2, 4)), (BREATHING, "entry.direction.1=-0.3:0.3:301", (1, 4))],
+    ids=["planar-1001-rows", "3d-301-rows"],
+)
+def test_sharded_sweeps_equal_one_device_bitwise(path, spec, counts):
+    """Uneven N: the padding to whole blocks on every device never shows, and JSON floats
+    print every bit, so equal text is equal arrays."""
+    outputs = [_sweep(path, spec, devices) for devices in counts]
+    assert [o["devices"] for o in outputs] == list(counts)
+    first = outputs[0]
+    assert first["n"] == int(spec.rsplit(":", 1)[1]) == len(first["real"])
+    for other in outputs[1:]:
+        assert other["real"] == first["real"] and other["statuses"] == first["statuses"]
+        assert other["summary"] == first["summary"] and other["status_counts"] == first["status_counts"]
+
+
+def test_more_devices_than_there_are_is_refused():
+    flags = "--xla_force_host_platform_device_count=4"
+    result = run("simulate", BEVEL, "--sweep", "entry.angle=-1:1:11", "--devices", "64", "--json", XLA_FLAGS=flags)
+    assert result.returncode == 2 and "--devices 64" in json.loads(result.stdout)["error"]
+
+
+def test_a_chunked_sweep_equals_a_whole_one(tmp_path):
+    """Chunks of 1,024 rows against one call, on a grid larger than the JSON shows: spooled
+    to disk, the same rows, the same summary, the same sweep.npz."""
+    loaded = scenario.load(BEVEL)
+    specs = ["entry.angle=-1:1:101", "tissue.amplitude=0.1:0.3:111"]  # 11,211 rows
+    whole = runs.sweep_scenario(loaded, specs)
+    chunked = runs.sweep_scenario(loaded, specs, chunk=1024)
+    assert whole.result["n"] == 11_211 and whole.result["real"] is None
+    assert isinstance(chunked.real, np.memmap) and chunked.spool is not None
+    np.testing.assert_array_equal(chunked.real, whole.real)
+    np.testing.assert_array_equal(chunked.canonical, whole.canonical)
+    np.testing.assert_array_equal(chunked.status, whole.status)
+    assert chunked.result["summary"] == whole.result["summary"]
+    assert chunked.result["status_counts"] == whole.result["status_counts"]
+    chunked.save(tmp_path)
+    saved = np.load(tmp_path / "sweep.npz")
+    assert set(saved.files) == {"real", "canonical", "status", "entry.angle", "tissue.amplitude"}
+    np.testing.assert_array_equal(saved["real"], whole.real)
+    grid = np.meshgrid(np.linspace(-1, 1, 101), np.linspace(0.1, 0.3, 111), indexing="ij")
+    np.testing.assert_array_equal(saved["tissue.amplitude"], grid[1].reshape(-1))
+    assert set(saved["status"]) == {"ok"}
+
+
+def _peak_memory(rows, out):
+    """Peak resident memory (MB) of `simulate --sweep` over `rows` rows, in a fresh process."""
+    command = [sys.executable, "-m", "needlejax", "simulate", str(BEVEL), "--sweep", f"entry.angle=-1:1:{rows}",
+               "--out", str(out), "--json"]  # fmt: skip
+    probe = (
+        "import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True);"
+        "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_") and k != "EQX_ON_ERROR"}
+    env["NEEDLEJAX_CACHE_DIR"] = str(CACHE)
+    code, kilobytes = subprocess.run([sys.executable, "-c", probe, *command], capture_output=True, text=True,
+                                     env=env, check=True).stdout.split()  # fmt: skip
+    assert code == "0"
+    return int(kilobytes) / 1024
+
+
+def test_a_million_row_sweep_runs_in_bounded_memory(tmp_path):
+    """Its rows alone (real, canonical, angles, status names) are 108 MB; streamed, the peak
+    grows by less than that over a 20,000-row sweep's."""
+    small = _peak_memory(20_000, tmp_path / "small")
+    large = _peak_memory(1_000_000, tmp_path / "large")
+    assert large - small < 100, (small, large)
+    assert np.load(tmp_path / "large" / "sweep.npz")["real"].shape == (1_000_000, 3)
