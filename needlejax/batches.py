@@ -1,4 +1,4 @@
-"""Batches in fixed blocks, sharded over devices with `jax.sharding` and `jax.shard_map`.
+"""Batches in fixed blocks, sharded over devices with `jax.sharding` (`Mesh`, `NamedSharding`).
 
 XLA's results on CPU depend on an array's length at the 1e-14 level: the same `vmap` over
 1,001 rows and over 1,004 padded rows differs in some rows (the vectorised loop's tail). So
@@ -6,8 +6,8 @@ every batch here is padded to whole blocks of `BLOCK` rows on every device, `BLO
 rows at a time; each device runs the vmapped function over its whole blocks, with no tail,
 and the padding is cut off again. A row's result is then the same, bit for bit, on one
 device or on many (tested). Each device vmaps over all its rows at once rather than mapping
-block by block: a `lax.map` over blocks runs 1.5× slower on a 2-core CPU, which no longer
-splits each operation between its cores.
+block by block: a `lax.map` over blocks runs 1.5× slower on a 2-core CPU, which then no
+longer splits each operation between its cores.
 """
 
 from collections.abc import Callable
@@ -65,12 +65,11 @@ class Blocked:
         self.block = block
         """Rows per block."""
         sharding = NamedSharding(self.mesh, P("batch"))
-
-        def per_device(blocks):
-            return jax.vmap(jax.vmap(function))(blocks)
-
-        mapped = jax.shard_map(per_device, mesh=self.mesh, in_specs=P("batch"), out_specs=P("batch"), check_vma=False)
-        self.compiled_function = jax.jit(mapped, in_shardings=sharding, out_shardings=sharding)
+        # jit with the batch axis sharded: XLA's partitioner gives each device its whole
+        # blocks (the rows are independent, so it needs no communication but the loops'
+        # shared trip counts). `shard_map` would do the same by hand, but diffrax's
+        # closure conversion rejects the per-device array types inside it.
+        self.compiled_function = jax.jit(jax.vmap(jax.vmap(function)), in_shardings=sharding, out_shardings=sharding)
         """The jitted function of the blocks (`prepare`'s output): `.lower(blocks).compile()`
         compiles it ahead of a call."""
 
