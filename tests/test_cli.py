@@ -87,9 +87,9 @@ def test_the_planar_3d_scenario_ends_where_the_planar_one_does():
     assert three["insertion_length"] == pytest.approx(two["insertion_length"], rel=1e-9)
 
 
-def test_3d_grad_and_sweep_name_list_items():
-    """--grad entry.direction.1 against central differences of the command's own results, and
-    a sweep over a segment's roll (interface.md, 3D scenarios)."""
+def test_3d_grad_names_list_items():
+    """--grad entry.direction.1 against central differences of the command's own results
+    (interface.md, 3D scenarios; a 3D sweep is in tests/test_scaling.py)."""
     path, key, h = ROOT / "scenarios" / "3d_breathing.toml", "entry.direction.1", 1e-4
     fixed = ("--set", 'solver.method="fixed"')  # the fast path: the command's gradient, compiled quicker
     result, output = run_json("simulate", path, *fixed, "--grad", key, "--grad", "insertion.segments.1.roll")
@@ -99,10 +99,6 @@ def test_3d_grad_and_sweep_name_list_items():
     ends = [run_json("simulate", path, *fixed, "--set", f"{key}={v}")[1]["real"]["position"] for v in (h, -h)]
     central = (np.asarray(ends[0]) - np.asarray(ends[1])) / (2 * h)
     np.testing.assert_allclose(grad["position"], central, rtol=1e-5, atol=1e-6)
-    result, sweep = run_json("simulate", path, "--sweep", "insertion.segments.1.roll=0:3:5")
-    assert result.returncode == 0, result.stderr
-    assert sweep["n"] == 5 and sweep["status_counts"] == {"ok": 5}
-    assert np.asarray(sweep["real"]).shape == (5, 9)  # position, tangent, bevel per row
 
 
 @pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])

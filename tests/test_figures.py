@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import matplotlib
 import numpy as np
@@ -87,9 +88,9 @@ def test_3d_figures_show_the_3d_rollout(tmp_path):
     and an animation whose lattice moves with the tissue."""
     from needlejax import plotting3d
 
-    loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml", ['solver.method="fixed"', "solver.steps=20"])
-    trajectory = runs.simulate_scenario(loaded).trajectory()
-    psi = loaded.tissue_map()
+    loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml")
+    psi, needle, controls, entry, t0 = loaded.problem()
+    trajectory = jax.jit(lambda: nj.simulate(psi, needle, controls, entry, t0, solver=nj.FixedStep(20)))()
     fig = plotting3d.tip_trace3(trajectory)
     valid = np.asarray(trajectory.valid)
     for ax, points in zip(fig.axes, (trajectory.position, trajectory.real_position), strict=True):

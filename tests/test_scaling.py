@@ -35,6 +35,7 @@ def test_sharded_sweeps_equal_one_device_bitwise(path, spec, counts):
     assert [o["devices"] for o in outputs] == list(counts)
     first = outputs[0]
     assert first["n"] == int(spec.rsplit(":", 1)[1]) == len(first["real"])
+    assert {len(row) for row in first["real"]} == {9 if path == BREATHING else 3}  # 3D: position, tangent, bevel
     for other in outputs[1:]:
         assert other["real"] == first["real"] and other["statuses"] == first["statuses"]
         assert other["summary"] == first["summary"] and other["status_counts"] == first["status_counts"]
