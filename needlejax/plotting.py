@@ -200,15 +200,30 @@ def save_simulation(trajectory: Trajectory, speed: float, directory: str | Path,
     Returns:
         The paths written.
     """
+    figures = {
+        "tip_trace": tip_trace(trajectory),
+        "angle_curvature": angle_and_curvature(trajectory),
+        "needle_body": needle_body(trajectory),
+        "insertion_length": insertion_length(trajectory, speed),
+    }
+    return save_figures(figures, directory, prefix=prefix)
+
+
+def save_figures(figures: dict[str, Figure], directory: str | Path, *, prefix: str = "") -> list[Path]:
+    """Write figures as `{prefix}{name}.png` at 110 dpi and close them.
+
+    Args:
+        figures: the figures by file name (without `.png`).
+        directory: where to write; created if missing.
+        prefix: put before every file name.
+
+    Returns:
+        The paths written, in order.
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, fig in (
-        ("tip_trace", tip_trace(trajectory)),
-        ("angle_curvature", angle_and_curvature(trajectory)),
-        ("needle_body", needle_body(trajectory)),
-        ("insertion_length", insertion_length(trajectory, speed)),
-    ):
+    for name, fig in figures.items():
         path = directory / f"{prefix}{name}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)

@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ._custom_types import TissueMap
-from .plotting import write_gif
+from .plotting import save_figures, write_gif
 from .rollout import needle_body
 from .trajectory3d import Trajectory3
 
@@ -237,19 +237,13 @@ def save_simulation3(
     Returns:
         The paths written.
     """
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, fig in (
-        ("tip_trace", tip_trace3(trajectory)),
-        ("needle_body", body3(trajectory, psi)),
-        ("curvature_torsion", curvature_torsion3(trajectory, curvature)),
-    ):
-        path = directory / f"{prefix}{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+    figures = {
+        "tip_trace": tip_trace3(trajectory),
+        "needle_body": body3(trajectory, psi),
+        "curvature_torsion": curvature_torsion3(trajectory, curvature),
+    }
+    written = save_figures(figures, directory, prefix=prefix)
     fig, update, frames = animated3(trajectory, psi)
-    written.append(write_gif(fig, update, frames, directory / f"{prefix}insertion.gif"))
+    written.append(write_gif(fig, update, frames, Path(directory) / f"{prefix}insertion.gif"))
     plt.close(fig)
     return written
