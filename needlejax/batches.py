@@ -88,8 +88,9 @@ class Blocked:
         return jax.tree.map(blocks, batch)
 
     def finish(self, out: Any, n: int) -> Any:
-        """The first `n` rows of a blocked result, as `(n, ...)` arrays."""
-        return jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:])[:n], out)
+        """The first `n` rows of a blocked result, as `(n, ...)` NumPy arrays (views of the
+        fetched result: slicing on the device would copy it once more)."""
+        return jax.tree.map(lambda leaf: np.asarray(leaf).reshape(-1, *leaf.shape[2:])[:n], out)
 
     def __call__(self, batch: Any) -> Any:
         """The function over every row of `batch`: the same results, bit for bit, on any
