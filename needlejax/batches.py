@@ -8,6 +8,9 @@ and the padding is cut off again. A row's result is then the same, bit for bit, 
 device or on many (tested). Each device vmaps over all its rows at once rather than mapping
 block by block: a `lax.map` over blocks runs 1.5× slower on a 2-core CPU, which then no
 longer splits each operation between its cores.
+
+After `jax.distributed.initialize`, the mesh spans every process's devices: each process
+builds the same batch, feeds its own devices their blocks, and gathers every row back.
 """
 
 from collections.abc import Callable
@@ -39,6 +42,10 @@ def device_mesh(devices: int | None = None) -> Mesh:
     count = len(available) if devices is None else devices
     if not 1 <= count <= len(available):
         raise ValueError(f"{count} devices asked for, {len(available)} available ({available[0].platform})")
+    if jax.process_count() > 1 and count != len(available):
+        raise ValueError(
+            f"with {jax.process_count()} processes a sweep runs on all {len(available)} devices, not {count}"
+        )
     return Mesh(np.asarray(available[:count]), ("batch",))
 
 
@@ -64,7 +71,7 @@ class Blocked:
         """The devices."""
         self.block = block
         """Rows per block."""
-        sharding = NamedSharding(self.mesh, P("batch"))
+        self.sharding = sharding = NamedSharding(self.mesh, P("batch"))
         # jit with the batch axis sharded: XLA's partitioner gives each device its whole
         # blocks (the rows are independent, so it needs no communication but the loops'
         # shared trip counts). `shard_map` would do the same by hand, but diffrax's
@@ -83,13 +90,23 @@ class Blocked:
         def blocks(leaf):
             leaf = np.asarray(leaf)
             padding = np.repeat(leaf[-1:], total - n, axis=0)
-            return np.concatenate([leaf, padding]).reshape(total // self.block, self.block, *leaf.shape[1:])
+            leaf = np.concatenate([leaf, padding]).reshape(total // self.block, self.block, *leaf.shape[1:])
+            if jax.process_count() == 1:
+                return leaf
+            # Several processes (`jax.distributed`): each holds the whole batch and hands its
+            # own devices their blocks of one global array.
+            return jax.make_array_from_callback(leaf.shape, self.sharding, lambda index: leaf[index])
 
         return jax.tree.map(blocks, batch)
 
     def finish(self, out: Any, n: int) -> Any:
         """The first `n` rows of a blocked result, as `(n, ...)` NumPy arrays (views of the
-        fetched result: slicing on the device would copy it once more)."""
+        fetched result: slicing on the device would copy it once more). With several
+        processes, every process gathers every row."""
+        if jax.process_count() > 1:
+            from jax.experimental import multihost_utils
+
+            out = multihost_utils.process_allgather(out, tiled=True)
         return jax.tree.map(lambda leaf: np.asarray(leaf).reshape(-1, *leaf.shape[2:])[:n], out)
 
     def __call__(self, batch: Any) -> Any:

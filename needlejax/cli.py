@@ -43,18 +43,31 @@ def _parser() -> argparse.ArgumentParser:
         "--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="batch over a grid (several: product)"
     )
     simulate.add_argument("--out", metavar="DIR", help="write figures and result.json (sweep: sweep.npz) there")
-    simulate.add_argument(
-        "--devices",
-        type=int,
-        metavar="N",
-        help="shard a sweep over N devices (on CPU: N host devices; default: all there are)",
-    )
     plan = commands.add_parser(
         "plan", parents=[common], help="plan an insertion to [target] around [workspace] obstacles"
     )
     plan.add_argument(
-        "--out", metavar="DIR", help="write the tree, real-space snapshots, an animation and plan.json there"
+        "--sweep", action="append", default=[], metavar="KEY=START:STOP:N", help="plan every point of a grid"
     )
+    plan.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the tree, real-space snapshots, an animation and plan.json there (sweep: plan_sweep.npz)",
+    )
+    for command in (simulate, plan):
+        command.add_argument(
+            "--devices",
+            type=int,
+            metavar="N",
+            help="shard a sweep over N devices (on CPU: N host devices; default: all there are)",
+        )
+        command.add_argument(
+            "--processes", type=int, metavar="P", help="run a sweep in P processes (jax.distributed), one per host"
+        )
+        command.add_argument("--process-id", type=int, metavar="I", help="this process's index, 0 to P-1")
+        command.add_argument(
+            "--coordinator", metavar="HOST:PORT", help="where process 0 listens for the others (jax.distributed)"
+        )
     optimize = commands.add_parser(
         "optimize", parents=[common], help="choose the entry (angle, point, time) and durations by gradients"
     )
@@ -90,15 +103,40 @@ def compilation_cache_directory() -> Path | None:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "needlejax" / "jax"
 
 
-def _configure_jax(devices: int | None = None) -> None:
+def distributed_error(args) -> str | None:
+    """What is wrong with a command's `--processes`, `--process-id`, `--coordinator` and
+    `--devices`, before JAX starts; `None` when nothing is."""
+    given = [getattr(args, name, None) is not None for name in ("processes", "process_id", "coordinator")]
+    devices = getattr(args, "devices", None)
+    if devices is not None and devices < 1:
+        return f"--devices {devices}: expected a positive number of devices"
+    if not any(given):
+        return None
+    if not all(given):
+        return "--processes, --process-id and --coordinator go together"
+    if not args.sweep:
+        return "--processes runs a sweep in several processes: give --sweep too"
+    if args.processes < 1 or not 0 <= args.process_id < args.processes:
+        return f"--processes {args.processes} --process-id {args.process_id}: expected 0 <= I < P"
+    host, _, port = args.coordinator.rpartition(":")
+    if not host or not port.isdigit():
+        return f"--coordinator {args.coordinator}: expected HOST:PORT"
+    if devices is not None and devices % args.processes:
+        return f"--devices {devices}: a whole number of devices in each of the {args.processes} processes"
+    return None
+
+
+def _configure_jax(args=None) -> None:
     # Equinox's runtime checks are host callbacks, and JAX never caches an executable that
     # holds one; the rollouts report their failures as statuses (throw=False) instead.
     os.environ.setdefault("EQX_ON_ERROR", "nan")
+    devices, processes = getattr(args, "devices", None), getattr(args, "processes", None)
+    local = devices // processes if devices and processes else devices
     flags = os.environ.get("XLA_FLAGS", "")
-    if devices and devices > 1 and "xla_force_host_platform_device_count" not in flags:
+    if local and local > 1 and "xla_force_host_platform_device_count" not in flags:
         # On CPU, N devices are N host devices, which XLA makes only when asked before JAX
         # starts; an accelerator's devices are its own (and --devices may not exceed them).
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={local}".strip()
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -106,6 +144,12 @@ def _configure_jax(devices: int | None = None) -> None:
     if directory is not None:
         jax.config.update("jax_compilation_cache_dir", str(directory))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    if processes is not None:
+        # CPU devices of several processes talk through gloo; accelerators use their own.
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator, num_processes=processes, process_id=args.process_id
+        )
 
 
 class _Progress:
@@ -155,27 +199,50 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("figures: give a SCENARIO or --thesis, not both")
     if args.command == "figures":
         return _figures(args)
+    problem = distributed_error(args)
+    if problem:
+        print(f"needlejax: {problem}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"status": "error", "error": problem}))
+        return EXIT_BAD_INPUT
+    stdout = None
+    if getattr(args, "processes", None) is not None:
+        # gloo, the CPU collectives, prints to file descriptor 1: standard output holds only
+        # the result, so until then descriptor 1 is standard error.
+        sys.stdout.flush()
+        stdout = os.dup(1)
+        os.dup2(2, 1)
     with _Progress(sys.stderr.isatty()) as progress:
         progress.phase("importing JAX")
-        _configure_jax(getattr(args, "devices", None))
+        _configure_jax(args)
+        import jax
+
         from .runs import RunError
         from .scenario import ScenarioError, load
 
+        lead = jax.process_index() == 0  # with several processes, process 0 reports and writes
         try:
             check_out(args.out)
             scenario = load(args.scenario, args.set)
             run = _run(scenario, args, progress)
-            if args.out:
+            if args.out and lead:
                 progress.phase("writing figures")
                 _headless()
                 save_whole(run.save, args.out)
-        except (ScenarioError, RunError) as error:
-            status = getattr(error, "status", "error")
+            error = None
+        except (ScenarioError, RunError) as caught:
+            error = caught
+        finally:
+            if stdout is not None:
+                sys.stdout.flush()
+                os.dup2(stdout, 1)
+        if error is not None:
             print(f"needlejax: {error}", file=sys.stderr)
             if args.json:
-                print(json.dumps({"status": status, "error": str(error)}))
+                print(json.dumps({"status": getattr(error, "status", "error"), "error": str(error)}))
             return EXIT_BAD_INPUT
-    _report(run, args)
+    if lead:
+        _report(run, args)
     status = run.result["status"]
     if status == "singular_map":  # a sweep row's (a single rollout's raised above)
         return EXIT_BAD_INPUT
@@ -255,8 +322,14 @@ def _figures(args) -> int:
 
 
 def _run(scenario, args, progress):
-    from . import runs
+    from . import runs, sweeps
 
+    devices = getattr(args, "devices", None)
+    if devices is not None and not args.sweep:
+        raise runs.RunError("--devices shards a sweep: give --sweep too")
+    if args.command == "plan" and args.sweep:
+        progress.phase("compiling and planning the sweep")
+        return sweeps.plan_sweep_scenario(scenario, args.sweep, devices=args.devices)
     if args.command == "plan":
         return runs.plan_scenario(
             scenario,
@@ -278,11 +351,7 @@ def _run(scenario, args, progress):
         if args.grad:
             raise runs.RunError("--grad and --sweep cannot be combined")
         progress.phase("compiling and running the sweep")
-        if args.devices is not None and args.devices < 1:
-            raise runs.RunError(f"--devices {args.devices}: expected a positive number of devices")
-        return runs.sweep_scenario(scenario, args.sweep, devices=args.devices)
-    if args.devices is not None:
-        raise runs.RunError("--devices shards a sweep: give --sweep too")
+        return sweeps.sweep_scenario(scenario, args.sweep, devices=args.devices)
     progress.phase("compiling and simulating")
     return runs.simulate_scenario(scenario, grad=args.grad)
 

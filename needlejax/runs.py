@@ -13,22 +13,19 @@ compilation (and, under the command line, the persistent compilation cache).
 
 import dataclasses
 import json
-import math
 import os
-import shutil
 import tempfile
 import time
-import weakref
-import zipfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Bool, Float, Int
 
 from .planning import PlannerConfig, PlanningProblem, Stop
 from .plans import PlanCheck, check_plan
@@ -273,227 +270,6 @@ def _frame(state, canonical: bool = False) -> dict[str, list[float]]:
     return {"position": _floats(position), "tangent": _floats(tangent), "bevel": _floats(bevel)}
 
 
-# --- sweep ----------------------------------------------------------------------------------
-
-
-def parse_sweep(scenario: Scenario, text: str) -> tuple[str, np.ndarray]:
-    """One `--sweep KEY=START:STOP:N`: the key and its grid (`numpy.linspace`, ends included).
-
-    Args:
-        scenario: the scenario whose scalar is swept.
-        text: `KEY=START:STOP:N`.
-
-    Returns:
-        `(key, values)`.
-
-    Raises:
-        RunError: for a malformed sweep; `ScenarioError` for an unknown key.
-    """
-    key, sep, spec = text.partition("=")
-    parts = spec.split(":")
-    if not sep or len(parts) != 3:
-        raise RunError(f"--sweep {text}: expected KEY=START:STOP:N")
-    scenario.check_parameter(key)
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-    except ValueError:
-        raise RunError(f"--sweep {text}: START and STOP must be numbers and N an integer") from None
-    if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
-        raise RunError(f"--sweep {text}: N must be positive and START, STOP finite")
-    return key, np.linspace(start, stop, count)
-
-
-SWEEP_CHUNK = 128 * 1024
-"""Rows rolled out per call of a large sweep (a multiple of `batches.BLOCK`): what bounds
-its memory. The rows go to disk as they come when there are more than `SWEEP_ROWS_PRINTED`."""
-
-
-@dataclasses.dataclass
-class SweepRun:
-    """A grid of one scenario's scalars rolled out in batches on the fast path."""
-
-    columns: dict[str, np.ndarray]
-    """The swept values per row, by key (the row-major product grid, flattened)."""
-    real: np.ndarray
-    """Final real configurations, `(n, 3)` (`(n, 9)` in 3D); a read-only memory map of a
-    file on disk for a large sweep."""
-    canonical: np.ndarray
-    """Final canonical states, `(n, 3)` (`(n, 9)` in 3D)."""
-    status: np.ndarray
-    """`Status` values per row."""
-    result: dict
-    """What `simulate --sweep ... --json` prints."""
-    spool: Path | None = None
-    """The folder of a large sweep's row files (`real.npy`, ...), else `None`."""
-
-    def save(self, directory: str | Path) -> list[Path]:
-        """Write `sweep.npz` (`real`, `canonical`, the swept values, a per-row `status` name).
-        A large sweep's row files are copied into it as they are, in chunks: its memory
-        stays bounded.
-
-        Args:
-            directory: where to write; created if missing.
-
-        Returns:
-            The paths written.
-        """
-        path = Path(directory) / "sweep.npz"
-        if self.spool is not None:
-
-            def write(p):
-                with zipfile.ZipFile(p, "w", zipfile.ZIP_STORED, allowZip64=True) as archive:
-                    for file in sorted(self.spool.glob("*.npy")):
-                        archive.write(file, arcname=file.name)
-
-            write_atomically(path, write)
-            return [path]
-        arrays = {"real": self.real, "canonical": self.canonical, "status": _status_names(self.status), **self.columns}
-        write_atomically(path, lambda p: np.savez(p, **arrays))
-        return [path]
-
-
-def _status_names(codes) -> np.ndarray:
-    return np.asarray([status.name for status in Status])[np.asarray(codes)]
-
-
-class _Rows:
-    """A sweep's per-row arrays, filled chunk by chunk in row order: in memory, or appended to
-    `.npy` files in a folder (plain writes, no memory map: the pages do not stay resident)."""
-
-    def __init__(self, n: int, shapes: dict[str, tuple[tuple, Any]], folder: Path | None):
-        self.folder, self.files, self.arrays = folder, {}, {}
-        self.dtypes = {name: np.dtype(dtype) for name, (_, dtype) in shapes.items()}
-        for name, (shape, dtype) in shapes.items():
-            if folder is None:
-                self.arrays[name] = np.empty((n, *shape), dtype)
-                continue
-            handle = open(folder / f"{name}.npy", "wb")  # noqa: SIM115 - closed in finish
-            header = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
-                      "shape": (n, *shape)}  # fmt: skip
-            np.lib.format.write_array_header_2_0(handle, header)
-            self.files[name] = handle
-
-    def write(self, start: int, values: dict[str, np.ndarray]) -> None:
-        for name, value in values.items():
-            if self.folder is None:
-                self.arrays[name][start : start + len(value)] = value
-            else:
-                self.files[name].write(np.ascontiguousarray(value, dtype=self.dtypes[name]).tobytes())
-
-    def finish(self) -> dict[str, np.ndarray]:
-        for handle in self.files.values():
-            handle.close()
-        if self.folder is None:
-            return self.arrays
-        return {name: np.load(self.folder / f"{name}.npy", mmap_mode="r") for name in self.files}
-
-
-def sweep_scenario(
-    scenario: Scenario, sweeps: Iterable[str], *, devices: int | None = None, chunk: int = SWEEP_CHUNK
-) -> SweepRun:
-    """Roll out the product grid of `--sweep` specifications on the fast path, in fixed
-    blocks sharded over `devices` (`batches.blocked`): the rows' results are the same, bit
-    for bit, on any device count. A large grid runs `chunk` rows a call, its rows spooled to
-    disk, so its memory does not grow with its size.
-
-    Args:
-        scenario: a loaded scenario with `[needle]`, `[tissue]`, `[entry]`, `[insertion]`.
-        sweeps: `KEY=START:STOP:N` strings; several form the row-major product grid.
-        devices: how many devices to shard over (default all).
-        chunk: rows per call of a large sweep, a multiple of `batches.BLOCK`.
-
-    Returns:
-        The `SweepRun`; its `result["seconds"]` excludes compilation.
-
-    Raises:
-        RunError: for a malformed or repeated sweep, or more devices than there are.
-    """
-    from .batches import BLOCK, Blocked, device_mesh, padded_rows
-
-    scenario.require("needle", "tissue", "entry", "insertion")
-    axes = [parse_sweep(scenario, text) for text in sweeps]
-    keys = [key for key, _ in axes]
-    if len(set(keys)) != len(keys):
-        raise RunError("--sweep: each KEY may be swept once")
-    if chunk % BLOCK:
-        raise RunError(f"a sweep's chunk must be a multiple of {BLOCK} rows, got {chunk}")
-    try:
-        mesh = device_mesh(devices)
-    except ValueError as error:
-        raise RunError(f"--devices {devices}: {error}") from None
-    shape = tuple(len(values) for _, values in axes)
-    n = math.prod(shape)
-    solver = scenario.solver(batch=True)
-    base = scenario.parameters()
-
-    def one(row):
-        psi, needle, controls, entry, t0 = scenario.problem({**base, **row}, varying=keys)
-        end = simulate_endpoint(psi, needle, controls, entry, t0, solver=solver)
-        return end.real, end.canonical, end.status
-
-    blocked = Blocked(one, mesh)
-    # Every call has the same rows (a short last chunk is padded): one compilation.
-    rows = min(chunk, padded_rows(n, BLOCK, mesh.devices.size))
-
-    def blocks(start):
-        stop = min(start + rows, n)
-        index = np.unravel_index(np.arange(start, stop), shape)
-        batch = {key: values[i] for (key, values), i in zip(axes, index, strict=True)}
-        padded = {key: np.concatenate([v, np.repeat(v[-1:], rows - len(v))]) for key, v in batch.items()}
-        return stop, batch, blocked.prepare(padded)
-
-    _, _, example = blocks(0)
-    tick = time.perf_counter()
-    executable = blocked.compiled_function.lower(example).compile()
-    compile_seconds = time.perf_counter() - tick
-    folder = Path(tempfile.mkdtemp(prefix="needlejax-sweep-")) if n > SWEEP_ROWS_PRINTED else None
-    width = jax.eval_shape(one, {key: jax.ShapeDtypeStruct((), float) for key in keys})[0].shape[-1]
-    name_width = max(len(status.name) for status in Status)
-    shapes = {"real": ((width,), float), "canonical": ((width,), float), "status": ((), f"<U{name_width}")}
-    rows_out = _Rows(n, {**shapes, "codes": ((), np.int8), **{key: ((), float) for key in keys}}, folder)
-    counts = np.zeros(len(Status), np.int64)
-    low, high = np.full(width, np.inf), np.full(width, -np.inf)
-    seconds, first_bad = 0.0, None
-    for start in range(0, n, rows):
-        stop, batch, prepared = blocks(start)
-        tick = time.perf_counter()
-        r, c, status = (np.asarray(a) for a in blocked.finish(executable(prepared), stop - start))
-        seconds += time.perf_counter() - tick
-        rows_out.write(start, {"real": r, "canonical": c, "status": _status_names(status), "codes": status, **batch})
-        counts += np.bincount(status, minlength=len(Status))
-        ok = status == Status.ok
-        if ok.any():
-            low, high = np.minimum(low, r[ok].min(axis=0)), np.maximum(high, r[ok].max(axis=0))
-        if first_bad is None and not ok.all():  # interface.md: the first row's status that is not ok
-            first_bad = Status(int(status[np.argmin(ok)])).name
-    arrays = rows_out.finish()
-    if folder is not None:
-        (folder / "codes.npy").unlink()  # the archive holds the names; the run keeps a map of them
-    real, canonical, codes = arrays["real"], arrays["canonical"], arrays["codes"]
-    status_counts = {status.name: int(counts[status]) for status in Status if counts[status]}
-    small = n <= SWEEP_ROWS_PRINTED
-    names = [Status(int(code)).name for code in codes] if small else None
-    result = {
-        # ok only when every row is; otherwise the first row's that is not (interface.md)
-        "status": "ok" if first_bad is None else first_bad,
-        "n": n,
-        "devices": int(mesh.devices.size),
-        "compile_seconds": compile_seconds,
-        "seconds": seconds,
-        "real": np.asarray(real).tolist() if small else None,
-        "statuses": names,
-        "status_counts": status_counts,
-        "summary": {
-            "real_min": _floats(low) if counts[Status.ok] else None,
-            "real_max": _floats(high) if counts[Status.ok] else None,
-        },
-    }
-    run = SweepRun({key: arrays[key] for key in keys}, real, canonical, codes, result, folder)
-    if folder is not None:  # the row files live as long as the run
-        weakref.finalize(run, shutil.rmtree, folder, ignore_errors=True)
-    return run
-
-
 # --- plan -----------------------------------------------------------------------------------
 
 
@@ -504,6 +280,70 @@ def _padded(rows: np.ndarray, count: int) -> Controls:
     padded = np.zeros((size, 2), rows.dtype)
     padded[:count] = rows[:count]
     return Controls(jnp.asarray(padded[:, 0]), jnp.asarray(padded[:, 1]))
+
+
+class PlanSummary(NamedTuple):
+    """What a plan's JSON says, without its tree: the rows of a plan sweep (`jax.vmap` over
+    problems gives one of these with a leading axis)."""
+
+    found: Bool[Array, ""]
+    stop: Int[Array, ""]
+    controls: Float[Array, "2C 2"]
+    count: Int[Array, ""]
+    reach_time: Float[Array, ""]
+    final_canonical: Float[Array, " 3"]
+    drawn: Int[Array, ""]
+    nodes: Int[Array, ""]
+    closest: Float[Array, ""]
+
+    @classmethod
+    def of(cls, planned: Plan) -> "PlanSummary":
+        """The summary of a `Plan` (traced or not)."""
+        tree = planned.tree
+        return cls(
+            planned.found, tree.stop, planned.controls, planned.count, planned.reach_time, planned.final_canonical,
+            tree.drawn, tree.count, tree.closest,
+        )  # fmt: skip
+
+
+def plan_json(summary: PlanSummary) -> dict:
+    """`plan --json`'s fields of one plan (interface.md), `final_real` still `None`."""
+    found = bool(summary.found)
+    rows = np.asarray(summary.controls)[: int(summary.count)]
+    return {
+        "status": "found" if found else "not_found",
+        "stop": Stop(int(summary.stop)).name,
+        "controls": [[int(bevel), float(duration)] for bevel, duration in rows],
+        "reach_time": float(summary.reach_time) if found else None,
+        "iterations": int(summary.drawn),
+        "nodes": int(summary.nodes),
+        "final_canonical": _floats(summary.final_canonical) if found else None,
+        "final_real": None,
+        "closest": float(summary.closest),
+    }
+
+
+def verify(problem: PlanningProblem, summary: PlanSummary, result: dict) -> PlanCheck:
+    """Re-simulate a found plan accurately (`VERIFY_SOLVER`) and fill `result`'s
+    `final_real` and `verified`.
+
+    Args:
+        problem: the planning problem.
+        summary: the plan (one, unbatched).
+        result: the plan's JSON (`plan_json`), updated in place.
+
+    Returns:
+        The `PlanCheck`.
+    """
+    final = jnp.asarray(summary.final_canonical), jnp.asarray(summary.reach_time)
+    result["final_real"] = _floats(_final_real(problem.needle, problem.tissue, *final))
+    controls = _padded(np.asarray(summary.controls), int(summary.count))
+    check = check_plan(
+        problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, problem.workspace,
+        solver=VERIFY_SOLVER,
+    )  # fmt: skip
+    result["verified"] = bool(check.ok)
+    return check
 
 
 @dataclasses.dataclass
@@ -570,35 +410,18 @@ def plan_scenario(
     if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
         planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start
-    tree, found = planned.tree, bool(planned.found)
-    result = {
-        "status": "found" if found else "not_found",
-        "stop": Stop(int(tree.stop)).name,
-        "controls": [[bevel, duration] for bevel, duration in planned.segments()],
-        "reach_time": float(planned.reach_time) if found else None,
-        "iterations": int(tree.drawn),
-        "nodes": int(tree.count),
-        "final_canonical": _floats(planned.final_canonical) if found else None,
-        "final_real": None,
-        "closest": float(tree.closest),
-        "compile_seconds": compile_seconds,
-        "plan_seconds": plan_seconds,
-    }
+    found = bool(planned.found)
+    summary = PlanSummary.of(planned)
+    result = plan_json(summary)
+    result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
     check = None
     if not found:
-        reason = _singular_reason(problem, tree)
+        reason = _singular_reason(problem, planned.tree)
         if reason:
             result["reason"] = reason
     if found:
         phase("verify")
-        final_real = _final_real(problem.needle, problem.tissue, planned.final_canonical, planned.reach_time)
-        result["final_real"] = _floats(final_real)
-        controls = _padded(np.asarray(planned.controls), int(planned.count))
-        check = check_plan(
-            problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, problem.workspace,
-            solver=VERIFY_SOLVER,
-        )  # fmt: skip
-        result["verified"] = bool(check.ok)
+        check = verify(problem, summary, result)
     return PlanRun(problem, config, planned, check, result)
 
 

@@ -173,15 +173,32 @@ class Scenario:
             values.update({f"insertion.segments.{index}.{key}": float(segment[key]) for key in keys})
         return values
 
-    def check_parameter(self, key: str) -> None:
-        """Raise unless `key` names one of `parameters()`.
+    def planning_parameters(self) -> dict[str, float]:
+        """Every scalar a plan depends on, by dotted path: what `plan --sweep` may name.
+        entry.x/y/angle/time, needle.curvature/speed/rotation_time, numeric tissue
+        parameters, and planner.seed/goal_bias/clearance/segment_times.N (N indexes the
+        segment times, also when the file gives one `segment_time`)."""
+        self.require("needle", "tissue", "entry")
+        values = {key: value for key, value in self.parameters().items() if not key.startswith("insertion.")}
+        values["needle.rotation_time"] = float(self.data["needle"]["rotation_time"])
+        settings = self.planner_settings()
+        for key in ("seed", "goal_bias", "clearance"):
+            values[f"planner.{key}"] = float(settings[key])
+        values.update({f"planner.segment_times.{i}": float(d) for i, d in enumerate(settings["segment_times"])})
+        return values
+
+    def check_parameter(self, key: str, *, planning: bool = False) -> None:
+        """Raise unless `key` names one of `parameters()` (`planning_parameters()` when
+        `planning`).
 
         Args:
             key: a dotted key such as `"entry.angle"`.
+            planning: check against the planner's scalars.
         """
-        if key not in self.parameters():
-            names = ", ".join(self.parameters())
-            raise self.fail(key, f"not a differentiable scenario scalar (one of: {names})")
+        known = self.planning_parameters() if planning else self.parameters()
+        if key not in known:
+            what = "planning scenario scalar" if planning else "differentiable scenario scalar"
+            raise self.fail(key, f"not a {what} (one of: {', '.join(known)})")
 
     def tissue_map(self, values: Mapping[str, Any] | None = None) -> TissueMap:
         """The tissue map.
@@ -214,7 +231,7 @@ class Scenario:
         return (Needle3 if self.dimension == 3 else Needle)(
             curvature=values.get("needle.curvature", table["curvature"]),
             speed=values.get("needle.speed", table["speed"]),
-            rotation_time=table["rotation_time"],
+            rotation_time=values.get("needle.rotation_time", table["rotation_time"]),
         )
 
     def problem(
@@ -278,21 +295,31 @@ class Scenario:
         self.require("workspace", "target")
         return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], self.target_outline())
 
-    def planning_problem(self) -> PlanningProblem:
+    def planning_problem(self, values: Mapping[str, Any] | None = None) -> PlanningProblem:
         """The `PlanningProblem` of `[needle]`, `[tissue]`, `[entry]`, `[workspace]`,
-        `[target]` and `[planner]`."""
+        `[target]` and `[planner]`.
+
+        Args:
+            values: any scalar of `planning_parameters()` by dotted path, replacing the
+                file's (traced or not; `planner.seed` an integer).
+
+        Returns:
+            The problem.
+        """
         self.require("needle", "tissue", "entry", "workspace", "target")
-        data, settings = self.data, self.planner_settings()
+        merged = {**self.planning_parameters(), **(values or {})}
+        times = len(self.planner_settings()["segment_times"])
         return PlanningProblem(
-            tissue=self.tissue_map(),
-            needle=self.needle(),
-            entry=jnp.asarray([data["entry"][k] for k in ("x", "y", "angle")], dtype=float),
+            tissue=self.tissue_map(values),
+            needle=self.needle(merged),
+            entry=jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")]),
             workspace=self.workspace(),
-            entry_time=float(data["entry"]["time"]),
-            segment_times=[float(d) for d in settings["segment_times"]],
-            goal_bias=float(settings["goal_bias"]),
-            clearance=float(settings["clearance"]),
-            key=settings["seed"],
+            entry_time=jnp.asarray(merged["entry.time"], dtype=float),
+            segment_times=jnp.stack([jnp.asarray(merged[f"planner.segment_times.{i}"], float) for i in range(times)]),
+            goal_bias=jnp.asarray(merged["planner.goal_bias"], dtype=float),
+            clearance=jnp.asarray(merged["planner.clearance"], dtype=float),
+            # the file's seed as the integer it is; a swept seed comes as an integer array
+            key=values["planner.seed"] if "planner.seed" in (values or {}) else self.planner_settings()["seed"],
         )
 
     def planner_settings(self) -> dict[str, Any]:
