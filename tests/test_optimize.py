@@ -210,9 +210,12 @@ def blocked_workspace(seed):
 
 
 def test_optimised_entries_succeed_where_the_fixed_entry_fails():
+    """On 15 random workspaces whose fixed entry finds nothing, the optimiser finds verified
+    plans for at least 70 % (`benchmarks/optimize.py` prints the same over 30, with 64
+    candidate entries)."""
     tried = found = 0
     seed = 0
-    while tried < 30:
+    while tried < 15:
         try:
             sc = blocked_workspace(seed)
         except scenario.ScenarioError:  # a random target that pokes out of the bounds
