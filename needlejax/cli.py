@@ -148,8 +148,9 @@ def _configure_jax(args=None) -> None:
         # CPU devices of several processes talk through gloo; accelerators use their own.
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(
-            coordinator_address=args.coordinator, num_processes=processes, process_id=args.process_id
-        )
+            coordinator_address=args.coordinator, num_processes=processes, process_id=args.process_id,
+            initialization_timeout=int(os.environ.get("NEEDLEJAX_INITIALIZATION_TIMEOUT", "300")),
+        )  # fmt: skip
 
 
 class _Progress:

@@ -410,18 +410,15 @@ def plan_scenario(
     if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
         planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
     plan_seconds = time.perf_counter() - start
-    found = bool(planned.found)
     summary = PlanSummary.of(planned)
     result = plan_json(summary)
     result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
     check = None
-    if not found:
-        reason = _singular_reason(problem, planned.tree)
-        if reason:
-            result["reason"] = reason
-    if found:
+    if bool(planned.found):
         phase("verify")
         check = verify(problem, summary, result)
+    elif reason := _singular_reason(problem, planned.tree):
+        result["reason"] = reason
     return PlanRun(problem, config, planned, check, result)
 
 

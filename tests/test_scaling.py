@@ -158,7 +158,7 @@ def test_two_processes_give_the_single_process_sweep():
             stderr=subprocess.PIPE,
             text=True,
             cwd=ROOT,
-            env={**os.environ, "NEEDLEJAX_CACHE_DIR": str(CACHE)},
+            env={**os.environ, "NEEDLEJAX_CACHE_DIR": str(CACHE), "NEEDLEJAX_INITIALIZATION_TIMEOUT": "120"},
         )  # fmt: skip
         for index in (0, 1)
     ]
