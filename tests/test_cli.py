@@ -125,18 +125,17 @@ def test_grad_matches_central_differences():
     keys = ["entry.angle", "tissue.amplitude", "needle.curvature", "insertion.segments.0.duration"]
     result, output = run_json("simulate", scenario, *[f"--grad={k}" for k in keys])
     assert result.returncode == 0, result.stderr
+    # Central differences from one sweep, a 2⁴ factorial design of ±h on every key: the mean
+    # of the rows at +h on a key minus the mean at -h, over 2h, is its derivative to O(h²),
+    # the other keys' steps cancelling by symmetry. One compilation instead of four.
     values = load(scenario).parameters()
-    for key in keys:
-        h = 1e-4 * (abs(values[key]) or 1.0)
-        _, sweep = run_json(
-            "simulate",
-            scenario,
-            "--set",
-            'solver.method="adaptive"',
-            "--sweep",
-            f"{key}={values[key] - h}:{values[key] + h}:2",
-        )
-        fd = (np.array(sweep["real"][1]) - np.array(sweep["real"][0])) / (2 * h)
+    steps = {key: 1e-4 * (abs(values[key]) or 1.0) for key in keys}
+    sweeps = [f"--sweep={key}={values[key] - h}:{values[key] + h}:2" for key, h in steps.items()]
+    _, sweep = run_json("simulate", scenario, "--set", 'solver.method="adaptive"', *sweeps)
+    rows = np.asarray(sweep["real"]).reshape(*[2] * len(keys), 3)  # row-major: one axis a key
+    for axis, (key, h) in enumerate(steps.items()):
+        up, down = np.take(rows, 1, axis=axis), np.take(rows, 0, axis=axis)
+        fd = (up - down).reshape(-1, 3).mean(axis=0) / (2 * h)
         grad = np.array(output["grad"][key]["real"])
         assert np.linalg.norm(grad - fd) <= 1e-6 * np.linalg.norm(fd), key
         assert len(output["grad"][key]["canonical"]) == 3
