@@ -402,10 +402,11 @@ def plan_sweep_scenario(
         summary = blocked.finish(executable(blocked.prepare(_padded(grid.rows(start, stop), rows))), stop - start)
         seconds += time.perf_counter() - tick
         found[start:stop], reach_time[start:stop] = summary.found, np.where(summary.found, summary.reach_time, np.nan)
-        for i in np.flatnonzero(summary.found):
+        earliest = np.argsort(np.where(summary.found, summary.reach_time, np.inf), kind="stable")[:VERIFY_TRIES]
+        for i in earliest[summary.found[earliest]]:
             row = PlanSummary(*(field[i] for field in summary))
             candidates.append((float(summary.reach_time[i]), start + int(i), row))
-        candidates = sorted(candidates, key=lambda c: c[:2])[:VERIFY_TRIES]
+        candidates = sorted(candidates, key=lambda c: c[:2])[:VERIFY_TRIES]  # ties: the lower row
     best = None
     for _, row, summary in candidates:
         values = {key: column[0] for key, column in grid.rows(row, row + 1).items()}
