@@ -146,7 +146,10 @@ def _configure_jax(args=None) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     if processes is not None:
         # CPU devices of several processes talk through gloo; accelerators use their own.
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        try:
+            jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        except AttributeError:  # a JAX without the option chooses its CPU collectives itself
+            pass
         jax.distributed.initialize(
             coordinator_address=args.coordinator, num_processes=processes, process_id=args.process_id,
             initialization_timeout=int(os.environ.get("NEEDLEJAX_INITIALIZATION_TIMEOUT", "300")),
