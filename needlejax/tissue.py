@@ -101,11 +101,9 @@ class PeriodicStretch(AbstractMap):
         return jnp.stack([(1.0 + self.amplitude * jnp.sin(self.omega * t)) * p[0], p[1]])
 
 
-class Identity3(AbstractMap):
-    """The stationary, undeformed 3D tissue: `psi(p, t) = p`."""
-
-    def __call__(self, p: Point, t: ScalarLike) -> Point:
-        return p
+class Identity3(Identity):
+    """The stationary, undeformed 3D tissue: `psi(p, t) = p` (`Identity`, named for 3D
+    scenario files)."""
 
 
 class Scale3(AbstractMap):
