@@ -361,7 +361,8 @@ def _run(scenario, args, progress):
 
 
 def _report(run, args) -> None:
-    from .runs import SWEEP_ROWS_PRINTED, PlanRun
+    from .runs import PlanRun
+    from .sweeps import SWEEP_ROWS_PRINTED
 
     result = run.result
     if isinstance(run, PlanRun) and result.get("verified") is False:

@@ -42,8 +42,6 @@ the error)."""
 VERIFY_BUCKET = 8
 """Plans are verified padded to a multiple of this many segments: one compilation serves
 them all."""
-SWEEP_ROWS_PRINTED = 10_000
-"""Above this many rows a sweep's JSON holds no rows; `save` writes them to `sweep.npz`."""
 
 
 class RunError(ValueError):

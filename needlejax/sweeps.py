@@ -28,9 +28,11 @@ import numpy as np
 
 from .batches import BLOCK, Blocked, device_mesh, padded_rows
 from .rollout import Status, simulate_endpoint
-from .runs import SWEEP_ROWS_PRINTED, PlanSummary, RunError, _floats, _save, plan_json, verify, write_atomically
+from .runs import PlanSummary, RunError, _floats, _save, plan_json, verify, write_atomically
 from .scenario import Scenario
 
+SWEEP_ROWS_PRINTED = 10_000
+"""Above this many rows a sweep's JSON holds no rows; `save` writes them to `sweep.npz`."""
 SWEEP_CHUNK = 128 * 1024
 """Rows rolled out per call of a large sweep (a multiple of `batches.BLOCK`): what bounds
 its memory. The rows go to disk as they come when there are more than `SWEEP_ROWS_PRINTED`."""
