@@ -373,6 +373,17 @@ class PlanRun:
         return _save(directory, lambda d: save_plan(self.plan, self.problem, self.config, d), "plan.json", self.result)
 
 
+def _one_step(problem: PlanningProblem) -> PlanningProblem:
+    """The problem with its bounds shrunk to the entry's tip: every child leaves them, so the
+    tree ends after one step. Run once on a fresh executable, it pays the first call's setup
+    (about a millisecond on a 2-core CPU: buffers, the runtime's per-executable state), which
+    `plan_seconds` then leaves out, as the library's later calls do."""
+    tip = problem.needle.position(jnp.asarray(problem.entry))
+    return eqx.tree_at(
+        lambda p: p.workspace.bounds, problem, jnp.concatenate([tip, tip]).astype(problem.workspace.bounds.dtype)
+    )
+
+
 def plan_scenario(
     scenario: Scenario,
     *,
@@ -402,6 +413,10 @@ def plan_scenario(
     durations = problem.segment_times.shape[0]
     capacity = config.first_capacity(durations)
     executable, compile_seconds = compiled(grow, problem, config=config, capacity=capacity, on_step=on_step)
+    if on_step is None:  # a warm-up would move the progress bar
+        start = time.perf_counter()
+        jax.block_until_ready(executable(_one_step(problem), config=config, capacity=capacity, on_step=None))
+        compile_seconds += time.perf_counter() - start
     phase("plan")
     start = time.perf_counter()
     planned = jax.block_until_ready(executable(problem, config=config, capacity=capacity, on_step=on_step))
