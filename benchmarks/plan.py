@@ -209,35 +209,50 @@ def serial_ratio(rounds: int) -> None:
 
 
 def vmapped(repeat: int) -> None:
-    """K seeds of plan_single_obstacle in one vmapped call against K single calls."""
+    """K seeds of plan_single_obstacle in one vmapped call against K single calls: in turn (a
+    CPU's way), and in lockstep (an accelerator's, forced here) for comparison."""
     problem = Problem.from_file(ROOT / "scenarios" / "plan_single_obstacle.toml")
     print("\nmany problems per call: K seeds of plan_single_obstacle, one jax.vmap call against K single calls")
-    for stop in ("budget", "first_solution"):
-        config = problem.config(stop=stop)
-        for K in (8, 64):
-            problems = [problem.problem(key=seed) for seed in range(K)]
-            stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *problems)
-            batched = eqx.filter_jit(jax.vmap(lambda p, c=config: nj.plan(p, config=c)))
+    default = rrt._lockstep
+    try:
+        for lockstep in (False, True):
+            rrt._lockstep = lambda lockstep=lockstep: lockstep
+            jax.clear_caches()  # the batched traces hold the batching rule's choice
+            for stop in ("budget", "first_solution"):
+                config = problem.config(stop=stop)
+                for K in (8, 64):
+                    batched_s, singles_s, ratio = _vmap_against_singles(problem, config, K, repeat)
+                    print(
+                        f"  {'lockstep' if lockstep else 'in turn':<8} stop = {stop:<15} K = {K:>2}: one call "
+                        f"{batched_s * 1e3:7.1f} ms, {K} calls {singles_s * 1e3:7.1f} ms, ratio {ratio:.2f}"
+                        + (" (target <= 1.0)" if stop == "budget" else " (trees stop at different steps: reported only)")
+                    )
+    finally:
+        rrt._lockstep = default
 
-            def singles(problems=problems, config=config):
-                return [jax.block_until_ready(nj.plan(p, config=config)) for p in problems]
 
-            jax.block_until_ready(batched(stacked))
-            singles()
-            ratios, batched_s, singles_s = [], [], []
-            for _ in range(repeat):  # interleaved: the machine is noisy
-                start = time.perf_counter()
-                jax.block_until_ready(batched(stacked))
-                batched_s.append(time.perf_counter() - start)
-                start = time.perf_counter()
-                singles()
-                singles_s.append(time.perf_counter() - start)
-                ratios.append(batched_s[-1] / singles_s[-1])
-            print(
-                f"  stop = {stop:<15} K = {K:>2}: one call {statistics.median(batched_s) * 1e3:7.1f} ms, "
-                f"{K} calls {statistics.median(singles_s) * 1e3:7.1f} ms, ratio {statistics.median(ratios):.2f}"
-                + (" (target <= 1.0)" if stop == "budget" else " (trees stop at different steps: reported only)")
-            )
+def _vmap_against_singles(problem: "Problem", config, K: int, repeat: int) -> tuple[float, float, float]:
+    """Median seconds of one vmapped call over K seeds and of K single calls, and the median
+    of their ratios (interleaved: the machine is noisy)."""
+    problems = [problem.problem(key=seed) for seed in range(K)]
+    stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *problems)
+    batched = eqx.filter_jit(jax.vmap(lambda p: nj.plan(p, config=config)))
+
+    def singles():
+        return [jax.block_until_ready(nj.plan(p, config=config)) for p in problems]
+
+    jax.block_until_ready(batched(stacked))
+    singles()
+    ratios, batched_s, singles_s = [], [], []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        jax.block_until_ready(batched(stacked))
+        batched_s.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        singles()
+        singles_s.append(time.perf_counter() - start)
+        ratios.append(batched_s[-1] / singles_s[-1])
+    return statistics.median(batched_s), statistics.median(singles_s), statistics.median(ratios)
 
 
 def budgets(repeat: int) -> None:

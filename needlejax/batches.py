@@ -64,9 +64,11 @@ class Blocked:
             of each leaf).
         mesh: a one-axis mesh named `"batch"` (`device_mesh`); default one device.
         block: rows per block.
+        per_device: run each device's blocks apart, in a `shard_map` (for a function that
+            batches as a loop over its rows, as the planner does on a CPU).
     """
 
-    def __init__(self, function: Callable, mesh: Mesh | None = None, *, block: int = BLOCK):
+    def __init__(self, function: Callable, mesh: Mesh | None = None, *, block: int = BLOCK, per_device: bool = False):
         self.mesh = device_mesh(1) if mesh is None else mesh
         """The devices."""
         self.block = block
@@ -74,9 +76,15 @@ class Blocked:
         self.sharding = sharding = NamedSharding(self.mesh, P("batch"))
         # jit with the batch axis sharded: XLA's partitioner gives each device its whole
         # blocks (the rows are independent, so it needs no communication but the loops'
-        # shared trip counts). `shard_map` would do the same by hand, but diffrax's
-        # closure conversion rejects the per-device array types inside it.
-        self.compiled_function = jax.jit(jax.vmap(jax.vmap(function)), in_shardings=sharding, out_shardings=sharding)
+        # shared trip counts). It cannot split a loop over rows, which the planner's
+        # batching rule makes of a CPU's rows (`rrt._in_turn`): with `per_device`, each
+        # device runs its own blocks in a `shard_map`. Not for everything: diffrax's closure
+        # conversion rejects the per-device array types inside one (`check_vma=False` is
+        # for a `lax.cond`'s skipped branch, whose zeros are typed as on every device).
+        blocks = jax.vmap(jax.vmap(function))
+        if per_device:
+            blocks = jax.shard_map(blocks, mesh=self.mesh, in_specs=P("batch"), out_specs=P("batch"), check_vma=False)
+        self.compiled_function = jax.jit(blocks, in_shardings=sharding, out_shardings=sharding)
         """The jitted function of the blocks (`prepare`'s output): `.lower(blocks).compile()`
         compiles it ahead of a call."""
 

@@ -444,8 +444,51 @@ def grow(
     Returns:
         The `Plan`, with its `Tree`.
     """
-    state = _begin(problem, config, capacity or config.nodes(problem.segment_times.shape[0]))
-    return _finish(_advance(state, problem, config, on_step, propagate, valid, goal), problem)
+    dynamic, static = eqx.partition(problem, eqx.is_array)
+    capacity = capacity or config.nodes(problem.segment_times.shape[0])
+
+    def run(dynamic):
+        problem = eqx.combine(dynamic, static)
+        state = _begin(problem, config, capacity)
+        return _finish(_advance(state, problem, config, on_step, propagate, valid, goal), problem)
+
+    return _in_turn(run)(dynamic)
+
+
+def _lockstep() -> bool:
+    """Whether a vmapped planner grows its trees in lockstep (on an accelerator) rather than
+    in turn (on a CPU)."""
+    return jax.default_backend() != "cpu"
+
+
+def _in_turn(run: Callable) -> Callable:
+    """`run` (of one pytree of arrays), whose `vmap` on a CPU runs the problems one after
+    another in one loop (`lax.map`), and elsewhere in lockstep.
+
+    On XLA's CPU runtime a single tree's kernels are small and run one after another at
+    little cost each; in lockstep the same step's kernels are K times larger and run as a
+    dataflow graph over the thread pool, whose scheduling costs more than the arithmetic
+    it batches: 8 trees in lockstep cost 1.2-1.4x as much as 8 calls, in turn 0.7x
+    (`docs/planner.md`, "Speed"). An accelerator wants the lockstep batch."""
+    batched = jax.custom_batching.custom_vmap(run)
+
+    @batched.def_vmap
+    def rule(axis_size, in_batched, dynamic):
+        (in_batched,) = in_batched  # one flag per leaf of the one argument
+        if _lockstep():
+            out = jax.vmap(run, in_axes=(jax.tree.map(lambda b: 0 if b else None, in_batched),))(dynamic)
+        else:
+            leaves, treedef = jax.tree.flatten(dynamic)
+            flags = jax.tree.leaves(in_batched)
+
+            def one(rows):
+                rows = iter(rows)
+                return batched(jax.tree.unflatten(treedef, [next(rows) if f else x for x, f in zip(leaves, flags)]))
+
+            out = jax.lax.map(one, [x for x, f in zip(leaves, flags) if f])
+        return out, jax.tree.map(lambda _: True, out)
+
+    return batched
 
 
 @eqx.filter_jit

@@ -392,7 +392,7 @@ def plan_sweep_scenario(
     def one(row):
         return PlanSummary.of(plan(scenario.planning_problem(row), config=config))
 
-    blocked = Blocked(one, mesh, block=PLAN_BLOCK)
+    blocked = Blocked(one, mesh, block=PLAN_BLOCK, per_device=True)
     rows = min(chunk, padded_rows(n, PLAN_BLOCK, mesh.devices.size))
     executable, compile_seconds = _compile(blocked, blocked.prepare(_padded(grid.rows(0, min(rows, n)), rows)))
     found, reach_time = np.zeros(n, bool), np.full(n, np.nan)

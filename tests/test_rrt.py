@@ -16,7 +16,7 @@ from thesis import CHAPTER_4
 
 import needlejax as nj
 from needlejax import geometry as g
-from needlejax import planning
+from needlejax import planning, rrt
 from needlejax.scenario import load
 from needlejax.workspaces import random_workspace
 
@@ -341,11 +341,16 @@ def test_no_retrace_for_another_problem_of_the_same_sizes():
     assert int(plan.tree.count) > 1 and float(plan.tree.time[0]) == 3.0
 
 
-def test_vmap_over_problems_equals_one_by_one():
+@pytest.mark.parametrize("lockstep", [False, True], ids=["in turn", "lockstep"])
+def test_vmap_over_problems_equals_one_by_one(lockstep, monkeypatch):
     """Problems differing in entry angle, entry time, map amplitude and seed, planned in one
-    vmapped call: each tree is the single-problem tree, node for node (states to rounding:
-    XLA fuses the batched arithmetic differently, at the 1e-15 level)."""
-    base = Problem.from_scenario(ROOT / "scenarios" / "plan_single_obstacle.toml", iterations=120)
+    vmapped call, in turn (a CPU's default) or in lockstep (an accelerator's): each tree is
+    the single-problem tree, node for node (states to rounding: XLA fuses the batched
+    arithmetic differently, at the 1e-15 level)."""
+    asked = []
+    monkeypatch.setattr(rrt, "_lockstep", lambda: asked.append(lockstep) or lockstep)
+    # A budget of its own for each way: jit caches the batched trace, batching rule included.
+    base = Problem.from_scenario(ROOT / "scenarios" / "plan_single_obstacle.toml", iterations=120 + lockstep)
     angles, times, amplitudes, seeds = [np.pi / 3, 1.0, 1.2], [0.0, 5.0, 12.0], [0.2, 0.1, 0.25], [0, 1, 2]
     problems = [
         base.problem(
@@ -367,6 +372,7 @@ def test_vmap_over_problems_equals_one_by_one():
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
         np.testing.assert_allclose(np.asarray(single.controls), np.asarray(batched.controls[i]), rtol=1e-12)
     assert len({int(c) for c in batched.tree.count}) > 1  # the problems really differ
+    assert asked  # the planner's batching rule chose the way
 
 
 def test_deterministic_for_a_seed():
