@@ -138,12 +138,15 @@ class _Columns(NamedTuple):
     pause: int
     expanded: int
     goal: int
+    reach: slice
+    """The frontier: the canonical position of a node a sample may pick (neither expanded
+    nor a goal), +inf for every other row."""
     width: int
 
     @classmethod
     def of(cls, n: int, d: int) -> "_Columns":
         base = n + d
-        return cls(slice(0, n), slice(n, base), *range(base, base + 7))
+        return cls(slice(0, n), slice(n, base), *range(base, base + 6), slice(base + 6, base + 6 + d), base + 6 + d)
 
 
 def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
@@ -168,56 +171,24 @@ def _cut(path: TipPath, index) -> TipPath:
     )
 
 
-def _nearest(points: Float[Array, "b 2"], frontier: Float[Array, "2 P"]) -> Int[Array, " b"]:
+def _nearest_parts(points: Float[Array, "b 2"], frontier: Float[Array, "2 P"]):
     """Each point's nearest frontier node (ties: the lower index), searched in rows of `LANES`:
-    each row's least squared distance, the first row holding the least, the place in it."""
+    each row's least squared distance, the first row holding the least, the place in it.
+    Returns `(row, lane)`: the node is `row·LANES + lane`."""
     offset_x, offset_y = points[:, 0, None] - frontier[0], points[:, 1, None] - frontier[1]
     distance2 = (offset_x * offset_x + offset_y * offset_y).reshape(points.shape[0], -1, LANES)
     row = jnp.argmin(jnp.min(distance2, axis=2), axis=1)
     lane = jnp.argmin(jnp.take_along_axis(distance2, row[:, None, None], axis=1)[:, 0], axis=1)
-    return (row * LANES + lane).astype(jnp.int32)
+    return row, lane
 
 
-def _append(nodes, frontier, count, new, grown, order, goal, position: slice):
-    """The node array with the `grown` rows of `new` written, in order, from row `count` on,
-    and the frontier with those that are not goals (goal nodes are leaves).
-
-    Dynamic slices, not a scatter (`docs/planner.md`, "Speed"): a block of `m` rows from
-    `count`, or from earlier where it would pass the end; the rows it covers that are not new
-    keep what they held."""
-    capacity, m = nodes.shape[0], new.shape[0]
-    if capacity < m:  # arrays smaller than one step's children (a tiny fixed capacity)
-        padded = jnp.concatenate([nodes, jnp.zeros((m - capacity, nodes.shape[1]), nodes.dtype)])
-        padded, frontier = _append(padded, frontier, count, new, grown, order, goal, position)
-        return padded[:capacity], frontier
-    start = jnp.minimum(count, capacity - m)
-    rank = start + jnp.arange(m) - count  # each covered row's place among the new ones
-    match = grown[None, :] & (order[None, :] - 1 == rank[:, None])
-    fresh, child = jnp.any(match, axis=1), jnp.argmax(match, axis=1)
-    placed = new[child]
-    rows = jnp.where(fresh[:, None], placed, jax.lax.dynamic_slice_in_dim(nodes, start, m))
-    reach = jnp.where(
-        fresh & ~goal[child],
-        placed[:, position].T,
-        jax.lax.dynamic_slice(frontier, (jnp.zeros_like(start), start), (2, m)),
-    )
-    return (
-        jax.lax.dynamic_update_slice_in_dim(nodes, rows, start, 0),
-        jax.lax.dynamic_update_slice(frontier, reach, (jnp.zeros_like(start), start)),
-    )
-
-
-def _mark_expanded(nodes, frontier, pick, marked, column: int):
-    """The `expanded` flag set, and the node taken off the frontier, for each picked node that
-    a `marked` sample took (a node two samples picked is marked if either took it)."""
-    zero, column = jnp.zeros((), pick.dtype), jnp.asarray(column, pick.dtype)  # indices of one type
-    for b in range(pick.shape[0]):
-        taken = jnp.any((pick == pick[b]) & marked)
-        flag = jnp.where(taken, 1.0, nodes[pick[b], column]).astype(nodes.dtype)
-        reach = jnp.where(taken, jnp.inf, frontier[:, pick[b]])
-        nodes = jax.lax.dynamic_update_slice(nodes, flag.reshape(1, 1), (pick[b], column))
-        frontier = jax.lax.dynamic_update_slice(frontier, reach[:, None], (zero, pick[b]))
-    return nodes, frontier
+def _marked(picked, pick, marked, columns: _Columns) -> Float[Array, "b F"]:
+    """The picked rows with `expanded` set and the node taken off the frontier, for each
+    node a `marked` sample took (a node two samples picked is marked if either took it)."""
+    taken = jnp.any((pick[:, None] == pick[None, :]) & marked[None, :], axis=1)[:, None]
+    flag = jnp.where(taken, 1.0, picked[:, columns.expanded, None])
+    reach = jnp.where(taken, jnp.inf, picked[:, columns.reach])
+    return picked.at[:, columns.expanded, None].set(flag).at[:, columns.reach].set(reach)
 
 
 def _nothing(fn):
@@ -226,12 +197,11 @@ def _nothing(fn):
 
 
 class _Growth(NamedTuple):
-    """The loop's state: the node array, the frontier and four counters."""
+    """The loop's state: the node array and four counters."""
 
-    nodes: Float[Array, "C F"]
-    frontier: Float[Array, "2 P"]
-    """The canonical position of each node a sample may pick (neither expanded nor a goal),
-    +inf elsewhere; `P ≥ C` a multiple of `LANES`."""
+    nodes: Float[Array, "R F"]
+    """`R ≥ C` rows, a multiple of `LANES` and at least one step's children; the rows past
+    the capacity `C` are never nodes."""
     count: Int[Array, ""]
     drawn: Int[Array, ""]
     stop: Int[Array, ""]
@@ -239,45 +209,86 @@ class _Growth(NamedTuple):
     """Nodes neither expanded nor goals: none left means the tree is exhausted."""
 
 
+class _Tally(NamedTuple):
+    """Where each of the inner loop's integers sits in its one array."""
+
+    step: int = 0
+    """The step within the chunk."""
+    running: int = 1
+    at: int = 2
+    """Where the last step wrote its block (the count before it)."""
+    count: int = 3
+    """`count, drawn, stop, unexpanded` from here on, as in `_Growth`."""
+    drawn: int = 4
+    stop: int = 5
+
+
+_TALLY = _Tally()
+
+
 def _layout(problem: PlanningProblem) -> _Columns:
     entry = jnp.asarray(problem.entry)
     return _Columns.of(entry.shape[0], problem.needle.position(entry).shape[0])
 
 
-def _frontier_size(rows: int) -> int:
-    return -(-rows // LANES) * LANES
+def _step_children(problem: PlanningProblem, config: PlannerConfig) -> int:
+    """The most nodes one step adds."""
+    return config.batch * children(problem.segment_times).bevel.shape[0]
+
+
+def _rows(capacity: int, step_children: int) -> int:
+    """The node array's rows for `capacity` nodes: room for one step's block past them, in
+    whole rows of `LANES`."""
+    return -(-(capacity + step_children) // LANES) * LANES
 
 
 def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _Growth:
-    """A tree holding the entry alone, in node arrays of `capacity` rows."""
+    """A tree holding the entry alone, in a node array for `capacity` nodes."""
     entry = jnp.asarray(problem.entry)
     dtype = entry.dtype
+    columns = _layout(problem)
     root_position = problem.needle.position(entry)
     root_goal = in_target(root_position, problem.workspace.target)
     root = jnp.concatenate(
-        [entry, root_position, jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal]).astype(dtype)]
+        [
+            entry,
+            root_position,
+            jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal]).astype(dtype),
+            jnp.where(root_goal, jnp.inf, root_position),
+        ]
     )
-    nodes = jnp.zeros((capacity, _layout(problem).width), dtype).at[0].set(root)
-    step_children = config.batch * children(problem.segment_times).bevel.shape[0]  # the most one step adds
-    frontier = jnp.full((2, _frontier_size(max(capacity, step_children))), jnp.inf, dtype)
-    frontier = frontier.at[:, 0].set(jnp.where(root_goal, jnp.inf, root_position))
+    nodes = (
+        jnp.zeros((_rows(capacity, _step_children(problem, config)), columns.width), dtype)
+        .at[:, columns.reach]
+        .set(jnp.inf)
+    )
+    nodes = nodes.at[0].set(root)
     stop = jnp.where(root_goal & (config.stop == "first_solution"), Stop.first_solution, Stop.running)
-    return _Growth(nodes, frontier, jnp.int32(1), jnp.int32(0), stop.astype(jnp.int32), (~root_goal).astype(jnp.int32))
+    return _Growth(nodes, jnp.int32(1), jnp.int32(0), stop.astype(jnp.int32), (~root_goal).astype(jnp.int32))
 
 
-def _widen(state: _Growth, capacity: int) -> _Growth:
-    """The same tree in node arrays of `capacity` rows, growing again (the step that found the
-    arrays full changed nothing, so it runs again as if nothing had happened)."""
-    nodes = jnp.zeros((capacity, state.nodes.shape[1]), state.nodes.dtype).at[: state.nodes.shape[0]].set(state.nodes)
-    size = max(_frontier_size(capacity), state.frontier.shape[1])
-    frontier = jnp.full((2, size), jnp.inf, state.frontier.dtype).at[:, : state.frontier.shape[1]].set(state.frontier)
-    return state._replace(nodes=nodes, frontier=frontier, stop=jnp.int32(Stop.running))
+def _widen(state: _Growth, problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _Growth:
+    """The same tree in a node array for `capacity` nodes, growing again (the step that found
+    the array full changed nothing, so it runs again as if nothing had happened)."""
+    columns = _layout(problem)
+    old = state.nodes
+    rows = _rows(capacity, _step_children(problem, config))
+    nodes = jnp.zeros((rows, old.shape[1]), old.dtype).at[:, columns.reach].set(jnp.inf).at[: old.shape[0]].set(old)
+    return state._replace(nodes=nodes, stop=jnp.int32(Stop.running))
 
 
 def _advance(
-    state: _Growth, problem: PlanningProblem, config: PlannerConfig, on_step, propagate, valid, goal, aligned=True
+    state: _Growth,
+    problem: PlanningProblem,
+    config: PlannerConfig,
+    capacity: int,
+    on_step,
+    propagate,
+    valid,
+    goal,
+    aligned=True,
 ) -> _Growth:
-    """Grow until the budget, exhaustion, the first solution, or full node arrays. `aligned`
+    """Grow until the budget, exhaustion, the first solution, or `capacity` nodes. `aligned`
     (static) promises that `state.drawn` is a multiple of `CHUNK·batch`, as it is from the
     start; a loop resumed after growing its arrays may be anywhere."""
     goal_test = goal or _GOALS[config.goal]
@@ -285,7 +296,6 @@ def _advance(
     psi, needle = problem.tissue, problem.needle
     dtype = state.nodes.dtype
     n, batch = config.iterations, config.batch
-    capacity = state.nodes.shape[0]
     segment_times = problem.segment_times.astype(dtype)
     options = children(segment_times)
     width = options.bevel.shape[0]  # children per expansion
@@ -321,18 +331,22 @@ def _advance(
             rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options, counts
         )
 
-    def step(carry, points):
-        nodes, frontier, count, drawn, stop, unexpanded = carry
+    m = batch * width  # the most nodes one step adds
+    bevel = jnp.tile(options.bevel, batch)
+
+    free = jnp.zeros((m, columns.width), dtype).at[:, columns.reach].set(jnp.inf)  # a row past the last node
+
+    def grow_step(picked, pick, counters):
+        """One step on small arrays (the picked rows): the `m` rows to write from row `count`
+        on (the new nodes in order, then free rows), the picked rows to write back, and the
+        new counters."""
+        count, drawn, stop, unexpanded = counters
         running = (stop == Stop.running) & (drawn < n)
-        exhausted = unexpanded == 0  # counted, not reduced from the frontier: one kernel less
+        exhausted = unexpanded == 0  # counted, not reduced from the frontier
         active = running & ~exhausted & (drawn + jnp.arange(batch) < n)
-        pick = _nearest(points, frontier)
         earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
         effective = active & ~jnp.any(earlier & active[None, :], axis=1)
-        picked = nodes[pick]
-        # A branch of its own: XLA's CPU runtime runs a branch whose buffers are all small as
-        # a plain sequence of kernels (the step's own are scheduled as a dataflow graph, at a
-        # cost per kernel); and a stopped tree skips the rollouts (under vmap, a select).
+        # An exhausted tree skips the rollouts (under vmap, a select).
         child_end, pause, child_ok, hit = jax.lax.cond(jnp.any(effective), expand, _nothing(expand), picked)
         child_end, pause, hit = child_end.reshape(-1, end_width), pause.reshape(-1), hit.reshape(-1)
         feasible = jnp.repeat(effective, width) & child_ok.reshape(-1)
@@ -340,25 +354,15 @@ def _advance(
         added = order[-1]
         full = count + added > capacity
         grown = feasible & ~full
-        bevel = jnp.tile(options.bevel, batch)
-        new = jnp.concatenate(
-            [
-                child_end,
-                jnp.stack(
-                    [jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype)],
-                    axis=1,
-                ),
-            ],
-            axis=1,
-        )
-        nodes, frontier = _append(nodes, frontier, count, new, grown, order, hit, columns.position)
+        reach = jnp.where(hit[:, None], jnp.inf, child_end[:, columns.position])
+        flags = [jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype)]
+        new = jnp.concatenate([child_end, jnp.stack(flags, axis=1), reach], axis=1)
+        match = grown[None, :] & (order[None, :] - 1 == jnp.arange(m)[:, None])  # row r: the r-th new node
+        block = jnp.where(jnp.any(match, axis=1)[:, None], new[jnp.argmax(match, axis=1)], free)
         marked = effective & ~full  # the picks that count as expanded
-        nodes, frontier = _mark_expanded(nodes, frontier, pick, marked, columns.expanded)
+        picked = _marked(picked, pick, marked, columns)
         stepped = running & ~exhausted & ~full
-        count = jnp.where(stepped, count + added, count).astype(jnp.int32)
         change = _running_count(grown & ~hit)[-1] - _running_count(marked)[-1]
-        unexpanded = jnp.where(stepped, unexpanded + change, unexpanded).astype(jnp.int32)
-        drawn = jnp.where(stepped, jnp.minimum(drawn + batch, n), drawn).astype(jnp.int32)
         found = jnp.any(grown & hit)
         stop = jnp.where(
             running,
@@ -368,30 +372,74 @@ def _advance(
                 Stop.running,
             ),
             stop,
-        ).astype(jnp.int32)
+        )
+        count = jnp.where(stepped, count + added, count)
+        unexpanded = jnp.where(stepped, unexpanded + change, unexpanded)
+        drawn = jnp.where(stepped, jnp.minimum(drawn + batch, n), drawn)
         if on_step is not None:
             jax.debug.callback(lambda d, c, r: on_step(d, c) if r else None, drawn, count, stepped, ordered=True)
-        return _Growth(nodes, frontier, count, drawn, stop, unexpanded), None
+        return block, picked, tuple(c.astype(jnp.int32) for c in (count, drawn, stop, unexpanded))
+
+    def step(carry):
+        # Only the node array's reads and writes out here, seven kernels, which XLA's CPU
+        # runtime then runs one after another (`docs/planner.md`, "Speed"); the rest of the
+        # step runs in a branch on small arrays, skipped once the tree has stopped. The rows
+        # from `count` on are free (zeros, off the frontier) and the array has `m` rows past
+        # the capacity, so a step writes its block at `count` without reading it first. The
+        # loop's integers are one array (`_TALLY`): each loose scalar would be a copy here.
+        points, nodes, tally = carry
+        row, lane = _nearest_parts(points[tally[_TALLY.step]], nodes[:, columns.reach].T)
+        pick = row * LANES + lane
+        picked = nodes[pick]
+
+        def grown(picked, row, lane, tally):
+            counters = tuple(tally[_TALLY.count :])
+            block, picked, after = grow_step(picked, (row * LANES + lane).astype(jnp.int32), counters)
+            running = (after[2] == Stop.running) & (after[1] < n)
+            return block, picked, jnp.stack([tally[_TALLY.step] + 1, running, tally[_TALLY.count], *after])
+
+        def idle(picked, row, lane, tally):
+            block = jnp.zeros_like(free).at[:, columns.reach].set(jnp.inf)
+            return block, picked, tally.at[_TALLY.step].add(1).at[_TALLY.at].set(tally[_TALLY.count])
+
+        block, picked, tally = jax.lax.cond(tally[_TALLY.running] > 0, grown, idle, picked, row, lane, tally)
+        nodes = jax.lax.dynamic_update_slice_in_dim(nodes, block, tally[_TALLY.at], 0)
+        for b in range(batch):
+            nodes = jax.lax.dynamic_update_slice_in_dim(nodes, picked[b, None], pick[b], 0)
+        return points, nodes, tally
 
     def chunk(carry):
         # Aligned, a chunk of CHUNK steps starts at a multiple of CHUNK·batch samples: whole
         # blocks. Otherwise one block more, and the chunk's window cut out of them.
+        nodes, tally = carry
+        drawn = tally[_TALLY.drawn]
         count = CHUNK * batch
         blocks = count // SAMPLE_BLOCK + (0 if aligned else 1)
         points = jax.vmap(lambda b: sample_block(problem, b, candidates=config.candidates))(
-            carry.drawn // SAMPLE_BLOCK + jnp.arange(blocks)
+            drawn // SAMPLE_BLOCK + jnp.arange(blocks)
         ).reshape(-1, 2)
         if not aligned:
-            points = jax.lax.dynamic_slice_in_dim(points, carry.drawn % SAMPLE_BLOCK, count)
-        return jax.lax.scan(step, carry, points.reshape(CHUNK, batch, 2))[0]
+            points = jax.lax.dynamic_slice_in_dim(points, drawn % SAMPLE_BLOCK, count)
+        slot = jnp.arange(tally.shape[0])  # step 0, running (the loop runs while it does): one kernel
+        tally = jnp.where(slot == _TALLY.step, 0, jnp.where(slot == _TALLY.running, 1, tally))
+        _, nodes, tally = jax.lax.while_loop(
+            lambda c: c[2][_TALLY.step] < CHUNK, step, (points.reshape(CHUNK, batch, 2), nodes, tally)
+        )
+        return nodes, tally
 
-    return jax.lax.while_loop(lambda c: (c.stop == Stop.running) & (c.drawn < n), chunk, state)
+    def running(carry):
+        tally = carry[1]
+        return (tally[_TALLY.stop] == Stop.running) & (tally[_TALLY.drawn] < n)
+
+    tally = jnp.stack([0, 1, state.count, state.count, state.drawn, state.stop, state.unexpanded]).astype(jnp.int32)
+    nodes, tally = jax.lax.while_loop(running, chunk, (state.nodes, tally))
+    return _Growth(nodes, *tally[_TALLY.count :])
 
 
-def _finish(state: _Growth, problem: PlanningProblem) -> "Plan":
+def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
     """The `Tree` of a finished loop, and its best plan."""
     columns = _layout(problem)
-    nodes, count = state.nodes, state.count
+    nodes, count = state.nodes[:capacity], state.count
     is_node = jnp.arange(nodes.shape[0]) < count
     is_goal = is_node & (nodes[:, columns.goal] > 0)
     time = nodes[:, columns.time]
@@ -450,7 +498,7 @@ def grow(
     def run(dynamic):
         problem = eqx.combine(dynamic, static)
         state = _begin(problem, config, capacity)
-        return _finish(_advance(state, problem, config, on_step, propagate, valid, goal), problem)
+        return _finish(_advance(state, problem, config, capacity, on_step, propagate, valid, goal), problem, capacity)
 
     return _in_turn(run)(dynamic)
 
@@ -495,8 +543,8 @@ def _in_turn(run: Callable) -> Callable:
 def _first(problem, config, capacity, on_step, propagate, valid, goal):
     """The whole run at the first capacity in one call, and the loop's state to resume from
     should the arrays have filled."""
-    state = _advance(_begin(problem, config, capacity), problem, config, on_step, propagate, valid, goal)
-    return state, _finish(state, problem)
+    state = _advance(_begin(problem, config, capacity), problem, config, capacity, on_step, propagate, valid, goal)
+    return state, _finish(state, problem, capacity)
 
 
 _advance_jit = eqx.filter_jit(_advance)
@@ -556,8 +604,10 @@ def plan(
     state, result = _first(problem, config, capacity, *pieces.values())
     while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
         capacity = min(2 * capacity, config.nodes(durations))
-        state = _advance_jit(_widen(state, capacity), problem, config, *pieces.values(), aligned=False)
-        result = _finish_jit(state, problem)
+        state = _advance_jit(
+            _widen(state, problem, config, capacity), problem, config, capacity, *pieces.values(), aligned=False
+        )
+        result = _finish_jit(state, problem, capacity)
     return result
 
 
