@@ -445,18 +445,25 @@ def propagate(
     count = steps if count is None else count
     advance = _fixed_step(needle, psi, control, method, t, control.duration, count, min_determinant)
 
+    n = q.shape[0]
+
     def step(carry, i):
-        y, s, status, moving = advance(*carry, i)
-        # One saved row a step (time, state, flag): one write per step, not three.
-        return (y, s, status), jnp.concatenate([s[None], y, moving.astype(dtype)[None]])
+        # The carry is one array (time, state, status): each loop-carried value is a copy, a
+        # kernel of its own, every step on XLA's CPU runtime. One saved row a step (time,
+        # state, flag): one write per step, not three.
+        y, s, status, moving = advance(carry[1 : n + 1], carry[0], carry[n + 1].astype(jnp.int32), i)
+        return jnp.concatenate([s[None], y, status.astype(dtype)[None]]), jnp.concatenate(
+            [s[None], y, moving.astype(dtype)[None]]
+        )
 
     # One segment of few steps for a handful of children: an (n,) carry is cheaper here
     # than the component carry of the batch rollouts (fewer kernels a step).
     status = jnp.where(needle.determinant(psi, q, t) > min_determinant, Status.ok, Status.singular_map)
     start = jnp.where(status == Status.ok, needle.start_segment(psi, control, q, t), q)
-    (end, t_end, status), saved = jax.lax.scan(
-        step, (start, t, status.astype(jnp.int32)), jnp.arange(steps, dtype=dtype)
+    last, saved = jax.lax.scan(
+        step, jnp.concatenate([t[None], start, status.astype(dtype)[None]]), jnp.arange(steps, dtype=dtype)
     )
+    end, t_end, status = last[1 : n + 1], last[0], last[n + 1].astype(jnp.int32)
     ts, ys, moving = saved[:, 0], saved[:, 1:-1], saved[:, -1] > 0
     status = jnp.where(
         (status == Status.ok) & (needle.determinant(psi, end, t_end) <= min_determinant), Status.singular_map, status

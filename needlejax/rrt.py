@@ -184,11 +184,12 @@ def _nearest_parts(points: Float[Array, "b 2"], frontier: Float[Array, "2 P"]):
 
 def _marked(picked, pick, marked, columns: _Columns) -> Float[Array, "b F"]:
     """The picked rows with `expanded` set and the node taken off the frontier, for each
-    node a `marked` sample took (a node two samples picked is marked if either took it)."""
+    node a `marked` sample took (a node two samples picked is marked if either took it).
+    One select over the rows' columns (an indexed update would be two kernels and a copy)."""
     taken = jnp.any((pick[:, None] == pick[None, :]) & marked[None, :], axis=1)[:, None]
-    flag = jnp.where(taken, 1.0, picked[:, columns.expanded, None])
-    reach = jnp.where(taken, jnp.inf, picked[:, columns.reach])
-    return picked.at[:, columns.expanded, None].set(flag).at[:, columns.reach].set(reach)
+    column = jnp.arange(picked.shape[1])
+    reach = (column >= columns.reach.start) & (column < columns.reach.stop)
+    return jnp.where(taken & (column == columns.expanded), 1.0, jnp.where(taken & reach, jnp.inf, picked))
 
 
 def _nothing(fn):
@@ -344,8 +345,11 @@ def _advance(
         running = (stop == Stop.running) & (drawn < n)
         exhausted = unexpanded == 0  # counted, not reduced from the frontier
         active = running & ~exhausted & (drawn + jnp.arange(batch) < n)
-        earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
-        effective = active & ~jnp.any(earlier & active[None, :], axis=1)
+        if batch == 1:
+            effective = active
+        else:  # a pick an earlier active sample of the step took is spent without effect
+            earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
+            effective = active & ~jnp.any(earlier & active[None, :], axis=1)
         # An exhausted tree skips the rollouts (under vmap, a select).
         child_end, pause, child_ok, hit = jax.lax.cond(jnp.any(effective), expand, _nothing(expand), picked)
         child_end, pause, hit = child_end.reshape(-1, end_width), pause.reshape(-1), hit.reshape(-1)
@@ -400,7 +404,9 @@ def _advance(
 
         def idle(picked, row, lane, tally):
             block = jnp.zeros_like(free).at[:, columns.reach].set(jnp.inf)
-            return block, picked, tally.at[_TALLY.step].add(1).at[_TALLY.at].set(tally[_TALLY.count])
+            slot = jnp.arange(tally.shape[0])  # step + 1, at = count: one select, not two updates
+            tally = jnp.where(slot == _TALLY.at, tally[_TALLY.count], tally + (slot == _TALLY.step))
+            return block, picked, tally
 
         block, picked, tally = jax.lax.cond(tally[_TALLY.running] > 0, grown, idle, picked, row, lane, tally)
         nodes = jax.lax.dynamic_update_slice_in_dim(nodes, block, tally[_TALLY.at], 0)
