@@ -7,12 +7,13 @@ fixes every choice made here: the sample budget, what "expanded" means, goal nod
 leaves, the batched frontier, the stop reasons and ties.
 
 What makes a step cheap on XLA's CPU runtime, where every kernel launch costs about as much
-as the arithmetic of a small one (`docs/planner.md`, "Speed"): the nodes live in one array,
-so a step reads one row and writes a block of rows; the nearest node is searched over a
-frontier array in rows of `LANES`; the rollouts run in a branch of their own; and the loop
-runs in chunks of `CHUNK` steps, so the samples of a chunk are drawn in one vectorised call
-and the per-problem stop test (a select over the whole state under `vmap`) is paid once a
-chunk, not once a step.
+as the arithmetic of a small one (`docs/planner.md`, "Speed"): the nodes and the frontier
+live in one array, so a step reads one row and writes a block of rows and the picked row,
+with its bookkeeping in a branch on small arrays; the nearest node is searched over the
+frontier columns in rows of `LANES`; the rollouts run in a branch of their own; and the
+loop runs in chunks of `CHUNK` steps, so the samples of a chunk are drawn in one vectorised
+call and the loop's stop test is paid once a chunk, not once a step. On a CPU a vmapped
+planner grows its trees in turn (`_in_turn`).
 
 A `PlanningProblem` is a pytree, so `jax.vmap(lambda p: plan(p, config=c))` plans many
 problems (entry angles, entry times, map parameters, seeds) in one call.
@@ -335,14 +336,20 @@ def _advance(
     m = batch * width  # the most nodes one step adds
     bevel = jnp.tile(options.bevel, batch)
 
-    free = jnp.zeros((m, columns.width), dtype).at[:, columns.reach].set(jnp.inf)  # a row past the last node
+    def free_rows():
+        """Rows past the last node: zeros, off the frontier (made where they are used: a
+        constant passed into a branch is a copy kernel)."""
+        return jnp.zeros((m, columns.width), dtype).at[:, columns.reach].set(jnp.inf)
+
+    def is_running(stop, drawn):
+        return (stop == Stop.running) & (drawn < n)
 
     def grow_step(picked, pick, counters):
         """One step on small arrays (the picked rows): the `m` rows to write from row `count`
         on (the new nodes in order, then free rows), the picked rows to write back, and the
         new counters."""
         count, drawn, stop, unexpanded = counters
-        running = (stop == Stop.running) & (drawn < n)
+        running = is_running(stop, drawn)
         exhausted = unexpanded == 0  # counted, not reduced from the frontier
         active = running & ~exhausted & (drawn + jnp.arange(batch) < n)
         if batch == 1:
@@ -362,7 +369,7 @@ def _advance(
         flags = [jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype)]
         new = jnp.concatenate([child_end, jnp.stack(flags, axis=1), reach], axis=1)
         match = grown[None, :] & (order[None, :] - 1 == jnp.arange(m)[:, None])  # row r: the r-th new node
-        block = jnp.where(jnp.any(match, axis=1)[:, None], new[jnp.argmax(match, axis=1)], free)
+        block = jnp.where(jnp.any(match, axis=1)[:, None], new[jnp.argmax(match, axis=1)], free_rows())
         marked = effective & ~full  # the picks that count as expanded
         picked = _marked(picked, pick, marked, columns)
         stepped = running & ~exhausted & ~full
@@ -385,7 +392,7 @@ def _advance(
         return block, picked, tuple(c.astype(jnp.int32) for c in (count, drawn, stop, unexpanded))
 
     def step(carry):
-        # Only the node array's reads and writes out here, seven kernels, which XLA's CPU
+        # Only the node array's reads and writes out here, eight kernels, which XLA's CPU
         # runtime then runs one after another (`docs/planner.md`, "Speed"); the rest of the
         # step runs in a branch on small arrays, skipped once the tree has stopped. The rows
         # from `count` on are free (zeros, off the frontier) and the array has `m` rows past
@@ -399,14 +406,13 @@ def _advance(
         def grown(picked, row, lane, tally):
             counters = tuple(tally[_TALLY.count :])
             block, picked, after = grow_step(picked, (row * LANES + lane).astype(jnp.int32), counters)
-            running = (after[2] == Stop.running) & (after[1] < n)
+            running = is_running(after[2], after[1])
             return block, picked, jnp.stack([tally[_TALLY.step] + 1, running, tally[_TALLY.count], *after])
 
         def idle(picked, row, lane, tally):
-            block = jnp.zeros_like(free).at[:, columns.reach].set(jnp.inf)
             slot = jnp.arange(tally.shape[0])  # step + 1, at = count: one select, not two updates
             tally = jnp.where(slot == _TALLY.at, tally[_TALLY.count], tally + (slot == _TALLY.step))
-            return block, picked, tally
+            return free_rows(), picked, tally
 
         block, picked, tally = jax.lax.cond(tally[_TALLY.running] > 0, grown, idle, picked, row, lane, tally)
         nodes = jax.lax.dynamic_update_slice_in_dim(nodes, block, tally[_TALLY.at], 0)
@@ -434,8 +440,7 @@ def _advance(
         return nodes, tally
 
     def running(carry):
-        tally = carry[1]
-        return (tally[_TALLY.stop] == Stop.running) & (tally[_TALLY.drawn] < n)
+        return is_running(carry[1][_TALLY.stop], carry[1][_TALLY.drawn])
 
     tally = jnp.stack([0, 1, state.count, state.count, state.drawn, state.stop, state.unexpanded]).astype(jnp.int32)
     nodes, tally = jax.lax.while_loop(running, chunk, (state.nodes, tally))
