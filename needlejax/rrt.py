@@ -289,10 +289,12 @@ def _advance(
     valid,
     goal,
     aligned=True,
+    lockstep=False,
 ) -> _Growth:
     """Grow until the budget, exhaustion, the first solution, or `capacity` nodes. `aligned`
     (static) promises that `state.drawn` is a multiple of `CHUNK·batch`, as it is from the
-    start; a loop resumed after growing its arrays may be anywhere."""
+    start; a loop resumed after growing its arrays may be anywhere. `lockstep` (static):
+    the loop is to be vmapped in lockstep."""
     goal_test = goal or _GOALS[config.goal]
     truncates = goal_test is not goal_at_end  # the end test never cuts a segment short
     psi, needle = problem.tissue, problem.needle
@@ -399,7 +401,8 @@ def _advance(
         # the capacity, so a step writes its block at `count` without reading it first. The
         # loop's integers are one array (`_TALLY`): each loose scalar would be a copy here.
         points, nodes, tally = carry
-        row, lane = _nearest_parts(points[tally[_TALLY.step]], nodes[:, columns.reach].T)
+        point = points[tally[_TALLY.step]] if points.ndim == 3 else points
+        row, lane = _nearest_parts(point, nodes[:, columns.reach].T)
         pick = row * LANES + lane
         picked = nodes[pick]
 
@@ -434,9 +437,12 @@ def _advance(
             points = jax.lax.dynamic_slice_in_dim(points, drawn % SAMPLE_BLOCK, count)
         slot = jnp.arange(tally.shape[0])  # step 0, running (the loop runs while it does): one kernel
         tally = jnp.where(slot == _TALLY.step, 0, jnp.where(slot == _TALLY.running, 1, tally))
-        _, nodes, tally = jax.lax.while_loop(
-            lambda c: c[2][_TALLY.step] < CHUNK, step, (points.reshape(CHUNK, batch, 2), nodes, tally)
-        )
+        points = points.reshape(CHUNK, batch, 2)
+        if lockstep:
+            # Under vmap the loop's test is one for the batch: a count the tally carries would
+            # be batched, and the loop would select the whole node array every step.
+            return jax.lax.scan(lambda c, p: (step((p, *c))[1:], None), (nodes, tally), points)[0]
+        _, nodes, tally = jax.lax.while_loop(lambda c: c[2][_TALLY.step] < CHUNK, step, (points, nodes, tally))
         return nodes, tally
 
     def running(carry):
@@ -506,10 +512,11 @@ def grow(
     dynamic, static = eqx.partition(problem, eqx.is_array)
     capacity = capacity or config.nodes(problem.segment_times.shape[0])
 
-    def run(dynamic):
+    def run(dynamic, lockstep):
         problem = eqx.combine(dynamic, static)
         state = _begin(problem, config, capacity)
-        return _finish(_advance(state, problem, config, capacity, on_step, propagate, valid, goal), problem, capacity)
+        pieces = (on_step, propagate, valid, goal)
+        return _finish(_advance(state, problem, config, capacity, *pieces, lockstep=lockstep), problem, capacity)
 
     return _in_turn(run)(dynamic)
 
@@ -521,21 +528,23 @@ def _lockstep() -> bool:
 
 
 def _in_turn(run: Callable) -> Callable:
-    """`run` (of one pytree of arrays), whose `vmap` on a CPU runs the problems one after
-    another in one loop (`lax.map`), and elsewhere in lockstep.
+    """`run(dynamic, lockstep)` of one pytree of arrays, as a function of `dynamic` whose
+    `vmap` on a CPU runs the problems one after another in one loop (`lax.map`), and
+    elsewhere in lockstep (`run(..., lockstep=True)` vmapped).
 
     On XLA's CPU runtime a single tree's kernels are small and run one after another at
     little cost each; in lockstep the same step's kernels are K times larger and run as a
     dataflow graph over the thread pool, whose scheduling costs more than the arithmetic
     it batches: 8 trees in lockstep cost 1.2-1.4x as much as 8 calls, in turn 0.7x
     (`docs/planner.md`, "Speed"). An accelerator wants the lockstep batch."""
-    batched = jax.custom_batching.custom_vmap(run)
+    batched = jax.custom_batching.custom_vmap(lambda dynamic: run(dynamic, False))
 
     @batched.def_vmap
     def rule(axis_size, in_batched, dynamic):
         (in_batched,) = in_batched  # one flag per leaf of the one argument
         if _lockstep():
-            out = jax.vmap(run, in_axes=(jax.tree.map(lambda b: 0 if b else None, in_batched),))(dynamic)
+            in_axes = (jax.tree.map(lambda b: 0 if b else None, in_batched),)
+            out = jax.vmap(lambda d: run(d, lockstep=True), in_axes=in_axes)(dynamic)
         else:
             leaves, treedef = jax.tree.flatten(dynamic)
             flags = jax.tree.leaves(in_batched)
