@@ -417,7 +417,10 @@ def _advance(
             tally = jnp.where(slot == _TALLY.at, tally[_TALLY.count], tally + (slot == _TALLY.step))
             return free_rows(), picked, tally
 
-        block, picked, tally = jax.lax.cond(tally[_TALLY.running] > 0, grown, idle, picked, row, lane, tally)
+        if lockstep:  # under vmap a cond runs both branches; `grown` alone is a no-op once stopped
+            block, picked, tally = grown(picked, row, lane, tally)
+        else:
+            block, picked, tally = jax.lax.cond(tally[_TALLY.running] > 0, grown, idle, picked, row, lane, tally)
         nodes = jax.lax.dynamic_update_slice_in_dim(nodes, block, tally[_TALLY.at], 0)
         for b in range(batch):
             nodes = jax.lax.dynamic_update_slice_in_dim(nodes, picked[b, None], pick[b], 0)
