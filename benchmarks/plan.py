@@ -222,10 +222,10 @@ def vmapped(repeat: int) -> None:
                 config = problem.config(stop=stop)
                 for K in (8, 64):
                     batched_s, singles_s, ratio = _vmap_against_singles(problem, config, K, repeat)
+                    note = "target <= 1.0" if stop == "budget" else "trees stop at different steps: reported only"
                     print(
                         f"  {'lockstep' if lockstep else 'in turn':<8} stop = {stop:<15} K = {K:>2}: one call "
-                        f"{batched_s * 1e3:7.1f} ms, {K} calls {singles_s * 1e3:7.1f} ms, ratio {ratio:.2f}"
-                        + (" (target <= 1.0)" if stop == "budget" else " (trees stop at different steps: reported only)")
+                        f"{batched_s * 1e3:7.1f} ms, {K} calls {singles_s * 1e3:7.1f} ms, ratio {ratio:.2f} ({note})"
                     )
     finally:
         rrt._lockstep = default
