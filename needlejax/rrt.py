@@ -202,8 +202,8 @@ class _Growth(NamedTuple):
     """The loop's state: the node array and four counters."""
 
     nodes: Float[Array, "R F"]
-    """`R ≥ C` rows, a multiple of `LANES` and at least one step's children; the rows past
-    the capacity `C` are never nodes."""
+    """The capacity's `C` rows, then room for one step's block, in whole rows of `LANES`; the
+    rows from `count` on are free (zeros, off the frontier)."""
     count: Int[Array, ""]
     drawn: Int[Array, ""]
     stop: Int[Array, ""]
