@@ -393,19 +393,19 @@ def _advance(
             jax.debug.callback(lambda d, c, r: on_step(d, c) if r else None, drawn, count, stepped, ordered=True)
         return block, picked, tuple(c.astype(jnp.int32) for c in (count, drawn, stop, unexpanded))
 
-    def step(carry):
+    def step(point, nodes, tally):
         # Only the node array's reads and writes out here, eight kernels, which XLA's CPU
         # runtime then runs one after another (`docs/planner.md`, "Speed"); the rest of the
         # step runs in a branch on small arrays, skipped once the tree has stopped. The rows
         # from `count` on are free (zeros, off the frontier) and the array has `m` rows past
         # the capacity, so a step writes its block at `count` without reading it first. The
         # loop's integers are one array (`_TALLY`): each loose scalar would be a copy here.
-        points, nodes, tally = carry
-        point = points[tally[_TALLY.step]] if points.ndim == 3 else points
         row, lane = _nearest_parts(point, nodes[:, columns.reach].T)
         pick = row * LANES + lane
         picked = nodes[pick]
 
+        # The branches take `row` and `lane`, not `pick`: an operand computed out here would
+        # be a kernel of its own.
         def grown(picked, row, lane, tally):
             counters = tuple(tally[_TALLY.count :])
             block, picked, after = grow_step(picked, (row * LANES + lane).astype(jnp.int32), counters)
@@ -424,7 +424,7 @@ def _advance(
         nodes = jax.lax.dynamic_update_slice_in_dim(nodes, block, tally[_TALLY.at], 0)
         for b in range(batch):
             nodes = jax.lax.dynamic_update_slice_in_dim(nodes, picked[b, None], pick[b], 0)
-        return points, nodes, tally
+        return nodes, tally
 
     def chunk(carry):
         # Aligned, a chunk of CHUNK steps starts at a multiple of CHUNK·batch samples: whole
@@ -444,8 +444,13 @@ def _advance(
         if lockstep:
             # Under vmap the loop's test is one for the batch: a count the tally carries would
             # be batched, and the loop would select the whole node array every step.
-            return jax.lax.scan(lambda c, p: (step((p, *c))[1:], None), (nodes, tally), points)[0]
-        _, nodes, tally = jax.lax.while_loop(lambda c: c[2][_TALLY.step] < CHUNK, step, (points, nodes, tally))
+            return jax.lax.scan(lambda c, point: (step(point, *c), None), (nodes, tally), points)[0]
+
+        def next_step(carry):
+            points, nodes, tally = carry
+            return points, *step(points[tally[_TALLY.step]], nodes, tally)
+
+        _, nodes, tally = jax.lax.while_loop(lambda c: c[2][_TALLY.step] < CHUNK, next_step, (points, nodes, tally))
         return nodes, tally
 
     def running(carry):

@@ -413,7 +413,9 @@ def plan_scenario(
     durations = problem.segment_times.shape[0]
     capacity = config.first_capacity(durations)
     executable, compile_seconds = compiled(grow, problem, config=config, capacity=capacity, on_step=on_step)
-    if on_step is None:  # a warm-up would move the progress bar
+    # A fresh executable's first call, on a one-step tree; a kept one has run before. (With
+    # a progress bar there is none: it would move the bar.)
+    if on_step is None and compile_seconds > 0:
         start = time.perf_counter()
         jax.block_until_ready(executable(_one_step(problem), config=config, capacity=capacity, on_step=None))
         compile_seconds += time.perf_counter() - start
