@@ -22,10 +22,13 @@ _EXPORTS = {
     ],
     "optimize": [
         "Descent", "Freedom", "Insertion", "Objective", "Optimised", "descend", "gradient_mode", "insertion_loss",
-        "optimize_insertion", "value_and_gradient",
+        "optimize_insertion", "resolve_mode", "value_and_gradient",
     ],
     "outcomes": ["bounds_penalty", "clearance_penalty", "closest_approach", "final_distance2", "path_length"],
-    "planning": ["PlannerConfig", "PlanningProblem", "Stop"],
+    "planning": [
+        "Pieces", "PlannerConfig", "PlanningProblem", "Propagator", "Stop", "goal_along", "goal_at_end", "goal_test",
+        "segment_valid",
+    ],
     "plans": ["PlanCheck", "check_plan", "edge_paths", "plan_path"],
     "rrt": ["Plan", "Tree", "plan"],
     "tissue": [
@@ -82,15 +85,22 @@ if TYPE_CHECKING:
     from .optimize import gradient_mode as gradient_mode
     from .optimize import insertion_loss as insertion_loss
     from .optimize import optimize_insertion as optimize_insertion
+    from .optimize import resolve_mode as resolve_mode
     from .optimize import value_and_gradient as value_and_gradient
     from .outcomes import bounds_penalty as bounds_penalty
     from .outcomes import clearance_penalty as clearance_penalty
     from .outcomes import closest_approach as closest_approach
     from .outcomes import final_distance2 as final_distance2
     from .outcomes import path_length as path_length
+    from .planning import Pieces as Pieces
     from .planning import PlannerConfig as PlannerConfig
     from .planning import PlanningProblem as PlanningProblem
+    from .planning import Propagator as Propagator
     from .planning import Stop as Stop
+    from .planning import goal_along as goal_along
+    from .planning import goal_at_end as goal_at_end
+    from .planning import goal_test as goal_test
+    from .planning import segment_valid as segment_valid
     from .plans import PlanCheck as PlanCheck
     from .plans import check_plan as check_plan
     from .plans import edge_paths as edge_paths

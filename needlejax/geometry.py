@@ -16,13 +16,15 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike, TissueMap
+from ._shapes import dimension, require_bounds, require_planar
 
 FAR = 1e6
 """Where padding polygons sit (cm): never inside, never near."""
 
 
 class Polygons(NamedTuple):
-    """`P` simple polygons (convex or not), each closed: `vertices[:, -1] == vertices[:, 0]`."""
+    """`P` simple planar polygons (convex or not), each closed: `vertices[:, -1] == vertices[:, 0]`.
+    The functions that take polygons take planar points, and refuse others at trace time."""
 
     vertices: Float[Array, "P V 2"]
     """Vertices, cm, padded by repeating each polygon's first vertex."""
@@ -100,6 +102,11 @@ class Workspace(NamedTuple):
     target: Polygons
     """The target: one polygon (`P = 1`)."""
 
+    @property
+    def dimension(self) -> int:
+        """The dimension of the points the workspace holds (2: its obstacles are polygons)."""
+        return self.obstacles.vertices.shape[-1]
+
 
 def workspace(
     bounds: Sequence[float], obstacles: Sequence[Sequence[Sequence[float]]], target: Sequence[Sequence[float]]
@@ -120,23 +127,34 @@ def workspace(
 # --- points --------------------------------------------------------------------------
 
 
-def dot(u: Float[Array, "... 2"], v: Float[Array, "... 2"]) -> Float[Array, "..."]:
-    """The dot product of planar vectors over their last axis, written out: a sum over an axis
-    of two is, for XLA's CPU compiler, a reduction it hands to a library call, slow at
-    these sizes; two products and an add fuse with everything around them.
+def dot(u: Float[Array, "... d"], v: Float[Array, "... d"]) -> Float[Array, "..."]:
+    """The dot product of vectors over their last axis, in any dimension, written out: a sum
+    over an axis of two or three is, for XLA's CPU compiler, a reduction it hands to a
+    library call, slow at these sizes; a few products and adds fuse with everything around
+    them.
 
     Args:
-        u: vectors, shape `(..., 2)`.
-        v: vectors, shape `(..., 2)`.
+        u: vectors, shape `(..., d)`.
+        v: vectors, shape `(..., d)` (the same `d`; the other axes broadcast).
 
     Returns:
         `u·v`, shape `(...)`.
+
+    Raises:
+        ValueError: when the two last axes differ.
     """
-    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+    size = dimension("dot", "u", u)
+    if dimension("dot", "v", v) != size:
+        raise ValueError(f"dot: u has shape {jnp.shape(u)} and v {jnp.shape(v)}: their last axes differ")
+    total = u[..., 0] * v[..., 0]
+    for i in range(1, size):
+        total = total + u[..., i] * v[..., i]
+    return total
 
 
 def point_segment_distance(p: Point, a: Point, b: Point):
-    """Distance from `p` to the segment `ab` (a point when `a == b`). Broadcasts.
+    """Distance from `p` to the segment `ab` (a point when `a == b`), in any dimension.
+    Broadcasts.
 
     Args:
         p: a point, cm.
@@ -163,6 +181,7 @@ def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
     Returns:
         One flag per polygon.
     """
+    require_planar("inside", "p", p, "polygons are planar")
     a, b = polys.starts, polys.ends
     crosses = (a[..., 1] > p[1]) != (b[..., 1] > p[1])
     # p.x < the edge's x at p.y, multiplied through by dy (no division; dy ≠ 0 where it
@@ -182,6 +201,7 @@ def boundary_distance2(p: Point, polys: Polygons) -> Float[Array, " P"]:
     Returns:
         One squared distance per polygon, cm².
     """
+    require_planar("boundary_distance2", "p", p, "polygons are planar")
     a, b = polys.starts, polys.ends
     ab, ap = b - a, p - a
     length2 = dot(ab, ab)
@@ -200,6 +220,7 @@ def boundary_distance(p: Point, polys: Polygons) -> Float[Array, " P"]:
     Returns:
         One distance per polygon, cm.
     """
+    require_planar("boundary_distance", "p", p, "polygons are planar")
     return jnp.min(point_segment_distance(p, polys.starts, polys.ends), axis=-1)
 
 
@@ -231,6 +252,7 @@ def smooth_boundary_distance(p: Point, polys: Polygons, power: ScalarLike = 16.0
     Returns:
         One distance per polygon, cm (`FAR` for a padding polygon).
     """
+    require_planar("smooth_boundary_distance", "p", p, "polygons are planar")
     a, b = polys.starts, polys.ends
     ab, ap = b - a, p - a
     length2 = dot(ab, ab)
@@ -290,17 +312,29 @@ def target_distance(p: Point, target: Polygons):
     return jnp.where(in_target(p, target), 0.0, boundary_distance(p, target)[0])
 
 
-def in_bounds(p: Point, bounds: Float[Array, "4"]) -> Bool[Array, "..."]:
-    """Whether points lie in the closed rectangle `bounds` (on its edge counts as inside).
+def in_bounds(p: Float[Array, "... d"], bounds: Float[Array, " 2d"]) -> Bool[Array, "..."]:
+    """Whether points lie in the closed box `bounds` (on its boundary counts as inside), in
+    any dimension.
 
     Args:
-        p: points, cm, shape `(..., 2)`.
-        bounds: `xmin, ymin, xmax, ymax`, cm.
+        p: points, cm, shape `(..., d)`.
+        bounds: the `d` lower limits then the `d` upper (`xmin, ymin, xmax, ymax` in the
+            plane), cm.
 
     Returns:
         One flag per point.
+
+    Raises:
+        ValueError: when `bounds` does not have `2d` values.
     """
-    return (p[..., 0] >= bounds[0]) & (p[..., 1] >= bounds[1]) & (p[..., 0] <= bounds[2]) & (p[..., 1] <= bounds[3])
+    size = dimension("in_bounds", "p", p)
+    require_bounds("in_bounds", "bounds", bounds, size)
+    flags = p[..., 0] >= bounds[0]
+    for i in range(1, size):
+        flags = flags & (p[..., i] >= bounds[i])
+    for i in range(size):
+        flags = flags & (p[..., i] <= bounds[size + i])
+    return flags
 
 
 # --- segments --------------------------------------------------------------------------
@@ -325,6 +359,8 @@ def segment_distance(a0, a1, b0, b1):
     Returns:
         The distance, cm.
     """
+    require_planar("segment_distance", "a0", a0, "the crossing test is planar")
+    require_planar("segment_distance", "b0", b0, "the crossing test is planar")
     crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (
         _orientation(b0, b1, a0) * _orientation(b0, b1, a1) < 0
     )
@@ -347,6 +383,7 @@ def path_clearance(points: Float[Array, "K 2"], obstacles: Polygons):
     Returns:
         The clearance, cm (-1 when buried).
     """
+    require_planar("path_clearance", "points", points, "polygons are planar")
     a0, a1 = points[:-1, None, None, :], points[1:, None, None, :]
     distance = jnp.min(segment_distance(a0, a1, obstacles.starts[None], obstacles.ends[None]))
     return jnp.where(jnp.any(inside(points[0], obstacles)), -1.0, distance)
@@ -380,6 +417,7 @@ def path_clear(points: Float[Array, "K 2"], obstacles: Polygons, clearance: Scal
     Returns:
         The flag.
     """
+    require_planar("path_clear", "points", points, "polygons are planar")
     a0, a1 = points[:-1, None, None, :], points[1:, None, None, :]
     b0, b1 = obstacles.starts[None], obstacles.ends[None]
     crossing = (_orientation(a0, a1, b0) * _orientation(a0, a1, b1) < 0) & (
@@ -403,6 +441,7 @@ def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: Scal
     Returns:
         The flag.
     """
+    require_planar("path_feasible", "points", points, "the workspace's obstacles are polygons")
     return jnp.all(in_bounds(points, space.bounds)) & path_clear(points, space.obstacles, clearance)
 
 
@@ -423,6 +462,7 @@ def real_outline(psi: TissueMap, outline: Float[Array, "V 2"], t: ScalarLike, de
         The closed real outline, cm.
     """
     outline = jnp.asarray(outline)
+    require_planar("real_outline", "outline", outline, "polygons are planar")
     closed = jnp.concatenate([outline, outline[:1]])
     s = jnp.linspace(0.0, 1.0, density, endpoint=False)[:, None, None]
     points = (closed[:-1] + s * (closed[1:] - closed[:-1])).transpose(1, 0, 2).reshape(-1, 2)

@@ -97,6 +97,21 @@ class AbstractNeedle(eqx.Module):
         """
         return q
 
+    def rotation_pause(self, previous: Any, control: Any) -> Scalar:
+        """How long the needle pauses before a segment, to turn its bevel (the tip holds its
+        canonical state while the tissue moves on). The planner puts this pause before every
+        child; none by default.
+
+        Args:
+            previous: the control of the segment before (scalar leaves); at the entry, a
+                control whose segment inserted nothing (planar: bevel 0).
+            control: the control of the segment about to start.
+
+        Returns:
+            The pause, s.
+        """
+        return jnp.zeros(())
+
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
         """Everything derived from a saved rollout (`simulate`'s result).
 
@@ -137,6 +152,19 @@ class Needle(AbstractNeedle):
 
     def to_real(self, psi: TissueMap, q: Configuration, t: ScalarLike) -> Configuration:
         return to_real(psi, q, t)
+
+    def rotation_pause(self, previous: Any, control: Any) -> Scalar:
+        """`rotation_time` where the bevel changes between two inserting segments, else 0:
+        the entry and a pause (bevel 0) before a segment need no turn.
+
+        Args:
+            previous: the `Controls` of the segment before (bevel 0 at the entry).
+            control: the `Controls` of the segment about to start.
+
+        Returns:
+            The pause, s.
+        """
+        return jnp.where((previous.bevel != 0) & (control.bevel != previous.bevel), self.rotation_time, 0.0)
 
     def position(self, q: Configuration) -> Point:
         return q[:2]

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .kinematics import AbstractNeedle
@@ -39,6 +39,11 @@ class Controls3(NamedTuple):
     """Seconds per segment (0 runs nothing)."""
     insert: Float[Array, " segments"]
     """1 while inserting, 0 during a pause."""
+
+    @property
+    def inserting(self) -> Bool[Array, " segments"]:
+        """Whether each segment inserts the needle (not a pause)."""
+        return self.insert != 0
 
 
 def controls3(segments: Sequence[tuple[ArrayLike, ArrayLike, ArrayLike]]) -> Controls3:
@@ -193,6 +198,20 @@ class Needle3(AbstractNeedle):
     def position(self, q: State) -> Point:
         return q[:3]
 
+    def rotation_pause(self, previous: Any, control: Any) -> Scalar:
+        """`rotation_time·|roll|/π`: a roll takes time in proportion to its angle, whatever
+        came before (the entry's first roll too).
+
+        Args:
+            previous: the control of the segment before (unused).
+            control: the `Controls3` of the segment about to start (its leaves may be arrays:
+                one pause per segment).
+
+        Returns:
+            The pause, s.
+        """
+        return self.rotation_time * jnp.abs(control.roll) / jnp.pi
+
     def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
         """The roll: `n_r ← cos φ n_r + sin φ (t_r × n_r)`, then `b_c ← J⁻¹ n_r`."""
         p = q[:3]
@@ -219,7 +238,7 @@ class Needle3(AbstractNeedle):
             raise ValueError(f"where has {len(where)} entries for {count} segments")
         pauses = Controls3(
             jnp.zeros_like(controls.roll), jnp.zeros_like(controls.spin),
-            self.rotation_time * jnp.abs(controls.roll) / jnp.pi, jnp.zeros_like(controls.insert),
+            self.rotation_pause(None, controls), jnp.zeros_like(controls.insert),
         )  # fmt: skip
         order = [row for i in range(count) for row in ([("pause", i)] if where[i] else []) + [("move", i)]]
         rows = jnp.asarray([i + (0 if kind == "pause" else count) for kind, i in order])

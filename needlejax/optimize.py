@@ -23,10 +23,10 @@ import optax
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
-from .geometry import FAR, Polygons, polygons
+from .geometry import FAR, Polygons
 from .kinematics import AbstractNeedle
 from .outcomes import bounds_penalty, clearance_penalty, final_distance2
-from .rollout import Controls, FixedStep, Solver, TipPath, simulate_path
+from .rollout import FixedStep, Solver, TipPath, simulate_path
 
 FREE_VALUES = ("entry.angle", "entry.time", "entry.along", "insertion.durations")
 """The names `Freedom` accepts (the scenario's `[optimize].free`)."""
@@ -42,14 +42,16 @@ UNBOUNDED = (-FAR, -FAR, FAR, FAR)
 
 
 class Insertion(NamedTuple):
-    """An insertion as an optimiser changes it: where and when it enters, and its controls."""
+    """An insertion as an optimiser changes it: where and when it enters, and its controls.
+    Any motion model's: the entry is its canonical state and the controls its control type."""
 
     entry: State
-    """Canonical entry state `(x, y, θ)`, cm, cm, rad."""
+    """Canonical entry state: `(x, y, θ)` (cm, cm, rad) for the planar needle, `(p, t, b)`
+    (`entry_state`) for the 3D one."""
     entry_time: Scalar
     """When the needle enters, s."""
-    controls: Controls
-    """The segments; rows of zero duration are padding."""
+    controls: Any
+    """The segments (`Controls`, `Controls3`); rows of zero duration are padding."""
 
 
 # --- smooth maps onto the ranges ---------------------------------------------------------
@@ -69,9 +71,14 @@ def _from_positive(value):
     return value + jnp.log(-jnp.expm1(-value))  # the inverse of softplus, stably
 
 
-def _free_duration(controls: Controls) -> Bool[Array, " S"]:
+def _free_duration(controls: Any) -> Bool[Array, " S"]:
     # Pauses keep the rotation time they need, and padding stays empty.
-    return (controls.bevel != 0) & (controls.duration > 0)
+    return controls.inserting & (controls.duration > 0)
+
+
+PLANAR_ENTRY = ("entry.angle", "entry.along")
+"""The free values that move a planar entry `(x, y, θ)`: its heading and its point on a
+planar edge."""
 
 
 class Freedom(eqx.Module):
@@ -81,14 +88,16 @@ class Freedom(eqx.Module):
         names: any of `FREE_VALUES`: `"entry.angle"` (rad, in `angle_range`), `"entry.time"`
             (s, in `time_range`), `"entry.along"` (a fraction in [0, 1] of `entry_edge`:
             the entry point slides on that segment) and `"insertion.durations"` (every
-            inserting segment's duration, s, positive).
+            inserting segment's duration, s, positive). `entry.time` and
+            `insertion.durations` apply to any motion model; `entry.angle` and
+            `entry.along` move a planar entry `(x, y, θ)` and refuse any other.
         angle_range: `(lo, hi)` of the entry angle, rad.
         time_range: `(lo, hi)` of the entry time, s.
         entry_edge: `[[x0, y0], [x1, y1]]`, cm, the segment `entry.along` moves on.
 
     Raises:
-        ValueError: for an unknown or repeated name, an empty `names`, or `entry.along`
-            without an edge.
+        ValueError: for an unknown or repeated name, an empty `names`, `entry.along` without
+            an edge, or an edge that is not two planar points.
     """
 
     names: tuple[str, ...] = eqx.field(static=True)
@@ -110,6 +119,27 @@ class Freedom(eqx.Module):
             raise ValueError(f"Freedom.names: a name repeats in {self.names}")
         if "entry.along" in self.names and self.entry_edge is None:
             raise ValueError("Freedom: entry.along needs entry_edge")
+        if self.entry_edge is not None and self.entry_edge.shape != (2, 2):
+            raise ValueError(
+                f"Freedom: entry_edge has shape {self.entry_edge.shape}: expected two planar points [[x0, y0], [x1, y1]]"
+            )
+
+    def check(self, base: Insertion) -> None:
+        """Refuse an insertion these free values cannot move, at trace time.
+
+        Args:
+            base: the insertion to optimise.
+
+        Raises:
+            ValueError: for `entry.angle` or `entry.along` with an entry that is not planar
+                `(x, y, θ)`, naming the entry's shape.
+        """
+        planar = [name for name in self.names if name in PLANAR_ENTRY]
+        if planar and jnp.shape(base.entry) != (3,):
+            raise ValueError(
+                f"Freedom: {', '.join(planar)} move a planar entry (x, y, θ), shape (3,), but base.entry has shape "
+                f"{jnp.shape(base.entry)}; entry.time and insertion.durations apply to any needle"
+            )
 
     def apply(self, z: dict[str, Array], base: Insertion) -> Insertion:
         """The insertion at unconstrained coordinates `z`.
@@ -121,13 +151,16 @@ class Freedom(eqx.Module):
         Returns:
             The `Insertion`.
         """
-        x, y, angle = base.entry[0], base.entry[1], base.entry[2]
-        entry_time, controls = base.entry_time, base.controls
-        if "entry.angle" in z:
-            angle = _to_range(z["entry.angle"], self.angle_range)
-        if "entry.along" in z:
-            start, end = self.entry_edge[0], self.entry_edge[1]
-            x, y = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
+        self.check(base)
+        entry, entry_time, controls = base.entry, base.entry_time, base.controls
+        if "entry.angle" in z or "entry.along" in z:
+            x, y, angle = entry[0], entry[1], entry[2]
+            if "entry.angle" in z:
+                angle = _to_range(z["entry.angle"], self.angle_range)
+            if "entry.along" in z:
+                start, end = self.entry_edge[0], self.entry_edge[1]
+                x, y = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
+            entry = jnp.stack([x, y, angle])
         if "entry.time" in z:
             entry_time = _to_range(z["entry.time"], self.time_range)
         if "insertion.durations" in z:
@@ -135,7 +168,7 @@ class Freedom(eqx.Module):
             controls = controls._replace(
                 duration=jnp.where(free, jax.nn.softplus(z["insertion.durations"]), controls.duration)
             )
-        return Insertion(jnp.stack([x, y, angle]), jnp.asarray(entry_time, base.entry.dtype), controls)
+        return Insertion(entry, jnp.asarray(entry_time, base.entry.dtype), controls)
 
     def unconstrained(self, base: Insertion) -> dict[str, Array]:
         """The coordinates `z` of `base` itself (values outside a range are moved just
@@ -147,6 +180,7 @@ class Freedom(eqx.Module):
         Returns:
             `z`, for `apply(z, base)` to give `base` back.
         """
+        self.check(base)
         z = {}
         for name in self.names:
             if name == "entry.angle":
@@ -190,12 +224,15 @@ class Freedom(eqx.Module):
 class Objective(eqx.Module):
     """The loss of an insertion's path: the final tip's squared distance to `center`, plus
     `penalty` times the clearance and bounds penalties (`outcomes.clearance_penalty`,
-    `outcomes.bounds_penalty`), all in canonical space.
+    `outcomes.bounds_penalty`), all in canonical space. In the path's dimension: a 3D
+    needle's path takes a 3D `center` and bounds of six values; obstacles are planar
+    polygons, for a planar path.
 
     Args:
-        center: the target's centre, cm.
-        obstacles: the obstacles (default none).
-        bounds: `xmin, ymin, xmax, ymax`, cm (default unbounded).
+        center: the target's centre, cm, a point of the path's dimension.
+        obstacles: planar obstacles (default none: no clearance term).
+        bounds: the lower limits then the upper, cm (`xmin, ymin, xmax, ymax` in the
+            plane; default none: no bounds term).
         margin: clearance kept from the obstacles, cm.
         penalty: weight of the penalties (their unit, cm², is the distance term's).
         sharpness: the smooth signed distance's sharpness, 1/cm.
@@ -203,10 +240,10 @@ class Objective(eqx.Module):
 
     center: Array = eqx.field(converter=jnp.asarray)
     """The target's centre, cm."""
-    obstacles: Polygons = eqx.field(default_factory=lambda: polygons([]))
-    """The obstacles."""
-    bounds: Array = eqx.field(converter=jnp.asarray, default=UNBOUNDED)
-    """The bounds, cm."""
+    obstacles: Polygons | None = None
+    """The obstacles, or none."""
+    bounds: Array | None = eqx.field(converter=lambda b: None if b is None else jnp.asarray(b), default=None)
+    """The bounds, cm, or none."""
     margin: Array = eqx.field(converter=jnp.asarray, default=0.05)
     """Clearance kept, cm."""
     penalty: Array = eqx.field(converter=jnp.asarray, default=1e4)
@@ -223,8 +260,13 @@ class Objective(eqx.Module):
         Returns:
             The loss.
         """
-        infeasible = clearance_penalty(path, self.obstacles, margin=self.margin, sharpness=self.sharpness)
-        return final_distance2(path, self.center) + self.penalty * (infeasible + bounds_penalty(path, self.bounds))
+        penalties = []
+        if self.obstacles is not None:
+            penalties.append(clearance_penalty(path, self.obstacles, margin=self.margin, sharpness=self.sharpness))
+        if self.bounds is not None:
+            penalties.append(bounds_penalty(path, self.bounds))
+        distance2 = final_distance2(path, self.center)
+        return distance2 + self.penalty * sum(penalties[1:], penalties[0]) if penalties else distance2
 
 
 def insertion_loss(
@@ -266,11 +308,30 @@ def gradient_mode(parameters: int) -> str:
     return "forward" if parameters <= FORWARD_MODE_MAX_PARAMETERS else "reverse"
 
 
+def resolve_mode(mode: str, z: PyTree) -> str:
+    """The mode of differentiation `mode` stands for at the parameters `z`: `"auto"` is
+    `gradient_mode` of their scalar count.
+
+    Args:
+        mode: `"forward"`, `"reverse"` or `"auto"`.
+        z: the parameters (only their shapes count).
+
+    Returns:
+        `"forward"` or `"reverse"`.
+
+    Raises:
+        ValueError: for an unknown mode.
+    """
+    if mode not in ("auto", "forward", "reverse"):
+        raise ValueError(f"mode: expected 'auto', 'forward' or 'reverse', got {mode!r}")
+    return gradient_mode(sum(jnp.size(leaf) for leaf in jax.tree.leaves(z))) if mode == "auto" else mode
+
+
 def value_and_gradient(function: Callable[[PyTree], Scalar], *, mode: str = "auto") -> Callable:
     """`jax.value_and_grad`, in forward or reverse mode.
 
-    For the adaptive path, match the diffrax adjoint to the mode:
-    `Adaptive(adjoint=diffrax.ForwardMode())` in forward mode, the default in reverse.
+    A function that rolls out with `Adaptive()` must use the adjoint the mode needs:
+    `solver.for_mode(resolve_mode(mode, z))`, as `optimize_insertion` does itself.
 
     Args:
         function: a scalar function of a pytree.
@@ -283,14 +344,10 @@ def value_and_gradient(function: Callable[[PyTree], Scalar], *, mode: str = "aut
     Raises:
         ValueError: for an unknown mode.
     """
-    if mode not in ("auto", "forward", "reverse"):
-        raise ValueError(f"mode: expected 'auto', 'forward' or 'reverse', got {mode!r}")
+    resolve_mode(mode, ())
 
     def evaluate(z):
-        chosen = mode
-        if chosen == "auto":
-            chosen = gradient_mode(sum(leaf.size for leaf in jax.tree.leaves(z)))
-        if chosen == "reverse":
+        if resolve_mode(mode, z) == "reverse":
             return jax.value_and_grad(function)(z)
 
         def value_twice(w):  # the value rides along as jacfwd's aux: one evaluation
@@ -301,6 +358,25 @@ def value_and_gradient(function: Callable[[PyTree], Scalar], *, mode: str = "aut
         return value, gradient
 
     return evaluate
+
+
+def _reverse_by_forward(function: Callable[[PyTree], Scalar]) -> Callable[[PyTree], Scalar]:
+    """`function`, whose reverse-mode derivative is computed in forward mode: what an optax
+    line search (which calls `jax.value_and_grad` on the loss) differentiates when the
+    rollout behind the loss has forward mode only (`Adaptive` with `ForwardMode`)."""
+
+    @jax.custom_vjp
+    def wrapped(z):
+        return function(z)
+
+    def forward(z):
+        return value_and_gradient(function, mode="forward")(z)
+
+    def backward(gradient, cotangent):
+        return (jax.tree.map(lambda g: cotangent * g, gradient),)
+
+    wrapped.defvjp(forward, backward)
+    return wrapped
 
 
 class Descent(NamedTuple):
@@ -338,8 +414,12 @@ def descend(
     Returns:
         The `Descent`.
     """
+    mode = resolve_mode(mode, z)
     evaluate = value_and_gradient(loss, mode=mode)
     optimizer = optax.with_extra_args_support(optimizer)
+    # A line search differentiates the loss in reverse mode: in forward mode it gets the
+    # forward-mode gradient instead, so a forward-only rollout serves it too.
+    value_fn = _reverse_by_forward(loss) if mode == "forward" else loss
 
     def step(carry, _):
         z, state, best, best_value, finite = carry
@@ -348,7 +428,7 @@ def descend(
         better = ok & (value < best_value)
         best = jax.tree.map(lambda new, old: jnp.where(better, new, old), z, best)
         best_value = jnp.where(better, value, best_value)
-        updates, state = optimizer.update(gradient, state, z, value=value, grad=gradient, value_fn=loss)
+        updates, state = optimizer.update(gradient, state, z, value=value, grad=gradient, value_fn=value_fn)
         return (optax.apply_updates(z, updates), state, best, best_value, finite & ok), value
 
     inf = jnp.asarray(jnp.inf, jnp.result_type(*jax.tree.leaves(z)))
@@ -400,7 +480,8 @@ def optimize_insertion(
         starts: how many starts.
         steps: optimiser steps.
         optimizer: an optax transformation (default `optax.adam(0.01)`).
-        solver: the rollout's solver (the fast path by default).
+        solver: the rollout's solver (the fast path by default); an `Adaptive` solver is
+            given the adjoint the mode needs (`Adaptive.for_mode`).
         mode: the gradient's mode (`value_and_gradient`).
 
     Returns:
@@ -408,6 +489,8 @@ def optimize_insertion(
     """
     key = jax.random.key(0) if key is None else key
     optimizer = optax.adam(0.01) if optimizer is None else optimizer
+    mode = resolve_mode(mode, freedom.unconstrained(base))
+    solver = solver.for_mode(mode)
     z0 = freedom.draw(key, base, starts)
 
     def loss(z):

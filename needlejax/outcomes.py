@@ -4,6 +4,9 @@ Each is a plain function of the path (and of the workspace pieces it needs), so
 `jax.grad`, `jax.jacfwd` and `jax.vmap` go through it and through the rollout behind it, to
 the entry, the needle's parameters, the segment durations and the map's parameters alike.
 Everything is measured in canonical space, where the target and the obstacles are fixed.
+Each works in the dimension of the path's positions (a planar or a 3D needle alike), except
+`clearance_penalty`, whose obstacles are planar polygons; a point or bounds of another
+dimension is refused at trace time, naming the argument.
 
     path = nj.simulate_path(psi, needle, controls, entry, t0)
     loss = nj.final_distance2(path, center) + 10.0 * nj.clearance_penalty(path, obstacles, margin=0.05)
@@ -14,38 +17,45 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._custom_types import Scalar, ScalarLike
+from ._shapes import dimension, require_bounds, require_planar, require_point
 from .geometry import Polygons, dot, smooth_signed_distance
 from .rollout import TipPath
 from .trajectory import insertion_length as insertion_length
 
 
-def final_distance2(path: TipPath, center: Float[Array, "2"]) -> Scalar:
+def _tip_dimension(path: TipPath) -> int:
+    return dimension("outcomes", "path.position", path.position)
+
+
+def final_distance2(path: TipPath, center: Float[Array, " d"]) -> Scalar:
     """Squared distance of the final tip to a point (the target's centre).
 
     Args:
         path: a rollout's `TipPath`.
-        center: the point, cm (canonical).
+        center: the point, cm (canonical), of the path's dimension.
 
     Returns:
         `|p(t_end) - center|²`, cm².
     """
-    offset = path.position[-1] - center
+    require_point("final_distance2", "center", center, _tip_dimension(path), "the path's positions are")
+    offset = path.position[-1] - jnp.asarray(center)
     return dot(offset, offset)
 
 
-def closest_approach(path: TipPath, center: Float[Array, "2"], *, sharpness: ScalarLike = 10.0) -> Scalar:
+def closest_approach(path: TipPath, center: Float[Array, " d"], *, sharpness: ScalarLike = 10.0) -> Scalar:
     """The closest approach of the tip to a point along the whole path, as a soft minimum over
     the saved points (below the exact minimum by at most `log(m)/sharpness`).
 
     Args:
         path: a rollout's `TipPath`; points after an early stop are left out.
-        center: the point, cm (canonical).
+        center: the point, cm (canonical), of the path's dimension.
         sharpness: the soft minimum's sharpness, 1/cm.
 
     Returns:
         The soft-minimum distance, cm.
     """
-    offset = path.position - center
+    require_point("closest_approach", "center", center, _tip_dimension(path), "the path's positions are")
+    offset = path.position - jnp.asarray(center)
     # sqrt(d² + ε²): smooth where the path passes through the point itself.
     distance = jnp.sqrt(dot(offset, offset) + 1e-12)
     return -jax.nn.logsumexp(jnp.where(path.valid, -sharpness * distance, -jnp.inf)) / sharpness
@@ -67,24 +77,32 @@ def clearance_penalty(
 
     Returns:
         The penalty, cm².
+
+    Raises:
+        ValueError: for a path that is not planar (the obstacles are polygons).
     """
+    require_planar("clearance_penalty", "path.position", path.position, "its obstacles are polygons")
     distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
     return jnp.mean(jnp.where(path.valid, jnp.maximum(margin - distance, 0.0) ** 2, 0.0))
 
 
-def bounds_penalty(path: TipPath, bounds: Float[Array, "4"]) -> Scalar:
+def bounds_penalty(path: TipPath, bounds: Float[Array, " 2d"]) -> Scalar:
     """How far the path leaves the bounds: the mean over the saved points of the squared
-    distance outside `xmin, ymin, xmax, ymax`. Zero inside; continuously differentiable.
+    distance outside the box. Zero inside; continuously differentiable.
 
     Args:
         path: a rollout's `TipPath`.
-        bounds: `xmin, ymin, xmax, ymax`, cm.
+        bounds: the `d` lower limits then the `d` upper, cm (`xmin, ymin, xmax, ymax` for a
+            planar path, `xmin, ymin, zmin, xmax, ymax, zmax` in 3D).
 
     Returns:
         The penalty, cm².
     """
-    low = jnp.maximum(bounds[:2] - path.position, 0.0)
-    high = jnp.maximum(path.position - bounds[2:], 0.0)
+    size = _tip_dimension(path)
+    require_bounds("bounds_penalty", "bounds", bounds, size)
+    bounds = jnp.asarray(bounds)
+    low = jnp.maximum(bounds[:size] - path.position, 0.0)
+    high = jnp.maximum(path.position - bounds[size:], 0.0)
     outside = dot(low, low) + dot(high, high)
     return jnp.mean(jnp.where(path.valid, outside, 0.0))
 

@@ -6,16 +6,21 @@ semantics.
 
 import dataclasses
 import enum
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import TissueMap
+from ._custom_types import ScalarLike, State, TissueMap
+from ._shapes import shape_of
 from .geometry import Workspace, in_target, inside, path_feasible
 from .kinematics import AbstractNeedle
 from .rollout import Controls, Status, TipPath
+from .rollout import propagate as propagate_segment
 from .tissue import as_map
 
 
@@ -170,6 +175,77 @@ class PlanningProblem(eqx.Module):
     """The PRNG key that draws the samples."""
 
 
+class Propagator(Protocol):
+    """The planner's propagator: one segment of the motion model, OMPL's `StatePropagator`.
+    `rollout.propagate` is the library's; a custom one takes the same arguments."""
+
+    def __call__(
+        self, psi: TissueMap, needle: AbstractNeedle, control: Any, q: State, t: ScalarLike, *, steps: int, count: Any
+    ) -> TipPath:
+        """Roll out one segment from canonical `q` at time `t`.
+
+        Args:
+            psi: the tissue map.
+            needle: the motion model.
+            control: one segment's control, scalar leaves (planar: `Controls(bevel, duration)`).
+            q: canonical state at `t`.
+            t: the segment's start, s (after any bevel-rotation pause).
+            steps: the path's fixed step count (static): it holds `steps + 1` points.
+            count: the steps actually taken over the segment's duration, at most `steps`:
+                the Python int `steps` when the problem has one segment time, a traced int32
+                scalar (`ceil(steps·d/min d)`) when it has several. The last `steps - count`
+                points repeat the end, `valid = False`.
+
+        Returns:
+            The segment's `TipPath`, `steps + 1` points from `(q, t)`.
+        """
+        ...
+
+
+Validity = Callable[[TipPath, PlanningProblem], Any]
+"""`valid(path, problem) -> bool`: whether a segment may join the tree."""
+GoalTest = Callable[[TipPath, PlanningProblem], tuple[Any, Any]]
+"""`goal(path, problem) -> (hit, index)`, with a boolean `truncates` attribute (`goal_test`)."""
+
+
+def check_dimensions(problem: PlanningProblem) -> int:
+    """The dimension the problem plans in: the needle's tip's, which the workspace must share.
+    Called at trace time by the planner (shapes are static).
+
+    Args:
+        problem: the planning problem.
+
+    Returns:
+        The dimension of the tip's canonical position.
+
+    Raises:
+        ValueError: naming the argument whose shape does not fit.
+    """
+    entry = jnp.asarray(problem.entry)
+    if entry.ndim != 1:
+        raise ValueError(f"PlanningProblem: entry has shape {entry.shape}: expected one canonical state, shape (n,)")
+    position = jax.eval_shape(problem.needle.position, entry)
+    if len(position.shape) != 1:
+        raise ValueError(
+            f"PlanningProblem: the needle's position of the entry has shape {position.shape}: expected (d,)"
+        )
+    size = position.shape[0]
+    space = problem.workspace
+    if shape_of(space.bounds) != (2 * size,):
+        raise ValueError(
+            f"PlanningProblem: the {type(problem.needle).__name__}'s tip is {size}-dimensional (entry of shape "
+            f"{entry.shape}), but workspace.bounds has shape {shape_of(space.bounds)}: expected ({2 * size},)"
+        )
+    for name, polys in (("obstacles", space.obstacles), ("target", space.target)):
+        if shape_of(polys.vertices)[-1] != size:
+            raise ValueError(
+                f"PlanningProblem: the {type(problem.needle).__name__}'s tip is {size}-dimensional (entry of shape "
+                f"{entry.shape}), but workspace.{name} holds points of shape {shape_of(polys.vertices)[-1:]}: "
+                "the workspace's polygons are planar"
+            )
+    return size
+
+
 def segment_valid(path: TipPath, problem: PlanningProblem) -> Bool[Array, ""]:
     """The default validity test: the rollout finished (no singular map) and its whole path,
     every saved point and the chords between them, is inside the bounds and `clearance` (cm)
@@ -185,6 +261,53 @@ def segment_valid(path: TipPath, problem: PlanningProblem) -> Bool[Array, ""]:
     return (path.status == Status.ok) & path_feasible(path.position, problem.workspace, problem.clearance)
 
 
+def goal_test(*, truncates: bool) -> Callable[[GoalTest], GoalTest]:
+    """Mark a function `goal(path, problem) -> (hit, index)` as a goal test, saying whether
+    the planner cuts a segment that hits at `index` (`truncates=True`: the child is made
+    from point `index` and its segment ends there) or keeps the whole segment
+    (`truncates=False`: the child is made from point `index` all the same, but feasibility
+    is checked on the whole path). The planner reads the function's `truncates` attribute,
+    which this sets; a callable object may carry the attribute itself.
+
+    Args:
+        truncates: whether a hit cuts the segment at its index.
+
+    Returns:
+        A decorator that sets `truncates` on the function and returns it.
+    """
+    if not isinstance(truncates, bool):
+        raise TypeError(f"goal_test: truncates must be True or False, got {truncates!r}")
+
+    def mark(goal: GoalTest) -> GoalTest:
+        goal.truncates = truncates
+        return goal
+
+    return mark
+
+
+def truncates(goal: GoalTest) -> bool:
+    """Whether a goal test cuts a segment at its hit (its `truncates` attribute).
+
+    Args:
+        goal: the goal test.
+
+    Returns:
+        The attribute.
+
+    Raises:
+        TypeError: when the goal test does not say (decorate it with `goal_test`).
+    """
+    flag = getattr(goal, "truncates", None)
+    if not isinstance(flag, bool):
+        raise TypeError(
+            f"goal: {goal!r} does not say whether a hit cuts its segment; mark it with "
+            '@needlejax.goal_test(truncates=True) (cut at the hit, as goal = "along") or '
+            'truncates=False (keep the whole segment, as goal = "end"), or give it a boolean `truncates` attribute'
+        )
+    return flag
+
+
+@goal_test(truncates=False)
 def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""], Int[Array, ""]]:
     """The thesis's goal test: the segment's end lies in the target.
 
@@ -200,6 +323,7 @@ def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""
     return in_target(path.position[last], problem.workspace.target), jnp.int32(last)
 
 
+@goal_test(truncates=True)
 def goal_along(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""], Int[Array, ""]]:
     """The goal test along a segment: its first step end inside the target (only step ends
     count, not points on the chords). The planner cuts the segment there.
@@ -218,6 +342,33 @@ def goal_along(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""]
 
 
 _GOALS = {"along": goal_along, "end": goal_at_end}
+
+
+class Pieces(NamedTuple):
+    """What the planner sees besides the problem's arrays, by name (OMPL's split): the
+    propagator, the validity test, the goal test and a progress callback."""
+
+    propagate: Propagator = propagate_segment
+    """One segment of the motion model (`Propagator`)."""
+    valid: Validity = segment_valid
+    """Whether a segment may join the tree."""
+    goal: GoalTest | None = None
+    """The goal test (default: the one `PlannerConfig.goal` names)."""
+    on_step: Callable[[Any, Any], None] | None = None
+    """`(samples drawn, nodes)` on the host after every step, or `None`."""
+
+    def resolved(self, config: PlannerConfig) -> "Pieces":
+        """The pieces with the defaults filled in, and the goal test's `truncates` checked.
+
+        Args:
+            config: the planner's settings (`goal` names the default goal test).
+
+        Returns:
+            The `Pieces`, every one set.
+        """
+        goal = _GOALS[config.goal] if self.goal is None else self.goal
+        truncates(goal)
+        return self._replace(goal=goal)
 
 
 SAMPLE_BLOCK = 16
@@ -248,7 +399,7 @@ def _uniform_words(key, block, count: int) -> Float[Array, " count"]:
     return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
 
 
-def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Float[Array, "16 2"]:
+def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Float[Array, "16 d"]:
     """Samples `16·block … 16·block + 15`: each, with probability `goal_bias`, uniform over the
     target's bounding box inside the target, else uniform over the bounds outside the
     obstacles, by rejection (`candidates` tries; the last is kept if all fail).
@@ -259,17 +410,18 @@ def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Fl
         candidates: rejection-sampling tries per sample.
 
     Returns:
-        The block's samples, cm.
+        The block's samples, cm, in the problem's dimension `d`.
     """
+    size = check_dimensions(problem)
     space = problem.workspace
     dtype = space.bounds.dtype
-    words = _uniform_words(problem.key, block, SAMPLE_BLOCK * (1 + 2 * candidates))
+    words = _uniform_words(problem.key, block, SAMPLE_BLOCK * (1 + size * candidates))
     towards_goal = words[:SAMPLE_BLOCK] < problem.goal_bias
-    unit = words[SAMPLE_BLOCK:].reshape(SAMPLE_BLOCK, candidates, 2).astype(dtype)
+    unit = words[SAMPLE_BLOCK:].reshape(SAMPLE_BLOCK, candidates, size).astype(dtype)
     target = space.target.vertices[0]
     goal_lower, goal_upper = jnp.min(target, axis=0), jnp.max(target, axis=0)
-    lower = jnp.where(towards_goal[:, None], goal_lower, space.bounds[:2])[:, None, :]
-    upper = jnp.where(towards_goal[:, None], goal_upper, space.bounds[2:])[:, None, :]
+    lower = jnp.where(towards_goal[:, None], goal_lower, space.bounds[:size])[:, None, :]
+    upper = jnp.where(towards_goal[:, None], goal_upper, space.bounds[size:])[:, None, :]
     points = lower + (upper - lower) * unit
     blocked = jax.vmap(jax.vmap(lambda p: jnp.any(inside(p, space.obstacles))))(points)
     outside_goal = ~jax.vmap(jax.vmap(lambda p: in_target(p, space.target)))(points)
@@ -278,7 +430,7 @@ def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Fl
     return points[jnp.arange(SAMPLE_BLOCK), index]
 
 
-def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Float[Array, "count 2"]:
+def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Float[Array, "count d"]:
     """The first `count` samples of a problem, as the planner draws them.
 
     Args:
@@ -287,11 +439,11 @@ def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Fl
         candidates: rejection-sampling tries per sample (`PlannerConfig.candidates`).
 
     Returns:
-        The samples, cm.
+        The samples, cm, shape `(count, d)`.
     """
     blocks = -(-count // SAMPLE_BLOCK)
     drawn = jax.vmap(lambda b: sample_block(problem, b, candidates=candidates))(jnp.arange(blocks))
-    return drawn.reshape(-1, 2)[:count]
+    return drawn.reshape(blocks * SAMPLE_BLOCK, -1)[:count]
 
 
 def child_steps(segment_times: Float[Array, " D"], config: PlannerConfig) -> Int[Array, " D"]:
@@ -308,6 +460,50 @@ def child_steps(segment_times: Float[Array, " D"], config: PlannerConfig) -> Int
     # Ratios such as 8/4 are exact; a rounding of 2.0000000000000004 must not add a step.
     steps = jnp.ceil(config.steps * ratio - 1e-9).astype(jnp.int32)
     return jnp.minimum(steps, config.max_steps or config.steps)
+
+
+def resolved(config: PlannerConfig, segment_times: Any) -> PlannerConfig:
+    """`config` with `max_steps` worked out from concrete segment times, `ceil(steps·max
+    d/min d)`, when there are several and it is not given (under `jax.jit` or `jax.vmap` the
+    times are traced: then it must be given).
+
+    Args:
+        config: the planner's settings.
+        segment_times: the problem's segment times, s.
+
+    Returns:
+        The settings the planner and its replay run with.
+    """
+    if config.max_steps is not None or jnp.shape(segment_times)[-1:] in ((), (1,)):
+        return config
+    if isinstance(segment_times, jax.core.Tracer):
+        return config
+    times = np.asarray(segment_times)
+    return dataclasses.replace(config, max_steps=int(np.ceil(config.steps * times.max() / times.min() - 1e-9)))
+
+
+def path_steps(config: PlannerConfig, durations: int) -> int:
+    """The fixed steps of every child's path: `steps` for one segment time, `max_steps` for
+    several (the shorter ones padded to it).
+
+    Args:
+        config: the planner's settings.
+        durations: how many segment times the problem has.
+
+    Returns:
+        The step count (static).
+
+    Raises:
+        ValueError: for several segment times without `max_steps`.
+    """
+    if durations == 1:
+        return config.steps
+    if config.max_steps is None:
+        raise ValueError(
+            "several segment times: give PlannerConfig.max_steps = ceil(steps·max/min of them) "
+            "(plan works it out from concrete segment times; under jit or vmap they are traced)"
+        )
+    return config.max_steps
 
 
 def children(segment_times: Float[Array, " D"]) -> Controls:

@@ -3,7 +3,6 @@ propagated them (the tree stores no paths), and the plan verified by an accurate
 re-simulation.
 """
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import equinox as eqx
@@ -14,7 +13,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._custom_types import ScalarLike, State, TissueMap
 from .geometry import Workspace, in_bounds, in_target, path_clearance
 from .kinematics import AbstractNeedle
-from .planning import PlanningProblem
+from .planning import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, resolved
 from .rollout import Adaptive, Controls, Solver, Status, TipPath, simulate_path
 from .rollout import propagate as propagate_segment
 from .rrt import Plan, Tree
@@ -22,46 +21,77 @@ from .rrt import Plan, Tree
 
 @eqx.filter_jit
 def edge_paths(
-    tree: Tree, problem: PlanningProblem, *, steps: int = 4, propagate: Callable[..., TipPath] = propagate_segment
+    tree: Tree,
+    problem: PlanningProblem,
+    *,
+    config: PlannerConfig = PlannerConfig(),
+    propagate: Propagator = propagate_segment,
 ) -> TipPath:
     """The segment that led to each node, propagated again as the planner propagated it (the
-    tree stores no paths), from the end of any bevel-rotation pause. The root's, and those of
-    unused slots, have zero duration.
+    tree stores no paths): from the parent's state at the end of any bevel-rotation pause,
+    over the segment time the child took, in the same step counts, with the same
+    propagator, and cut where the planner cut it. Each path's point `tree.cut` is the node
+    itself (to rounding); later points repeat it, `valid = False`. The root's path, and
+    those of unused slots, have zero duration.
 
     Args:
         tree: a grown `Tree`.
         problem: its `PlanningProblem`.
-        steps: the planner's steps per segment (`PlannerConfig.steps`).
-        propagate: the planner's propagator.
+        config: the planner's settings the tree was grown with (`steps`, `max_steps`).
+        propagate: the planner's propagator (`planning.Propagator`).
 
     Returns:
         A `TipPath` whose leaves have a leading axis of the tree's capacity.
     """
+    segment_times = problem.segment_times.astype(tree.time.dtype)
+    durations = segment_times.shape[0]
+    config = resolved(config, problem.segment_times)
+    length = path_steps(config, durations)
+    counts = child_steps(segment_times, config)
     parent = jnp.maximum(tree.parent, 0)
-    start = tree.time[parent] + jnp.where(tree.parent >= 0, tree.pause, 0.0)  # after any bevel-rotation pause
-    duration = jnp.where(tree.parent >= 0, tree.time - start, 0.0)
-    return jax.vmap(lambda q, t, c: propagate(problem.tissue, problem.needle, c, q, t, steps=steps))(
-        tree.canonical[parent], start, Controls(tree.bevel, duration)
+    child = tree.parent >= 0
+    start = tree.time[parent] + jnp.where(child, tree.pause, 0.0)  # after any bevel-rotation pause
+    duration = jnp.where(child, segment_times[tree.segment], 0.0)
+
+    def replay(q, t, control, count, cut):
+        path = propagate(
+            problem.tissue, problem.needle, control, q, t, steps=length, count=count if durations > 1 else length
+        )
+        return path.truncated(cut)
+
+    return jax.vmap(replay)(
+        tree.canonical[parent],
+        start,
+        Controls(tree.bevel, duration),
+        counts[tree.segment],
+        jnp.where(child, tree.cut, 0),
     )
 
 
 @eqx.filter_jit
-def plan_path(plan: Plan, problem: PlanningProblem, *, steps: int = 4) -> TipPath:
+def plan_path(
+    plan: Plan,
+    problem: PlanningProblem,
+    *,
+    config: PlannerConfig = PlannerConfig(),
+    propagate: Propagator = propagate_segment,
+) -> TipPath:
     """The plan's path from the entry to the goal, edge after edge, as the planner saw it.
 
     Args:
         plan: a `Plan`.
         problem: its `PlanningProblem`.
-        steps: the planner's steps per segment (`PlannerConfig.steps`).
+        config: the planner's settings the plan was made with.
+        propagate: the planner's propagator.
 
     Returns:
-        One `TipPath`; points of unused edges are `valid = False`.
+        One `TipPath`; points of unused edges, and those after a cut, are `valid = False`.
     """
-    edges = edge_paths(plan.tree, problem, steps=steps)
+    edges = edge_paths(plan.tree, problem, config=config, propagate=propagate)
     nodes = plan.nodes[1:]
     picked = jax.tree.map(lambda leaf: leaf[jnp.maximum(nodes, 0)], edges)
     flat = jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), picked)
-    used = jnp.repeat(nodes > 0, steps + 1)
+    used = jnp.repeat(nodes > 0, edges.t.shape[1])
     return flat._replace(valid=flat.valid & used, status=jnp.max(picked.status))
 
 

@@ -276,7 +276,7 @@ def tree_figure(plan, problem, config) -> Figure:
     fig, ax = plt.subplots(figsize=(7, 7))
     _draw_workspace(ax, problem.workspace)
     if count > 1:
-        arcs = np.asarray(edge_paths(tree, problem, steps=config.steps).position)
+        arcs = np.asarray(edge_paths(tree, problem, config=config).position)
         for arc in arcs[1:count]:
             ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6)
         for node in np.asarray(plan.nodes)[1:]:
@@ -641,7 +641,7 @@ def save_plan(plan, problem, config, directory, *, period: float = 12.0, prefix:
     plt.close(fig)
     path, end = None, t0 + 4 * period
     if bool(plan.found):
-        path = plan_path(plan, problem, steps=config.steps)
+        path = plan_path(plan, problem, config=config)
         end = float(plan.reach_time)
     pauses = _pause_intervals(plan.segments(), t0)
     space, entry = problem.workspace, problem.entry

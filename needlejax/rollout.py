@@ -106,6 +106,23 @@ class Adaptive(eqx.Module):
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
     """How reverse- or forward-mode derivatives pass through the solve."""
 
+    def for_mode(self, mode: str) -> "Adaptive":
+        """This solver with the adjoint that a mode of differentiation needs:
+        `diffrax.ForwardMode()` for `"forward"` (`jax.jvp`, `jax.jacfwd`); for `"reverse"`
+        (`jax.grad`, `jax.jacrev`) the adjoint as it is, or the default
+        `RecursiveCheckpointAdjoint()` in place of `ForwardMode()`, which has no reverse mode.
+
+        Args:
+            mode: `"forward"` or `"reverse"`.
+
+        Returns:
+            The `Adaptive` solver.
+        """
+        forward = isinstance(self.adjoint, diffrax.ForwardMode)
+        if _mode(mode) == "forward":
+            return self if forward else eqx.tree_at(lambda s: s.adjoint, self, diffrax.ForwardMode())
+        return eqx.tree_at(lambda s: s.adjoint, self, diffrax.RecursiveCheckpointAdjoint()) if forward else self
+
 
 class FixedStep(eqx.Module):
     """The fast path: `steps` equal steps of `method` per segment, every step end saved.
@@ -130,8 +147,33 @@ class FixedStep(eqx.Module):
         """Points kept per segment: every step end."""
         return self.steps
 
+    def for_mode(self, mode: str) -> "FixedStep":
+        """This solver, unchanged: a fixed-step rollout is differentiated in either mode.
+
+        Args:
+            mode: `"forward"` or `"reverse"`.
+
+        Returns:
+            The solver itself.
+        """
+        _mode(mode)
+        return self
+
 
 Solver = Adaptive | FixedStep
+
+
+def _mode(mode: str) -> str:
+    if mode not in ("forward", "reverse"):
+        raise ValueError(f"mode: expected 'forward' or 'reverse', got {mode!r}")
+    return mode
+
+
+_FORWARD_MODE_HINT = (
+    "forward-mode differentiation (jax.jvp, jax.jacfwd) through an Adaptive() rollout needs diffrax's forward-mode "
+    "adjoint: pass solver=needlejax.Adaptive(adjoint=diffrax.ForwardMode()), or solver.for_mode('forward'); "
+    "reverse mode (jax.grad) takes the default adjoint. FixedStep() rollouts take either mode."
+)
 
 
 # --- controls and results -------------------------------------------------------------------
@@ -146,6 +188,11 @@ class Controls(NamedTuple):
     """`s = ±1` per segment, or `0`: a pause (not inserted; the tissue keeps moving)."""
     duration: Float[Array, " segments"]
     """Seconds per segment (0 runs nothing: padding)."""
+
+    @property
+    def inserting(self) -> Bool[Array, " segments"]:
+        """Whether each segment inserts the needle (bevel ±1, not a pause)."""
+        return self.bevel != 0
 
 
 def controls(segments: Sequence[tuple[float, float]]) -> Controls:
@@ -192,6 +239,25 @@ class TipPath(NamedTuple):
     """Whether each point was reached before any early stop."""
     status: Int[Array, ""]
     """A `Status` value."""
+
+    def truncated(self, index: Any) -> "TipPath":
+        """The path up to and including point `index`; the later points repeat it, `valid =
+        False` (as after an early stop). The planner cuts a segment so where a truncating
+        goal test hits.
+
+        Args:
+            index: the last point kept (may be traced).
+
+        Returns:
+            The `TipPath`, of the same length.
+        """
+        keep = jnp.arange(self.t.shape[0]) <= index
+        return self._replace(
+            t=jnp.where(keep, self.t, self.t[index]),
+            canonical=jnp.where(keep[:, None], self.canonical, self.canonical[index]),
+            position=jnp.where(keep[:, None], self.position, self.position[index]),
+            valid=self.valid & keep,
+        )
 
 
 # --- the rollout ------------------------------------------------------------------------------
@@ -300,7 +366,14 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         return (q, t, status), saved
 
     entry_status = jnp.where(margin(t0, entry) > 0, Status.ok, Status.singular_map).astype(jnp.int32)
-    (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), controls)
+    try:
+        (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), controls)
+    except TypeError as error:
+        # JAX's own words ("can't apply forward-mode autodiff (jvp) to a custom_vjp function",
+        # raised as the scan over segments is differentiated) name neither the solver nor the fix.
+        if isinstance(solver, Adaptive) and "forward-mode" in str(error) and "custom_vjp" in str(error):
+            raise TypeError(_FORWARD_MODE_HINT) from error
+        raise
     return q, t, status, saved
 
 

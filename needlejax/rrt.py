@@ -1,8 +1,8 @@
 """The time-aware RRT of the thesis (Algorithm 1), its frontier extended in batches, on
 fixed-capacity node arrays inside one jitted loop.
 
-The planner sees only the pieces of `planning.py`, each an argument of `plan` with the
-library's as its default: `propagate`, `valid`, `goal`. `docs/model.md` ("The planner")
+The planner sees only the pieces of `planning.py` (`Pieces`), each an argument of `plan` with
+the library's as its default: `propagate`, `valid`, `goal`. `docs/model.md` ("The planner")
 fixes every choice made here: the sample budget, what "expanded" means, goal nodes as
 leaves, the batched frontier, the stop reasons and ties.
 
@@ -19,9 +19,8 @@ A `PlanningProblem` is a pytree, so `jax.vmap(lambda p: plan(p, config=c))` plan
 problems (entry angles, entry times, map parameters, seeds) in one call.
 """
 
-import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -31,18 +30,23 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import boundary_distance2, in_target
 from .planning import (
-    _GOALS,
     SAMPLE_BLOCK,
+    GoalTest,
+    Pieces,
     PlannerConfig,
     PlanningProblem,
+    Propagator,
     Stop,
+    Validity,
+    check_dimensions,
     child_steps,
     children,
-    goal_at_end,
+    path_steps,
+    resolved,
     sample_block,
-    segment_valid,
+    truncates,
 )  # fmt: skip
-from .rollout import Controls, TipPath
+from .rollout import Controls
 from .rollout import propagate as propagate_segment
 
 CHUNK = 16
@@ -66,8 +70,13 @@ class Tree(NamedTuple):
     bevel: Float[Array, " C"]
     """Bevel of the segment that led to the node (0 for the root)."""
     pause: Float[Array, " C"]
-    """The bevel-rotation pause (s) before that segment: `rotation_time` where the bevel
-    changed, else 0."""
+    """The bevel-rotation pause (s) before that segment (`AbstractNeedle.rotation_pause`)."""
+    segment: Int[Array, " C"]
+    """Which of the problem's `segment_times` that segment took (0 for the root)."""
+    cut: Int[Array, " C"]
+    """The point of that segment's path the node was made from: the last, or where a
+    truncating goal test hit (0 for the root). With `segment`, what replay needs to
+    propagate the segment again exactly (`plans.edge_paths`)."""
     expanded: Bool[Array, " C"]
     """Whether the node's children were rolled out."""
     goal: Bool[Array, " C"]
@@ -139,6 +148,8 @@ class _Columns(NamedTuple):
     pause: int
     expanded: int
     goal: int
+    segment: int
+    cut: int
     reach: slice
     """The frontier: the canonical position of a node a sample may pick (neither expanded
     nor a goal), +inf for every other row."""
@@ -147,7 +158,7 @@ class _Columns(NamedTuple):
     @classmethod
     def of(cls, n: int, d: int) -> "_Columns":
         base = n + d
-        return cls(slice(0, n), slice(n, base), *range(base, base + 6), slice(base + 6, base + 6 + d), base + 6 + d)
+        return cls(slice(0, n), slice(n, base), *range(base, base + 8), slice(base + 8, base + 8 + d), base + 8 + d)
 
 
 def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
@@ -162,22 +173,16 @@ def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
     return jnp.stack(counts)
 
 
-def _cut(path: TipPath, index) -> TipPath:
-    """The path up to and including point `index`, later points repeating it."""
-    keep = jnp.arange(path.t.shape[0]) <= index
-    return path._replace(
-        t=jnp.where(keep, path.t, path.t[index]),
-        canonical=jnp.where(keep[:, None], path.canonical, path.canonical[index]),
-        position=jnp.where(keep[:, None], path.position, path.position[index]),
-    )
-
-
-def _nearest_parts(points: Float[Array, "b 2"], frontier: Float[Array, "2 P"]):
+def _nearest_parts(points: Float[Array, "b d"], frontier: Float[Array, "d P"]):
     """Each point's nearest frontier node (ties: the lower index), searched in rows of `LANES`:
     each row's least squared distance, the first row holding the least, the place in it.
     Returns `(row, lane)`: the node is `row·LANES + lane`."""
-    offset_x, offset_y = points[:, 0, None] - frontier[0], points[:, 1, None] - frontier[1]
-    distance2 = (offset_x * offset_x + offset_y * offset_y).reshape(points.shape[0], -1, LANES)
+    offset = points[:, 0, None] - frontier[0]
+    distance2 = offset * offset
+    for i in range(1, points.shape[1]):  # written out: a reduction over d is a library call
+        offset = points[:, i, None] - frontier[i]
+        distance2 = distance2 + offset * offset
+    distance2 = distance2.reshape(points.shape[0], -1, LANES)
     row = jnp.argmin(jnp.min(distance2, axis=2), axis=1)
     lane = jnp.argmin(jnp.take_along_axis(distance2, row[:, None, None], axis=1)[:, 0], axis=1)
     return row, lane
@@ -229,8 +234,8 @@ _TALLY = _Tally()
 
 
 def _layout(problem: PlanningProblem) -> _Columns:
-    entry = jnp.asarray(problem.entry)
-    return _Columns.of(entry.shape[0], problem.needle.position(entry).shape[0])
+    """The node array's columns for the problem's state and tip, whose dimensions it checks."""
+    return _Columns.of(jnp.shape(problem.entry)[0], check_dimensions(problem))
 
 
 def _step_children(problem: PlanningProblem, config: PlannerConfig) -> int:
@@ -255,7 +260,7 @@ def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _G
         [
             entry,
             root_position,
-            jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal]).astype(dtype),
+            jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal, 0.0, 0.0]).astype(dtype),
             jnp.where(root_goal, jnp.inf, root_position),
         ]
     )
@@ -284,51 +289,46 @@ def _advance(
     problem: PlanningProblem,
     config: PlannerConfig,
     capacity: int,
-    on_step,
-    propagate,
-    valid,
-    goal,
+    pieces: Pieces,
     aligned=True,
     lockstep=False,
 ) -> _Growth:
-    """Grow until the budget, exhaustion, the first solution, or `capacity` nodes. `aligned`
-    (static) promises that `state.drawn` is a multiple of `CHUNK·batch`, as it is from the
-    start; a loop resumed after growing its arrays may be anywhere. `lockstep` (static):
-    the loop is to be vmapped in lockstep."""
-    goal_test = goal or _GOALS[config.goal]
-    truncates = goal_test is not goal_at_end  # the end test never cuts a segment short
+    """Grow until the budget, exhaustion, the first solution, or `capacity` nodes, with the
+    resolved `pieces`. `aligned` (static) promises that `state.drawn` is a multiple of
+    `CHUNK·batch`, as it is from the start; a loop resumed after growing its arrays may be
+    anywhere. `lockstep` (static): the loop is to be vmapped in lockstep."""
+    propagate, valid, goal_test, on_step = pieces
+    cuts = truncates(goal_test)
     psi, needle = problem.tissue, problem.needle
     dtype = state.nodes.dtype
     n, batch = config.iterations, config.batch
     segment_times = problem.segment_times.astype(dtype)
+    durations = segment_times.shape[0]
     options = children(segment_times)
     width = options.bevel.shape[0]  # children per expansion
-    several = segment_times.shape[0] > 1
-    if several and config.max_steps is None:
-        raise ValueError(
-            "several segment times: give PlannerConfig.max_steps = ceil(steps·max/min of them) "
-            "(plan works it out from concrete segment times; under jit or vmap they are traced)"
-        )
-    counts = jnp.tile(child_steps(segment_times, config), 2)  # per child, as `options`
-    length = (config.max_steps or config.steps) if several else config.steps
-    rotation = jnp.asarray(getattr(needle, "rotation_time", 0.0), dtype)
+    length = path_steps(config, durations)
+    # Per child, as `options`: its step count (a Python int for one segment time, as the
+    # propagator's contract says) and which segment time it takes.
+    counts = jnp.tile(child_steps(segment_times, config), 2)
+    segment = jnp.tile(jnp.arange(durations), 2)
     columns = _layout(problem)
     end_width = columns.time + 1  # a child's end: state, position, time
 
     def expand(rows):
-        """The children of node rows: their ends, pauses, whether each is valid, whether it hits."""
+        """The children of node rows: their ends, pauses, whether each is valid, whether it
+        hits, and the point each is made from."""
 
         def one(q, t, previous, control, count):
-            # Turning the bevel takes `rotation`: the tip holds its state, the tissue moves on.
-            pause = jnp.where((previous != 0) & (control.bevel != previous), rotation, 0.0)
-            steps = {"steps": length, "count": count} if several else {"steps": length}
-            path = propagate(psi, needle, control, q, t + pause, **steps)
+            # Turning the bevel takes a pause: the tip holds its state, the tissue moves on.
+            before = Controls(previous, jnp.zeros_like(previous))
+            pause = needle.rotation_pause(before, control).astype(dtype)
+            path = propagate(psi, needle, control, q, t + pause, steps=length, count=count if durations > 1 else length)
             hit, first = goal_test(path, problem)
             cut = jnp.where(hit, first, path.t.shape[0] - 1)
-            if truncates:
-                path = _cut(path, cut)
+            if cuts:
+                path = path.truncated(cut)
             end = jnp.concatenate([path.canonical[cut], path.position[cut], path.t[cut][None]])
-            return end, pause, valid(path, problem), hit
+            return end, pause, valid(path, problem), hit, cut
 
         every = jax.vmap(one, in_axes=(None, None, None, 0, 0))  # children of one node
         return jax.vmap(every, in_axes=(0, 0, 0, None, None))(
@@ -337,6 +337,7 @@ def _advance(
 
     m = batch * width  # the most nodes one step adds
     bevel = jnp.tile(options.bevel, batch)
+    child_segment = jnp.tile(segment, batch).astype(dtype)
 
     def free_rows():
         """Rows past the last node: zeros, off the frontier (made where they are used: a
@@ -360,7 +361,7 @@ def _advance(
             earlier = jnp.tril(pick[:, None] == pick[None, :], k=-1)
             effective = active & ~jnp.any(earlier & active[None, :], axis=1)
         # An exhausted tree skips the rollouts (under vmap, a select).
-        child_end, pause, child_ok, hit = jax.lax.cond(jnp.any(effective), expand, _nothing(expand), picked)
+        child_end, pause, child_ok, hit, cut = jax.lax.cond(jnp.any(effective), expand, _nothing(expand), picked)
         child_end, pause, hit = child_end.reshape(-1, end_width), pause.reshape(-1), hit.reshape(-1)
         feasible = jnp.repeat(effective, width) & child_ok.reshape(-1)
         order = _running_count(feasible)
@@ -368,7 +369,10 @@ def _advance(
         full = count + added > capacity
         grown = feasible & ~full
         reach = jnp.where(hit[:, None], jnp.inf, child_end[:, columns.position])
-        flags = [jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype)]
+        flags = [
+            jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype),
+            child_segment, cut.reshape(-1).astype(dtype),
+        ]  # fmt: skip
         new = jnp.concatenate([child_end, jnp.stack(flags, axis=1), reach], axis=1)
         match = grown[None, :] & (order[None, :] - 1 == jnp.arange(m)[:, None])  # row r: the r-th new node
         block = jnp.where(jnp.any(match, axis=1)[:, None], new[jnp.argmax(match, axis=1)], free_rows())
@@ -435,12 +439,12 @@ def _advance(
         blocks = count // SAMPLE_BLOCK + (0 if aligned else 1)
         points = jax.vmap(lambda b: sample_block(problem, b, candidates=config.candidates))(
             drawn // SAMPLE_BLOCK + jnp.arange(blocks)
-        ).reshape(-1, 2)
+        ).reshape(blocks * SAMPLE_BLOCK, -1)
         if not aligned:
             points = jax.lax.dynamic_slice_in_dim(points, drawn % SAMPLE_BLOCK, count)
         slot = jnp.arange(tally.shape[0])  # step 0, running (the loop runs while it does): one kernel
         tally = jnp.where(slot == _TALLY.step, 0, jnp.where(slot == _TALLY.running, 1, tally))
-        points = points.reshape(CHUNK, batch, 2)
+        points = points.reshape(CHUNK, batch, -1)
         if lockstep:
             # Under vmap the loop's test is one for the batch: a count the tally carries would
             # be batched, and the loop would select the whole node array every step.
@@ -480,6 +484,8 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
         parent=nodes[:, columns.parent].astype(jnp.int32),
         bevel=nodes[:, columns.bevel],
         pause=nodes[:, columns.pause],
+        segment=nodes[:, columns.segment].astype(jnp.int32),
+        cut=nodes[:, columns.cut].astype(jnp.int32),
         expanded=nodes[:, columns.expanded] > 0,
         goal=nodes[:, columns.goal] > 0,
         count=count,
@@ -498,33 +504,34 @@ def grow(
     config: PlannerConfig = PlannerConfig(),
     capacity: int | None = None,
     on_step: Callable | None = None,
-    propagate: Callable[..., TipPath] = propagate_segment,
-    valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
-    goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
+    propagate: Propagator = propagate_segment,
+    valid: Validity = Pieces().valid,
+    goal: GoalTest | None = None,
 ) -> "Plan":
     """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
 
     Args:
         problem: the `PlanningProblem`.
-        config: the static settings.
+        config: the static settings (with `max_steps` for several segment times).
         capacity: node capacity (default `config.nodes(D)`); a tree that fills stops with
             `Stop.capacity`.
         on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
-        propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
+        propagate: one segment (`planning.Propagator`).
         valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
-        goal: `goal(path, problem) -> (hit, index)`; by default the test `config.goal` names.
+        goal: `goal(path, problem) -> (hit, index)` with a `truncates` attribute
+            (`goal_test`); by default the test `config.goal` names.
 
     Returns:
         The `Plan`, with its `Tree`.
     """
     dynamic, static = eqx.partition(problem, eqx.is_array)
     capacity = capacity or config.nodes(problem.segment_times.shape[0])
+    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
 
     def run(dynamic, lockstep):
         problem = eqx.combine(dynamic, static)
         state = _begin(problem, config, capacity)
-        pieces = (on_step, propagate, valid, goal)
-        return _finish(_advance(state, problem, config, capacity, *pieces, lockstep=lockstep), problem, capacity)
+        return _finish(_advance(state, problem, config, capacity, pieces, lockstep=lockstep), problem, capacity)
 
     return _in_turn(run)(dynamic)
 
@@ -568,10 +575,10 @@ def _in_turn(run: Callable) -> Callable:
 
 
 @eqx.filter_jit
-def _first(problem, config, capacity, on_step, propagate, valid, goal):
+def _first(problem, config, capacity, pieces):
     """The whole run at the first capacity in one call, and the loop's state to resume from
     should the arrays have filled."""
-    state = _advance(_begin(problem, config, capacity), problem, config, capacity, on_step, propagate, valid, goal)
+    state = _advance(_begin(problem, config, capacity), problem, config, capacity, pieces)
     return state, _finish(state, problem, capacity)
 
 
@@ -588,9 +595,9 @@ def plan(
     *,
     config: PlannerConfig = PlannerConfig(),
     on_step: Callable | None = None,
-    propagate: Callable[..., TipPath] = propagate_segment,
-    valid: Callable[[TipPath, PlanningProblem], Any] = segment_valid,
-    goal: Callable[[TipPath, PlanningProblem], Any] | None = None,
+    propagate: Propagator = propagate_segment,
+    valid: Validity = Pieces().valid,
+    goal: GoalTest | None = None,
 ) -> "Plan":
     """Grow the tree of Algorithm 1 from the problem's entry and take its best plan. Pure:
     `jax.jit` and `jax.vmap` it over problems.
@@ -612,29 +619,27 @@ def plan(
         config: the static settings (`PlannerConfig`).
         on_step: called on the host with `(samples drawn, nodes)` after every step through
             `jax.debug.callback` (a progress bar; it costs a host round trip per step).
-        propagate: `propagate(psi, needle, control, q, t, *, steps) -> TipPath`, one segment.
+        propagate: `propagate(psi, needle, control, q, t, *, steps, count) -> TipPath`, one
+            segment (`planning.Propagator` states the contract).
         valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
         goal: `goal(path, problem) -> (hit, index)`, whether a segment reaches the target and
-            the point the child is made from; by default the test `config.goal` names.
+            the point the child is made from, with a boolean `truncates` attribute saying
+            whether the segment is cut there (`goal_test`); by default the test
+            `config.goal` names.
 
     Returns:
         The `Plan`, with its `Tree`.
     """
-    pieces = {"on_step": on_step, "propagate": propagate, "valid": valid, "goal": goal}
+    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
     durations = problem.segment_times.shape[0]
-    if problem.segment_times.shape[0] > 1 and config.max_steps is None and not _traced(problem):
-        times = np.asarray(problem.segment_times)
-        steps = int(np.ceil(config.steps * times.max() / times.min() - 1e-9))
-        config = dataclasses.replace(config, max_steps=steps)
+    config = resolved(config, problem.segment_times)
     if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
-        return grow(problem, config=config, capacity=config.nodes(durations), **pieces)
+        return grow(problem, config=config, capacity=config.nodes(durations), **pieces._asdict())
     capacity = config.first_capacity(durations)
-    state, result = _first(problem, config, capacity, *pieces.values())
+    state, result = _first(problem, config, capacity, pieces)
     while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
         capacity = min(2 * capacity, config.nodes(durations))
-        state = _advance_jit(
-            _widen(state, problem, config, capacity), problem, config, capacity, *pieces.values(), aligned=False
-        )
+        state = _advance_jit(_widen(state, problem, config, capacity), problem, config, capacity, pieces, aligned=False)
         result = _finish_jit(state, problem, capacity)
     return result
 

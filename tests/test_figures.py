@@ -117,7 +117,7 @@ def test_3d_figures_show_the_3d_rollout(tmp_path):
 
 
 def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
-    path = nj.plan_path(planned.plan, planned.problem, steps=planned.config.steps)
+    path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
     fig = plotting.snapshots_figure(
         path,
@@ -155,7 +155,7 @@ def test_tree_and_optimiser_figures(planned):
 
 
 def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
-    path = nj.plan_path(planned.plan, planned.problem, steps=planned.config.steps)
+    path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
     fig, update, count = plotting.animated(path, planned.problem.tissue, planned.problem.workspace, 0.0, reach)
     assert count == int(np.ceil(reach)) + 1  # a frame a second of tissue time, and the end

@@ -248,3 +248,71 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
 def test_bad_optimize_settings_name_the_key(change, key):
     with pytest.raises(scenario.ScenarioError, match=key.replace(".", r"\.")):
         scenario.load(ROOT / "scenarios" / "optimize_aim.toml", [change])
+
+
+# --- the mode follows the solver ------------------------------------------------------------
+
+ADAPTIVE = nj.Adaptive(rtol=1e-9, atol=1e-9, saves=4, max_steps=256)
+AIM = {
+    "psi": nj.PeriodicStretch(0.1, 0.3),
+    "needle": nj.Needle(CURVATURE, 1.0),
+    "base": nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 12.0)])),
+    "objective": nj.Objective(jnp.array([10.0, 3.0])),
+    "freedom": nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.0, 1.0)),
+}
+
+
+@eqx.filter_jit
+def _adaptive_aim(mode, optimizer):
+    return nj.optimize_insertion(**AIM, starts=2, steps=3, optimizer=optimizer, solver=ADAPTIVE, mode=mode)
+
+
+def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
+    """`auto` picks forward mode for 2 parameters; with the default adjoint it used to fail
+    ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Every mode now
+    descends the same way; L-BFGS, whose line search differentiates the loss in reverse mode,
+    runs in forward mode too (its reverse-mode run compiles for 45 s: the agreement of the
+    two modes is Adam's to show)."""
+    auto, reverse = (_adaptive_aim(mode, optax.adam(0.05)) for mode in ("auto", "reverse"))
+    np.testing.assert_allclose(auto.history, reverse.history, rtol=1e-7)
+    np.testing.assert_allclose(auto.value, reverse.value, rtol=1e-7)
+    assert np.all(np.asarray(reverse.finite)) and float(jnp.min(reverse.value)) < float(jnp.min(reverse.history[:, 0]))
+    lbfgs = _adaptive_aim("forward", optax.lbfgs())
+    np.testing.assert_allclose(lbfgs.history[:, 0], reverse.history[:, 0], rtol=1e-12)  # the same starts
+    assert np.all(np.asarray(lbfgs.finite)) and float(jnp.min(lbfgs.value)) < float(jnp.min(reverse.value))
+
+
+def test_forward_and_reverse_gradients_agree_through_the_adaptive_solver():
+    freedom, base = AIM["freedom"], AIM["base"]
+    z = freedom.unconstrained(base)
+
+    def loss(z, solver):
+        return nj.insertion_loss(AIM["psi"], AIM["needle"], freedom.apply(z, base), AIM["objective"], solver=solver)
+
+    gradients = {
+        mode: jax.jit(nj.value_and_gradient(lambda z, m=mode: loss(z, ADAPTIVE.for_mode(m)), mode=mode))(z)[1]
+        for mode in ("forward", "reverse")
+    }
+    for name in z:
+        np.testing.assert_allclose(gradients["forward"][name], gradients["reverse"][name], rtol=1e-8, atol=1e-12)
+    assert nj.resolve_mode("auto", z) == "forward"
+
+
+def test_forward_mode_through_the_default_adjoint_names_the_fix():
+    def tip(angle, solver):
+        entry = jnp.stack([0.0, 0.0, angle])
+        return nj.simulate_endpoint(AIM["psi"], AIM["needle"], AIM["base"].controls, entry, solver=solver).canonical
+
+    with pytest.raises(TypeError, match=r"diffrax\.ForwardMode\(\)"):
+        jax.jacfwd(lambda a: tip(a, nj.Adaptive()))(0.2)
+
+
+def test_for_mode_swaps_only_what_the_mode_needs():
+    forward = nj.Adaptive().for_mode("forward")
+    assert isinstance(forward.adjoint, diffrax.ForwardMode)
+    assert isinstance(forward.for_mode("reverse").adjoint, diffrax.RecursiveCheckpointAdjoint)
+    custom = nj.Adaptive(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=8))
+    assert custom.for_mode("reverse") is custom
+    assert nj.FixedStep().for_mode("forward") == nj.FixedStep()
+    with pytest.raises(ValueError, match="mode"):
+        nj.Adaptive().for_mode("sideways")
