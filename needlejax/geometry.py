@@ -102,11 +102,6 @@ class Workspace(NamedTuple):
     target: Polygons
     """The target: one polygon (`P = 1`)."""
 
-    @property
-    def dimension(self) -> int:
-        """The dimension of the points the workspace holds (2: its obstacles are polygons)."""
-        return self.obstacles.vertices.shape[-1]
-
 
 def workspace(
     bounds: Sequence[float], obstacles: Sequence[Sequence[Sequence[float]]], target: Sequence[Sequence[float]]

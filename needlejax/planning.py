@@ -6,6 +6,7 @@ semantics.
 
 import dataclasses
 import enum
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -462,7 +463,23 @@ def child_steps(segment_times: Float[Array, " D"], config: PlannerConfig) -> Int
     return jnp.minimum(steps, config.max_steps or config.steps)
 
 
-def resolved(config: PlannerConfig, segment_times: Any) -> PlannerConfig:
+def longest_child_steps(steps: int, shortest: float, longest: float) -> int:
+    """The fixed steps of the longest child, `ceil(steps·longest/shortest)`: the length of
+    every child's path when the segment times differ (`PlannerConfig.max_steps`).
+
+    Args:
+        steps: RK4 steps for the shortest segment time (`PlannerConfig.steps`).
+        shortest: the shortest segment time, s.
+        longest: the longest, s.
+
+    Returns:
+        The step count, at least `steps`.
+    """
+    # Ratios such as 8/4 are exact; a rounding of 2.0000000000000004 must not add a step.
+    return max(steps, math.ceil(steps * longest / shortest - 1e-9))
+
+
+def with_max_steps(config: PlannerConfig, segment_times: Any) -> PlannerConfig:
     """`config` with `max_steps` worked out from concrete segment times, `ceil(steps·max
     d/min d)`, when there are several and it is not given (under `jax.jit` or `jax.vmap` the
     times are traced: then it must be given).
@@ -479,7 +496,7 @@ def resolved(config: PlannerConfig, segment_times: Any) -> PlannerConfig:
     if isinstance(segment_times, jax.core.Tracer):
         return config
     times = np.asarray(segment_times)
-    return dataclasses.replace(config, max_steps=int(np.ceil(config.steps * times.max() / times.min() - 1e-9)))
+    return dataclasses.replace(config, max_steps=longest_child_steps(config.steps, times.min(), times.max()))
 
 
 def path_steps(config: PlannerConfig, durations: int) -> int:

@@ -13,7 +13,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._custom_types import ScalarLike, State, TissueMap
 from .geometry import Workspace, in_bounds, in_target, path_clearance
 from .kinematics import AbstractNeedle
-from .planning import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, resolved
+from .planning import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, with_max_steps
 from .rollout import Adaptive, Controls, Solver, Status, TipPath, simulate_path
 from .rollout import propagate as propagate_segment
 from .rrt import Plan, Tree
@@ -45,7 +45,7 @@ def edge_paths(
     """
     segment_times = problem.segment_times.astype(tree.time.dtype)
     durations = segment_times.shape[0]
-    config = resolved(config, problem.segment_times)
+    config = with_max_steps(config, problem.segment_times)
     length = path_steps(config, durations)
     counts = child_steps(segment_times, config)
     parent = jnp.maximum(tree.parent, 0)

@@ -42,9 +42,10 @@ from .planning import (
     child_steps,
     children,
     path_steps,
-    resolved,
     sample_block,
+    segment_valid,
     truncates,
+    with_max_steps,
 )  # fmt: skip
 from .rollout import Controls
 from .rollout import propagate as propagate_segment
@@ -297,7 +298,7 @@ def _advance(
     resolved `pieces`. `aligned` (static) promises that `state.drawn` is a multiple of
     `CHUNK·batch`, as it is from the start; a loop resumed after growing its arrays may be
     anywhere. `lockstep` (static): the loop is to be vmapped in lockstep."""
-    propagate, valid, goal_test, on_step = pieces
+    propagate, valid, goal_test, on_step = pieces.propagate, pieces.valid, pieces.goal, pieces.on_step
     cuts = truncates(goal_test)
     psi, needle = problem.tissue, problem.needle
     dtype = state.nodes.dtype
@@ -505,7 +506,7 @@ def grow(
     capacity: int | None = None,
     on_step: Callable | None = None,
     propagate: Propagator = propagate_segment,
-    valid: Validity = Pieces().valid,
+    valid: Validity = segment_valid,
     goal: GoalTest | None = None,
 ) -> "Plan":
     """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
@@ -596,7 +597,7 @@ def plan(
     config: PlannerConfig = PlannerConfig(),
     on_step: Callable | None = None,
     propagate: Propagator = propagate_segment,
-    valid: Validity = Pieces().valid,
+    valid: Validity = segment_valid,
     goal: GoalTest | None = None,
 ) -> "Plan":
     """Grow the tree of Algorithm 1 from the problem's entry and take its best plan. Pure:
@@ -632,7 +633,7 @@ def plan(
     """
     pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
     durations = problem.segment_times.shape[0]
-    config = resolved(config, problem.segment_times)
+    config = with_max_steps(config, problem.segment_times)
     if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
         return grow(problem, config=config, capacity=config.nodes(durations), **pieces._asdict())
     capacity = config.first_capacity(durations)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from .geometry import Workspace, rectangle, workspace
 from .kinematics import Needle
 from .needle3d import Controls3, Needle3, entry_state
-from .planning import PlannerConfig, PlanningProblem
+from .planning import PlannerConfig, PlanningProblem, longest_child_steps
 from .rollout import Adaptive, Controls, FixedStep, Solver
 from .tissue import TissueMap, map_parameters, resolve_map, static_parameters
 
@@ -653,7 +653,7 @@ def _max_steps(settings) -> int | None:
     times = settings["segment_times"]
     if len(times) < 2:
         return None
-    return max(settings["steps"], math.ceil(settings["steps"] * max(times) / min(times) - 1e-9))
+    return longest_child_steps(settings["steps"], min(times), max(times))
 
 
 def _validate_planner(table, fail):

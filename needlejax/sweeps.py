@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from .batches import BLOCK, Blocked, device_mesh, padded_rows
+from .planning import longest_child_steps
 from .rollout import Status, simulate_endpoint
 from .runs import PlanSummary, RunError, _floats, _save, plan_json, verify, write_atomically
 from .scenario import Scenario
@@ -354,8 +355,7 @@ def _max_steps(scenario: Scenario, grid: _Grid, config) -> int | None:
         low[index], high[index] = values.min(), values.max()
     if low.min() <= 0:
         raise RunError("--sweep: segment times must stay positive")
-    steps = int(np.ceil(config.steps * high.max() / low.min() - 1e-9))
-    return max(steps, config.max_steps or 0)
+    return max(longest_child_steps(config.steps, low.min(), high.max()), config.max_steps or 0)
 
 
 def plan_sweep_scenario(

@@ -269,33 +269,30 @@ def _adaptive_aim(mode, optimizer):
 
 def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
     """`auto` picks forward mode for 2 parameters; with the default adjoint it used to fail
-    ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Every mode now
-    descends the same way; L-BFGS, whose line search differentiates the loss in reverse mode,
-    runs in forward mode too (its reverse-mode run compiles for 45 s: the agreement of the
-    two modes is Adam's to show)."""
+    ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Now every mode
+    descends the same way: the forward-mode and reverse-mode gradients through the adaptive
+    solver agree (as `test_adaptive_gradient_matches_the_fixed_step_one` checks directly)."""
+    assert nj.resolve_mode("auto", AIM["freedom"].unconstrained(AIM["base"])) == "forward"
     auto, reverse = (_adaptive_aim(mode, optax.adam(0.05)) for mode in ("auto", "reverse"))
     np.testing.assert_allclose(auto.history, reverse.history, rtol=1e-7)
     np.testing.assert_allclose(auto.value, reverse.value, rtol=1e-7)
     assert np.all(np.asarray(reverse.finite)) and float(jnp.min(reverse.value)) < float(jnp.min(reverse.history[:, 0]))
-    lbfgs = _adaptive_aim("forward", optax.lbfgs())
-    np.testing.assert_allclose(lbfgs.history[:, 0], reverse.history[:, 0], rtol=1e-12)  # the same starts
-    assert np.all(np.asarray(lbfgs.finite)) and float(jnp.min(lbfgs.value)) < float(jnp.min(reverse.value))
 
 
-def test_forward_and_reverse_gradients_agree_through_the_adaptive_solver():
-    freedom, base = AIM["freedom"], AIM["base"]
-    z = freedom.unconstrained(base)
+def test_a_line_search_differentiates_a_forward_only_loss():
+    """In forward mode `descend` hands the optimiser a loss whose reverse-mode derivative is
+    taken in forward mode, so L-BFGS's line search (which calls `jax.value_and_grad`) works
+    through a rollout that has forward mode only."""
 
-    def loss(z, solver):
-        return nj.insertion_loss(AIM["psi"], AIM["needle"], freedom.apply(z, base), AIM["objective"], solver=solver)
+    def forward_only(x):  # a while loop, as a solve with ForwardMode: jvp yes, vjp no
+        body = lambda carry: (carry[0] + 1, jnp.sum((x - 3.0) ** 2))  # noqa: E731
+        return jax.lax.while_loop(lambda carry: carry[0] < 1, body, (0, jnp.zeros(())))[1]
 
-    gradients = {
-        mode: jax.jit(nj.value_and_gradient(lambda z, m=mode: loss(z, ADAPTIVE.for_mode(m)), mode=mode))(z)[1]
-        for mode in ("forward", "reverse")
-    }
-    for name in z:
-        np.testing.assert_allclose(gradients["forward"][name], gradients["reverse"][name], rtol=1e-8, atol=1e-12)
-    assert nj.resolve_mode("auto", z) == "forward"
+    z = jnp.array([0.5, -1.0])
+    with pytest.raises(ValueError, match="Reverse-mode differentiation does not work"):
+        jax.grad(forward_only)(z)
+    result = nj.descend(forward_only, z, optimizer=optax.lbfgs(), steps=8, mode="forward")
+    np.testing.assert_allclose(result.z, [3.0, 3.0], atol=1e-8)
 
 
 def test_forward_mode_through_the_default_adjoint_names_the_fix():
