@@ -17,3 +17,10 @@ import jax  # noqa: E402
 
 # The library never flips this; the tests and the command line do.
 jax.config.update("jax_enable_x64", True)
+
+
+def pytest_collection_modifyitems(items):
+    """The notebooks run for tens of seconds each: they are slow."""
+    for item in items:
+        if str(item.path).endswith(".ipynb"):
+            item.add_marker("slow")

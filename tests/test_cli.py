@@ -54,6 +54,7 @@ SIMULATE = [p for p in SCENARIOS if "insertion" in load(p).data]
 PLAN = [p for p in SCENARIOS if p.stem in CHAPTER_4]  # the optimize_* files have tests of their own
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SIMULATE, ids=[p.stem for p in SIMULATE])
 def test_every_shipped_scenario_simulates(path):
     result, output = run_json("simulate", path)
@@ -77,6 +78,7 @@ def test_every_shipped_scenario_simulates(path):
         assert output["insertion_length"] == pytest.approx(scenario.data["needle"]["speed"] * duration)
 
 
+@pytest.mark.slow
 def test_the_planar_3d_scenario_ends_where_the_planar_one_does():
     three = run_json("simulate", ROOT / "scenarios" / "3d_planar_periodic.toml")[1]
     two = run_json("simulate", ROOT / "scenarios" / "periodic_bevel.toml")[1]
@@ -87,6 +89,7 @@ def test_the_planar_3d_scenario_ends_where_the_planar_one_does():
     assert three["insertion_length"] == pytest.approx(two["insertion_length"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_3d_grad_names_list_items():
     """--grad entry.direction.1 against central differences of the command's own results
     (interface.md, 3D scenarios; a 3D sweep is in tests/test_scaling.py)."""
@@ -101,6 +104,7 @@ def test_3d_grad_names_list_items():
     np.testing.assert_allclose(grad["position"], central, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])
 def test_every_shipped_scenario_plans(path):
     """The thesis's outcome for each Chapter 4 experiment, and every plan verified."""
@@ -111,6 +115,7 @@ def test_every_shipped_scenario_plans(path):
     assert ("verified" in output) == found and output.get("verified", True) is True
 
 
+@pytest.mark.slow
 def test_scaled_scenarios_end_where_identity_ends():
     ends = [
         run_json("simulate", ROOT / "scenarios" / f"{name}.toml")[1]["real"]
@@ -120,6 +125,7 @@ def test_scaled_scenarios_end_where_identity_ends():
     np.testing.assert_allclose(ends[2], ends[0], atol=1e-8)
 
 
+@pytest.mark.slow
 def test_grad_matches_central_differences():
     scenario = ROOT / "scenarios" / "periodic_bevel.toml"
     keys = ["entry.angle", "tissue.amplitude", "needle.curvature", "insertion.segments.0.duration"]
@@ -141,6 +147,7 @@ def test_grad_matches_central_differences():
         assert len(output["grad"][key]["canonical"]) == 3
 
 
+@pytest.mark.slow
 def test_sweep_is_the_batched_rollout_in_row_major_order():
     scenario = ROOT / "scenarios" / "periodic_bevel.toml"
     result, output = run_json(
@@ -162,6 +169,7 @@ def test_sweep_is_the_batched_rollout_in_row_major_order():
     np.testing.assert_allclose(output["summary"]["real_min"], np.min(expected, axis=0))
 
 
+@pytest.mark.slow
 def test_large_sweep_goes_to_npz(tmp_path):
     scenario = ROOT / "scenarios" / "periodic_bevel.toml"
     result, output = run_json("simulate", scenario, "--sweep", "entry.angle=-1:1:10001", "--out", tmp_path)
@@ -175,6 +183,7 @@ def test_large_sweep_goes_to_npz(tmp_path):
     assert "--out" in result.stderr and output["real"] is None
 
 
+@pytest.mark.slow
 def test_out_writes_figures_and_result(tmp_path):
     result = run("simulate", ROOT / "scenarios" / "identity_double_bend.toml", "--out", tmp_path / "figs")
     assert result.returncode == 0, result.stderr
@@ -214,6 +223,7 @@ def test_broken_files_exit_2_naming_the_key(case, tmp_path):
     assert key in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_singular_map_exits_2_with_time_and_place(tmp_path):
     path = tmp_path / "singular.toml"
     path.write_text(
@@ -226,6 +236,7 @@ def test_singular_map_exits_2_with_time_and_place(tmp_path):
     assert "tissue" in output["error"] and "t = 2 s" in output["error"] and "canonical point" in output["error"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, key",
     [
@@ -240,6 +251,7 @@ def test_bad_flags_exit_2(args, key):
     assert result.returncode == 2 and key in output["error"]
 
 
+@pytest.mark.slow
 def test_plan_found_with_figures(tmp_path):
     result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--out", tmp_path)
     assert result.returncode == 0, result.stderr
@@ -252,6 +264,7 @@ def test_plan_found_with_figures(tmp_path):
     assert {"tree.png", "snapshots.png", "insertion.gif", "plan.json"} <= {p.name for p in tmp_path.iterdir()}
 
 
+@pytest.mark.slow
 def test_plan_not_found_is_a_result():
     result, output = run_json(
         "plan", ROOT / "scenarios" / "plan_narrow_passage_blocked.toml", "--set", "planner.seed=4"
@@ -262,6 +275,7 @@ def test_plan_not_found_is_a_result():
     assert output["closest"] > 0 and output["iterations"] < 500
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, key",
     [
@@ -291,6 +305,7 @@ def test_version_and_help_answer_without_jax():
     assert "--out DIR" in result.stdout and result.stderr.strip() == "no jax"
 
 
+@pytest.mark.slow
 def test_the_library_plan_returns_what_the_command_prints(tmp_path):
     """`runs.plan_scenario` is the command: the same fields and values, times aside; and
     `save` writes what `--out` writes."""
@@ -310,6 +325,7 @@ def test_the_library_plan_returns_what_the_command_prints(tmp_path):
     assert json.loads((tmp_path / "plan.json").read_text()) == library.result
 
 
+@pytest.mark.slow
 def test_the_library_simulate_returns_what_the_command_prints():
     from needlejax import runs
 
@@ -319,6 +335,7 @@ def test_the_library_simulate_returns_what_the_command_prints():
     assert runs.simulate_scenario(load(path), grad=["entry.angle"]).result == printed
 
 
+@pytest.mark.slow
 def test_the_cache_can_be_turned_off(tmp_path):
     cache = tmp_path / "cache"
     run("simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", NEEDLEJAX_CACHE_DIR=str(cache))
@@ -334,6 +351,7 @@ def test_the_cache_can_be_turned_off(tmp_path):
 # --- optimize ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_optimize_chooses_when_to_enter(tmp_path):
     """At the file's entry time no plan exists; over the next breathing period one does."""
     path = ROOT / "scenarios" / "optimize_entry_time.toml"
@@ -351,6 +369,7 @@ def test_optimize_chooses_when_to_enter(tmp_path):
     assert json.loads((tmp_path / "optimize.json").read_text())["entry"] == output["entry"]
 
 
+@pytest.mark.slow
 def test_optimize_aims_an_insertion():
     # Adam here (the file says L-BFGS, whose compilation is the longer; tests/test_optimize.py runs it)
     args = ["--set", "optimize.starts=4", "--set", "optimize.steps=300", "--set", 'optimize.optimizer="adam"']

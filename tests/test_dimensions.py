@@ -201,6 +201,7 @@ def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_
         nj.Freedom(("entry.along",), entry_edge=[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 
 
+@pytest.mark.slow
 def test_a_3d_insertion_is_optimised_in_time_and_duration():
     """Identity tissue, a straight 3D needle: the duration that brings the tip to a point on
     its line is the distance, whatever the entry time."""
@@ -245,6 +246,7 @@ def outcome_values(values, dimension):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dimension", [2, 3], ids=["planar", "3d"])
 def test_outcome_gradients_match_central_differences(dimension):
     values = {k: jnp.asarray(v) for k, v in GRADIENT_PARAMETERS.items()}

@@ -62,6 +62,7 @@ def test_an_unimportable_map_module_says_so_plainly():
     assert "expected cannot" not in result.stderr
 
 
+@pytest.mark.slow
 def test_a_custom_map_beside_the_scenario_needs_no_pythonpath(tmp_path):
     (tmp_path / "my_tissue.py").write_text(
         "import jax.numpy as jnp\n\n\ndef squeeze(k=0.9):\n    return lambda p, t: jnp.stack([k * p[0], p[1]])\n"
@@ -92,6 +93,7 @@ def test_out_inside_a_file_is_refused(tmp_path):
     refused(run("simulate", BEVEL, "--json", "--out", tmp_path / "file" / "figures"), "--out")
 
 
+@pytest.mark.slow
 def test_out_is_written_whole(tmp_path):
     result = run("simulate", BEVEL, "--json", "--out", tmp_path / "out")
     assert result.returncode == 0, result.stderr
@@ -99,6 +101,7 @@ def test_out_is_written_whole(tmp_path):
     assert "result.json" in names and not any(name.startswith(".") for name in names)  # no staging left
 
 
+@pytest.mark.slow
 def test_a_sweep_over_a_folding_map_says_so(tmp_path):
     path = tmp_path / "folding.toml"
     path.write_text(BEVEL.read_text().replace("amplitude = 0.2", "amplitude = 1.5"))
@@ -109,6 +112,7 @@ def test_a_sweep_over_a_folding_map_says_so(tmp_path):
     assert "Traceback" not in result.stderr and "singular" in result.stderr
 
 
+@pytest.mark.slow
 def test_a_plan_in_folding_tissue_says_why_nothing_was_found():
     result = run("plan", PLAN, "--set", "tissue.amplitude=1.5", "--json")
     output = json.loads(result.stdout)
@@ -117,12 +121,14 @@ def test_a_plan_in_folding_tissue_says_why_nothing_was_found():
     assert "singular_map at t = " in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_running_out_of_steps_says_which_key_to_raise():
     result = run("simulate", BEVEL, "--set", "solver.max_steps=3", "--json")
     assert result.returncode == 1 and json.loads(result.stdout)["status"] == "max_steps"
     assert "solver.max_steps" in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "change, key, suggestion",
     [
@@ -142,6 +148,7 @@ BREATHING = ROOT / "scenarios" / "3d_breathing.toml"
 HELIX = ROOT / "scenarios" / "3d_helix.toml"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "change, key",
     [
@@ -163,10 +170,12 @@ def test_a_broken_3d_scenario_names_its_key(change, key, tmp_path):
     refused(run("simulate", path, "--set", change, "--json", "--out", tmp_path / "out"), key, tmp_path / "out")
 
 
+@pytest.mark.slow
 def test_planning_a_3d_scenario_is_refused_plainly():
     refused(run("plan", BREATHING, "--json"), "entry.z")
 
 
+@pytest.mark.slow
 def test_a_3d_segment_key_in_a_planar_scenario_says_where_it_belongs():
     result = run("simulate", BEVEL, "--set", "insertion.segments.0.roll=1.0", "--json")
     refused(result, "insertion.segments.0.roll")

@@ -49,6 +49,7 @@ def _contains(ax, xy):
     assert x0 <= xy[:, 0].min() and xy[:, 0].max() <= x1 and y0 <= xy[:, 1].min() and xy[:, 1].max() <= y1
 
 
+@pytest.mark.slow
 def test_rollout_figures_show_the_rollout(trajectory):
     valid = np.asarray(trajectory.valid)
     fig = plotting.tip_trace(trajectory)
@@ -83,6 +84,7 @@ def test_rollout_figures_show_the_rollout(trajectory):
     plt.close("all")
 
 
+@pytest.mark.slow
 def test_3d_figures_show_the_3d_rollout(tmp_path):
     """Both traces in equal-aspect 3D axes, bodies ending at the real tip, curvature against κ,
     and an animation whose lattice moves with the tissue."""
@@ -154,6 +156,7 @@ def test_tree_and_optimiser_figures(planned):
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
     path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
@@ -167,6 +170,7 @@ def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
     assert gif.n_frames == count and max(gif.size) >= 600
 
 
+@pytest.mark.slow
 def test_figures_command_writes_every_figure(tmp_path):
     result = run("figures", ROOT / "scenarios" / "linear_stretch.toml", "--out", tmp_path)
     assert result.returncode == 0, result.stderr
@@ -208,6 +212,7 @@ def test_notebooks_are_committed_without_outputs():
                 assert cell["outputs"] == [] and cell["execution_count"] is None, path.name
 
 
+@pytest.mark.slow
 def test_the_documentation_builds_strictly(tmp_path):
     """Every docstring the API reference renders, every page and link; the notebooks are
     converted but not executed here (nbmake runs them, once)."""

@@ -74,6 +74,7 @@ def _planar_pair(psi2, x, y, theta, bevel, t0):
     return three, two
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["periodic_stretch", "swirl"])
 @pytest.mark.parametrize("bevel", [1.0, -1.0])
 def test_the_planar_case_is_the_planar_model(name, bevel):
@@ -104,6 +105,7 @@ def _trajectory(psi, spin, direction, bevel, duration):
     return nj.simulate(psi, NEEDLE, nj.controls3([(0.0, spin, duration)]), entry, 0.0, solver=nj.FixedStep(200))
 
 
+@pytest.mark.slow
 def test_identity_tissue_gives_a_circle_without_spin():
     identity = TwistedBulge(amplitude=0.0, twist=0.0)  # one compilation with the bulge's tests
     # Spin and duration as arrays (traced): a Python float would be static to filter_jit.
@@ -175,6 +177,7 @@ def test_batched_equals_looped():
         assert batch.status[i] == one.status == nj.Status.ok
 
 
+@pytest.mark.slow
 def test_gradients_match_central_differences():
     """Entry direction, a segment's roll, the entry time (the tissue's phase) and the map's
     amplitude, forward mode."""

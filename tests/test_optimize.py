@@ -74,6 +74,7 @@ def derivatives():
     return forward(values), reverse, tangent, central
 
 
+@pytest.mark.slow
 def test_every_penalty_is_active_at_the_test_point(derivatives):
     value = np.asarray(derivatives[0])
     assert value[2] > 0 and value[3] > 0  # inside the obstacle's margin, outside the bounds
@@ -88,6 +89,7 @@ def test_gradients_match_central_differences(derivatives, key):
         assert abs(fwd - ad) <= 1e-12 * max(1.0, abs(ad)), (name, key, fwd, ad)
 
 
+@pytest.mark.slow
 def test_adaptive_gradient_matches_the_fixed_step_one():
     values = {k: jnp.asarray(v) for k, v in PARAMETERS.items()}
 
@@ -134,6 +136,7 @@ def _aim(target, angle_range):
     )  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", [(10.0, 5.0), (15.0, -3.0), (6.0, 8.0), (3.0, 0.5)])
 def test_lbfgs_finds_the_known_optimum(target):
     """Identity tissue, one bevel +1 segment: the tip reaches T at θ = atan2(T) − arcsin(κ|T|/2)
@@ -187,6 +190,7 @@ def accurate_and_clear(run):
     return int(path.status) == nj.Status.ok and inside and clear and target.contains(shapely.Point(points[-1]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", ["plan_two_obstacles_blocked", "plan_narrow_passage_blocked", "plan_complex_obstacle_not_found"]
 )
@@ -209,6 +213,7 @@ def blocked_workspace(seed):
     return scenario.validate(tables, f"random workspace {seed}")
 
 
+@pytest.mark.slow
 def test_optimised_entries_succeed_where_the_fixed_entry_fails():
     """On 15 random workspaces whose fixed entry finds nothing, the optimiser finds verified
     plans for at least 70 % (`benchmarks/optimize.py` prints the same over 30, with 64
@@ -267,6 +272,7 @@ def _adaptive_aim(mode, optimizer):
     return nj.optimize_insertion(**AIM, starts=2, steps=3, optimizer=optimizer, solver=ADAPTIVE, mode=mode)
 
 
+@pytest.mark.slow
 def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
     """`auto` picks forward mode for 2 parameters; with the default adjoint it used to fail
     ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Now every mode

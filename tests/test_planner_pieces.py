@@ -21,6 +21,7 @@ MODES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES.values(), ids=MODES.keys())
 def test_replayed_edges_end_at_the_tree_nodes(mode):
     """Every edge propagated again (`edge_paths`) ends, at the point the node was made from,

@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import shapely
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -188,6 +189,7 @@ def test_plans_on_random_workspaces_re_simulate_as_feasible(seed):
 # --- reproducibility --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_seed_gives_the_same_plan_in_every_process():
     """Two runs of the command, two processes: the same tree and plan to the last bit (only
     the timings differ); another seed, another tree."""

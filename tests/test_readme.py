@@ -4,9 +4,12 @@ the code."""
 import re
 from pathlib import Path
 
+import pytest
+
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
+@pytest.mark.slow
 def test_readme_python_examples_run(monkeypatch):
     monkeypatch.chdir(README.parent)  # the examples name files relative to the repository
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)

@@ -107,6 +107,7 @@ def test_double_bend_flips_curvature_and_needle_body_at_any_time():
     np.testing.assert_allclose(final_body, trajectory.body)
 
 
+@pytest.mark.slow
 def test_fixed_step_error_against_adaptive():
     """The documented accuracy of the fast path (README): ≤ 1e-6 cm at 64 RK4 steps on the
     benchmark's periodic stretch (v = 10 cm/s, 4 s)."""
@@ -151,6 +152,7 @@ def test_vmap_equals_loop_over_entries_controls_and_parameters():
     np.testing.assert_allclose(batched, looped, rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop_adaptive_trajectory():
     psi = breathing_bulge()
     angles = jnp.array([-0.5, 0.1, 0.9])
@@ -181,6 +183,7 @@ def _outcome(params, solver):
 PARAMS = {"amplitude": 0.2, "omega": 2.0, "curvature": 0.0468, "speed": 10.0, "x": 0.5, "angle": 0.1, "duration": 2.5}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", [nj.FixedStep(64), nj.Adaptive(rtol=1e-12, atol=1e-12)], ids=["fixed", "adaptive"])
 def test_grad_matches_central_differences(solver):
     params = {k: jnp.asarray(v) for k, v in PARAMS.items()}
@@ -194,6 +197,7 @@ def test_grad_matches_central_differences(solver):
         assert abs(grad[key] - fd) <= 1e-6 * abs(fd), key
 
 
+@pytest.mark.slow
 def test_forward_mode_matches_reverse_mode():
     params = {k: jnp.asarray(v) for k, v in PARAMS.items()}
     solver = nj.Adaptive(adjoint=__import__("diffrax").ForwardMode())
@@ -263,6 +267,7 @@ def test_a_fixed_step_method_plugs_in():
 # --- dtypes and statuses -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_float32_rollouts():
     psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
     needle = nj.Needle(curvature=KAPPA, speed=10.0)

@@ -159,6 +159,7 @@ def reference_tree(problem, samples):
     return nodes, drawn, "budget"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, changes",
     [
@@ -264,6 +265,7 @@ def test_every_chapter_4_experiment_is_shipped():
     assert sorted(CHAPTER_4) == [path.stem for path in PLAN_SCENARIOS]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PLAN_SCENARIOS, ids=[p.stem for p in PLAN_SCENARIOS])
 def test_chapter_4_pattern_and_trustworthy_plans(path):
     """Each file runs the thesis's experiment (its entry angle and budget) and reproduces the
@@ -286,6 +288,7 @@ def random_trees():
     return [(problem, problem.plan()) for problem in problems]
 
 
+@pytest.mark.slow
 def test_plans_on_random_workspaces_are_trustworthy(random_trees):
     checked = 0
     for problem, plan in random_trees[:50]:
@@ -295,6 +298,7 @@ def test_plans_on_random_workspaces_are_trustworthy(random_trees):
     assert checked >= 45
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "mode",
     [{"goal": "along"}, {"goal": "along", "segment_times": [2.0, 4.0, 8.0]}, {"goal": "along", "rotation_time": 2.0}],
@@ -313,6 +317,7 @@ def test_plans_in_every_mode_are_trustworthy(mode):
     assert checked >= 10
 
 
+@pytest.mark.slow
 def test_success_rate_on_random_workspaces(random_trees):
     """Each random workspace has a feasible plan by construction (a witness of whole
     segments, 0.5 cm from every obstacle), so a sound planner finds nearly all at n = 400;
@@ -325,6 +330,7 @@ def test_success_rate_on_random_workspaces(random_trees):
 # --- the loop itself ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_no_retrace_for_another_problem_of_the_same_sizes():
     """Another workspace, entry, entry time, map amplitude and seed: the same compilation."""
     first, second = from_random(200), from_random(201)
@@ -341,6 +347,7 @@ def test_no_retrace_for_another_problem_of_the_same_sizes():
     assert int(plan.tree.count) > 1 and float(plan.tree.time[0]) == 3.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lockstep", [False, True], ids=["in turn", "lockstep"])
 def test_vmap_over_problems_equals_one_by_one(lockstep, monkeypatch):
     """Problems differing in entry angle, entry time, map amplitude and seed, planned in one
@@ -385,6 +392,7 @@ def test_deterministic_for_a_seed():
     np.testing.assert_array_equal(key.canonical, problem.tree().canonical)
 
 
+@pytest.mark.slow
 def test_capacity_stops_instead_of_crashing():
     problem = from_random(4)
     problem.config = planning.PlannerConfig(iterations=400, capacity=50, goal="end")
@@ -416,6 +424,7 @@ def test_samples_follow_goal_bias_and_avoid_obstacles():
     assert not any(Polygon(o).contains(Point(p)) for o in problem.obstacles for p in samples[::10])
 
 
+@pytest.mark.slow
 def test_progress_callback_reports_each_step():
     problem = from_random(6, iterations=60)
     seen = []
@@ -451,6 +460,7 @@ class DriftingNeedle(nj.AbstractNeedle):
         return q[:2]
 
 
+@pytest.mark.slow
 def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner():
     needle = DriftingNeedle(speed=1.0, drift=0.004)
     entry = jnp.array([0.0, 0.0, np.pi / 3, 0.02])
@@ -496,6 +506,7 @@ def test_a_huge_budget_costs_the_tree_not_the_budget():
     np.testing.assert_array_equal(np.asarray(large.tree.canonical[:count]), np.asarray(small.tree.canonical[:count]))
 
 
+@pytest.mark.slow
 def test_capacity_grows_and_continues_to_the_same_tree():
     """A tree of 1,500 nodes outgrows the first 1,024 rows: the loop continues in 2,001 rows
     and ends with the tree a fixed 2,001-row planner grows, node for node."""

@@ -26,6 +26,7 @@ def _sweep(path, spec, devices, *extra):
     return json.loads(result.stdout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "path, spec, counts",
     [(BEVEL, "entry.angle=-1:1:2500", (1, 2, 4)), (BREATHING, "entry.direction.1=-0.3:0.3:301", (1, 4))],
@@ -51,6 +52,7 @@ def test_more_devices_than_there_are_is_refused():
     assert result.returncode == 2 and "--devices 64" in json.loads(result.stdout)["error"]
 
 
+@pytest.mark.slow
 def test_a_chunked_sweep_equals_a_whole_one(tmp_path):
     """Chunks of 1,024 rows against one call, on a grid larger than the JSON shows: spooled
     to disk, the same rows, the same summary, the same sweep.npz."""
@@ -90,6 +92,7 @@ def _peak_memory(rows, out):
     return int(kilobytes) / 1024
 
 
+@pytest.mark.slow
 def test_a_million_row_sweep_runs_in_bounded_memory(tmp_path):
     """Its rows alone (real, canonical, angles, status names) are 108 MB; streamed, the peak
     grows by less than that over a 20,000-row sweep's."""
@@ -102,6 +105,7 @@ def test_a_million_row_sweep_runs_in_bounded_memory(tmp_path):
 PLAN = ROOT / "scenarios" / "plan_single_obstacle.toml"
 
 
+@pytest.mark.slow
 def test_a_plan_sweep_gives_the_same_plans_on_any_device_count(tmp_path):
     """Ten seeds × two entry angles: 20 problems, 3 blocks of 8 on one device, 1 on each of
     4. Every row's outcome (plan_sweep.npz) and the best plan are the same."""
@@ -130,6 +134,7 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_single_process_sweep():
     """`jax.distributed` on this machine: 2 processes of 2 CPU devices each, coordinated on
     127.0.0.1 with gloo, run one sweep over all 4 devices; process 0 prints every row, the

@@ -13,6 +13,7 @@ from needlejax.scenario import ScenarioError
 PLAN = ROOT / "scenarios" / "plan_single_obstacle.toml"
 
 
+@pytest.mark.slow
 def test_each_row_is_the_plan_of_its_values():
     """Three seeds × two entry angles planned in one batched call against each planned alone
     with `--set`: the same outcome, the same reach time; the best is the earliest verified."""
@@ -34,6 +35,7 @@ def test_each_row_is_the_plan_of_its_values():
     assert set(swept.result["reach_time_quantiles"]) == {"0.1", "0.5", "0.9"}
 
 
+@pytest.mark.slow
 def test_a_tissue_parameter_and_a_segment_time_can_be_swept():
     """A tissue map's parameter and one of several segment times (the paths' length is then
     fixed from the grid's longest child): the rows differ as their values do."""
@@ -67,6 +69,7 @@ def test_the_planning_scalars():
     assert "planner.segment_times.0" in names and not any(key.startswith("insertion.") for key in names)
 
 
+@pytest.mark.slow
 def test_a_plan_sweep_saves_its_rows_and_figure(tmp_path):
     swept = sweeps.plan_sweep_scenario(scenario.load(PLAN, ["planner.iterations=100"]), ["entry.time=0:6:4"])
     written = swept.save(tmp_path)
