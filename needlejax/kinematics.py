@@ -7,8 +7,10 @@ element-wise on the batch, which XLA fuses far better than batched small matrix 
 
 A motion model is an `AbstractNeedle`: its fields are the needle's parameters, its methods
 say how the canonical state moves under a segment's control. `Needle` is the planar model
-of the thesis; another model (a 3D needle, a needle whose curvature drifts) subclasses
-`AbstractNeedle` and every rollout, batch and planner accepts it unchanged.
+of the thesis; another model (`Needle3`, a needle whose curvature drifts) subclasses
+`AbstractNeedle` and every rollout and batch accepts it unchanged. The planner accepts it
+where its workspace has the tip's dimension: its polygons are planar, so a 3D needle is
+refused there.
 """
 
 import abc

@@ -241,7 +241,7 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
         def ends(selected):
             psi, needle, controls, entry, t0 = scenario.problem({**base, **selected}, varying=grad)
             end = simulate_endpoint(psi, needle, controls, entry, t0, solver=forward)
-            if three:  # interface.md: the real position and tangent
+            if three:  # docs/cli.md: the real position and tangent
                 return {"real": {"position": end.real[:3], "tangent": end.real[3:6]}}
             return {"real": end.real, "canonical": end.canonical}
 
@@ -305,7 +305,7 @@ class PlanSummary(NamedTuple):
 
 
 def plan_json(summary: PlanSummary) -> dict:
-    """`plan --json`'s fields of one plan (interface.md), `final_real` still `None`."""
+    """`plan --json`'s fields of one plan (docs/cli.md), `final_real` still `None`."""
     found = bool(summary.found)
     rows = np.asarray(summary.controls)[: int(summary.count)]
     return {

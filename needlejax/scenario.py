@@ -1,6 +1,6 @@
 """Scenario files (TOML): loading, `--set` overrides, validation, and building the problem.
 
-Everything a user can get wrong is caught here, before any JAX code runs, as a
+Everything a user can get wrong is caught here, before any rollout or plan runs, as a
 `ScenarioError` whose one-line message names the file, the key and what was expected.
 The format is the README's "Scenario files"; `[solver]` is needlejax's extension. Polygon
 validity (simple, at least 3 vertices, no self-intersection) is shapely's.

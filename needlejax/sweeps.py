@@ -276,13 +276,13 @@ def sweep_scenario(
         ok = status == Status.ok
         if ok.any():
             low, high = np.minimum(low, r[ok].min(axis=0)), np.maximum(high, r[ok].max(axis=0))
-        if first_bad is None and not ok.all():  # interface.md: the first row's status that is not ok
+        if first_bad is None and not ok.all():  # docs/cli.md: the first row's status that is not ok
             first_bad = Status(int(status[np.argmin(ok)])).name
     arrays = rows_out.finish()
     real, canonical, codes = arrays["real"], arrays["canonical"], arrays["codes"]
     small = n <= SWEEP_ROWS_PRINTED
     result = {
-        # ok only when every row is; otherwise the first row's that is not (interface.md)
+        # ok only when every row is; otherwise the first row's that is not (docs/cli.md)
         "status": "ok" if first_bad is None else first_bad,
         "n": n,
         "devices": int(mesh.devices.size),

@@ -63,7 +63,7 @@ def test_every_shipped_scenario_simulates(path):
     scenario = load(path)
     segments = scenario.data["insertion"]["segments"]
     duration = sum(s["duration"] for s in segments)
-    if scenario.dimension == 3:  # interface.md's 3D result; a roll pauses rotation_time·|φ|/π
+    if scenario.dimension == 3:  # docs/cli.md's 3D result; a roll pauses rotation_time·|φ|/π
         pauses = scenario.data["needle"]["rotation_time"] * sum(abs(s["roll"]) for s in segments) / math.pi
         for space in ("canonical", "real"):
             assert set(output[space]) == {"position", "tangent", "bevel"}
@@ -92,7 +92,7 @@ def test_the_planar_3d_scenario_ends_where_the_planar_one_does():
 @pytest.mark.slow
 def test_3d_grad_names_list_items():
     """--grad entry.direction.1 against central differences of the command's own results
-    (interface.md, 3D scenarios; a 3D sweep is in tests/test_scaling.py)."""
+    (docs/cli.md, 3D scenarios; a 3D sweep is in tests/test_scaling.py)."""
     path, key, h = ROOT / "scenarios" / "3d_breathing.toml", "entry.direction.1", 1e-4
     fixed = ("--set", 'solver.method="fixed"')  # the fast path: the command's gradient, compiled quicker
     result, output = run_json("simulate", path, *fixed, "--grad", key, "--grad", "insertion.segments.1.roll")

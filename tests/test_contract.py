@@ -1,4 +1,4 @@
-"""interface.md's contract, table by table, in process (tests/test_errors.py runs the
+"""The scenario contract (docs/scenarios.md), table by table, in process (tests/test_errors.py runs the
 command itself): every key of every section with a wrong type, NaN or infinity, every
 required key missing, every section with a misspelt key — each refused with one line that
 names the file and the key."""
@@ -44,7 +44,7 @@ INTEGER = [1.5, "abc", True, math.nan]
 CHOICE = ["nope", 3]
 PAIR = [[1.0], "x", [1.0, "a"], [math.nan, 1.0], [1.0, math.inf]]
 
-# interface.md's keys, as a user reads them there (not from needlejax's schema, so that a key
+# The documented keys (docs/scenarios.md), as a user reads them there (not from needlejax's schema, so that a key
 # the schema forgets to check fails here), with values that must be refused.
 PLANAR_KEYS = {
     "needle.curvature": NUMBER, "needle.speed": NUMBER + [0.0, -1.0], "needle.rotation_time": NUMBER + [-1.0],

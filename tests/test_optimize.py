@@ -219,14 +219,13 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
     plans for at least 70 % (`benchmarks/optimize.py` prints the same over 30, with 64
     candidate entries)."""
     tried = found = 0
-    seed = 0
-    while tried < 15:
+    for seed in range(60):  # bounded, with room: the first 15 blocked workspaces come well before
+        if tried == 15:
+            break
         try:
             sc = blocked_workspace(seed)
         except scenario.ScenarioError:  # a random target that pokes out of the bounds
-            seed += 1
             continue
-        seed += 1
         if bool(nj.plan(sc.planning_problem(), config=sc.planner_config()).found):
             continue
         tried += 1
@@ -234,7 +233,7 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
         if run.result["status"] == "found":
             assert run.result["verified"] and accurate_and_clear(run)
             found += 1
-    assert found >= 0.7 * tried, (found, tried)
+    assert tried == 15 and found >= 0.7 * tried, (found, tried)
 
 
 @pytest.mark.parametrize(

@@ -182,8 +182,11 @@ def test_plans_on_random_workspaces_re_simulate_as_feasible(seed):
     plan = problem.plan()
     if bool(plan.found):
         check_plan_independently(problem, plan)
-    else:  # the tree says how near it came, and that it tried
-        assert float(plan.tree.closest) > 0 and int(plan.tree.count) > 1
+    else:  # the tree says how near it came (checked by shapely), and that it tried
+        tree, count = plan.tree, int(plan.tree.count)
+        target = Polygon(problem.target)
+        nearest = min(target.exterior.distance(Point(p)) for p in np.asarray(tree.canonical)[:count, :2])
+        assert int(tree.count) > 1 and float(tree.closest) == pytest.approx(nearest, abs=1e-9) and nearest > 0
 
 
 # --- reproducibility --------------------------------------------------------------------------

@@ -45,6 +45,18 @@ def test_a_tissue_parameter_and_a_segment_time_can_be_swept():
     loaded = scenario.validate(raw, str(PLAN))
     swept = sweeps.plan_sweep_scenario(loaded, ["planner.segment_times.1=3:6:2", "tissue.amplitude=0.1:0.3:2"])
     assert swept.result["n"] == 4 and swept.found.any()
+    for row in range(4):  # each row is the plan of its values, planned alone
+        longest, amplitude = (
+            float(swept.columns["planner.segment_times.1"][row]),
+            swept.columns["tissue.amplitude"][row],
+        )
+        alone = dict(raw, planner={**raw["planner"], "segment_times": [2.0, longest]})
+        alone["tissue"] = {**raw["tissue"], "amplitude": float(amplitude)}
+        result = runs.plan_scenario(scenario.validate(alone, str(PLAN))).result
+        assert bool(swept.found[row]) == (result["status"] == "found"), row
+        if result["status"] == "found":
+            assert swept.reach_time[row] == pytest.approx(result["reach_time"], abs=1e-9), row
+    assert len({float(t) for t in swept.reach_time[swept.found]}) > 1  # the values change the plans
     with pytest.raises(runs.RunError, match="positive"):
         sweeps.plan_sweep_scenario(loaded, ["planner.segment_times.0=-1:2:2"])
 
@@ -65,7 +77,11 @@ def test_what_a_plan_sweep_refuses(spec, error, message):
 
 def test_the_planning_scalars():
     names = scenario.load(PLAN).planning_parameters()
-    assert {"entry.angle", "entry.time", "needle.rotation_time", "planner.seed", "planner.goal_bias"} <= set(names)
+    assert sorted(names) == [
+        "entry.angle", "entry.time", "entry.x", "entry.y", "needle.curvature", "needle.rotation_time", "needle.speed",
+        "planner.clearance", "planner.goal_bias", "planner.seed", "planner.segment_times.0", "tissue.amplitude",
+        "tissue.omega",
+    ]  # fmt: skip
     assert "planner.segment_times.0" in names and not any(key.startswith("insertion.") for key in names)
 
 
