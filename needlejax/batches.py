@@ -50,7 +50,16 @@ def device_mesh(devices: int | None = None) -> Mesh:
 
 
 def padded_rows(n: int, block: int, devices: int) -> int:
-    """`n` rounded up to a multiple of `block × devices` (at least one block per device)."""
+    """`n` rounded up to a multiple of `block × devices` (at least one block per device).
+
+    Args:
+        n: rows.
+        block: rows per block.
+        devices: devices the blocks are sharded over.
+
+    Returns:
+        The padded row count.
+    """
     unit = block * devices
     return max(unit, -(-n // unit) * unit)
 
@@ -89,9 +98,15 @@ class Blocked:
         compiles it ahead of a call."""
 
     def prepare(self, batch: Any) -> Any:
-        """`batch` (leaves with a leading axis of `n` rows) padded to whole blocks on every
-        device, as `(blocks, block, ...)` arrays; the padding repeats the last row (valid
-        inputs, whose results `finish` cuts off)."""
+        """`batch` padded to whole blocks on every device; the padding repeats the last row
+        (valid inputs, whose results `finish` cuts off).
+
+        Args:
+            batch: a pytree whose leaves have a leading axis of `n` rows.
+
+        Returns:
+            The same pytree of `(blocks, block, ...)` arrays.
+        """
         n = jax.tree.leaves(batch)[0].shape[0]
         total = padded_rows(n, self.block, self.mesh.devices.size)
 
@@ -108,9 +123,17 @@ class Blocked:
         return jax.tree.map(blocks, batch)
 
     def finish(self, out: Any, n: int) -> Any:
-        """The first `n` rows of a blocked result, as `(n, ...)` NumPy arrays (views of the
-        fetched result: slicing on the device would copy it once more). With several
-        processes, every process gathers every row."""
+        """The first `n` rows of a blocked result (views of the fetched result: slicing on
+        the device would copy it once more). With several processes, every process gathers
+        every row.
+
+        Args:
+            out: the compiled function's result, `(blocks, block, ...)` leaves.
+            n: the rows before padding.
+
+        Returns:
+            The result as `(n, ...)` NumPy arrays.
+        """
         if jax.process_count() > 1:
             from jax.experimental import multihost_utils
 
@@ -119,6 +142,13 @@ class Blocked:
 
     def __call__(self, batch: Any) -> Any:
         """The function over every row of `batch`: the same results, bit for bit, on any
-        device count; the same `n` again compiles nothing."""
+        device count; the same `n` again compiles nothing.
+
+        Args:
+            batch: a pytree whose leaves have a leading axis of `n` rows.
+
+        Returns:
+            The results, `(n, ...)` NumPy arrays.
+        """
         n = jax.tree.leaves(batch)[0].shape[0]
         return self.finish(self.compiled_function(self.prepare(batch)), n)

@@ -105,7 +105,14 @@ def compilation_cache_directory() -> Path | None:
 
 def distributed_error(args) -> str | None:
     """What is wrong with a command's `--processes`, `--process-id`, `--coordinator` and
-    `--devices`, before JAX starts; `None` when nothing is."""
+    `--devices`, before JAX starts.
+
+    Args:
+        args: the parsed command line.
+
+    Returns:
+        The message, or `None` when nothing is wrong.
+    """
     given = [getattr(args, name, None) is not None for name in ("processes", "process_id", "coordinator")]
     devices = getattr(args, "devices", None)
     if devices is not None and devices < 1:

@@ -190,7 +190,16 @@ class Needle3(AbstractNeedle):
         return _state(_scale(step, tangent), tdot, bdot) * control.insert, det
 
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
-        """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction."""
+        """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction.
+
+        Args:
+            psi: the tissue map.
+            q: canonical state `(p_c, t_c, b_c)`.
+            t: time, s.
+
+        Returns:
+            The real configuration, 9 numbers (cm; unit; unit).
+        """
         p = q[:3]
         _, t_r, _, n_r = _frame(_columns(jacobian(psi, p, t)), _vector(q[3:6]), _vector(q[6:9]))
         return jnp.concatenate([psi(p, t), jnp.stack(t_r), jnp.stack(n_r)])
@@ -213,7 +222,17 @@ class Needle3(AbstractNeedle):
         return self.rotation_time * jnp.abs(control.roll) / jnp.pi
 
     def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
-        """The roll: `n_r ← cos φ n_r + sin φ (t_r × n_r)`, then `b_c ← J⁻¹ n_r`."""
+        """The roll: `n_r ← cos φ n_r + sin φ (t_r × n_r)`, then `b_c ← J⁻¹ n_r`.
+
+        Args:
+            psi: the tissue map.
+            control: the segment's `Controls3` (its `roll`, rad).
+            q: canonical state at the segment's start.
+            t: time, s.
+
+        Returns:
+            The state with its bevel rolled.
+        """
         p = q[:3]
         columns = _columns(jacobian(psi, p, t))
         _, t_r, _, n_r = _frame(columns, _vector(q[3:6]), _vector(q[6:9]))

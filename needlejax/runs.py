@@ -285,14 +285,23 @@ class PlanSummary(NamedTuple):
     problems gives one of these with a leading axis)."""
 
     found: Bool[Array, ""]
+    """Whether a goal node exists."""
     stop: Int[Array, ""]
+    """Why growing the tree ended (a `Stop` value)."""
     controls: Float[Array, "2C 2"]
+    """The plan's `(bevel, duration s)` rows (`Plan.controls`)."""
     count: Int[Array, ""]
+    """Rows of `controls` in use."""
     reach_time: Float[Array, ""]
-    final_canonical: Float[Array, " 3"]
+    """When the tip reaches the target, s (NaN when not found)."""
+    final_canonical: Float[Array, " n"]
+    """The goal node's canonical state (NaN when not found)."""
     drawn: Int[Array, ""]
+    """Samples drawn."""
     nodes: Int[Array, ""]
+    """Nodes in the tree."""
     closest: Float[Array, ""]
+    """Least distance from any node's tip to the target, cm."""
 
     @classmethod
     def of(cls, planned: Plan) -> "PlanSummary":
@@ -305,7 +314,14 @@ class PlanSummary(NamedTuple):
 
 
 def plan_json(summary: PlanSummary) -> dict:
-    """`plan --json`'s fields of one plan (docs/cli.md), `final_real` still `None`."""
+    """`plan --json`'s fields of one plan (docs/cli.md), `final_real` still `None`.
+
+    Args:
+        summary: one plan's `PlanSummary` (no leading axis).
+
+    Returns:
+        The fields, as JSON-ready Python values.
+    """
     found = bool(summary.found)
     rows = np.asarray(summary.controls)[: int(summary.count)]
     return {

@@ -6,7 +6,7 @@ Derivatives along the flow (velocity, acceleration, jerk of a trace) are nested 
 along the motion model's own vector field: nothing is differenced.
 """
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -66,9 +66,18 @@ class Trajectory3(NamedTuple):
         return Endpoint(self.t[-1], self.canonical[-1], self.real[-1], self.status)
 
 
-def curvature_and_torsion(velocity, acceleration, jerk):
+def curvature_and_torsion(velocity: Any, acceleration: Any, jerk: Any) -> tuple[Any, Any]:
     """`|ṙ×r̈|/|ṙ|³` and `(ṙ×r̈)·r⃛/|ṙ×r̈|²`; 0 where the trace stands still or runs straight
-    (curvature below 1e-9/cm), never NaN."""
+    (curvature below 1e-9/cm), never NaN.
+
+    Args:
+        velocity: `ṙ`, cm/s, a 3-vector.
+        acceleration: `r̈`, cm/s².
+        jerk: `r⃛`, cm/s³.
+
+    Returns:
+        `(curvature 1/cm, torsion 1/cm)`.
+    """
     cross = jnp.cross(velocity, acceleration)
     speed2 = jnp.sum(velocity * velocity)
     cross2 = jnp.sum(cross * cross)

@@ -13,11 +13,12 @@ import pytest
 
 import needlejax as nj
 
-MODULES = [
-    "needlejax.tissue", "needlejax.kinematics", "needlejax.rollout", "needlejax.trajectory",
-    "needlejax.geometry", "needlejax.rrt", "needlejax.workspaces", "needlejax.scenario", "needlejax.plotting",
-    "needlejax.outcomes", "needlejax.optimize", "needlejax.entry", "needlejax.figures",
-]  # fmt: skip
+# Every public module, found rather than listed: a new module is checked the day it lands.
+MODULES = sorted(
+    f"needlejax.{path.stem}"
+    for path in (Path(__file__).resolve().parent.parent / "needlejax").glob("*.py")
+    if not path.stem.startswith("_")
+)
 
 
 def test_import_changes_no_global_configuration():
