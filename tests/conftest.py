@@ -3,7 +3,7 @@ import tempfile
 from pathlib import Path
 
 # One persistent compilation cache for the whole run: the test workers, the notebooks'
-# kernels and the command's subprocesses (tests/test_cli.py gives it the same folder) then
+# kernels and the command's subprocesses (tests/command.py gives it the same folder) then
 # compile each function of each shape once, not once per process. JAX reads these when it
 # is imported, and caches no executable holding a host callback, which Equinox's runtime
 # checks are: as under the command line, they report NaN instead (the rollouts report

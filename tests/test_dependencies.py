@@ -30,7 +30,7 @@ def imported(folder: str) -> set[str]:
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names.add(node.module.split(".")[0])
     return (
-        names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "test_cli", "test_rrt"}
+        names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "command", "planners"}
     )  # ours
 
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from test_cli import run
+from command import run
 
 ROOT = Path(__file__).resolve().parent.parent
 BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"

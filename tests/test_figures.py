@@ -15,8 +15,8 @@ import pytest
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from command import run  # noqa: E402
 from PIL import Image  # noqa: E402
-from test_cli import run  # noqa: E402
 
 import needlejax as nj  # noqa: E402
 from needlejax import plotting, runs, scenario  # noqa: E402

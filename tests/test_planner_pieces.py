@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_rrt import from_random
+from planners import from_random
 
 import needlejax as nj
 

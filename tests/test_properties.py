@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import shapely
+from command import ROOT, run
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
+from planners import check_plan_independently, from_random
 from shapely.geometry import LineString, Point, Polygon
-from test_cli import ROOT, run
-from test_rrt import check_plan_independently, from_random
 
 import needlejax as nj
 from needlejax import geometry as g

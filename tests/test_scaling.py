@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from test_cli import CACHE, ROOT, run
+from command import CACHE, ROOT, run
 
 from needlejax import scenario, sweeps
 

@@ -5,7 +5,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from test_cli import ROOT
+from command import ROOT
 
 from needlejax import runs, scenario, sweeps
 from needlejax.scenario import ScenarioError
