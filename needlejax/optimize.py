@@ -266,7 +266,9 @@ class Objective(eqx.Module):
         if self.bounds is not None:
             penalties.append(bounds_penalty(path, self.bounds))
         distance2 = final_distance2(path, self.center)
-        return distance2 + self.penalty * sum(penalties[1:], penalties[0]) if penalties else distance2
+        if not penalties:
+            return distance2
+        return distance2 + self.penalty * sum(penalties[1:], penalties[0])  # as one weighted sum
 
 
 def insertion_loss(
