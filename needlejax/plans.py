@@ -19,7 +19,6 @@ from .rollout import propagate as propagate_segment
 from .rrt import Plan, Tree
 
 
-@eqx.filter_jit
 def edge_paths(
     tree: Tree,
     problem: PlanningProblem,
@@ -43,9 +42,14 @@ def edge_paths(
     Returns:
         A `TipPath` whose leaves have a leading axis of the tree's capacity.
     """
+    # max_steps from concrete segment times, as `plan` works it out: inside the jit they are traced.
+    return _replayed_edges(tree, problem, with_max_steps(config, problem.segment_times), propagate)
+
+
+@eqx.filter_jit
+def _replayed_edges(tree: Tree, problem: PlanningProblem, config: PlannerConfig, propagate: Propagator) -> TipPath:
     segment_times = problem.segment_times.astype(tree.time.dtype)
     durations = segment_times.shape[0]
-    config = with_max_steps(config, problem.segment_times)
     length = path_steps(config, durations)
     counts = child_steps(segment_times, config)
     parent = jnp.maximum(tree.parent, 0)
@@ -68,7 +72,6 @@ def edge_paths(
     )
 
 
-@eqx.filter_jit
 def plan_path(
     plan: Plan,
     problem: PlanningProblem,
@@ -87,7 +90,11 @@ def plan_path(
     Returns:
         One `TipPath`; points of unused edges, and those after a cut, are `valid = False`.
     """
-    edges = edge_paths(plan.tree, problem, config=config, propagate=propagate)
+    return _joined_edges(plan, edge_paths(plan.tree, problem, config=config, propagate=propagate))
+
+
+@eqx.filter_jit
+def _joined_edges(plan: Plan, edges: TipPath) -> TipPath:
     nodes = plan.nodes[1:]
     picked = jax.tree.map(lambda leaf: leaf[jnp.maximum(nodes, 0)], edges)
     flat = jax.tree.map(lambda leaf: leaf.reshape((-1,) + leaf.shape[2:]), picked)

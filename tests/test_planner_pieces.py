@@ -2,6 +2,8 @@
 goal test from outside the package, the pause as a needle method, goal tests that say
 whether they cut, and replay that propagates each edge again exactly as the planner did."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +40,9 @@ def test_replayed_edges_end_at_the_tree_nodes(mode):
             np.asarray(edges.canonical)[rows, cut], np.asarray(tree.canonical)[:count], atol=1e-12
         )
         np.testing.assert_allclose(np.asarray(edges.t)[rows, cut], np.asarray(tree.time)[:count], atol=1e-12)
+        # As `plan` does, replay works max_steps out from the segment times when not given.
+        unresolved = nj.edge_paths(tree, planning_problem, config=dataclasses.replace(problem.config, max_steps=None))
+        np.testing.assert_array_equal(unresolved.canonical, edges.canonical)
         # Past each cut nothing is valid (the point a node was made from may itself be a
         # shorter segment's padding, which repeats its end).
         after = np.arange(edges.t.shape[1])[None, :] > cut[:, None]
