@@ -16,6 +16,7 @@ nav:
   - Getting started: index.md
   - The model: model.md
   - The needle in 3D: model3d.md
+  - Rollouts, batches and gradients: rollouts.md
   - Scenario files: scenarios.md
   - The command line: cli.md
   - The planner: planner.md
@@ -26,6 +27,7 @@ nav:
       - Gradients and entry choice: notebooks/03_gradients_and_entry_choice.ipynb
       - The needle in 3D: notebooks/04_needle_in_3d.ipynb
   - Gallery: gallery.md
+  - Benchmarks: benchmarks.md
   - API reference: api.md
 
 markdown_extensions:

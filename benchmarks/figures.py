@@ -34,15 +34,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for _ in range(3):
             start = time.perf_counter()
-            fig, update, count = plotting.animated(
-                path, problem.tissue, problem.workspace, 0.0, reach, entry=problem.entry
+            fig, update, count = plotting.planar.animated(
+                path, problem.tissue, space=problem.workspace, end=reach, entry=problem.entry
             )
             plotting.write_gif(fig, update, count, Path(folder) / "a.gif")
             plt.close(fig)
             ours.append(time.perf_counter() - start)
             start = time.perf_counter()
-            fig, update, count = plotting.animated(
-                path, problem.tissue, problem.workspace, 0.0, reach, entry=problem.entry
+            fig, update, count = plotting.planar.animated(
+                path, problem.tissue, space=problem.workspace, end=reach, entry=problem.entry
             )
             FuncAnimation(fig, update, frames=count).save(Path(folder) / "b.gif", writer=PillowWriter(fps=8), dpi=100)
             plt.close(fig)

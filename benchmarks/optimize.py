@@ -21,9 +21,9 @@ import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import needlejax as nj  # noqa: E402
-from needlejax import entry, scenario  # noqa: E402
-from needlejax.optimize import FORWARD_MODE_MAX_PARAMETERS  # noqa: E402
-from needlejax.workspaces import block_entry, random_workspace, scenario_data  # noqa: E402
+from needlejax import runs, scenario  # noqa: E402
+from needlejax._optimize import FORWARD_MODE_MAX_PARAMETERS  # noqa: E402
+from needlejax._planning.workspaces import block_entry, random_workspace, scenario_data  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PSI = nj.PeriodicStretch(0.2, 2.0)
@@ -149,7 +149,7 @@ def success_rate(count: int) -> None:
             continue
         tried += 1
         start = time.perf_counter()
-        result = entry.optimize_scenario(sc).result
+        result = runs.optimize_scenario(sc).result
         seconds.append(time.perf_counter() - start)
         optimised += result["status"] == "found"
     print(f"  fixed entry angle: found {fixed_found}/{fixed_found + tried} (those that failed are the {tried} below)")

@@ -34,10 +34,11 @@ import numpy as np  # noqa: E402
 from baselines import SerialNumpy, ompl_first_solution  # noqa: E402
 
 import needlejax as nj  # noqa: E402
-from needlejax import geometry as g  # noqa: E402
-from needlejax import planning, rrt  # noqa: E402
+from needlejax import _geometry as g  # noqa: E402
+from needlejax._planning import problem as planning  # noqa: E402
+from needlejax._planning import rrt  # noqa: E402
+from needlejax._planning.workspaces import random_workspace  # noqa: E402
 from needlejax.scenario import load  # noqa: E402
-from needlejax.workspaces import random_workspace  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -366,7 +367,7 @@ def main():
         settings_table([random_problem(seed, args.random_iterations) for seed in range(args.random)])
     if args.random:
         print(
-            f"\n{args.random} random workspaces (needlejax.workspaces.random_workspace, seeds 0..{args.random - 1}), n = {args.random_iterations}"
+            f"\n{args.random} random workspaces (nj.random_workspace, seeds 0..{args.random - 1}), n = {args.random_iterations}"
         )
         single = argparse.Namespace(**{**vars(args), "ompl_runs": 1})
         random_rows = []

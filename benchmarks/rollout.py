@@ -313,8 +313,8 @@ def make_hand_fused3(steps):
 def _problem3():
     return (
         nj.Breathing(B_AMPLITUDE, B_OMEGA, B_WIDTH),
-        nj.Needle3(CURVATURE, B_SPEED),
-        nj.controls3([(0.0, B_SPIN, B_DURATION)]),
+        nj.spatial.Needle(CURVATURE, B_SPEED),
+        nj.spatial.controls([(0.0, B_SPIN, B_DURATION)]),
     )
 
 

@@ -8,12 +8,27 @@ import jax.numpy as jnp
 
 
 def shape_of(value: Any) -> tuple[int, ...]:
-    """The shape of an array or array-like (a list, a number)."""
+    """The shape of an array or array-like (a list, a number).
+
+    Args:
+        value: the array-like.
+
+    Returns:
+        Its shape.
+    """
     return tuple(jnp.shape(value))
 
 
 def dimension(function: str, name: str, value: Any) -> int:
     """The size of the last axis of `value`: the dimension of its points.
+
+    Args:
+        function: the public function checking, for the message.
+        name: the argument's name.
+        value: the points.
+
+    Returns:
+        The dimension.
 
     Raises:
         ValueError: when `value` has no axis.
@@ -27,6 +42,13 @@ def dimension(function: str, name: str, value: Any) -> int:
 def require_point(function: str, name: str, value: Any, size: int, of: str) -> None:
     """`value` must be one point of `size` coordinates, matching what `of` says.
 
+    Args:
+        function: the public function checking, for the message.
+        name: the argument's name.
+        value: the point.
+        size: the coordinates it must have.
+        of: why, for the message (e.g. "the path is 3D").
+
     Raises:
         ValueError: naming `name`, its shape and the shape expected.
     """
@@ -36,6 +58,12 @@ def require_point(function: str, name: str, value: Any, size: int, of: str) -> N
 
 def require_planar(function: str, name: str, value: Any, why: str = "") -> None:
     """`value`'s points must be planar (a last axis of 2).
+
+    Args:
+        function: the public function checking, for the message.
+        name: the argument's name.
+        value: the points.
+        why: why the function is planar, for the message.
 
     Raises:
         ValueError: naming `name` and its shape.
@@ -51,6 +79,12 @@ def require_planar(function: str, name: str, value: Any, why: str = "") -> None:
 
 def require_bounds(function: str, name: str, bounds: Any, size: int) -> None:
     """`bounds` must be `size` lower then `size` upper limits.
+
+    Args:
+        function: the public function checking, for the message.
+        name: the argument's name.
+        bounds: the limits.
+        size: the points' dimension.
 
     Raises:
         ValueError: naming `name`, its shape and the points' dimension.

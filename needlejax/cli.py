@@ -309,7 +309,7 @@ def _figures(args) -> int:
         progress.phase("importing JAX")
         _configure_jax()
         _headless()
-        from . import figures
+        from . import runs
         from .runs import RunError
         from .scenario import ScenarioError, load
 
@@ -320,10 +320,10 @@ def _figures(args) -> int:
             if args.thesis:
                 if not Path(args.scenarios).is_dir():
                     raise RunError(f"--scenarios {args.scenarios}: no such folder (run from the repository's root)")
-                save_whole(lambda folder: written.extend(figures.thesis_figures(folder, args.scenarios)), args.out)
+                save_whole(lambda folder: written.extend(runs.thesis_figures(folder, args.scenarios)), args.out)
             else:
                 scenario = load(args.scenario, args.set)
-                save_whole(lambda folder: written.extend(figures.scenario_figures(scenario, folder)), args.out)
+                save_whole(lambda folder: written.extend(runs.scenario_figures(scenario, folder)), args.out)
         except (ScenarioError, RunError) as error:
             print(f"needlejax: {error}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -333,14 +333,14 @@ def _figures(args) -> int:
 
 
 def _run(scenario, args, progress):
-    from . import runs, sweeps
+    from . import runs
 
     devices = getattr(args, "devices", None)
     if devices is not None and not args.sweep:
         raise runs.RunError("--devices shards a sweep: give --sweep too")
     if args.command == "plan" and args.sweep:
         progress.phase("compiling and planning the sweep")
-        return sweeps.plan_sweep_scenario(scenario, args.sweep, devices=args.devices)
+        return runs.plan_sweep_scenario(scenario, args.sweep, devices=args.devices)
     if args.command == "plan":
         return runs.plan_scenario(
             scenario,
@@ -351,7 +351,7 @@ def _run(scenario, args, progress):
             ),
         )
     if args.command == "optimize":
-        from .entry import optimize_scenario
+        from .runs import optimize_scenario
 
         names = {
             "compile": "compiling", "plan": "planning from every candidate entry", "optimize": "optimising every start",
@@ -362,14 +362,13 @@ def _run(scenario, args, progress):
         if args.grad:
             raise runs.RunError("--grad and --sweep cannot be combined")
         progress.phase("compiling and running the sweep")
-        return sweeps.sweep_scenario(scenario, args.sweep, devices=args.devices)
+        return runs.sweep_scenario(scenario, args.sweep, devices=args.devices)
     progress.phase("compiling and simulating")
     return runs.simulate_scenario(scenario, grad=args.grad)
 
 
 def _report(run, args) -> None:
-    from .runs import PlanRun
-    from .sweeps import SWEEP_ROWS_PRINTED
+    from .runs import SWEEP_ROWS_PRINTED, PlanRun
 
     result = run.result
     if isinstance(run, PlanRun) and result.get("verified") is False:

@@ -1,6 +1,9 @@
-"""The `needlejax` command as a user runs it, for the tests: a subprocess with the tests'
-compilation cache, and where the repository is."""
+"""The `needlejax` command for the tests: in this process (`cli.main`, what most tests use),
+or as a user runs it, a subprocess with the tests' compilation cache; and where the
+repository is."""
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -10,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from needlejax.cli import main
+
 ROOT = Path(__file__).resolve().parent.parent
 COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.executable, "-m", "needlejax"]
 
@@ -18,8 +23,35 @@ COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.exe
 CACHE = Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
 
 
-def run(*args, cwd=None, **env_changes):
-    """The command as a subprocess; `result.wall` is its wall time, s."""
+def run(*args, cwd=None):
+    """The command in this process, `cli.main(argv)`, its output captured as a subprocess's
+    would be: `result.returncode`, `stdout`, `stderr`, and `wall`, its wall time, s. It
+    shares the test process's JAX (64-bit, the tests' compilation cache)."""
+    out, err = io.StringIO(), io.StringIO()
+    before, cache = os.getcwd(), os.environ.get("NEEDLEJAX_CACHE_DIR")
+    os.environ["NEEDLEJAX_CACHE_DIR"] = str(CACHE)  # the folder conftest.py gives JAX
+    start = time.perf_counter()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exit:  # argparse's refusals and --help
+                code = exit.code if isinstance(exit.code, int) else (0 if exit.code is None else 2)
+    finally:
+        os.chdir(before)
+        if cache is None:
+            os.environ.pop("NEEDLEJAX_CACHE_DIR")
+        else:
+            os.environ["NEEDLEJAX_CACHE_DIR"] = cache
+    result = subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+    result.wall = time.perf_counter() - start
+    return result
+
+
+def run_subprocess(*args, cwd=None, **env_changes):
+    """The command as a subprocess, as a user runs it; `result.wall` is its wall time, s."""
     # As a user runs it: the command sets up JAX's cache and Equinox's checks itself
     # (conftest.py sets them for the test processes).
     ours = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "EQX_ON_ERROR")
@@ -35,6 +67,7 @@ def run(*args, cwd=None, **env_changes):
     return result
 
 
-def run_json(*args):
-    result = run(*args, "--json")
+def run_json(*args, in_subprocess: bool = False):
+    """`run` (or `run_subprocess`) with `--json`, and the one JSON object it printed."""
+    result = (run_subprocess if in_subprocess else run)(*args, "--json")
     return result, json.loads(result.stdout)  # exactly one JSON object on stdout

@@ -13,10 +13,10 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon
 
 import needlejax as nj
-from needlejax import geometry as g
-from needlejax import planning
+from needlejax import _geometry as g
+from needlejax._planning import problem as planning
+from needlejax._planning.workspaces import random_workspace
 from needlejax.scenario import load
-from needlejax.workspaces import random_workspace
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_SCENARIOS = sorted((ROOT / "scenarios").glob("plan_*.toml"))
@@ -89,7 +89,7 @@ def from_random(seed, **changes):
 
 @functools.partial(jax.jit, static_argnames=("steps",))
 def _propagate(q, t, s, duration, count, *, steps):
-    return nj.propagate(PSI, NEEDLE, (s, duration), q, t, steps=steps, count=count)
+    return nj.propagate(PSI, NEEDLE, nj.Controls(s, duration), q, t, steps=steps, count=count)
 
 
 def reference_tree(problem, samples):

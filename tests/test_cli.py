@@ -9,7 +9,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from command import ROOT, run, run_json
+from command import ROOT, run_json, run_subprocess
 from thesis import CHAPTER_4
 
 import needlejax as nj
@@ -153,7 +153,7 @@ def test_large_sweep_goes_to_npz(tmp_path):
 
 @pytest.mark.slow
 def test_out_writes_figures_and_result(tmp_path):
-    result = run("simulate", ROOT / "scenarios" / "identity_double_bend.toml", "--out", tmp_path / "figs")
+    result = run_subprocess("simulate", ROOT / "scenarios" / "identity_double_bend.toml", "--out", tmp_path / "figs")
     assert result.returncode == 0, result.stderr
     names = {p.name for p in (tmp_path / "figs").iterdir()}
     assert {"tip_trace.png", "angle_curvature.png", "needle_body.png", "insertion_length.png", "result.json"} <= names
@@ -221,7 +221,9 @@ def test_bad_flags_exit_2(args, key):
 
 @pytest.mark.slow
 def test_plan_found_with_figures(tmp_path):
-    result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--out", tmp_path)
+    result, output = run_json(
+        "plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--out", tmp_path, in_subprocess=True
+    )
     assert result.returncode == 0, result.stderr
     assert output["status"] == "found" and output["stop"] == "budget" and output["iterations"] == 400
     assert output["verified"] is True and output["reach_time"] == sum(d for _, d in output["controls"])
@@ -263,7 +265,7 @@ def test_plan_bad_input_exits_2(args, key):
 
 
 def test_version_and_help_answer_without_jax():
-    result = run("--version")
+    result = run_subprocess("--version")
     assert result.returncode == 0 and result.stdout.strip() == f"needlejax {importlib.metadata.version('needlejax')}"
     code = (
         "import sys\nfrom needlejax.cli import main\ntry:\n    main(['plan', '--help'])\nexcept SystemExit:\n    pass\n"
@@ -306,10 +308,10 @@ def test_the_library_simulate_returns_what_the_command_prints():
 @pytest.mark.slow
 def test_the_cache_can_be_turned_off(tmp_path):
     cache = tmp_path / "cache"
-    run("simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", NEEDLEJAX_CACHE_DIR=str(cache))
+    run_subprocess("simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", NEEDLEJAX_CACHE_DIR=str(cache))
     assert any(cache.iterdir())  # compiled executables were written
     off = tmp_path / "off"
-    result = run(
+    result = run_subprocess(
         "simulate", ROOT / "scenarios" / "identity_circle.toml", "--json",
         NEEDLEJAX_CACHE_DIR=str(off), NEEDLEJAX_COMPILATION_CACHE="0",
     )  # fmt: skip

@@ -8,9 +8,8 @@ import math
 
 import pytest
 
-from needlejax.runs import RunError
+from needlejax.runs import RunError, parse_sweep
 from needlejax.scenario import ScenarioError, apply_override, validate
-from needlejax.sweeps import parse_sweep
 
 SOURCE = "contract.toml"
 PLANAR = {

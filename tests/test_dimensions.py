@@ -10,8 +10,8 @@ import optax
 import pytest
 
 import needlejax as nj
-from needlejax import geometry as g
-from needlejax import planning
+from needlejax import _geometry as g
+from needlejax._planning import problem as planning
 
 STEPS = 64
 LENGTH = 5.0
@@ -24,9 +24,9 @@ def straight(dimension):
     if dimension == 2:
         needle, entry, controls = nj.Needle(0.0, 1.0), jnp.zeros(3), nj.controls([(1, LENGTH)])
     else:
-        needle = nj.Needle3(0.0, 1.0)
-        entry = nj.entry_state([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
-        controls = nj.controls3([(0.0, 0.0, LENGTH)])
+        needle = nj.spatial.Needle(0.0, 1.0)
+        entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+        controls = nj.spatial.controls([(0.0, 0.0, LENGTH)])
     return nj.simulate_path(nj.Identity(), needle, controls, entry, solver=nj.FixedStep(STEPS))
 
 
@@ -100,9 +100,9 @@ def test_closest_approach_to_the_centre_of_a_circle(dimension):
         needle, entry, controls = nj.Needle(curvature, 1.0), jnp.zeros(3), nj.controls([(1, turn)])
         centre = jnp.array([0.0, 1.0 / curvature])
     else:
-        needle = nj.Needle3(curvature, 1.0)
-        entry = nj.entry_state([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-        controls = nj.controls3([(0.0, 0.0, turn)])
+        needle = nj.spatial.Needle(curvature, 1.0)
+        entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+        controls = nj.spatial.controls([(0.0, 0.0, turn)])
         centre = jnp.array([0.0, 0.0, 1.0 / curvature])
     path = nj.simulate_path(nj.Identity(), needle, controls, entry, solver=nj.FixedStep(256))
     radii = np.linalg.norm(np.asarray(path.position) - np.asarray(centre), axis=1)
@@ -165,8 +165,8 @@ def test_a_3d_objective_in_the_path_dimension():
 
 def test_the_planner_refuses_a_3d_needle_in_a_planar_workspace():
     problem = nj.PlanningProblem(
-        tissue=nj.Identity(), needle=nj.Needle3(0.05, 1.0),
-        entry=nj.entry_state([1.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), workspace=SPACE,
+        tissue=nj.Identity(), needle=nj.spatial.Needle(0.05, 1.0),
+        entry=nj.spatial.entry_state([1.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), workspace=SPACE,
     )  # fmt: skip
     with pytest.raises(ValueError, match=r"3-dimensional .* workspace\.bounds has shape \(4,\)"):
         nj.plan(problem, config=nj.PlannerConfig(iterations=8))
@@ -182,9 +182,9 @@ def test_the_sampler_draws_in_the_workspace_dimension():
 
 
 def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_angle():
-    needle = nj.Needle3(0.05, 1.0)
-    entry = nj.entry_state([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-    controls = nj.Controls3(jnp.zeros(3), jnp.zeros(3), jnp.array([4.0, 1.0, 6.0]), jnp.array([1.0, 0.0, 1.0]))
+    needle = nj.spatial.Needle(0.05, 1.0)
+    entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    controls = nj.spatial.Controls(jnp.zeros(3), jnp.zeros(3), jnp.array([4.0, 1.0, 6.0]), jnp.array([1.0, 0.0, 1.0]))
     base = nj.Insertion(entry, jnp.asarray(1.0), controls)
     freedom = nj.Freedom(("entry.time", "insertion.durations"), time_range=(0.0, 10.0))
     moved = freedom.apply(jax.tree.map(lambda z: z + 0.5, freedom.unconstrained(base)), base)
@@ -205,9 +205,9 @@ def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_
 def test_a_3d_insertion_is_optimised_in_time_and_duration():
     """Identity tissue, a straight 3D needle: the duration that brings the tip to a point on
     its line is the distance, whatever the entry time."""
-    needle = nj.Needle3(0.0, 1.0)
-    entry = nj.entry_state([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
-    base = nj.Insertion(entry, jnp.asarray(0.0), nj.controls3([(0.0, 0.0, 3.0)]))
+    needle = nj.spatial.Needle(0.0, 1.0)
+    entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    base = nj.Insertion(entry, jnp.asarray(0.0), nj.spatial.controls([(0.0, 0.0, 3.0)]))
     result = nj.optimize_insertion(
         nj.Identity(), needle, base, nj.Objective(jnp.array([0.0, 0.0, 7.0])), nj.Freedom(("insertion.durations",)),
         starts=2, steps=60, optimizer=optax.adam(0.2), solver=nj.FixedStep(8),
@@ -231,9 +231,9 @@ def outcome_values(values, dimension):
         centre, bounds = jnp.array([6.0, 3.0]), jnp.array([-1.0, -1.0, 5.0, 5.0])
     else:
         psi = nj.Breathing(values["amplitude"], 0.8, 6.0)
-        needle = nj.Needle3(values["curvature"], 1.0)
-        entry = nj.entry_state([1.0, 0.0, 0.0], [1.0, 0.2, 0.3], [0.0, 0.0, 1.0])
-        controls = nj.Controls3(jnp.zeros(1), jnp.array([0.2]), values["duration"][None], jnp.ones(1))
+        needle = nj.spatial.Needle(values["curvature"], 1.0)
+        entry = nj.spatial.entry_state([1.0, 0.0, 0.0], [1.0, 0.2, 0.3], [0.0, 0.0, 1.0])
+        controls = nj.spatial.Controls(jnp.zeros(1), jnp.array([0.2]), values["duration"][None], jnp.ones(1))
         centre, bounds = jnp.array([6.0, 3.0, 2.0]), jnp.array([-1.0, -1.0, -1.0, 5.0, 5.0, 5.0])
     path = nj.simulate_path(psi, needle, controls, entry, values["entry.time"], solver=nj.FixedStep(32))
     return jnp.stack(

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from command import run
+from command import run, run_subprocess
 
 ROOT = Path(__file__).resolve().parent.parent
 BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"
@@ -70,7 +70,7 @@ def test_a_custom_map_beside_the_scenario_needs_no_pythonpath(tmp_path):
     text = BEVEL.read_text().replace('map = "periodic_stretch"', 'map = "my_tissue:squeeze"')
     text = text.replace("amplitude = 0.2", "k = 0.9").replace("omega = 2.0", "")
     (tmp_path / "custom.toml").write_text(text)
-    result = run("simulate", tmp_path / "custom.toml", "--json", PYTHONPATH="", cwd=ROOT)
+    result = run_subprocess("simulate", tmp_path / "custom.toml", "--json", PYTHONPATH="", cwd=ROOT)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["status"] == "ok"
 
@@ -161,7 +161,7 @@ HELIX = ROOT / "scenarios" / "3d_helix.toml"
         ('insertion.segments.1.roll="a"', "insertion.segments.1.roll"),
         ("insertion.segments.2.spin=inf", "insertion.segments.2.spin"),
         ("insertion.segments.0.rol=1", "did you mean 'roll'?"),
-        ('tissue.map="periodic_stretch"', "tissue.map"),  # a 2D map in 3D tissue
+        ('tissue.map="maps:bulge"', "tissue.map"),  # a 2D map in 3D tissue
         ("planner.seed=1", "[planner]"),  # planning is planar
     ],
 )

@@ -52,17 +52,17 @@ def _contains(ax, xy):
 @pytest.mark.slow
 def test_rollout_figures_show_the_rollout(trajectory):
     valid = np.asarray(trajectory.valid)
-    fig = plotting.tip_trace(trajectory)
+    fig = plotting.planar.tip_trace(trajectory)
     for ax, q in zip(fig.axes, (trajectory.canonical, trajectory.real), strict=True):
         _labels_have_units(ax)
         _contains(ax, np.asarray(q)[valid, :2])
         assert len(ax.lines) == 3  # the trace, the entry, the tip
         np.testing.assert_allclose(ax.lines[0].get_xydata(), np.asarray(q)[valid, :2])
     for make, panels in (
-        (plotting.angle_and_curvature, 2),
-        (plotting.tip_coordinates, 2),
-        (lambda tr: plotting.insertion_length(tr, 10.0), 2),
-        (plotting.needle_body, 3),
+        (plotting.planar.curvature_figure, 2),
+        (plotting.planar.tip_coordinates, 2),
+        (lambda tr: plotting.insertion_length_figure(tr, 10.0), 2),
+        (plotting.planar.body_figure, 3),
     ):
         fig = make(trajectory)
         assert len(fig.axes) == panels
@@ -70,13 +70,13 @@ def test_rollout_figures_show_the_rollout(trajectory):
             _labels_have_units(ax)
             assert ax.lines
         plt.close(fig)
-    fig = plotting.needle_body(trajectory)
+    fig = plotting.planar.body_figure(trajectory)
     body = np.asarray(trajectory.body)[valid]
     _contains(fig.axes[1], body)
     arc = fig.axes[2].lines[0].get_xdata()
     assert arc[-1] == pytest.approx(np.sum(np.hypot(*np.diff(body, axis=0).T)))  # curvature along the whole body
     psi = nj.PeriodicStretch(0.2, 2.0)
-    fig = plotting.needle_body(trajectory, psi, 2.0)  # half way: the body inserted by then, in the tissue then
+    fig = plotting.planar.body_figure(trajectory, psi, 2.0)  # half way: the body inserted by then, in the tissue then
     real = fig.axes[1].lines[0].get_xydata()
     tip = np.asarray(psi(trajectory.canonical[np.searchsorted(np.asarray(trajectory.t), 2.0), :2], 2.0))
     np.testing.assert_allclose(real[-1], tip, atol=1e-9)
@@ -88,28 +88,26 @@ def test_rollout_figures_show_the_rollout(trajectory):
 def test_3d_figures_show_the_3d_rollout(tmp_path):
     """Both traces in equal-aspect 3D axes, bodies ending at the real tip, curvature against κ,
     and an animation whose lattice moves with the tissue."""
-    from needlejax import plotting3d
-
     loaded = scenario.load(ROOT / "scenarios" / "3d_breathing.toml")
     psi, needle, controls, entry, t0 = loaded.problem()
     trajectory = jax.jit(lambda: nj.simulate(psi, needle, controls, entry, t0, solver=nj.FixedStep(20)))()
-    fig = plotting3d.tip_trace3(trajectory)
+    fig = plotting.spatial.tip_trace(trajectory)
     valid = np.asarray(trajectory.valid)
     for ax, points in zip(fig.axes, (trajectory.position, trajectory.real_position), strict=True):
         np.testing.assert_allclose(np.asarray(ax.lines[0].get_data_3d()).T, np.asarray(points)[valid])
         spans = [np.ptp(limits) for limits in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
         np.testing.assert_allclose(spans, spans[0])  # equal aspect
         assert all("(cm)" in label for label in (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()))
-    fig = plotting3d.body3(trajectory, psi, [float(trajectory.t[-1])])
+    fig = plotting.spatial.body_figure(trajectory, psi, [float(trajectory.t[-1])])
     body = np.asarray(fig.axes[0].lines[1].get_data_3d()).T
     np.testing.assert_allclose(body[-1], np.asarray(trajectory.real_position)[valid][-1], atol=1e-9)
-    fig = plotting3d.curvature_torsion3(trajectory, 0.0468)
+    fig = plotting.spatial.curvature_figure(trajectory, 0.0468)
     assert len(fig.axes) == 4 and all(ax.get_ylabel().endswith("(1/cm)") for ax in fig.axes)
-    assert len(plotting3d.pauses3(trajectory)) == 1  # the quarter roll's 0.25 s pause
-    start, end = plotting3d.pauses3(trajectory)[0]
+    assert len(plotting.pauses(trajectory)) == 1  # the quarter roll's 0.25 s pause
+    start, end = plotting.pauses(trajectory)[0]
     assert (start, end) == pytest.approx((6.0, 6.25))
     plt.close("all")
-    written = plotting3d.save_simulation3(trajectory, psi, tmp_path, curvature=0.0468)
+    written = plotting.spatial.save_simulation(trajectory, psi, needle, tmp_path)
     assert [p.name for p in written] == ["tip_trace.png", "needle_body.png", "curvature_torsion.png", "insertion.gif"]
     with Image.open(tmp_path / "insertion.gif") as gif:
         assert gif.n_frames == 40 and gif.size == (650, 650)
@@ -144,7 +142,7 @@ def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
 
 
 def test_tree_and_optimiser_figures(planned):
-    fig = plotting.tree_figure(planned.plan, planned.problem, planned.config)
+    fig = plotting.tree_figure(planned.plan, planned.problem, planned.edges())
     ax = fig.axes[0]
     _labels_have_units(ax)
     assert len(ax.lines) > int(planned.plan.tree.count)  # every edge, then the plan over it
@@ -160,7 +158,7 @@ def test_tree_and_optimiser_figures(planned):
 def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
     path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
-    fig, update, count = plotting.animated(path, planned.problem.tissue, planned.problem.workspace, 0.0, reach)
+    fig, update, count = plotting.planar.animated(path, planned.problem.tissue, space=planned.problem.workspace)
     assert count == int(np.ceil(reach)) + 1  # a frame a second of tissue time, and the end
     update(count - 1)
     assert fig.axes[0].get_title() == f"t = {reach:.1f} s"
@@ -192,7 +190,7 @@ def test_figures_command_needs_a_scenario_or_thesis(tmp_path):
 
 
 def test_the_thesis_table_names_shipped_scenarios_and_figure_kinds():
-    from needlejax.figures import THESIS
+    from needlejax.runs import THESIS
 
     kinds = {"tip_trace", "tip_coordinates", "angle_curvature", "needle_body", "snapshots", "tree"}
     figures = [f.strip() for k in THESIS.values() for v in k.values() for f in v.split(",")]

@@ -8,7 +8,7 @@ import shapely
 from shapely.geometry import LineString, Point, Polygon
 
 import needlejax as nj
-from needlejax import geometry as g
+from needlejax import _geometry as g
 
 
 def random_polygon(rng, convex):

@@ -140,3 +140,13 @@ def _real_rate_and_formula(q, t, bevel):
         ]
     )
     return jnp.stack([nj.real_rate(psi, NEEDLE, bevel, q, t), formula])
+
+
+def test_a_planar_trajectory_holds_its_controls_as_the_spatial_one_does():
+    psi = nj.PeriodicStretch(0.2, 2.0)
+    ctrl = nj.controls([(1, 1.0), (0, 0.5), (-1, 1.0)])
+    trajectory = nj.simulate(psi, nj.Needle(0.05, 1.0), ctrl, jnp.zeros(3), solver=nj.FixedStep(4))
+    assert isinstance(trajectory.control, nj.Controls)
+    np.testing.assert_array_equal(trajectory.bevel, trajectory.control.bevel)
+    np.testing.assert_array_equal(trajectory.control.bevel, [1, 1, 1, 1, 1, 0, 0, 0, 0, -1, -1, -1, -1])
+    assert trajectory.control.inserting.tolist() == (np.asarray(trajectory.bevel) != 0).tolist()

@@ -11,7 +11,7 @@ from maps import Swirl
 import needlejax as nj
 
 KAPPA, SPEED = 0.0468, 10.0
-NEEDLE = nj.Needle3(KAPPA, SPEED)
+NEEDLE = nj.spatial.Needle(KAPPA, SPEED)
 TIGHT = nj.Adaptive(rtol=1e-12, atol=1e-12)
 
 
@@ -65,9 +65,9 @@ def _unit(v):
 def _planar_pair(psi2, x, y, theta, bevel, t0):
     """The 3D end and the planar end of the same insertion (bevel ±1, a flip halfway)."""
     c, s = jnp.cos(theta), jnp.sin(theta)
-    entry = nj.entry_state(jnp.stack([x, y, 0.0]), jnp.stack([c, s, 0.0]), bevel * jnp.stack([-s, c, 0.0]))
+    entry = nj.spatial.entry_state(jnp.stack([x, y, 0.0]), jnp.stack([c, s, 0.0]), bevel * jnp.stack([-s, c, 0.0]))
     three = nj.simulate_endpoint(
-        Planar(psi2), NEEDLE, nj.controls3([(0.0, 0.0, 2.0), (jnp.pi, 0.0, 1.5)]), entry, t0, solver=TIGHT
+        Planar(psi2), NEEDLE, nj.spatial.controls([(0.0, 0.0, 2.0), (jnp.pi, 0.0, 1.5)]), entry, t0, solver=TIGHT
     )
     ctrl = nj.Controls(jnp.stack([bevel, -bevel]), jnp.array([2.0, 1.5]))
     two = nj.simulate_endpoint(psi2, nj.Needle(KAPPA, SPEED), ctrl, jnp.stack([x, y, theta]), t0, solver=TIGHT)
@@ -100,9 +100,9 @@ def test_the_planar_case_is_the_planar_model(name, bevel):
 
 @eqx.filter_jit
 def _trajectory(psi, spin, direction, bevel, duration):
-    entry = nj.entry_state(jnp.array([1.0, -0.5, 0.3]), direction, bevel)
+    entry = nj.spatial.entry_state(jnp.array([1.0, -0.5, 0.3]), direction, bevel)
     # The fast path: curvature and torsion are taken from the flow's jet at each saved state.
-    return nj.simulate(psi, NEEDLE, nj.controls3([(0.0, spin, duration)]), entry, 0.0, solver=nj.FixedStep(200))
+    return nj.simulate(psi, NEEDLE, nj.spatial.controls([(0.0, spin, duration)]), entry, 0.0, solver=nj.FixedStep(200))
 
 
 @pytest.mark.slow
@@ -143,11 +143,11 @@ def test_a_spinning_needle_traces_a_helix_of_curvature_kappa_and_torsion_omega_o
 
 
 def test_a_rigid_motion_of_the_tissue_leaves_the_canonical_path_unchanged():
-    entry = nj.entry_state(jnp.array([0.5, 0.2, -0.4]), jnp.array([0.2, 1.0, 0.3]), jnp.array([1.0, 0.0, 0.0]))
-    ctrl = nj.controls3([(0.0, 0.1, 2.0), (1.0, -0.2, 2.0)])
+    entry = nj.spatial.entry_state(jnp.array([0.5, 0.2, -0.4]), jnp.array([0.2, 1.0, 0.3]), jnp.array([1.0, 0.0, 0.0]))
+    ctrl = nj.spatial.controls([(0.0, 0.1, 2.0), (1.0, -0.2, 2.0)])
     solver = nj.FixedStep(200)
     moving = eqx.filter_jit(nj.simulate_path)(Rigid(), NEEDLE, ctrl, entry, 1.0, solver=solver)
-    still = eqx.filter_jit(nj.simulate_path)(nj.Identity3(), NEEDLE, ctrl, entry, 1.0, solver=solver)
+    still = eqx.filter_jit(nj.simulate_path)(nj.Identity(), NEEDLE, ctrl, entry, 1.0, solver=solver)
     np.testing.assert_allclose(moving.position, still.position, atol=1e-10)
     rigid = Rigid()
     real = jax.vmap(lambda q, t: NEEDLE.to_real(rigid, q, t))(moving.canonical, moving.t)
@@ -162,9 +162,11 @@ def test_a_rigid_motion_of_the_tissue_leaves_the_canonical_path_unchanged():
 
 @eqx.filter_jit
 def _end(psi, direction_y, roll, t0):
-    entry = nj.entry_state(jnp.array([-8.0, 0.0, 0.0]), jnp.stack([1.0, direction_y, 0.2]), jnp.array([0.0, 0.0, 1.0]))
-    ctrl = nj.controls3([(0.0, 0.0, 3.0), (roll, 0.5, 2.0)])
-    return nj.simulate_endpoint(psi, nj.Needle3(KAPPA, 1.0), ctrl, entry, t0, solver=nj.FixedStep(128))
+    entry = nj.spatial.entry_state(
+        jnp.array([-8.0, 0.0, 0.0]), jnp.stack([1.0, direction_y, 0.2]), jnp.array([0.0, 0.0, 1.0])
+    )
+    ctrl = nj.spatial.controls([(0.0, 0.0, 3.0), (roll, 0.5, 2.0)])
+    return nj.simulate_endpoint(psi, nj.spatial.Needle(KAPPA, 1.0), ctrl, entry, t0, solver=nj.FixedStep(128))
 
 
 def test_batched_equals_looped():
@@ -216,8 +218,10 @@ class Folding(eqx.Module):
 
 @pytest.mark.parametrize("solver", [nj.Adaptive(), nj.FixedStep(64)], ids=["adaptive", "fixed"])
 def test_a_folding_map_stops_with_singular_map_at_its_time_and_place(solver):
-    entry = nj.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
-    end = eqx.filter_jit(nj.simulate_endpoint)(Folding(), NEEDLE, nj.controls3([(0.0, 0.0, 4.0)]), entry, solver=solver)
+    entry = nj.spatial.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    end = eqx.filter_jit(nj.simulate_endpoint)(
+        Folding(), NEEDLE, nj.spatial.controls([(0.0, 0.0, 4.0)]), entry, solver=solver
+    )
     assert end.status == nj.Status.singular_map
     assert float(end.t) == pytest.approx(2.0, abs=4.0 / 64)  # the fixed path stops a step short
     assert nj.determinant(Folding(), end.canonical[:3], end.t) >= 0
@@ -232,12 +236,12 @@ def test_a_folding_map_stops_with_singular_map_at_its_time_and_place(solver):
 
 
 def test_a_roll_with_rotation_time_pauses_the_needle_in_moving_tissue():
-    needle = nj.Needle3(KAPPA, 1.0, rotation_time=0.5)
-    ctrl = needle.with_pauses(nj.controls3([(0.0, 0.0, 3.0), (jnp.pi / 2, 0.0, 2.0)]), where=[False, True])
+    needle = nj.spatial.Needle(KAPPA, 1.0, rotation_time=0.5)
+    ctrl = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 3.0), (jnp.pi / 2, 0.0, 2.0)]), where=[False, True])
     np.testing.assert_allclose(ctrl.duration, [3.0, 0.25, 2.0])
     np.testing.assert_allclose(ctrl.insert, [1.0, 0.0, 1.0])
     psi = nj.Breathing(1.5, jnp.pi / 2, 10.0)
-    entry = nj.entry_state(jnp.array([-8.0, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.2]), jnp.array([0.0, 0.0, 1.0]))
+    entry = nj.spatial.entry_state(jnp.array([-8.0, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.2]), jnp.array([0.0, 0.0, 1.0]))
     path = eqx.filter_jit(nj.simulate_path)(psi, needle, ctrl, entry, 0.0, solver=nj.FixedStep(16))
     paused = np.asarray((path.t >= 3.0) & (path.t <= 3.25))
     held = np.asarray(path.canonical)[paused]
@@ -305,8 +309,8 @@ def test_the_model_matches_an_independent_real_space_reference():
     entry_p, direction, bevel = [-8.0, 1.0, 0.0], [1.0, -0.1, 0.2], [0.0, 0.2, 1.0]
     segments = [(0.0, 0.0, 3.0), (1.2, 0.0, 2.0), (0.0, 0.5, 2.5)]
     ours = eqx.filter_jit(nj.simulate_endpoint)(
-        nj.Breathing(amplitude, omega, width), nj.Needle3(KAPPA, SPEED_B), nj.controls3(segments),
-        nj.entry_state(jnp.asarray(entry_p), jnp.asarray(direction), jnp.asarray(bevel)), t0, solver=TIGHT,
+        nj.Breathing(amplitude, omega, width), nj.spatial.Needle(KAPPA, SPEED_B), nj.spatial.controls(segments),
+        nj.spatial.entry_state(jnp.asarray(entry_p), jnp.asarray(direction), jnp.asarray(bevel)), t0, solver=TIGHT,
     )  # fmt: skip
     position, tangent, bevel_r = _breathing_reference(entry_p, direction, bevel, segments, amplitude, omega, width, t0)
     assert ours.status == nj.Status.ok
@@ -328,12 +332,12 @@ def test_breathing_is_a_shear_with_unit_determinant():
 def test_insertion_length_across_pauses_is_what_was_pushed():
     """Still tissue: L is v times the time spent inserting, pauses excluded, to rounding (the
     trapezoid rule is exact when each piece's two ends move under its own segment)."""
-    needle = nj.Needle3(KAPPA, 1.0, rotation_time=1.0)
-    ctrl = needle.with_pauses(nj.controls3([(0.0, 0.0, 3.0), (jnp.pi, 0.2, 2.0)]), where=[False, True])
-    entry = nj.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
-    path = eqx.filter_jit(nj.simulate_path)(nj.Identity3(), needle, ctrl, entry, solver=nj.FixedStep(8))
+    needle = nj.spatial.Needle(KAPPA, 1.0, rotation_time=1.0)
+    ctrl = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 3.0), (jnp.pi, 0.2, 2.0)]), where=[False, True])
+    entry = nj.spatial.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    path = eqx.filter_jit(nj.simulate_path)(nj.Identity(), needle, ctrl, entry, solver=nj.FixedStep(8))
     assert float(path.t[-1]) == pytest.approx(6.0)  # 3 s, a 1 s pause for the half turn, 2 s
-    assert float(nj.insertion_length(nj.Identity3(), needle, path, path.t[-1])) == pytest.approx(5.0, rel=1e-12)
+    assert float(nj.insertion_length(nj.Identity(), needle, path, path.t[-1])) == pytest.approx(5.0, rel=1e-12)
     planar = nj.Needle(KAPPA, 1.0)
     path2 = eqx.filter_jit(nj.simulate_path)(
         nj.Identity(), planar, nj.controls([(1, 3.0), (0, 1.0), (-1, 2.0)]), jnp.zeros(3), solver=nj.FixedStep(8)
@@ -345,12 +349,12 @@ def test_reverse_mode_equals_forward_mode():
     """Reverse mode through the 3D rate (its optimisation barriers included) equals forward
     mode, with respect to the state and the map's parameters (one rate: rollouts are scans
     of it, which JAX differentiates the same way in 2D)."""
-    ctrl = jax.tree.map(lambda c: c[0], nj.controls3([(0.7, 0.5, 1.0)]))
-    q = nj.entry_state(jnp.array([-3.0, 1.0, 0.5]), jnp.array([1.0, 0.1, 0.2]), jnp.array([0.0, 0.3, 1.0]))
+    ctrl = jax.tree.map(lambda c: c[0], nj.spatial.controls([(0.7, 0.5, 1.0)]))
+    q = nj.spatial.entry_state(jnp.array([-3.0, 1.0, 0.5]), jnp.array([1.0, 0.1, 0.2]), jnp.array([0.0, 0.3, 1.0]))
     weights = jnp.arange(1.0, 10.0)
 
     def weighted(q, amplitude):
-        rate, det = nj.Needle3(KAPPA, 1.0).rate(nj.Breathing(amplitude, jnp.pi / 2, 10.0), ctrl, q, 0.7)
+        rate, det = nj.spatial.Needle(KAPPA, 1.0).rate(nj.Breathing(amplitude, jnp.pi / 2, 10.0), ctrl, q, 0.7)
         return weights @ rate + det
 
     reverse = jax.jit(jax.grad(weighted, argnums=(0, 1)))(q, 1.5)

@@ -14,8 +14,8 @@ import pytest
 import shapely
 
 import needlejax as nj
-from needlejax import entry, scenario
-from needlejax.workspaces import block_entry, random_workspace, scenario_data
+from needlejax import runs, scenario
+from needlejax._planning.workspaces import block_entry, random_workspace, scenario_data
 
 ROOT = Path(__file__).resolve().parent.parent
 OBSTACLES = nj.workspace([0, 0, 1, 1], [[[6.0, 3.0], [9.0, 3.0], [9.0, 6.0], [6.0, 6.0]]], [[0, 0], [1, 0], [1, 1]])
@@ -197,7 +197,7 @@ def accurate_and_clear(run):
 def test_the_thesis_failures_come_out_as_verified_plans(name):
     sc = scenario.load(ROOT / "scenarios" / f"{name}.toml", ["optimize.steps=20", "optimize.starts=32"])
     assert not bool(nj.plan(sc.planning_problem(), config=sc.planner_config()).found)  # the thesis's failure
-    run = entry.optimize_scenario(sc)
+    run = runs.optimize_scenario(sc)
     assert run.result["status"] == "found" and run.result["verified"]
     assert accurate_and_clear(run)
     assert run.result["candidates_found"] >= 1
@@ -229,7 +229,7 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
         if bool(nj.plan(sc.planning_problem(), config=sc.planner_config()).found):
             continue
         tried += 1
-        run = entry.optimize_scenario(sc)
+        run = runs.optimize_scenario(sc)
         if run.result["status"] == "found":
             assert run.result["verified"] and accurate_and_clear(run)
             found += 1

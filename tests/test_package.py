@@ -13,12 +13,17 @@ import pytest
 
 import needlejax as nj
 
-# Every public module, found rather than listed: a new module is checked the day it lands.
-MODULES = sorted(
-    f"needlejax.{path.stem}"
-    for path in (Path(__file__).resolve().parent.parent / "needlejax").glob("*.py")
-    if not path.stem.startswith("_")
-)
+PACKAGE = Path(__file__).resolve().parent.parent / "needlejax"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+# Every module, private ones too (their public names are the package's), found rather than
+# listed: a new module is checked the day it lands.
+MODULES = sorted(_module_name(path) for path in PACKAGE.rglob("*.py") if path.stem != "__main__")
 
 
 def test_import_changes_no_global_configuration():
@@ -139,24 +144,133 @@ def test_the_checker_catches_what_it_should():
     assert _function_problems("half", half) == ["half: argument 'b' not under Args:", "half: no Returns:"]
 
 
-def test_lazy_exports_are_the_static_imports():
-    """`needlejax/__init__.py` names each export twice, for PEP 562 and for static tools: the
-    two lists agree, and every name resolves."""
-    source = Path(nj.__file__).read_text()
-    block = next(
-        node
-        for node in ast.walk(ast.parse(source))
-        if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING"
-    )
-    static: dict[str, list[str]] = {}
-    for node in block.body:
-        assert all(alias.asname == alias.name for alias in node.names)  # `X as X`: a re-export
-        static.setdefault(node.module, []).extend(alias.name for alias in node.names)
-    assert {m: sorted(n) for m, n in static.items()} == {m: sorted(n) for m, n in nj._EXPORTS.items()}
-    for name in nj.__all__:
-        assert getattr(nj, name) is getattr(importlib.import_module(f"needlejax.{nj._MODULE_OF[name]}"), name)
+def test_the_stub_is_the_one_list_of_exports():
+    """`__init__.pyi` lists each public name once, as `from .x import y as y`; the lazy loader
+    serves exactly those names, each the object its module holds."""
+    stub = ast.parse((PACKAGE / "__init__.pyi").read_text())
+    imports = [node for node in stub.body if isinstance(node, ast.ImportFrom)]
+    names = [alias.asname for node in imports for alias in node.names]
+    assert all(alias.asname == alias.name for node in imports for alias in node.names)  # a re-export
+    assert len(names) == len(set(names)) and sorted(names) == nj.__all__
+    for node in imports:
+        module = importlib.import_module("." * node.level + node.module, "needlejax")
+        for alias in node.names:
+            expected = getattr(module, alias.name, None) or importlib.import_module(f"{module.__name__}.{alias.name}")
+            assert getattr(nj, alias.name) is expected
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         nj.nothing  # noqa: B018
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("Identity3", nj.Identity),
+        ("Scale3", nj.Scale),
+        ("PeriodicStretch3", nj.PeriodicStretch),
+        ("Needle3", nj.spatial.Needle),
+        ("Controls3", nj.spatial.Controls),
+        ("controls3", nj.spatial.controls),
+        ("Trajectory3", nj.spatial.Trajectory),
+        ("entry_state", nj.spatial.entry_state),
+    ],
+)
+def test_old_names_warn_and_give_the_new_object(old, new):
+    with pytest.warns(DeprecationWarning, match=f"needlejax.{old} is deprecated"):
+        assert getattr(nj, old) is new
+    assert old not in nj.__all__
+
+
+def test_the_planar_and_spatial_models_share_their_names():
+    shared = ("Needle", "Controls", "controls", "Trajectory", "describe")
+    for name in shared:
+        assert getattr(nj.planar, name) is not getattr(nj.spatial, name)
+    assert nj.Needle is nj.planar.Needle and nj.Trajectory is nj.planar.Trajectory
+    assert set(nj.planar.Trajectory._fields) & set(nj.spatial.Trajectory._fields) >= {
+        "t", "canonical", "real", "control", "valid", "status", "insertion_length", "body",
+    }  # fmt: skip
+
+
+# The layers, lowest first: each imports only from its own and those below it.
+LAYERS = {"library": 0, "scenario": 1, "plotting": 1, "runs": 2, "cli": 3}
+
+
+def _family(module: str) -> str:
+    """`needlejax.runs._plan` -> `runs`; `__main__` is the command line's; every other
+    top-level module is the library."""
+    part = module.split(".")[1] if "." in module else "library"
+    part = "cli" if part == "__main__" else part
+    return part if part in LAYERS else "library"
+
+
+def _imports(path: Path):
+    """`(imported module, names, at module level)` for every needlejax import in a file."""
+    module = _module_name(path)
+    package = module if path.stem == "__init__" else module.rpartition(".")[0]
+    tree = ast.parse(path.read_text())
+    top = {id(node) for node in tree.body}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level > 0:
+            base = package.split(".")[: len(package.split(".")) - node.level + 1]
+            target = ".".join(base + ([node.module] if node.module else []))
+            yield target, [alias.name for alias in node.names], id(node) in top
+        elif isinstance(node, ast.Import) or (isinstance(node, ast.ImportFrom) and node.level == 0):
+            names = [node.module] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+            if any(name.startswith("needlejax") for name in names):
+                yield names[0], [], id(node) in top
+
+
+def test_the_layers_import_downwards_only_and_by_public_names():
+    """library <- scenario, plotting <- runs <- command line, as `docs/architecture.md` draws
+    it. Across families a module imports public names only, and an upper family (scenario,
+    plotting, runs) only through its package."""
+    problems = []
+    for path in PACKAGE.rglob("*.py"):
+        module = _module_name(path)
+        for target, names, _ in _imports(path):
+            here, there = _family(module), _family(target)
+            if LAYERS[there] > LAYERS[here] or (here != there and LAYERS[there] == LAYERS[here]):
+                problems.append(f"{module} imports {target} (a layer above or beside it)")
+            if here != there:
+                problems += [f"{module} imports the private name {target}.{n}" for n in names if n.startswith("_")]
+                if there != "library" and target != f"needlejax.{there}":
+                    problems.append(f"{module} imports {target}: import from needlejax.{there}")
+    assert problems == []
+
+
+def test_no_import_cycle_even_through_function_local_imports():
+    graph: dict[str, set[str]] = {}
+    modules = {_module_name(path): path for path in PACKAGE.rglob("*.py")}
+    for module, path in modules.items():
+        for target, names, _ in _imports(path):
+            # `from .x import y` may name a submodule y
+            targets = {f"{target}.{n}" for n in names if f"{target}.{n}" in modules} or {target}
+            graph.setdefault(module, set()).update(t for t in targets if t in modules and t != "needlejax")
+    state: dict[str, int] = {}
+
+    def visit(node, trail):
+        if state.get(node) == 1:
+            raise AssertionError("import cycle: " + " -> ".join(trail[trail.index(node) :] + [node]))
+        if state.get(node) == 2:
+            return
+        state[node] = 1
+        for child in sorted(graph.get(node, ())):
+            if child != node and not (node.startswith(child + ".") or child.startswith(node + ".")):
+                visit(child, trail + [node])
+        state[node] = 2
+
+    for module in sorted(modules):
+        visit(module, [])
+
+
+def test_the_layer_check_catches_an_upward_import(tmp_path, monkeypatch):
+    fake = tmp_path / "needlejax"
+    (fake / "runs").mkdir(parents=True)
+    (fake / "_geometry.py").write_text("from .runs._io import floats\n")
+    (fake / "runs" / "__init__.py").write_text("")
+    (fake / "runs" / "_io.py").write_text("")
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", fake)
+    with pytest.raises(AssertionError, match="needlejax._geometry imports needlejax.runs._io"):
+        test_the_layers_import_downwards_only_and_by_public_names()
 
 
 def test_importing_the_package_and_the_command_loads_no_jax():
@@ -180,3 +294,27 @@ def test_the_package_reexports_the_api_and_a_version():
     ):
         assert name in public
     assert nj.__version__
+
+
+def test_the_api_reference_lists_every_export_once():
+    """`docs/api.md` renders objects, not modules: each public name once, none that is gone."""
+    listed = re.findall(r"^::: needlejax\.(\w+)$", (PACKAGE.parent / "docs" / "api.md").read_text(), re.M)
+    assert len(listed) == len(set(listed))
+    assert set(listed) == set(nj.__all__) - {"planar", "spatial"}
+
+
+def test_plotting_mirrors_the_models_and_shadows_no_library_name():
+    """`plotting.planar` and `plotting.spatial` draw a rollout under the same names, with the
+    trajectory first; no figure function is named as a library function that returns arrays."""
+    from needlejax import plotting
+
+    shared = set(plotting.planar.__all__) & set(plotting.spatial.__all__)
+    assert {"tip_trace", "body_figure", "curvature_figure", "animated", "save_simulation", "pauses"} <= shared
+    for name in shared:
+        planar, spatial = (inspect.signature(getattr(m, name)) for m in (plotting.planar, plotting.spatial))
+        positional = [
+            [p.name for p in s.parameters.values() if p.kind == p.POSITIONAL_OR_KEYWORD][:2] for s in (planar, spatial)
+        ]
+        assert positional[0] == positional[1], name
+    figures = {n for n in dir(plotting) if inspect.isfunction(getattr(plotting, n)) and not n.startswith("_")}
+    assert "tree_figure" in figures and (figures | shared).isdisjoint(nj.__all__)

@@ -209,10 +209,10 @@ def test_the_built_in_needles_pause_as_documented():
     entry = nj.Controls(jnp.array(0.0), jnp.array(0.0))
     assert float(planar.rotation_pause(entry, before)) == 0.0
     assert float(nj.Needle(0.05, 1.0).rotation_pause(before, nj.Controls(jnp.array(-1.0), jnp.array(4.0)))) == 0.0
-    spatial = nj.Needle3(0.05, 1.0, rotation_time=2.0)
-    roll = nj.controls3([(jnp.pi / 2, 0.0, 3.0)])
+    spatial = nj.spatial.Needle(0.05, 1.0, rotation_time=2.0)
+    roll = nj.spatial.controls([(jnp.pi / 2, 0.0, 3.0)])
     assert abs(float(spatial.rotation_pause(None, jax.tree.map(lambda x: x[0], roll))) - 1.0) < 1e-15
-    assert float(nj.Needle3(0.05, 1.0).rotation_pause(None, jax.tree.map(lambda x: x[0], roll))) == 0.0
+    assert float(nj.spatial.Needle(0.05, 1.0).rotation_pause(None, jax.tree.map(lambda x: x[0], roll))) == 0.0
 
 
 def test_the_planar_pause_is_paid_where_the_bevel_changes():

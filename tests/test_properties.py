@@ -23,7 +23,7 @@ from planners import check_plan_independently, from_random
 from shapely.geometry import LineString, Point, Polygon
 
 import needlejax as nj
-from needlejax import geometry as g
+from needlejax import _geometry as g
 
 NEEDLE = nj.Needle(curvature=0.0468, speed=10.0)
 PHASES = [Phase.explicit, Phase.reuse, Phase.generate]

@@ -335,7 +335,9 @@ def test_propagate_is_one_segment_of_simulate_path(psi):
     children); it must be the fixed-step rollout of that one segment, singular maps included."""
     q, t = jnp.array([1.0, 2.0, 0.4]), 0.5
     for bevel, duration in [(1.0, 4.0), (-1.0, 3.0)]:
-        ours = jax.jit(lambda q, t, b=bevel, d=duration: nj.propagate(psi, THESIS, (b, d), q, t, steps=8))(q, t)
+        ours = jax.jit(lambda q, t, b=bevel, d=duration: nj.propagate(psi, THESIS, nj.Controls(b, d), q, t, steps=8))(
+            q, t
+        )
         theirs = jax.jit(
             lambda q, t, b=bevel, d=duration: nj.simulate_path(
                 psi, THESIS, nj.controls([(b, d)]), q, t, solver=nj.FixedStep(8)

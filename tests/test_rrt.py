@@ -19,7 +19,8 @@ from shapely.geometry import LineString, Point, Polygon
 from thesis import CHAPTER_4
 
 import needlejax as nj
-from needlejax import planning, rrt
+from needlejax._planning import problem as planning
+from needlejax._planning import rrt
 
 
 @pytest.mark.slow

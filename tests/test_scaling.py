@@ -12,9 +12,10 @@ import time
 
 import numpy as np
 import pytest
-from command import CACHE, ROOT, run
+from command import CACHE, ROOT
+from command import run_subprocess as run  # devices and processes are set before JAX starts
 
-from needlejax import scenario, sweeps
+from needlejax import runs, scenario
 
 BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"
 BREATHING = ROOT / "scenarios" / "3d_breathing.toml"
@@ -58,8 +59,8 @@ def test_a_chunked_sweep_equals_a_whole_one(tmp_path):
     to disk, the same rows, the same summary, the same sweep.npz."""
     loaded = scenario.load(BEVEL)
     specs = ["entry.angle=-1:1:101", "tissue.amplitude=0.1:0.3:111"]  # 11,211 rows
-    whole = sweeps.sweep_scenario(loaded, specs)
-    chunked = sweeps.sweep_scenario(loaded, specs, chunk=1024)
+    whole = runs.sweep_scenario(loaded, specs)
+    chunked = runs.sweep_scenario(loaded, specs, chunk=1024)
     assert whole.result["n"] == 11_211 and whole.result["real"] is None
     assert isinstance(chunked.real, np.memmap) and chunked.spool is not None
     np.testing.assert_array_equal(chunked.real, whole.real)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from command import ROOT
 
-from needlejax import runs, scenario, sweeps
+from needlejax import runs, scenario
 from needlejax.scenario import ScenarioError
 
 PLAN = ROOT / "scenarios" / "plan_single_obstacle.toml"
@@ -17,7 +17,7 @@ PLAN = ROOT / "scenarios" / "plan_single_obstacle.toml"
 def test_each_row_is_the_plan_of_its_values():
     """Three seeds × two entry angles planned in one batched call against each planned alone
     with `--set`: the same outcome, the same reach time; the best is the earliest verified."""
-    swept = sweeps.plan_sweep_scenario(scenario.load(PLAN), ["planner.seed=0:2:3", "entry.angle=-0.1:0.1:2"])
+    swept = runs.plan_sweep_scenario(scenario.load(PLAN), ["planner.seed=0:2:3", "entry.angle=-0.1:0.1:2"])
     assert swept.result["n"] == 6 and list(swept.columns) == ["planner.seed", "entry.angle"]
     np.testing.assert_array_equal(swept.columns["planner.seed"], [0, 0, 1, 1, 2, 2])  # row-major
     for row in range(6):
@@ -43,7 +43,7 @@ def test_a_tissue_parameter_and_a_segment_time_can_be_swept():
     raw["planner"] = {**raw["planner"], "segment_times": [2.0, 4.0], "iterations": 150}
     del raw["planner"]["segment_time"]
     loaded = scenario.validate(raw, str(PLAN))
-    swept = sweeps.plan_sweep_scenario(loaded, ["planner.segment_times.1=3:6:2", "tissue.amplitude=0.1:0.3:2"])
+    swept = runs.plan_sweep_scenario(loaded, ["planner.segment_times.1=3:6:2", "tissue.amplitude=0.1:0.3:2"])
     assert swept.result["n"] == 4 and swept.found.any()
     for row in range(4):  # each row is the plan of its values, planned alone
         longest, amplitude = (
@@ -58,7 +58,7 @@ def test_a_tissue_parameter_and_a_segment_time_can_be_swept():
             assert swept.reach_time[row] == pytest.approx(result["reach_time"], abs=1e-9), row
     assert len({float(t) for t in swept.reach_time[swept.found]}) > 1  # the values change the plans
     with pytest.raises(runs.RunError, match="positive"):
-        sweeps.plan_sweep_scenario(loaded, ["planner.segment_times.0=-1:2:2"])
+        runs.plan_sweep_scenario(loaded, ["planner.segment_times.0=-1:2:2"])
 
 
 @pytest.mark.parametrize(
@@ -72,7 +72,7 @@ def test_a_tissue_parameter_and_a_segment_time_can_be_swept():
 )
 def test_what_a_plan_sweep_refuses(spec, error, message):
     with pytest.raises(error, match=message):
-        sweeps.plan_sweep_scenario(scenario.load(PLAN), [spec])
+        runs.plan_sweep_scenario(scenario.load(PLAN), [spec])
 
 
 def test_the_planning_scalars():
@@ -87,7 +87,7 @@ def test_the_planning_scalars():
 
 @pytest.mark.slow
 def test_a_plan_sweep_saves_its_rows_and_figure(tmp_path):
-    swept = sweeps.plan_sweep_scenario(scenario.load(PLAN, ["planner.iterations=100"]), ["entry.time=0:6:4"])
+    swept = runs.plan_sweep_scenario(scenario.load(PLAN, ["planner.iterations=100"]), ["entry.time=0:6:4"])
     written = swept.save(tmp_path)
     assert sorted(p.name for p in written) == ["plan_sweep.json", "plan_sweep.npz", "plan_sweep.png"]
     saved = np.load(tmp_path / "plan_sweep.npz")

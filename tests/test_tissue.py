@@ -6,7 +6,8 @@ import pytest
 from maps import ALL, Swirl, breathing_bulge
 
 import needlejax as nj
-from needlejax.tissue import as_map, map_parameters, resolve_map, velocity
+from needlejax._tissue import as_map, velocity
+from needlejax.scenario import map_parameters, resolve_map
 
 
 def test_periodic_stretch_jet_matches_closed_form():
@@ -93,7 +94,7 @@ def test_plain_functions_are_maps_too():
 def test_resolve_map_builtin_and_module():
     assert resolve_map("scale") is nj.Scale and resolve_map("periodic_stretch") is nj.PeriodicStretch
     assert resolve_map("maps:Swirl") is Swirl and resolve_map("maps:bulge").__name__ == "bulge"
-    assert map_parameters(nj.PeriodicStretch) == {"amplitude": 0.2, "omega": 2.0}
+    assert map_parameters(nj.PeriodicStretch) == {"amplitude": 0.2, "omega": 2.0, "axis": 0}
     assert map_parameters(Swirl) == {"strength": 0.4, "omega": 0.7, "width": 15.0}
     with pytest.raises(ValueError, match="unknown map 'nope'"):
         resolve_map("nope")
@@ -101,3 +102,29 @@ def test_resolve_map_builtin_and_module():
         resolve_map("no_such_module_xyz:f")
     with pytest.raises(ValueError, match="no callable"):
         resolve_map("maps:nothing_here")
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_the_stretches_and_scale_are_one_formula_in_2d_and_3d(axis):
+    """The thesis's maps, dimension-generic: in 3D the stretched coordinate moves and the
+    others stay; in 2D the same call gives the planar formula; an axis the point lacks is
+    refused at trace time."""
+    t, a, w = 0.7, 0.2, 2.0
+    p3 = jnp.array([3.0, -2.0, 1.5])
+    factor = 1 + a * np.sin(w * t)
+    expected = np.asarray(p3).copy()
+    expected[axis] *= factor
+    np.testing.assert_allclose(nj.PeriodicStretch(a, w, axis=axis)(p3, t), expected, rtol=1e-15)
+    linear = np.asarray(p3).copy()
+    linear[axis] *= 0.05 + 1.0 * t
+    np.testing.assert_allclose(nj.LinearStretch(axis=axis)(p3, t), linear, rtol=1e-15)
+    if axis < 2:
+        p2 = p3[:2]
+        np.testing.assert_allclose(nj.PeriodicStretch(a, w, axis=axis)(p2, t), expected[:2], rtol=1e-15)
+    else:
+        with pytest.raises(ValueError, match="axis 2 is outside a 2D point"):
+            nj.PeriodicStretch(a, w, axis=2)(p3[:2], t)
+    np.testing.assert_allclose(nj.Scale(2.0, 0.5, 3.0)(p3, t), [6.0, -1.0, 4.5])
+    np.testing.assert_allclose(nj.Scale(2.0, 0.5, 3.0)(p3[:2], t), [6.0, -1.0])
+    with pytest.raises(ValueError, match=r"shape \(2,\) or \(3,\)"):
+        nj.Scale()(jnp.ones(4), t)

@@ -1,11 +1,11 @@
 """Sweeps: a grid of one scenario's scalars rolled out (`simulate --sweep`) or planned
-(`plan --sweep`) in fixed blocks sharded over devices (`needlejax.batches`), with the
+(`plan --sweep`) in fixed blocks sharded over devices (`runs/_batches.py`), with the
 results the command prints.
 
-    from needlejax import scenario, sweeps
-    run = sweeps.sweep_scenario(scenario.load("scenarios/periodic_bevel.toml"), ["entry.angle=-1:1:1000"])
+    from needlejax import runs, scenario
+    run = runs.sweep_scenario(scenario.load("scenarios/periodic_bevel.toml"), ["entry.angle=-1:1:1000"])
     run.result                    # what `simulate --sweep ... --json` prints
-    plans = sweeps.plan_sweep_scenario(scenario.load("scenarios/plan_single_obstacle.toml"),
+    plans = runs.plan_sweep_scenario(scenario.load("scenarios/plan_single_obstacle.toml"),
                                        ["planner.seed=0:63:64"])
     plans.result["found"]         # how many of the 64 seeds found a plan
 
@@ -26,11 +26,15 @@ from typing import Any
 import jax
 import numpy as np
 
-from .batches import BLOCK, Blocked, device_mesh, padded_rows
-from .planning import longest_child_steps
-from .rollout import Status, simulate_endpoint
-from .runs import PlanSummary, RunError, _floats, _save, plan_json, verify, write_atomically
-from .scenario import Scenario
+from .._planning.problem import longest_child_steps
+from .._planning.rrt import plan
+from .._results import Status
+from .._rollout import simulate_endpoint
+from ..plotting import save_figures, sweep_success_figure
+from ..scenario import Scenario
+from ._batches import BLOCK, Blocked, device_mesh, padded_rows
+from ._io import RunError, floats, save_result, write_atomically
+from ._plan import PlanSummary, plan_json, verify
 
 SWEEP_ROWS_PRINTED = 10_000
 """Above this many rows a sweep's JSON holds no rows; `save` writes them to `sweep.npz`."""
@@ -292,8 +296,8 @@ def sweep_scenario(
         "statuses": _status_names(codes).tolist() if small else None,
         "status_counts": {status.name: int(counts[status]) for status in Status if counts[status]},
         "summary": {
-            "real_min": _floats(low) if counts[Status.ok] else None,
-            "real_max": _floats(high) if counts[Status.ok] else None,
+            "real_min": floats(low) if counts[Status.ok] else None,
+            "real_max": floats(high) if counts[Status.ok] else None,
         },
     }
     run = SweepRun({key: arrays[key] for key in keys}, real, canonical, codes, result, folder)
@@ -329,7 +333,6 @@ class PlanSweepRun:
         Returns:
             The paths written.
         """
-        from .plotting import save_figures, sweep_success_figure
 
         def write(folder: Path) -> list[Path]:
             folder.mkdir(parents=True, exist_ok=True)
@@ -339,7 +342,7 @@ class PlanSweepRun:
             figure = sweep_success_figure(self.columns, self.found, self.reach_time)
             return [path, *save_figures({"plan_sweep": figure}, folder)]
 
-        return _save(directory, write, "plan_sweep.json", self.result)
+        return save_result(directory, write, "plan_sweep.json", self.result)
 
 
 def _max_steps(scenario: Scenario, grid: _Grid, config) -> int | None:
@@ -379,8 +382,6 @@ def plan_sweep_scenario(
     Raises:
         RunError: for a malformed or repeated sweep, or more devices than there are.
     """
-    from .rrt import plan
-
     scenario.require("needle", "tissue", "entry", "workspace", "target")
     grid = _Grid.parse(scenario, sweeps, planning=True)
     if chunk % PLAN_BLOCK:

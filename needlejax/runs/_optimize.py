@@ -1,8 +1,8 @@
 """Choosing the entry: what `needlejax optimize` does, as a library function a notebook can
 call and get the numbers the command prints.
 
-    from needlejax import entry, scenario
-    run = entry.optimize_scenario(scenario.load("scenarios/plan_two_obstacles_blocked.toml"))
+    from needlejax import runs, scenario
+    run = runs.optimize_scenario(scenario.load("scenarios/plan_two_obstacles_blocked.toml"))
     run.result            # what `needlejax optimize ... --json` prints
     run.save("out/")      # what `--out out/` writes
 
@@ -24,14 +24,18 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .geometry import Workspace, workspace
-from .optimize import UNBOUNDED, Freedom, Insertion, Objective, descend, insertion_loss, optimize_insertion
-from .planning import PlannerConfig, PlanningProblem
-from .plans import PlanCheck, check_plan
-from .rollout import Controls, FixedStep, simulate_path
-from .rrt import Plan, plan
-from .runs import VERIFY_BUCKET, VERIFY_SOLVER, _final_real, _floats, _save, compiled
-from .scenario import Scenario
+from .._geometry import Workspace, workspace
+from .._needle.planar import Controls
+from .._optimize import UNBOUNDED, Freedom, Insertion, Objective, descend, insertion_loss, optimize_insertion
+from .._planning.problem import PlannerConfig, PlanningProblem
+from .._planning.replay import PlanCheck, check_plan, edge_paths
+from .._planning.rrt import Plan, plan
+from .._results import TipPath
+from .._rollout import FixedStep, simulate_path
+from ..plotting import save_optimization
+from ..scenario import Scenario
+from ._io import compiled, floats, save_result
+from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
 OPTIMIZE_SOLVER = FixedStep(64)
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
@@ -75,9 +79,36 @@ class OptimizeRun:
         Returns:
             The paths written.
         """
-        from .plotting import save_optimization
 
-        return _save(directory, lambda d: save_optimization(self, d), "optimize.json", self.result)
+        def draw(folder):
+            return save_optimization(self, self.path(), self.edges(), folder)
+
+        return save_result(directory, draw, "optimize.json", self.result)
+
+    def path(self) -> TipPath | None:
+        """The returned insertion's `TipPath` on the fast path (16 RK4 steps a segment), or
+        `None` when nothing was returned.
+
+        Returns:
+            The path, for the figures.
+        """
+        if self.insertion is None:
+            return None
+        insertion = self.insertion
+        psi, needle = self.scenario.tissue_map(), self.scenario.needle()
+        return simulate_path(
+            psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=FixedStep(16)
+        )
+
+    def edges(self) -> TipPath | None:
+        """Mode `"plan"`: the chosen candidate tree's edges (`needlejax.edge_paths`); else `None`.
+
+        Returns:
+            The edges, for the tree figure.
+        """
+        if self.plan is None:
+            return None
+        return edge_paths(self.plan.tree, self.problem, config=self.config)
 
     def landscape(self, count: int = 181) -> dict[str, np.ndarray]:
         """The final tip's distance to the target centre (cm) against the entry angle, and
@@ -200,18 +231,18 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     return {
         "status": "found" if bool(check.ok) else "not_found",
         "mode": mode,
-        "entry": dict(zip(("x", "y", "angle"), _floats(insertion.entry), strict=True))
+        "entry": dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
         | {"time": float(insertion.entry_time)},
         "controls": _rows(insertion.controls),
         "reach_time": reach,
-        "final_canonical": _floats(final),
-        "final_real": _floats(_final_real(needle, psi, jnp.asarray(final), reach)),
+        "final_canonical": floats(final),
+        "final_real": floats(final_real(needle, psi, jnp.asarray(final), reach)),
         "target_distance": float(np.linalg.norm(final[:2] - np.asarray(objective.center))),
         "clearance": float(check.clearance) if has_obstacles else None,
         "verified": bool(check.ok),
         "candidates": starts,
         "candidates_found": found,
-        "objective": _floats(history),
+        "objective": floats(history),
         "compile_seconds": seconds[0],
         "seconds": seconds[1],
     }

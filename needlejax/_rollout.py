@@ -15,34 +15,18 @@ real configuration and its tip position are the model's. Write one trajectory, b
 """
 
 import abc
-import enum
-from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import Any
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
 
 from ._custom_types import ScalarLike, State, TissueMap
-from .kinematics import AbstractNeedle
-
-
-class Status(enum.IntEnum):
-    """How a rollout ended. Inside jit a status is an `int32` array holding one of these
-    values; `Status(int(status)).name` is the name the command line prints."""
-
-    ok = 0
-    """It ran to the end."""
-    singular_map = 1
-    """`det J` fell to `min_determinant` on the path (or at the entry): the map folds there."""
-    max_steps = 2
-    """The adaptive solver ran out of steps (`Adaptive.max_steps`)."""
-    solver_failed = 3
-    """The adaptive solver failed otherwise."""
-
+from ._needle.base import AbstractNeedle
+from ._results import Endpoint, Status, TipPath
 
 # --- fixed-step methods ---------------------------------------------------------------------
 
@@ -174,90 +158,6 @@ _FORWARD_MODE_HINT = (
     "adjoint: pass solver=needlejax.Adaptive(adjoint=diffrax.ForwardMode()), or solver.for_mode('forward'); "
     "reverse mode (jax.grad) takes the default adjoint. FixedStep() rollouts take either mode."
 )
-
-
-# --- controls and results -------------------------------------------------------------------
-
-
-class Controls(NamedTuple):
-    """Piecewise-constant controls of the planar needle: segment `i` runs bevel `bevel[i]`
-    (`+1`, `−1`, or `0` for a pause) for `duration[i]` seconds. Another motion model brings
-    its own control type; every control type has a `duration` field."""
-
-    bevel: Float[Array, " segments"]
-    """`s = ±1` per segment, or `0`: a pause (not inserted; the tissue keeps moving)."""
-    duration: Float[Array, " segments"]
-    """Seconds per segment (0 runs nothing: padding)."""
-
-    @property
-    def inserting(self) -> Bool[Array, " segments"]:
-        """Whether each segment inserts the needle (bevel ±1, not a pause)."""
-        return self.bevel != 0
-
-
-def controls(segments: Sequence[tuple[float, float]]) -> Controls:
-    """`Controls` from a sequence of `(bevel, duration)` pairs.
-
-    Args:
-        segments: `(bevel, duration s)` pairs.
-
-    Returns:
-        The stacked `Controls`.
-    """
-    bevel, duration = zip(*segments, strict=True)
-    return Controls(jnp.asarray(bevel, dtype=float), jnp.stack([jnp.asarray(d) for d in duration]))
-
-
-class Endpoint(NamedTuple):
-    """Where a rollout ended: the final time, both configurations, and its status."""
-
-    t: Float[Array, ""]
-    """Final time, s."""
-    canonical: State
-    """Final canonical state."""
-    real: State
-    """Final real configuration."""
-    status: Int[Array, ""]
-    """A `Status` value; on `singular_map`, `t` and `canonical` are where the map stopped
-    being a diffeomorphism."""
-
-
-class TipPath(NamedTuple):
-    """The canonical tip at `m = 1 + segments × saves` saved times, nothing derived: what a
-    planner's propagator needs. Points after an early stop hold the stop state and
-    `valid = False`."""
-
-    t: Float[Array, " m"]
-    """Saved times, s."""
-    canonical: Float[Array, "m n"]
-    """Canonical states."""
-    position: Float[Array, "m d"]
-    """Canonical tip positions (the model's `position`), cm."""
-    control: Any
-    """The control of the segment that led to each point (leaves of shape `(m,)`)."""
-    valid: Bool[Array, " m"]
-    """Whether each point was reached before any early stop."""
-    status: Int[Array, ""]
-    """A `Status` value."""
-
-    def truncated(self, index: Any) -> "TipPath":
-        """The path up to and including point `index`; the later points repeat it, `valid =
-        False` (as after an early stop). The planner cuts a segment so where a truncating
-        goal test hits.
-
-        Args:
-            index: the last point kept (may be traced).
-
-        Returns:
-            The `TipPath`, of the same length.
-        """
-        keep = jnp.arange(self.t.shape[0]) <= index
-        return self._replace(
-            t=jnp.where(keep, self.t, self.t[index]),
-            canonical=jnp.where(keep[:, None], self.canonical, self.canonical[index]),
-            position=jnp.where(keep[:, None], self.position, self.position[index]),
-            valid=self.valid & keep,
-        )
 
 
 # --- the rollout ------------------------------------------------------------------------------
@@ -496,7 +396,7 @@ def propagate(
     Args:
         psi: the tissue map.
         needle: the motion model and its parameters.
-        control: one segment's control with scalar leaves, or a plain `(bevel, duration)`.
+        control: one segment's control with scalar leaves (the needle's control type).
         q: canonical state at `t`.
         t: time, s.
         steps: fixed steps over the segment: the path's length (static).
@@ -509,8 +409,6 @@ def propagate(
     Returns:
         The segment's `TipPath`, `steps + 1` points.
     """
-    if type(control) is tuple:
-        control = Controls(*control)
     q = jnp.asarray(q)
     dtype = q.dtype
     t = jnp.asarray(t, dtype)
@@ -546,22 +444,3 @@ def propagate(
     canonical = jnp.where(valid[:, None], jnp.concatenate([q[None], ys]), end)
     points = jax.tree.map(lambda c: jnp.full(steps + 1, c), control)
     return TipPath(times, canonical, jax.vmap(needle.position)(canonical), points, valid, status)
-
-
-def needle_body(psi: TissueMap, trajectory: Any, t: ScalarLike) -> tuple[Float[Array, "m d"], Bool[Array, " m"]]:
-    """The needle body in real space at time `t`: `psi(p_c(τ), t)` for the saved `τ ≤ t`
-    (with the thesis's compensation, the needle stays where it is in the tissue).
-
-    Args:
-        psi: the tissue map.
-        trajectory: a `Trajectory` or `TipPath` (anything with `t`, `position`, `valid`).
-        t: time, s.
-
-    Returns:
-        The body points (cm) and a mask of those inserted by `t` (masked points repeat the
-        tip).
-    """
-    inserted = trajectory.valid & (trajectory.t <= t)
-    last = jnp.max(jnp.where(inserted, jnp.arange(inserted.shape[0]), 0))
-    points = jax.vmap(lambda p: psi(p, t))(trajectory.position)
-    return jnp.where(inserted[:, None], points, points[last]), inserted

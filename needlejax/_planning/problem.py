@@ -16,13 +16,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import ScalarLike, State, TissueMap
-from ._shapes import shape_of
-from .geometry import Workspace, in_target, inside, path_feasible
-from .kinematics import AbstractNeedle
-from .rollout import Controls, Status, TipPath
-from .rollout import propagate as propagate_segment
-from .tissue import as_map
+from .._custom_types import ScalarLike, State, TissueMap
+from .._geometry import Workspace, in_target, inside, path_feasible
+from .._needle.base import AbstractNeedle
+from .._needle.planar import Controls
+from .._results import Status, TipPath
+from .._rollout import propagate as propagate_segment
+from .._shapes import shape_of
+from .._tissue import as_map
 
 
 class Stop(enum.IntEnum):

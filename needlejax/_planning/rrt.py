@@ -1,7 +1,7 @@
 """The time-aware RRT of the thesis (Algorithm 1), its frontier extended in batches, on
 fixed-capacity node arrays inside one jitted loop.
 
-The planner sees only the pieces of `planning.py` (`Pieces`), each an argument of `plan` with
+The planner sees only the pieces of `problem.py` (`Pieces`), each an argument of `plan` with
 the library's as its default: `propagate`, `valid`, `goal`. `docs/model.md` ("The planner")
 fixes every choice made here: the sample budget, what "expanded" means, goal nodes as
 leaves, the batched frontier, the stop reasons and ties.
@@ -28,8 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .geometry import boundary_distance2, in_target
-from .planning import (
+from .._geometry import boundary_distance2, in_target
+from .._needle.planar import Controls
+from .._rollout import propagate as propagate_segment
+from .problem import (
     SAMPLE_BLOCK,
     GoalTest,
     Pieces,
@@ -46,9 +48,7 @@ from .planning import (
     segment_valid,
     truncates,
     with_max_steps,
-)  # fmt: skip
-from .rollout import Controls
-from .rollout import propagate as propagate_segment
+)
 
 CHUNK = 16
 """Steps per iteration of the outer loop (a stopped tree wastes at most this many masked steps)."""

@@ -10,12 +10,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import ScalarLike, State, TissueMap
-from .geometry import Workspace, in_bounds, in_target, path_clearance
-from .kinematics import AbstractNeedle
-from .planning import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, with_max_steps
-from .rollout import Adaptive, Controls, Solver, Status, TipPath, simulate_path
-from .rollout import propagate as propagate_segment
+from .._custom_types import ScalarLike, State, TissueMap
+from .._geometry import Workspace, in_bounds, in_target, path_clearance
+from .._needle.base import AbstractNeedle
+from .._needle.planar import Controls
+from .._results import Status, TipPath
+from .._rollout import Adaptive, Solver, simulate_path
+from .._rollout import propagate as propagate_segment
+from .problem import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, with_max_steps
 from .rrt import Plan, Tree
 
 

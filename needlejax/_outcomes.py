@@ -17,10 +17,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._custom_types import Scalar, ScalarLike
+from ._geometry import Polygons, dot, smooth_signed_distance
+from ._results import TipPath
 from ._shapes import dimension, require_bounds, require_planar, require_point
-from .geometry import Polygons, dot, smooth_signed_distance
-from .rollout import TipPath
-from .trajectory import insertion_length as insertion_length
 
 
 def _tip_dimension(path: TipPath) -> int:

@@ -1,16 +1,20 @@
 """Every figure that applies to a scenario, and the thesis's whole figure set from the shipped
 scenarios: what `needlejax figures` writes.
 
-    from needlejax import figures, scenario
-    figures.scenario_figures(scenario.load("scenarios/linear_stretch.toml"), "out/")
-    figures.thesis_figures("thesis/")      # every thesis figure, and README.md listing them
+    from needlejax import runs, scenario
+    runs.scenario_figures(scenario.load("scenarios/linear_stretch.toml"), "out/")
+    runs.thesis_figures("thesis/")      # every thesis figure, and README.md listing them
 """
 
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from .scenario import Scenario, load
+from .. import plotting
+from ..scenario import Scenario, load
+from ._optimize import optimize_scenario
+from ._plan import plan_scenario
+from ._simulate import simulate_scenario
 
 THESIS = {
     "identity_circle": {"tip_trace": "3.4"},
@@ -45,7 +49,7 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     length, real-space snapshots and an animation of 41 frames or a frame a second); with `[workspace]` and `[target]`, the
     plan's (tree, snapshots, animation); with `[optimize]`, the optimiser's (history,
     landscape). A 3D scenario's are its rollout's 3D figures and animation
-    (`plotting3d.save_simulation3`).
+    (`plotting.spatial.save_simulation`).
 
     Args:
         scenario: a loaded scenario.
@@ -55,28 +59,21 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     Returns:
         The paths written.
     """
-    from . import plotting
-    from .entry import optimize_scenario
-    from .runs import plan_scenario, simulate_scenario
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     data = scenario.data
+    psi, needle = scenario.tissue_map(), scenario.needle()
     if scenario.dimension == 3:  # 3D scenarios simulate only
-        from .plotting3d import save_simulation3
-
         trajectory = simulate_scenario(scenario).trajectory()
-        curvature = float(data["needle"]["curvature"])
-        return save_simulation3(trajectory, scenario.tissue_map(), directory, curvature=curvature, prefix=prefix)
+        return plotting.spatial.save_simulation(trajectory, psi, needle, directory, prefix=prefix)
     if "insertion" in data:
         trajectory = simulate_scenario(scenario).trajectory()
-        psi, speed = scenario.tissue_map(), float(data["needle"]["speed"])
-        written += plotting.save_simulation(trajectory, speed, directory, prefix=prefix)
-        written.append(_save(plotting.tip_coordinates(trajectory), directory / f"{prefix}tip_coordinates.png"))
+        written += plotting.planar.save_simulation(trajectory, psi, needle, directory, prefix=prefix)
+        written.append(_save(plotting.planar.tip_coordinates(trajectory), directory / f"{prefix}tip_coordinates.png"))
         t0, end = float(trajectory.t[0]), float(trajectory.t[-1])
         space = scenario.workspace() if "workspace" in data and "target" in data else None
-        pauses = plotting.trajectory_pauses(trajectory)
+        pauses = plotting.pauses(trajectory)
         times = [t0 + (end - t0) * k / 5 for k in range(6)]
         written.append(
             _save(
@@ -85,12 +82,13 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
                 90,
             )
         )
-        fig, update, count = plotting.animated(trajectory, psi, space, t0, end, pauses, step=min(1.0, (end - t0) / 40))
+        step = min(1.0, (end - t0) / 40)
+        fig, update, count = plotting.planar.animated(trajectory, psi, space=space, pauses=pauses, step=step)
         written.append(plotting.write_gif(fig, update, count, directory / f"{prefix}insertion.gif"))
         plt.close(fig)
     elif "workspace" in data and "target" in data:
         run = plan_scenario(scenario)
-        written += plotting.save_plan(run.plan, run.problem, run.config, directory, prefix=prefix)
+        written += plotting.save_plan(run.plan, run.problem, run.edges(), run.path(), directory, prefix=prefix)
     if "optimize" in data:
         run = optimize_scenario(scenario)
         if len(run.history):

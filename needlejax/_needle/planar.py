@@ -5,126 +5,54 @@ travels at speed `v` on an arc of curvature `κ`, turning counter-clockwise for 
 `s = +1`. The 2×2 algebra is written out as scalar expressions: under `vmap` it stays
 element-wise on the batch, which XLA fuses far better than batched small matrix products.
 
-A motion model is an `AbstractNeedle`: its fields are the needle's parameters, its methods
-say how the canonical state moves under a segment's control. `Needle` is the planar model
-of the thesis; another model (`Needle3`, a needle whose curvature drifts) subclasses
-`AbstractNeedle` and every rollout and batch accepts it unchanged. The planner accepts it
-where its workspace has the tip's dimension: its polygons are planar, so a 3D needle is
-refused there.
+Public as `needlejax.planar` (and, as the thesis's model, at the top level): the model
+`Needle`, its `Controls`, and the `Trajectory` that `describe` derives from a saved rollout:
+both spaces, the insertion length the driver must push, tip-trace curvatures and the needle
+body with its curvature. `needlejax.spatial` has the same names for the needle in 3D.
 """
 
-import abc
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array
+from jaxtyping import Array, Bool, Float, Int
 
-from ._custom_types import Configuration, Point, Scalar, ScalarLike, State, TissueMap
-from .tissue import determinant, jacobian, jacobian_rate
+from .._custom_types import Configuration, Point, Scalar, ScalarLike, TissueMap
+from .._results import Endpoint, TipPath
+from .._tissue import jacobian, jacobian_rate
+from ._body import _length, _piece_starts
+from .base import AbstractNeedle
 
 
-class AbstractNeedle(eqx.Module):
-    """A motion model: the needle's parameters (fields) and how its canonical state moves.
+class Controls(NamedTuple):
+    """Piecewise-constant controls of the planar needle: segment `i` runs bevel `bevel[i]`
+    (`+1`, `−1`, or `0` for a pause) for `duration[i]` seconds. Another motion model brings
+    its own control type; every control type has a `duration` field."""
 
-    Subclasses implement `rate`, `to_real` and `position`; `trajectory` is needed only by
-    `simulate`. The rollouts (`simulate_endpoint`, `simulate_path`, `propagate`) and the
-    planner use nothing else, so a new model needs no edit inside them.
+    bevel: Float[Array, " segments"]
+    """`s = ±1` per segment, or `0`: a pause (not inserted; the tissue keeps moving)."""
+    duration: Float[Array, " segments"]
+    """Seconds per segment (0 runs nothing: padding)."""
+
+    @property
+    def inserting(self) -> Bool[Array, " segments"]:
+        """Whether each segment inserts the needle (bevel ±1, not a pause)."""
+        return self.bevel != 0
+
+
+def controls(segments: Sequence[tuple[float, float]]) -> Controls:
+    """`Controls` from a sequence of `(bevel, duration)` pairs.
+
+    Args:
+        segments: `(bevel, duration s)` pairs.
+
+    Returns:
+        The stacked `Controls`.
     """
-
-    @abc.abstractmethod
-    def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        """The canonical rate and the map's `det J` at the tip.
-
-        Args:
-            psi: the tissue map.
-            control: one segment's control (scalar leaves), e.g. `Controls` for the planar model.
-            q: canonical state.
-            t: time, s.
-
-        Returns:
-            `(dq/dt, det J)`: the rollouts stop where `det J` falls to their threshold.
-        """
-
-    @abc.abstractmethod
-    def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
-        """The real configuration of a canonical state.
-
-        Args:
-            psi: the tissue map.
-            q: canonical state.
-            t: time, s.
-
-        Returns:
-            The real configuration.
-        """
-
-    @abc.abstractmethod
-    def position(self, q: State) -> Point:
-        """The canonical tip position: what the planner's geometry sees.
-
-        Args:
-            q: canonical state.
-
-        Returns:
-            The position, cm.
-        """
-
-    def determinant(self, psi: TissueMap, q: State, t: ScalarLike) -> Scalar:
-        """`det J` at the tip.
-
-        Args:
-            psi: the tissue map.
-            q: canonical state.
-            t: time, s.
-
-        Returns:
-            `det J` at `position(q)` (dimensionless).
-        """
-        return determinant(psi, self.position(q), t)
-
-    def start_segment(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> State:
-        """The state a segment starts from (an instant change, such as a roll of the bevel);
-        the planar model has none.
-
-        Args:
-            psi: the tissue map.
-            control: the segment's control.
-            q: canonical state at the segment's start.
-            t: time, s.
-
-        Returns:
-            The state the segment integrates from.
-        """
-        return q
-
-    def rotation_pause(self, previous: Any, control: Any) -> Scalar:
-        """How long the needle pauses before a segment, to turn its bevel (the tip holds its
-        canonical state while the tissue moves on). The planner puts this pause before every
-        child; none by default.
-
-        Args:
-            previous: the control of the segment before (scalar leaves); at the entry, a
-                control whose segment inserted nothing (planar: bevel 0).
-            control: the control of the segment about to start.
-
-        Returns:
-            The pause, s.
-        """
-        return jnp.zeros(())
-
-    def trajectory(self, psi: TissueMap, path: Any) -> Any:
-        """Everything derived from a saved rollout (`simulate`'s result).
-
-        Args:
-            psi: the tissue map.
-            path: the `TipPath` of the rollout.
-
-        Returns:
-            The model's trajectory type.
-        """
-        raise NotImplementedError(f"{type(self).__name__} does not describe trajectories; use simulate_path")
+    bevel, duration = zip(*segments, strict=True)
+    return Controls(jnp.asarray(bevel, dtype=float), jnp.stack([jnp.asarray(d) for d in duration]))
 
 
 class Needle(AbstractNeedle):
@@ -172,8 +100,6 @@ class Needle(AbstractNeedle):
         return q[:2]
 
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
-        from .trajectory import describe  # trajectory.py builds on this module
-
         return describe(psi, self, path)
 
 
@@ -306,3 +232,113 @@ def relative_speed(psi: TissueMap, needle: Needle, bevel: ScalarLike, q: Configu
     pdot = canonical_rate(psi, needle, bevel, q, t)
     x, y = _apply(jacobian(psi, q[:2], t), pdot[0], pdot[1])
     return jnp.hypot(x, y)
+
+
+class Trajectory(NamedTuple):
+    """A whole planar rollout, at `m = 1 + segments × saves` saved times.
+
+    Points after an early stop are flagged by `valid = False` and hold the stop state.
+    """
+
+    t: Float[Array, " m"]
+    """Saved times, s."""
+    canonical: Float[Array, "m 3"]
+    """Canonical configurations `(x_c, y_c, θ_c)`."""
+    real: Float[Array, "m 3"]
+    """Real configurations `(x_r, y_r, θ_r)` (thesis 3.6)."""
+    control: Controls
+    """The control of the segment that led to each point (leaves of shape `(m,)`; bevel 0:
+    a pause)."""
+    valid: Bool[Array, " m"]
+    """Whether each point was reached before any early stop."""
+    status: Int[Array, ""]
+    """A `Status` value."""
+    insertion_length: Float[Array, " m"]
+    """`L(t)`, cm: the length of the needle body at each saved time, what the driver pushed."""
+    canonical_curvature: Float[Array, " m"]
+    """Curvature of the canonical tip trace, 1/cm (0 during pauses)."""
+    real_curvature: Float[Array, " m"]
+    """Curvature of the real tip trace, 1/cm (0 during pauses)."""
+    body: Float[Array, "m 2"]
+    """The needle body in real space at the final time: `psi(p_c(τ), t_end)` at saved `τ`."""
+    body_curvature: Float[Array, " m"]
+    """Curvature along that body, 1/cm."""
+
+    @property
+    def bevel(self) -> Float[Array, " m"]:
+        """The bevel of the segment that led to each point (0: a pause)."""
+        return self.control.bevel
+
+    @property
+    def position(self) -> Float[Array, "m 2"]:
+        """Canonical tip positions `(x_c, y_c)`, cm."""
+        return self.canonical[:, :2]
+
+    @property
+    def endpoint(self) -> Endpoint:
+        """The final `Endpoint`."""
+        return Endpoint(self.t[-1], self.canonical[-1], self.real[-1], self.status)
+
+
+def _flow_jet(psi, needle, control, q, t):
+    """Rate and acceleration of the canonical configuration along the flow."""
+
+    def rate(q_, t_):
+        return needle.rate(psi, control, q_, t_)[0]
+
+    qdot = rate(q, t)
+    return qdot, jax.jvp(rate, (q, t), (qdot, jnp.ones_like(t)))[1]
+
+
+def _curvature(velocity, acceleration):
+    """`(ẋÿ − ẏẍ)/|ṗ|³`, and 0 where the trace stands still (a pause), never NaN."""
+    cross = velocity[0] * acceleration[1] - velocity[1] * acceleration[0]
+    speed = jnp.hypot(velocity[0], velocity[1])
+    return jnp.where(speed > 0, cross / jnp.where(speed > 0, speed, 1.0) ** 3, 0.0)
+
+
+def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
+    """The `Trajectory` of a saved planar rollout.
+
+    Args:
+        psi: the tissue map.
+        needle: the planar needle that made `path`.
+        path: the rollout's `TipPath` (its `control.bevel` gives each point's bevel).
+
+    Returns:
+        Both spaces, `L(t)`, tip-trace curvatures, the final body and its curvature.
+    """
+    t, canonical, bevel = path.t, path.canonical, path.control.bevel
+    real = jax.vmap(lambda q, s: to_real(psi, q, s))(canonical, t)
+    qdot, qddot = jax.vmap(lambda c, q, s: _flow_jet(psi, needle, c, q, s))(path.control, canonical, t)
+
+    def real_jet(q, s, qd, qdd):
+        def real_velocity(q_, s_, qd_):
+            return jax.jvp(lambda a, b: to_real(psi, a, b), (q_, s_), (qd_, jnp.ones_like(s_)))[1]
+
+        vel, acc = jax.jvp(real_velocity, (q, s, qd), (qd, jnp.ones_like(s), qdd))
+        return _curvature(vel, acc)
+
+    # During a pause the real tip still moves with the tissue; its trace has no needle
+    # curvature to show, so it is masked like the canonical one.
+    inserting = bevel != 0
+    real_curvature = jnp.where(inserting, jax.vmap(real_jet)(canonical, t, qdot, qddot), 0.0)
+    canonical_curvature = jax.vmap(_curvature)(qdot, qddot)
+
+    # L(t_j) = ∫_{t0}^{t_j} |J(p_c(τ), t_j) ṗ_c(τ)| dτ at every saved t_j: O(m²).
+    starts = _piece_starts(psi, needle, path)
+    lengths = jax.vmap(lambda at: _length(psi, t, canonical[:, :2], starts, qdot[1:, :2], at))(t)
+
+    t_end = t[-1]
+
+    def body_point(q, qd, qdd):
+        p, pd, pdd = q[:2], qd[:2], qdd[:2]
+        point, tangent = jax.jvp(lambda p_: psi(p_, t_end), (p,), (pd,))
+        bend = jax.jvp(lambda p_, v_: jacobian(psi, p_, t_end) @ v_, (p, pd), (pd, pdd))[1]
+        return point, _curvature(tangent, bend)
+
+    body, body_curvature = jax.vmap(body_point)(canonical, qdot, qddot)
+    return Trajectory(
+        t, canonical, real, path.control, path.valid, path.status,
+        lengths, canonical_curvature, real_curvature, body, body_curvature,
+    )  # fmt: skip

@@ -8,13 +8,8 @@ JAX function `psi(p, t)` is a map too.
 """
 
 import abc
-import dataclasses
-import importlib
-import inspect
-import sys
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -48,82 +43,10 @@ class Identity(AbstractMap):
         return p
 
 
-class Scale(AbstractMap):
-    """A constant scaling `(sx·x, sy·y)`, applied before insertion (thesis 3.4.3).
-
-    Args:
-        sx: scale factor along x (dimensionless, > 0).
-        sy: scale factor along y (dimensionless, > 0).
-    """
-
-    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Scale factor along x."""
-    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Scale factor along y."""
-
-    def __call__(self, p: Point, t: ScalarLike) -> Point:
-        return jnp.stack([self.sx * p[0], self.sy * p[1]])
-
-
-class LinearStretch(AbstractMap):
-    """A stretch growing linearly in time, `((offset + rate·t)·x, y)` (thesis 3.4.4.1).
-
-    Args:
-        offset: the stretch factor at `t = 0` (dimensionless).
-        rate: its growth, 1/s.
-    """
-
-    offset: Array = eqx.field(converter=jnp.asarray, default=0.05)
-    """Stretch factor at `t = 0`."""
-    rate: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Growth of the stretch factor, 1/s."""
-
-    def __call__(self, p: Point, t: ScalarLike) -> Point:
-        return jnp.stack([(self.offset + self.rate * t) * p[0], p[1]])
-
-
-class PeriodicStretch(AbstractMap):
-    """A periodic stretch `((1 + amplitude·sin(omega·t))·x, y)` (thesis 3.4.4.2; Chapter 4
-    uses `omega = π/24`, a 48 s period).
-
-    Args:
-        amplitude: relative stretch amplitude (dimensionless, |amplitude| < 1 keeps it a
-            diffeomorphism).
-        omega: angular frequency, rad/s.
-    """
-
-    amplitude: Array = eqx.field(converter=jnp.asarray, default=0.2)
-    """Relative stretch amplitude."""
-    omega: Array = eqx.field(converter=jnp.asarray, default=2.0)
-    """Angular frequency, rad/s."""
-
-    def __call__(self, p: Point, t: ScalarLike) -> Point:
-        return jnp.stack([(1.0 + self.amplitude * jnp.sin(self.omega * t)) * p[0], p[1]])
-
-
-class Identity3(Identity):
-    """The stationary, undeformed 3D tissue: `psi(p, t) = p` (`Identity`, named for 3D
-    scenario files)."""
-
-
-class Scale3(AbstractMap):
-    """A constant scaling `(sx·x, sy·y, sz·z)`.
-
-    Args:
-        sx: scale factor along x (dimensionless, > 0).
-        sy: scale factor along y (dimensionless, > 0).
-        sz: scale factor along z (dimensionless, > 0).
-    """
-
-    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Scale factor along x."""
-    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Scale factor along y."""
-    sz: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    """Scale factor along z."""
-
-    def __call__(self, p: Point, t: ScalarLike) -> Point:
-        return jnp.stack([self.sx * p[0], self.sy * p[1], self.sz * p[2]])
+def _dimension(p: Point) -> int:
+    if p.ndim != 1 or p.shape[0] not in (2, 3):
+        raise ValueError(f"a tissue map takes a point of shape (2,) or (3,), got shape {p.shape}")
+    return p.shape[0]
 
 
 def _axis(value) -> int:
@@ -132,27 +55,80 @@ def _axis(value) -> int:
     return int(value)
 
 
-class PeriodicStretch3(AbstractMap):
-    """The thesis's periodic stretch along one axis of 3D tissue: that coordinate times
-    `1 + amplitude·sin(omega·t)`, the others unchanged.
+def _stretched(p: Point, axis: int, factor) -> Point:
+    """`p` with coordinate `axis` times `factor`, the others as they are."""
+    d = _dimension(p)
+    if axis >= d:
+        raise ValueError(f"axis {axis} is outside a {d}D point")
+    return jnp.stack([factor * p[i] if i == axis else p[i] for i in range(d)])
+
+
+class Scale(AbstractMap):
+    """A constant scaling `(sx·x, sy·y)` in the plane, `(sx·x, sy·y, sz·z)` in space, applied
+    before insertion (thesis 3.4.3).
+
+    Args:
+        sx: scale factor along x (dimensionless, > 0).
+        sy: scale factor along y (dimensionless, > 0).
+        sz: scale factor along z (dimensionless, > 0; planar points have no z).
+    """
+
+    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along x."""
+    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along y."""
+    sz: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Scale factor along z (3D only)."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        factors = (self.sx, self.sy, self.sz)
+        return jnp.stack([factors[i] * p[i] for i in range(_dimension(p))])
+
+
+class LinearStretch(AbstractMap):
+    """A stretch growing linearly in time along one axis: that coordinate times
+    `offset + rate·t`, the others unchanged (thesis 3.4.4.1 stretches x).
+
+    Args:
+        offset: the stretch factor at `t = 0` (dimensionless).
+        rate: its growth, 1/s.
+        axis: the stretched axis, 0 (x), 1 (y) or 2 (z, 3D only); static, so a new axis
+            recompiles.
+    """
+
+    offset: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    """Stretch factor at `t = 0`."""
+    rate: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    """Growth of the stretch factor, 1/s."""
+    axis: int = eqx.field(static=True, default=0, converter=_axis)
+    """The stretched axis (0, 1 or 2)."""
+
+    def __call__(self, p: Point, t: ScalarLike) -> Point:
+        return _stretched(p, self.axis, self.offset + self.rate * t)
+
+
+class PeriodicStretch(AbstractMap):
+    """A periodic stretch along one axis: that coordinate times `1 + amplitude·sin(omega·t)`,
+    the others unchanged (thesis 3.4.4.2 stretches x; Chapter 4 uses `omega = π/24`, a 48 s
+    period). The same formula in the plane and in space.
 
     Args:
         amplitude: relative stretch amplitude (dimensionless, |amplitude| < 1 keeps it a
             diffeomorphism).
         omega: angular frequency, rad/s.
-        axis: the stretched axis, 0 (x), 1 (y) or 2 (z); static, so a new axis recompiles.
+        axis: the stretched axis, 0 (x), 1 (y) or 2 (z, 3D only); static, so a new axis
+            recompiles.
     """
 
     amplitude: Array = eqx.field(converter=jnp.asarray, default=0.2)
     """Relative stretch amplitude."""
     omega: Array = eqx.field(converter=jnp.asarray, default=2.0)
     """Angular frequency, rad/s."""
-    axis: int = eqx.field(static=True, default=0, converter=lambda axis: _axis(axis))
+    axis: int = eqx.field(static=True, default=0, converter=_axis)
     """The stretched axis (0, 1 or 2)."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        factor = 1.0 + self.amplitude * jnp.sin(self.omega * t)
-        return p.at[self.axis].multiply(factor)
+        return _stretched(p, self.axis, 1.0 + self.amplitude * jnp.sin(self.omega * t))
 
 
 class Breathing(AbstractMap):
@@ -210,91 +186,6 @@ def as_map(psi: TissueMap) -> TissueMap:
     if not callable(psi):
         raise TypeError(f"a tissue map must be callable as psi(p, t), got {type(psi).__name__}")
     return FunctionMap(psi)
-
-
-BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
-    "identity": Identity,
-    "scale": Scale,
-    "linear_stretch": LinearStretch,
-    "periodic_stretch": PeriodicStretch,
-    "identity3": Identity3,
-    "scale3": Scale3,
-    "periodic_stretch3": PeriodicStretch3,
-    "breathing": Breathing,
-}
-"""The scenario files' map names and the classes they build."""
-
-
-def resolve_map(name: str, near: str | Path | None = None) -> Callable[..., TissueMap]:
-    """The map class or factory named `name`.
-
-    A module that is not importable as it is is looked for in the working folder and in
-    `near` (the scenario file's folder), which are then put on `sys.path`.
-
-    Args:
-        name: a built-in name (`BUILTIN_MAPS`) or `"package.module:name"`, where `name` is a
-            Module class or a factory returning a map.
-        near: a folder to look in too.
-
-    Returns:
-        The class or factory; calling it with the map's parameters gives the map.
-
-    Raises:
-        ValueError: when it cannot be found, with a readable message.
-    """
-    if name in BUILTIN_MAPS:
-        return BUILTIN_MAPS[name]
-    if ":" not in name:
-        known = ", ".join(BUILTIN_MAPS)
-        raise ValueError(f"unknown map {name!r}: expected one of {known} or 'module:name'")
-    module_name, _, attr = name.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError:
-        folders = [str(Path.cwd())] + ([str(Path(near).resolve())] if near is not None else [])
-        for folder in folders:
-            if folder not in sys.path:
-                sys.path.append(folder)
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as error:
-            raise ValueError(f"cannot import the map's module {module_name!r} ({error})") from None
-    factory = getattr(module, attr, None)
-    if not callable(factory):
-        raise ValueError(f"module {module_name!r} has no callable {attr!r}")
-    return factory
-
-
-def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, Any]:
-    """The keyword parameters of a map class or factory and their defaults.
-
-    Args:
-        factory: a map class or factory.
-
-    Returns:
-        Parameter names and defaults (`inspect.Parameter.empty` where there is none).
-    """
-    signature = inspect.signature(factory)
-    return {
-        name: parameter.default
-        for name, parameter in signature.parameters.items()
-        if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY)
-    }
-
-
-def static_parameters(factory: Callable[..., TissueMap]) -> set[str]:
-    """The parameters of a map class that are static fields (`eqx.field(static=True)`, such
-    as `PeriodicStretch3.axis`): settings, not values that gradients or sweeps reach.
-
-    Args:
-        factory: a map class or factory.
-
-    Returns:
-        Their names (none for a factory that is not a Module class).
-    """
-    if not (isinstance(factory, type) and issubclass(factory, eqx.Module)):
-        return set()
-    return {field.name for field in dataclasses.fields(factory) if field.metadata.get("static", False)}
 
 
 def jacobian(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:

@@ -1,6 +1,7 @@
 """Pictures of a 3D insertion (matplotlib's mplot3d): the tip trace in both spaces, the needle
 body at chosen times, curvature and torsion against time, and an animation of the insertion
-with the tissue drawn as a moving lattice of points.
+with the tissue drawn as a moving lattice of points. `plotting.planar` has the same names for
+a planar rollout.
 
 Every 3D axis has equal aspect, so that a circle looks like one.
 """
@@ -13,10 +14,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._custom_types import TissueMap
-from .plotting import save_figures, write_gif
-from .rollout import needle_body
-from .trajectory3d import Trajectory3
+from .. import AbstractNeedle, needle_body, spatial
+from .._custom_types import TissueMap
+from ._common import insertion_length_figure, pauses, save_figures, write_gif
+
+__all__ = [
+    "animated", "body_figure", "curvature_figure", "insertion_length_figure", "lattice", "pauses", "save_simulation",
+    "tip_trace",
+]  # fmt: skip
+
+Trajectory = spatial.Trajectory
 
 
 def _equal_aspect(ax, *clouds) -> None:
@@ -33,15 +40,15 @@ def _equal_aspect(ax, *clouds) -> None:
     ax.set_zlabel("z (cm)")
 
 
-def _valid(trajectory: Trajectory3, values) -> np.ndarray:
+def _valid(trajectory: Trajectory, values) -> np.ndarray:
     return np.asarray(values)[np.asarray(trajectory.valid)]
 
 
-def tip_trace3(trajectory: Trajectory3) -> Figure:
+def tip_trace(trajectory: Trajectory) -> Figure:
     """The tip trace in canonical and real space, side by side, start and end marked.
 
     Args:
-        trajectory: a `Trajectory3` from `simulate`.
+        trajectory: a `Trajectory` from `simulate`.
 
     Returns:
         The figure.
@@ -63,20 +70,20 @@ def tip_trace3(trajectory: Trajectory3) -> Figure:
     return fig
 
 
-def body3(trajectory: Trajectory3, psi: TissueMap, times=None) -> Figure:
+def body_figure(trajectory: Trajectory, psi: TissueMap, t=None) -> Figure:
     """The needle body in real space at chosen times (with the thesis's compensation it stays
     where it is in the tissue), and the real tip trace.
 
     Args:
-        trajectory: a `Trajectory3` from `simulate`.
+        trajectory: a `Trajectory` from `simulate`.
         psi: its tissue map.
-        times: the times, s (default: a quarter, half, three quarters and the end).
+        t: a time or several, s (default: a quarter, half, three quarters and the end).
 
     Returns:
         The figure.
     """
-    t = np.asarray(trajectory.t)
-    times = np.quantile(t, [0.25, 0.5, 0.75, 1.0]) if times is None else np.asarray(times, dtype=float)
+    saved = np.asarray(trajectory.t)
+    times = np.quantile(saved, [0.25, 0.5, 0.75, 1.0]) if t is None else np.atleast_1d(np.asarray(t, dtype=float))
     fig = plt.figure(figsize=(6.5, 6))
     ax = fig.add_subplot(projection="3d")
     trace = _valid(trajectory, trajectory.real_position)
@@ -94,27 +101,6 @@ def body3(trajectory: Trajectory3, psi: TissueMap, times=None) -> Figure:
     return fig
 
 
-def pauses3(trajectory: Trajectory3) -> list[tuple[float, float]]:
-    """The pauses (roll pauses, `insert = 0`) as `(start, end)` times, s.
-
-    Args:
-        trajectory: a `Trajectory3`.
-
-    Returns:
-        The intervals of positive length.
-    """
-    t, paused = _valid(trajectory, trajectory.t), _valid(trajectory, trajectory.control.insert) == 0
-    intervals: list[tuple[float, float]] = []
-    # A point's control is the segment's that led to it: a paused point ends a paused step.
-    for i in range(1, len(t)):
-        if paused[i] and t[i] > t[i - 1]:
-            if intervals and intervals[-1][1] == t[i - 1]:
-                intervals[-1] = (intervals[-1][0], float(t[i]))
-            else:
-                intervals.append((float(t[i - 1]), float(t[i])))
-    return intervals
-
-
 def _robust_limits(ax, values) -> None:
     """y limits from the 1st to the 99th percentile: torsion is singular where a trace runs
     straight for an instant, and one spike would flatten the rest."""
@@ -123,12 +109,12 @@ def _robust_limits(ax, values) -> None:
     ax.set_ylim(low - pad, high + pad)
 
 
-def curvature_torsion3(trajectory: Trajectory3, curvature: float | None = None) -> Figure:
+def curvature_figure(trajectory: Trajectory, curvature: float | None = None) -> Figure:
     """Curvature and torsion of the tip trace against time: canonical (left) and real (right)
     each on its own scale; pauses shaded.
 
     Args:
-        trajectory: a `Trajectory3` from `simulate`.
+        trajectory: a `Trajectory` from `simulate`.
         curvature: the needle's `κ`, 1/cm, drawn as a reference line (optional).
 
     Returns:
@@ -140,7 +126,7 @@ def curvature_torsion3(trajectory: Trajectory3, curvature: float | None = None) 
         ("canonical", trajectory.canonical_curvature, trajectory.canonical_torsion, "C0"),
         ("real", trajectory.real_curvature, trajectory.real_torsion, "C1"),
     )
-    intervals = pauses3(trajectory)
+    intervals = pauses(trajectory)
     for column, (space, kappa, tau, color) in enumerate(columns):
         top, bottom = axes[0, column], axes[1, column]
         top.plot(t, _valid(trajectory, kappa), color=color, label=f"{space} trace")
@@ -163,12 +149,12 @@ def curvature_torsion3(trajectory: Trajectory3, curvature: float | None = None) 
     return fig
 
 
-def lattice(trajectory: Trajectory3, count: int = 6) -> np.ndarray:
+def lattice(trajectory: Trajectory, count: int = 6) -> np.ndarray:
     """A lattice of canonical tissue points around the insertion: `count³` points on the box
     around the canonical trace, grown by a fifth on every side.
 
     Args:
-        trajectory: a `Trajectory3`.
+        trajectory: a `Trajectory`.
         count: points per axis.
 
     Returns:
@@ -181,24 +167,26 @@ def lattice(trajectory: Trajectory3, count: int = 6) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def animated3(trajectory: Trajectory3, psi: TissueMap, *, frames: int = 40, lattice_points: int = 6):
+def animated(path, psi: TissueMap, *, t0=None, end=None, frames: int = 40, lattice_points: int = 6):
     """The insertion in real space, frame by frame: the tissue lattice moving with `psi`, the
-    needle body and its tip.
+    needle body and its tip (`plotting.planar.animated` is the same for a planar insertion).
 
     Args:
-        trajectory: a `Trajectory3` from `simulate`.
+        path: the insertion's `Trajectory` (from `simulate`) or `TipPath`.
         psi: its tissue map.
+        t0: the first time, s (default the path's first).
+        end: the last time, s (default the path's last).
         frames: how many frames, evenly spaced in time.
         lattice_points: lattice points per axis.
 
     Returns:
         `(figure, update, frames)` for `write_gif` (or matplotlib's `FuncAnimation`).
     """
-    t = _valid(trajectory, trajectory.t)
-    times = np.linspace(t[0], t[-1], frames)
-    points = jnp.asarray(lattice(trajectory, lattice_points))
+    t = _valid(path, path.t)
+    times = np.linspace(t[0] if t0 is None else t0, t[-1] if end is None else end, frames)
+    points = jnp.asarray(lattice(path, lattice_points))
     tissue = np.asarray(jax.vmap(lambda at: jax.vmap(lambda p: psi(p, at))(points))(jnp.asarray(times)))
-    bodies = [tuple(np.asarray(a) for a in needle_body(psi, trajectory, at)) for at in times]
+    bodies = [tuple(np.asarray(a) for a in needle_body(psi, path, at)) for at in times]
     fig = plt.figure(figsize=(6.5, 6.5))
     ax = fig.add_subplot(projection="3d")
     _equal_aspect(ax, tissue, *(b[0][b[1]] for b in bodies))
@@ -221,29 +209,28 @@ def animated3(trajectory: Trajectory3, psi: TissueMap, *, frames: int = 40, latt
     return fig, update, frames
 
 
-def save_simulation3(
-    trajectory: Trajectory3, psi: TissueMap, directory: str | Path, *, curvature: float | None = None, prefix: str = ""
-) -> list[Path]:
+def save_simulation(trajectory: Trajectory, psi: TissueMap, needle: AbstractNeedle, directory: str | Path, *,
+                    prefix: str = "") -> list[Path]:  # fmt: skip
     """Write a 3D rollout's figures and animation (what `simulate --out` writes in 3D):
     `tip_trace.png`, `needle_body.png`, `curvature_torsion.png`, `insertion.gif`.
 
     Args:
-        trajectory: a `Trajectory3` from `simulate`.
+        trajectory: a `Trajectory` from `simulate`.
         psi: its tissue map.
+        needle: its needle (its curvature is drawn for reference).
         directory: where to write; created if missing.
-        curvature: the needle's `κ`, 1/cm, for the reference line.
         prefix: put before every file name.
 
     Returns:
         The paths written.
     """
     figures = {
-        "tip_trace": tip_trace3(trajectory),
-        "needle_body": body3(trajectory, psi),
-        "curvature_torsion": curvature_torsion3(trajectory, curvature),
+        "tip_trace": tip_trace(trajectory),
+        "needle_body": body_figure(trajectory, psi),
+        "curvature_torsion": curvature_figure(trajectory, float(needle.curvature)),
     }
     written = save_figures(figures, directory, prefix=prefix)
-    fig, update, frames = animated3(trajectory, psi)
+    fig, update, frames = animated(trajectory, psi)
     written.append(write_gif(fig, update, frames, Path(directory) / f"{prefix}insertion.gif"))
     plt.close(fig)
     return written

@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .geometry import Polygons, path_clearance, polygons, rectangle
-from .kinematics import Needle
-from .rollout import FixedStep, controls, simulate_path
-from .tissue import PeriodicStretch
+from .._geometry import Polygons, path_clearance, polygons, rectangle
+from .._needle.planar import Needle, controls
+from .._rollout import FixedStep, simulate_path
+from .._tissue import PeriodicStretch
 
 
 class RandomWorkspace(NamedTuple):
@@ -136,7 +136,7 @@ def random_workspace(
 def block_entry(w: RandomWorkspace, *, ahead: float = 2.0, depth: float = 1.0, width: float = 3.0) -> RandomWorkspace:
     """The workspace with a bar across the entry's heading, `ahead` cm in front of it: the
     needle, which turns at most κ = 0.0468 1/cm, cannot pass it from the entry angle as it
-    is (for choosing the entry: `needlejax.entry`).
+    is (for choosing the entry: `runs.optimize_scenario`).
 
     Args:
         w: a `RandomWorkspace`.

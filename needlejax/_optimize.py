@@ -23,10 +23,11 @@ import optax
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
-from .geometry import FAR, Polygons
-from .kinematics import AbstractNeedle
-from .outcomes import bounds_penalty, clearance_penalty, final_distance2
-from .rollout import FixedStep, Solver, TipPath, simulate_path
+from ._geometry import FAR, Polygons
+from ._needle.base import AbstractNeedle
+from ._outcomes import bounds_penalty, clearance_penalty, final_distance2
+from ._results import TipPath
+from ._rollout import FixedStep, Solver, simulate_path
 
 FREE_VALUES = ("entry.angle", "entry.time", "entry.along", "insertion.durations")
 """The names `Freedom` accepts (the scenario's `[optimize].free`)."""
@@ -47,11 +48,11 @@ class Insertion(NamedTuple):
 
     entry: State
     """Canonical entry state: `(x, y, θ)` (cm, cm, rad) for the planar needle, `(p, t, b)`
-    (`entry_state`) for the 3D one."""
+    (`spatial.entry_state`) for the 3D one."""
     entry_time: Scalar
     """When the needle enters, s."""
     controls: Any
-    """The segments (`Controls`, `Controls3`); rows of zero duration are padding."""
+    """The segments (planar or spatial `Controls`); rows of zero duration are padding."""
 
 
 # --- smooth maps onto the ranges ---------------------------------------------------------

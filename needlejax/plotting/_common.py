@@ -1,0 +1,123 @@
+"""What every figure family shares: writing figures and animations to files, and the pauses
+of a trajectory (planar bevel 0, spatial `insert = 0`: `Controls.inserting` says which)."""
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+
+def pauses(trajectory) -> list[tuple[float, float]]:
+    """The pauses of a trajectory (segments that insert nothing: bevel rotations and rolls).
+
+    Args:
+        trajectory: a planar or spatial `Trajectory` from `simulate`.
+
+    Returns:
+        The pauses as `(start, end)` time intervals of positive length, s.
+    """
+    valid = np.asarray(trajectory.valid)
+    t, paused = np.asarray(trajectory.t)[valid], ~np.asarray(trajectory.control.inserting)[valid]
+    intervals: list[tuple[float, float]] = []
+    # A point's control is the segment's that led to it: a paused point ends a paused step.
+    for i in range(1, len(t)):
+        if paused[i] and t[i] > t[i - 1]:
+            if intervals and intervals[-1][1] == t[i - 1]:
+                intervals[-1] = (intervals[-1][0], float(t[i]))
+            else:
+                intervals.append((float(t[i - 1]), float(t[i])))
+    return intervals
+
+
+def shade_pauses(ax, intervals, label: bool = True) -> None:
+    """Grey bands over the pauses of a time axis.
+
+    Args:
+        ax: the matplotlib `Axes`.
+        intervals: `(start, end)` times, s.
+        label: whether the first band is named in the legend.
+    """
+    for i, (start, stop) in enumerate(intervals):
+        ax.axvspan(start, stop, color="0.85", zorder=0, label="bevel rotation (pause)" if label and i == 0 else None)
+
+
+def insertion_length_figure(trajectory, speed: float) -> Figure:
+    """`L(t)`, the length the driver must have pushed, and the compensation `L − v·(time
+    inserting)`: any dimension.
+
+    Args:
+        trajectory: a planar or spatial `Trajectory` from `simulate`.
+        speed: the insertion speed `v`, cm/s.
+
+    Returns:
+        The `Figure`.
+    """
+    valid = np.asarray(trajectory.valid)
+    t = np.asarray(trajectory.t)[valid]
+    length = np.asarray(trajectory.insertion_length)[valid]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    top.plot(t, length)
+    top.set(ylabel="insertion length L (cm)")
+    # While paused the driver pushes nothing in, but still follows the tissue.
+    inserting = np.asarray(trajectory.control.inserting)[valid][1:]
+    bottom.plot(t, length - speed * np.concatenate([[0.0], np.cumsum(np.diff(t) * inserting)]))
+    bottom.set(xlabel="time (s)", ylabel="L − v · (time inserting) (cm)")
+    intervals = pauses(trajectory)
+    shade_pauses(top, intervals)
+    shade_pauses(bottom, intervals, label=False)
+    if intervals:
+        top.legend()
+    fig.tight_layout()
+    return fig
+
+
+def save_figures(figures: dict[str, Figure], directory: str | Path, *, prefix: str = "") -> list[Path]:
+    """Write figures as `{prefix}{name}.png` at 110 dpi and close them.
+
+    Args:
+        figures: the figures by file name (without `.png`).
+        directory: where to write; created if missing.
+        prefix: put before every file name.
+
+    Returns:
+        The paths written, in order.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, fig in figures.items():
+        path = directory / f"{prefix}{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Path:
+    """Write an animation as a GIF with Pillow, fast: every frame drawn once on the figure's
+    own canvas and mapped onto the first frame's palette (matplotlib's `PillowWriter`
+    quantises each frame afresh, which costs more than drawing it).
+
+    Args:
+        fig: the animated figure.
+        update: `update(k)` moves the artists to frame `k`.
+        frames: how many frames.
+        path: the file to write.
+        fps: frames per second.
+
+    Returns:
+        The path.
+    """
+    from PIL import Image
+
+    images = []
+    for frame in range(frames):
+        update(frame)
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+    palette = images[0].quantize(colors=96, method=Image.Quantize.FASTOCTREE)
+    frames = [image.quantize(palette=palette, dither=Image.Dither.NONE) for image in images]
+    path = Path(path)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return path

@@ -1,0 +1,273 @@
+"""Planning a scenario: the plan, its independent check, and the JSON the command prints."""
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .._custom_types import ScalarLike, State, TissueMap
+from .._needle.base import AbstractNeedle
+from .._needle.planar import Controls
+from .._planning.problem import PlannerConfig, PlanningProblem, Stop
+from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
+from .._planning.rrt import Plan, grow, plan
+from .._results import TipPath
+from .._rollout import FixedStep
+from .._tissue import determinant
+from ..plotting import save_plan
+from ..scenario import Scenario
+from ._io import compiled, floats, save_result
+
+VERIFY_SOLVER = FixedStep(1024)
+"""The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
+of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
+the error)."""
+VERIFY_BUCKET = 8
+"""Plans are verified padded to a multiple of this many segments: one compilation serves
+them all."""
+
+
+def _padded(rows: np.ndarray, count: int) -> Controls:
+    """A plan's `(bevel, duration)` rows as `Controls`, padded with zero-length segments to a
+    multiple of `VERIFY_BUCKET` (on the host: no small compilations)."""
+    size = max(VERIFY_BUCKET, -(-count // VERIFY_BUCKET) * VERIFY_BUCKET)
+    padded = np.zeros((size, 2), rows.dtype)
+    padded[:count] = rows[:count]
+    return Controls(jnp.asarray(padded[:, 0]), jnp.asarray(padded[:, 1]))
+
+
+class PlanSummary(NamedTuple):
+    """What a plan's JSON says, without its tree: the rows of a plan sweep (`jax.vmap` over
+    problems gives one of these with a leading axis)."""
+
+    found: Bool[Array, ""]
+    """Whether a goal node exists."""
+    stop: Int[Array, ""]
+    """Why growing the tree ended (a `Stop` value)."""
+    controls: Float[Array, "2C 2"]
+    """The plan's `(bevel, duration s)` rows (`Plan.controls`)."""
+    count: Int[Array, ""]
+    """Rows of `controls` in use."""
+    reach_time: Float[Array, ""]
+    """When the tip reaches the target, s (NaN when not found)."""
+    final_canonical: Float[Array, " n"]
+    """The goal node's canonical state (NaN when not found)."""
+    drawn: Int[Array, ""]
+    """Samples drawn."""
+    nodes: Int[Array, ""]
+    """Nodes in the tree."""
+    closest: Float[Array, ""]
+    """Least distance from any node's tip to the target, cm."""
+
+    @classmethod
+    def of(cls, planned: Plan) -> "PlanSummary":
+        """The summary of a `Plan` (traced or not)."""
+        tree = planned.tree
+        return cls(
+            planned.found, tree.stop, planned.controls, planned.count, planned.reach_time, planned.final_canonical,
+            tree.drawn, tree.count, tree.closest,
+        )  # fmt: skip
+
+
+def plan_json(summary: PlanSummary) -> dict:
+    """`plan --json`'s fields of one plan (docs/cli.md), `final_real` still `None`.
+
+    Args:
+        summary: one plan's `PlanSummary` (no leading axis).
+
+    Returns:
+        The fields, as JSON-ready Python values.
+    """
+    found = bool(summary.found)
+    rows = np.asarray(summary.controls)[: int(summary.count)]
+    return {
+        "status": "found" if found else "not_found",
+        "stop": Stop(int(summary.stop)).name,
+        "controls": [[int(bevel), float(duration)] for bevel, duration in rows],
+        "reach_time": float(summary.reach_time) if found else None,
+        "iterations": int(summary.drawn),
+        "nodes": int(summary.nodes),
+        "final_canonical": floats(summary.final_canonical) if found else None,
+        "final_real": None,
+        "closest": float(summary.closest),
+    }
+
+
+def verify(problem: PlanningProblem, summary: PlanSummary, result: dict) -> PlanCheck:
+    """Re-simulate a found plan accurately (`VERIFY_SOLVER`) and fill `result`'s
+    `final_real` and `verified`.
+
+    Args:
+        problem: the planning problem.
+        summary: the plan (one, unbatched).
+        result: the plan's JSON (`plan_json`), updated in place.
+
+    Returns:
+        The `PlanCheck`.
+    """
+    final = jnp.asarray(summary.final_canonical), jnp.asarray(summary.reach_time)
+    result["final_real"] = floats(final_real(problem.needle, problem.tissue, *final))
+    controls = _padded(np.asarray(summary.controls), int(summary.count))
+    check = check_plan(
+        problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, problem.workspace,
+        solver=VERIFY_SOLVER,
+    )  # fmt: skip
+    result["verified"] = bool(check.ok)
+    return check
+
+
+@dataclasses.dataclass
+class PlanRun:
+    """One scenario planned: what `needlejax plan` prints, and the arrays behind it."""
+
+    problem: PlanningProblem
+    """The planning problem."""
+    config: PlannerConfig
+    """Its static settings."""
+    plan: Plan
+    """The plan and its tree."""
+    check: PlanCheck | None
+    """The plan re-simulated accurately (`VERIFY_SOLVER`), when one was found."""
+    result: dict
+    """What `plan --json` prints."""
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write `tree.png`, `snapshots.png`, `insertion.gif` and `plan.json`, as `--out` does.
+
+        Args:
+            directory: where to write; created if missing.
+
+        Returns:
+            The paths written.
+        """
+
+        def draw(folder):
+            return save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
+
+        return save_result(directory, draw, "plan.json", self.result)
+
+    def edges(self) -> TipPath:
+        """Every edge of the tree, replayed as the planner grew it (`needlejax.edge_paths`).
+
+        Returns:
+            The edges' `TipPath`s, one row a node.
+        """
+        return edge_paths(self.plan.tree, self.problem, config=self.config)
+
+    def path(self) -> TipPath | None:
+        """The plan's path from the entry to the goal (`needlejax.plan_path`), or `None` when
+        nothing was found.
+
+        Returns:
+            The path.
+        """
+        return plan_path(self.plan, self.problem, config=self.config) if bool(self.plan.found) else None
+
+
+def _one_step(problem: PlanningProblem) -> PlanningProblem:
+    """The problem with its bounds shrunk to the entry's tip: every child leaves them, so the
+    tree ends after one step. Run once on a fresh executable, it pays the first call's setup
+    (about a millisecond on a 2-core CPU: buffers, the runtime's per-executable state), which
+    `plan_seconds` then leaves out, as the library's later calls do."""
+    tip = problem.needle.position(jnp.asarray(problem.entry))
+    return eqx.tree_at(
+        lambda p: p.workspace.bounds, problem, jnp.concatenate([tip, tip]).astype(problem.workspace.bounds.dtype)
+    )
+
+
+def plan_scenario(
+    scenario: Scenario,
+    *,
+    on_step: Callable | None = None,
+    on_phase: Callable[[str], None] | None = None,
+) -> PlanRun:
+    """Plan a scenario (`[workspace]`, `[target]`, `[planner]`) and verify the plan.
+
+    Args:
+        scenario: a loaded scenario.
+        on_step: the planner's progress callback, `(samples drawn, nodes)` per step.
+        on_phase: called with `"compile"`, `"plan"` and `"verify"` as each begins.
+
+    Returns:
+        The `PlanRun`; `result["compile_seconds"]` and `result["plan_seconds"]` time the
+        planner's compilation and its run.
+    """
+    phase = on_phase or (lambda name: None)
+    problem = scenario.planning_problem()
+    config = scenario.planner_config()
+    phase("compile")
+    start = time.perf_counter()
+    # The planner at its first capacity, compiled and timed apart and then called as it is
+    # (a call through `plan` would look the executable up again: 0.8 s when it comes from
+    # the persistent cache). A tree that outgrows it is planned again by `plan`, which
+    # grows the capacity (and compiles again, inside plan_seconds).
+    durations = problem.segment_times.shape[0]
+    capacity = config.first_capacity(durations)
+    executable, compile_seconds = compiled(grow, problem, config=config, capacity=capacity, on_step=on_step)
+    # A fresh executable's first call, on a one-step tree; a kept one has run before. (With
+    # a progress bar there is none: it would move the bar.)
+    if on_step is None and compile_seconds > 0:
+        start = time.perf_counter()
+        jax.block_until_ready(executable(_one_step(problem), config=config, capacity=capacity, on_step=None))
+        compile_seconds += time.perf_counter() - start
+    phase("plan")
+    start = time.perf_counter()
+    planned = jax.block_until_ready(executable(problem, config=config, capacity=capacity, on_step=on_step))
+    if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
+        planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
+    plan_seconds = time.perf_counter() - start
+    summary = PlanSummary.of(planned)
+    result = plan_json(summary)
+    result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
+    check = None
+    if bool(planned.found):
+        phase("verify")
+        check = verify(problem, summary, result)
+    elif reason := _singular_reason(problem, planned.tree):
+        result["reason"] = reason
+    return PlanRun(problem, config, planned, check, result)
+
+
+def _singular_reason(problem: PlanningProblem, tree) -> str | None:
+    """Where the map folds in the region and time the planner explored, if it does: the
+    children that met it failed, which is why nothing was found."""
+    horizon = float(np.max(np.asarray(tree.time)[: int(tree.count)])) + float(np.max(np.asarray(problem.segment_times)))
+    t, x, y, det = (float(v) for v in _least_determinant(problem, horizon))
+    if det > 1e-9:
+        return None
+    return f"singular_map at t = {t:.4g} s, canonical point ({x:.4g}, {y:.4g}): the children that reach it fail"
+
+
+@eqx.filter_jit
+def _least_determinant(problem, horizon):
+    xmin, ymin, xmax, ymax = problem.workspace.bounds
+    gx, gy = jnp.meshgrid(jnp.linspace(xmin, xmax, 24), jnp.linspace(ymin, ymax, 24))
+    points = jnp.stack([gx.ravel(), gy.ravel()], axis=1)
+    times = problem.entry_time + jnp.linspace(0.0, 1.0, 97) * (horizon - problem.entry_time)
+    dets = jax.vmap(lambda t: jax.vmap(lambda p: determinant(problem.tissue, p, t))(points))(times)
+    first = jnp.argmax(jnp.any(dets <= 1e-9, axis=1))  # the first time it folds (0 if never)
+    j = jnp.argmin(dets[first])
+    return times[first], points[j, 0], points[j, 1], jnp.min(dets)
+
+
+@eqx.filter_jit
+def final_real(needle: AbstractNeedle, psi: TissueMap, canonical: State, t: ScalarLike) -> State:
+    """The real configuration of a canonical state, compiled once per needle and map type.
+
+    Args:
+        needle: the motion model.
+        psi: the tissue map.
+        canonical: canonical state.
+        t: time, s.
+
+    Returns:
+        The real configuration.
+    """
+    return needle.to_real(psi, canonical, t)

@@ -1,0 +1,142 @@
+"""The scenario format: its sections and keys, what each expects, and its defaults, which are
+those of the classes the keys configure (`PlannerConfig`, `PlanningProblem`, `Adaptive`,
+`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`)."""
+
+import dataclasses
+import inspect
+import math
+from typing import Any
+
+from .._needle.planar import Needle
+from .._optimize import Freedom, optimize_insertion
+from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
+from .._rollout import Adaptive, FixedStep
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; `str(error)` is the one-line message for the user."""
+
+
+_NUMBER = "a finite number"
+_REQUIRED = object()
+
+
+def _default(owner, name: str) -> Any:
+    """The default of `name` in a class's fields or a function's signature: the scenario's
+    defaults are the defaults of what they configure."""
+    if dataclasses.is_dataclass(owner):
+        field = {f.name: f for f in dataclasses.fields(owner)}[name]
+        if field.default_factory is not dataclasses.MISSING:
+            return field.default_factory()
+        value = field.default
+    else:
+        value = inspect.signature(owner).parameters[name].default
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _choices(values) -> str:
+    """`'"a" or "b"'` for a message."""
+    quoted = [f'"{v}"' for v in values]
+    return ", ".join(quoted[:-1]) + f" or {quoted[-1]}" if len(quoted) > 1 else quoted[0]
+
+
+SOLVER_METHODS = ("adaptive", "fixed")
+"""`[solver] method`: `Adaptive` or `FixedStep`."""
+OPTIMIZE_MODES = ("plan", "aim")
+"""`[optimize] mode`: plan from candidate entries and refine, or aim an `[insertion]`."""
+OPTIMIZERS = ("adam", "lbfgs")
+"""`[optimize] optimizer`: optax's `adam` or `lbfgs`."""
+
+# section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
+_SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
+    "needle": {
+        "curvature": (_NUMBER, _REQUIRED),
+        "speed": (_NUMBER, _REQUIRED),
+        "rotation_time": (_NUMBER, _default(Needle, "rotation_time")),
+    },
+    "entry": {
+        "x": (_NUMBER, _REQUIRED),
+        "y": (_NUMBER, _REQUIRED),
+        "angle": (_NUMBER, _REQUIRED),
+        "time": (_NUMBER, _default(PlanningProblem, "entry_time")),
+    },
+    "insertion": {"segments": ("a list of {bevel, duration} tables", _REQUIRED)},
+    "workspace": {"bounds": ("[xmin, ymin, xmax, ymax]", _REQUIRED), "obstacles": ("a list of polygons", [])},
+    "target": {
+        "center": ("[x, y]", None),
+        "half_size": ("[hx, hy]", None),
+        "polygon": ("a polygon [[x, y], ...]", None),
+    },
+    "planner": {
+        "segment_time": (_NUMBER, None),
+        "segment_times": ("a non-empty list of positive times (s)", None),
+        "goal": (_choices(GOAL_TESTS), _default(PlannerConfig, "goal")),
+        "iterations": ("an integer", _default(PlannerConfig, "iterations")),
+        "batch": ("an integer", _default(PlannerConfig, "batch")),
+        "goal_bias": (_NUMBER, _default(PlanningProblem, "goal_bias")),
+        "clearance": (_NUMBER, _default(PlanningProblem, "clearance")),
+        "stop": (_choices(STOP_RULES), _default(PlannerConfig, "stop")),
+        "seed": ("an integer", 0),
+        "steps": ("an integer", _default(PlannerConfig, "steps")),
+        "capacity": ("an integer", _default(PlannerConfig, "capacity")),
+    },
+    "solver": {
+        "method": (_choices(SOLVER_METHODS), None),
+        "rtol": (_NUMBER, _default(Adaptive, "rtol")),
+        "atol": (_NUMBER, _default(Adaptive, "atol")),
+        "saves": ("an integer", _default(Adaptive, "saves")),
+        "max_steps": ("an integer", _default(Adaptive, "max_steps")),
+        "steps": ("an integer", _default(FixedStep, "steps")),
+    },
+    "optimize": {
+        "mode": (_choices(OPTIMIZE_MODES), OPTIMIZE_MODES[0]),
+        "free": ("a non-empty list of free values", ["entry.angle"]),
+        "angle_range": ("[lo, hi] (rad)", _default(Freedom, "angle_range")),
+        "time_range": ("[lo, hi] (s)", _default(Freedom, "time_range")),
+        "entry_edge": ("[[x0, y0], [x1, y1]]", _default(Freedom, "entry_edge")),
+        "starts": ("an integer", _default(optimize_insertion, "starts")),
+        "steps": ("an integer", _default(optimize_insertion, "steps")),
+        "optimizer": (_choices(OPTIMIZERS), OPTIMIZERS[0]),
+        "learning_rate": (_NUMBER, 0.01),
+        "seed": ("an integer", 0),
+    },
+}
+"""What each section's keys expect, and their defaults."""
+_SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize")
+
+# A scenario is 3D when [entry] has z (docs/model3d.md): its entry and segments differ.
+_ENTRY_3D: dict[str, tuple[str, Any]] = {
+    "x": (_NUMBER, _REQUIRED),
+    "y": (_NUMBER, _REQUIRED),
+    "z": (_NUMBER, _REQUIRED),
+    "direction": ("[dx, dy, dz] (the canonical tangent)", _REQUIRED),
+    "bevel": ("[bx, by, bz] (the side the needle curves towards)", _REQUIRED),
+    "time": (_NUMBER, 0.0),
+}
+_SEGMENT_2D = ("bevel", "duration")
+_SEGMENT_3D = ("duration", "roll", "spin")
+_PLANAR_ONLY = ("workspace", "target", "planner", "optimize")
+
+
+def _did_you_mean(name: str, known) -> str:
+    """`"; did you mean 'x'?"` for the closest known name, or nothing."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _max_steps(settings) -> int | None:
+    """`PlannerConfig.max_steps` for several segment times: `ceil(steps·max/min)`."""
+    times = settings["segment_times"]
+    if len(times) < 2:
+        return None
+    return longest_child_steps(settings["steps"], min(times), max(times))
