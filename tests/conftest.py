@@ -19,8 +19,14 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 
+# Run for tens of seconds each: scheduled first, so that the two workers finish together
+# rather than one waiting on a notebook started last.
+LONGEST_FIRST = (".ipynb", "test_scaling.py")
+
+
 def pytest_collection_modifyitems(items):
-    """The notebooks run for tens of seconds each: they are slow."""
+    """The notebooks are slow; they and the device tests start first."""
     for item in items:
         if str(item.path).endswith(".ipynb"):
             item.add_marker("slow")
+    items.sort(key=lambda item: not str(item.path).endswith(LONGEST_FIRST))  # stable: otherwise in order

@@ -308,11 +308,14 @@ def test_the_library_simulate_returns_what_the_command_prints():
 @pytest.mark.slow
 def test_the_cache_can_be_turned_off(tmp_path):
     cache = tmp_path / "cache"
-    run_subprocess("simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", NEEDLEJAX_CACHE_DIR=str(cache))
+    fast = ("--set", 'solver.method="fixed"', "--set", "solver.steps=4")  # compiles quickly
+    run_subprocess(
+        "simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", *fast, NEEDLEJAX_CACHE_DIR=str(cache)
+    )
     assert any(cache.iterdir())  # compiled executables were written
     off = tmp_path / "off"
     result = run_subprocess(
-        "simulate", ROOT / "scenarios" / "identity_circle.toml", "--json",
+        "simulate", ROOT / "scenarios" / "identity_circle.toml", "--json", *fast,
         NEEDLEJAX_CACHE_DIR=str(off), NEEDLEJAX_COMPILATION_CACHE="0",
     )  # fmt: skip
     assert result.returncode == 0 and not off.exists()

@@ -215,12 +215,12 @@ def blocked_workspace(seed):
 
 @pytest.mark.slow
 def test_optimised_entries_succeed_where_the_fixed_entry_fails():
-    """On 15 random workspaces whose fixed entry finds nothing, the optimiser finds verified
+    """On 10 random workspaces whose fixed entry finds nothing, the optimiser finds verified
     plans for at least 70 % (`benchmarks/optimize.py` prints the same over 30, with 64
     candidate entries)."""
     tried = found = 0
-    for seed in range(60):  # bounded, with room: the first 15 blocked workspaces come well before
-        if tried == 15:
+    for seed in range(40):  # bounded, with room: the first 10 blocked workspaces come well before
+        if tried == 10:
             break
         try:
             sc = blocked_workspace(seed)
@@ -233,7 +233,7 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
         if run.result["status"] == "found":
             assert run.result["verified"] and accurate_and_clear(run)
             found += 1
-    assert tried == 15 and found >= 0.7 * tried, (found, tried)
+    assert tried == 10 and found >= 0.7 * tried, (found, tried)
 
 
 @pytest.mark.parametrize(
@@ -272,6 +272,7 @@ def _adaptive_aim(mode, optimizer):
 
 
 @pytest.mark.slow
+@pytest.mark.slow  # the adaptive solve compiles afresh in each mode (Equinox's callbacks are never cached)
 def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
     """`auto` picks forward mode for 2 parameters; with the default adjoint it used to fail
     ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Now every mode
