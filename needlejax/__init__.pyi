@@ -1,5 +1,6 @@
 # The one list of needlejax's public names: `__init__.py` reads it to load each name on
 # first use, and type checkers and the docs read it as the package's interface.
+from ._errors import InputError as InputError
 from ._geometry import Polygons as Polygons
 from ._geometry import Workspace as Workspace
 from ._geometry import in_bounds as in_bounds

@@ -8,14 +8,16 @@ sizes share one compiled planner.
 """
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import shapely
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike, TissueMap
+from ._errors import InputError
 from ._shapes import dimension, require_bounds, require_planar
 
 FAR = 1e6
@@ -87,8 +89,13 @@ def rectangle(center: Sequence[float], half_size: Sequence[float]) -> list[list[
 
     Returns:
         Four `[x, y]` corners.
+
+    Raises:
+        InputError: for half sizes that are not positive.
     """
     (cx, cy), (hx, hy) = center, half_size
+    if not (hx > 0 and hy > 0):
+        raise InputError("rectangle: half_size", "positive half sizes (cm)", list(half_size))
     return [[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy], [cx - hx, cy + hy]]
 
 
@@ -115,8 +122,76 @@ def workspace(
 
     Returns:
         The `Workspace`, padded to share compilations.
+
+    Raises:
+        InputError: as `check_workspace` does.
     """
+    check_workspace(bounds, obstacles, target)
     return Workspace(jnp.asarray(bounds, dtype=float), polygons(obstacles), polygons([target], count=1))
+
+
+def check_polygon(vertices: Any, argument: str) -> Any:
+    """A simple polygon of at least 3 distinct vertices, as shapely judges it.
+
+    Args:
+        vertices: `[[x, y], ...]`, cm.
+        argument: where, for the message.
+
+    Returns:
+        The shapely `Polygon`.
+
+    Raises:
+        InputError: naming `argument` and shapely's reason.
+    """
+    array = np.asarray(vertices, dtype=float) if _is_numeric(vertices) else None
+    if array is None or array.ndim != 2 or array.shape[1] != 2:
+        raise InputError(argument, "a polygon: a list of [x, y] vertices", vertices)
+    if len(array) < 3:
+        raise InputError(argument, "a polygon with at least 3 vertices", vertices)
+    if not np.all(np.isfinite(array)):
+        raise InputError(argument, "finite vertices", vertices)
+    polygon = shapely.Polygon(array)
+    if not polygon.is_valid or len({tuple(v) for v in array}) < len(array):
+        reason = shapely.is_valid_reason(polygon) if not polygon.is_valid else "a vertex repeats"
+        raise InputError(argument, f"a simple polygon ({reason})")
+    return polygon
+
+
+def _is_numeric(value) -> bool:
+    try:
+        return np.issubdtype(np.asarray(value).dtype, np.number)
+    except (TypeError, ValueError):  # ragged lists
+        return False
+
+
+def check_workspace(bounds: Any, obstacles: Any, target: Any = None) -> None:
+    """What makes a workspace one: ordered finite bounds, simple obstacle polygons, and a
+    simple target inside the bounds and not inside an obstacle. The scenario files are
+    checked by the same function.
+
+    Args:
+        bounds: `xmin, ymin, xmax, ymax`, cm.
+        obstacles: obstacle outlines.
+        target: the target's outline (`None`: no target to check).
+
+    Raises:
+        InputError: naming `workspace.bounds`, `workspace.obstacles.i` or `workspace.target`.
+    """
+    box = np.asarray(bounds, dtype=float) if _is_numeric(bounds) else None
+    if box is None or box.shape != (4,) or not np.all(np.isfinite(box)):
+        raise InputError("workspace.bounds", "[xmin, ymin, xmax, ymax], finite numbers", bounds)
+    xmin, ymin, xmax, ymax = box
+    if not (xmin < xmax and ymin < ymax):
+        raise InputError("workspace.bounds", "xmin < xmax and ymin < ymax", bounds)
+    polygons_ = [check_polygon(o, f"workspace.obstacles.{i}") for i, o in enumerate(obstacles)]
+    if target is None:
+        return
+    goal = check_polygon(target, "workspace.target")
+    if not shapely.box(xmin, ymin, xmax, ymax).covers(goal):
+        raise InputError("workspace.target", f"a target inside the bounds {box.tolist()}")
+    for i, obstacle in enumerate(polygons_):
+        if obstacle.covers(goal):
+            raise InputError("workspace.target", f"a target outside obstacle workspace.obstacles.{i}")
 
 
 # --- points --------------------------------------------------------------------------

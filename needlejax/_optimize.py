@@ -23,6 +23,7 @@ import optax
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
+from ._errors import InputError, concrete, finite, positive_integer
 from ._geometry import FAR, Polygons
 from ._needle.base import AbstractNeedle
 from ._outcomes import bounds_penalty, clearance_penalty, final_distance2
@@ -112,18 +113,26 @@ class Freedom(eqx.Module):
 
     def __check_init__(self):
         if not self.names:
-            raise ValueError("Freedom.names: expected at least one free value")
+            raise InputError("Freedom.names", "at least one free value", self.names)
         for name in self.names:
             if name not in FREE_VALUES:
-                raise ValueError(f"Freedom.names: expected names from {', '.join(FREE_VALUES)}, got {name!r}")
+                raise InputError("Freedom.names", f"names from {', '.join(FREE_VALUES)}", repr(name))
         if len(set(self.names)) < len(self.names):
-            raise ValueError(f"Freedom.names: a name repeats in {self.names}")
+            raise InputError("Freedom.names", "each name once", self.names)
         if "entry.along" in self.names and self.entry_edge is None:
-            raise ValueError("Freedom: entry.along needs entry_edge")
+            raise InputError("Freedom.entry_edge", "the edge entry.along slides on, [[x0, y0], [x1, y1]]", None)
         if self.entry_edge is not None and self.entry_edge.shape != (2, 2):
-            raise ValueError(
-                f"Freedom: entry_edge has shape {self.entry_edge.shape}: expected two planar points [[x0, y0], [x1, y1]]"
+            raise InputError(
+                "Freedom.entry_edge", "two planar points [[x0, y0], [x1, y1]]", f"shape {self.entry_edge.shape}"
             )
+        for name in ("angle_range", "time_range"):
+            value = getattr(self, name)
+            if value.shape != (2,):
+                raise InputError(f"Freedom.{name}", "[lo, hi]", f"shape {value.shape}")
+            finite(f"Freedom.{name}", value)
+            known = concrete(value)
+            if known is not None and not known[0] < known[1]:
+                raise InputError(f"Freedom.{name}", "lo < hi", known)
 
     def check(self, base: Insertion) -> None:
         """Refuse an insertion these free values cannot move, at trace time.
@@ -490,6 +499,8 @@ def optimize_insertion(
     Returns:
         The `Optimised` starts.
     """
+    positive_integer("optimize_insertion: starts", starts, maximum=2**20)
+    positive_integer("optimize_insertion: steps", steps, maximum=2**20)
     key = jax.random.key(0) if key is None else key
     optimizer = optax.adam(0.01) if optimizer is None else optimizer
     mode = resolve_mode(mode, freedom.unconstrained(base))

@@ -22,6 +22,9 @@ class Status(enum.IntEnum):
     """The adaptive solver ran out of steps (`Adaptive.max_steps`)."""
     solver_failed = 3
     """The adaptive solver failed otherwise."""
+    nonfinite = 4
+    """The state, or the map's `det J` where it ended, is not finite (NaN or inf): the map
+    or a traced input gave NaN. Never reported as `ok`."""
 
 
 class Endpoint(NamedTuple):

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ._custom_types import ScalarLike, State, TissueMap
+from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
 from ._results import Endpoint, Status, TipPath
 
@@ -90,6 +91,12 @@ class Adaptive(eqx.Module):
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
     """How reverse- or forward-mode derivatives pass through the solve."""
 
+    def __check_init__(self):
+        finite("Adaptive.rtol", self.rtol, positive=True)
+        finite("Adaptive.atol", self.atol, positive=True)
+        positive_integer("Adaptive.saves", self.saves, maximum=2**24)
+        positive_integer("Adaptive.max_steps", self.max_steps)
+
     def for_mode(self, mode: str) -> "Adaptive":
         """This solver with the adjoint that a mode of differentiation needs:
         `diffrax.ForwardMode()` for `"forward"` (`jax.jvp`, `jax.jacfwd`); for `"reverse"`
@@ -125,6 +132,11 @@ class FixedStep(eqx.Module):
     """Steps per segment."""
     method: AbstractFixedMethod = RK4()
     """The method of each step."""
+
+    def __check_init__(self):
+        positive_integer("FixedStep.steps", self.steps, maximum=2**24)
+        if not isinstance(self.method, AbstractFixedMethod):
+            raise InputError("FixedStep.method", "an AbstractFixedMethod (RK4())", self.method)
 
     @property
     def saves(self) -> int:
@@ -203,6 +215,31 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
     return advance
 
 
+def _checked(where, psi, needle, controls, entry, t0, solver) -> State:
+    """The entry as a float state, after refusing what cannot be rolled out, by name: a needle,
+    solver or map of the wrong kind, controls the needle cannot run, an entry of the wrong
+    shape or not finite, a map that does not return a point of the tip's dimension."""
+    if not isinstance(needle, AbstractNeedle):
+        raise InputError(f"{where}: needle", "an AbstractNeedle (Needle(curvature, speed))", type(needle).__name__)
+    if not isinstance(solver, Adaptive | FixedStep):
+        raise InputError(f"{where}: solver", "FixedStep() or Adaptive()", type(solver).__name__)
+    if not callable(psi):
+        raise InputError(f"{where}: psi", "a tissue map psi(p, t)", type(psi).__name__)
+    needle.check_controls(controls, where)
+    entry = needle.check_state(entry, where)
+    finite(f"{where}: t0", t0)
+    point = jax.ShapeDtypeStruct(jax.eval_shape(needle.position, entry).shape, entry.dtype)
+    try:
+        shape = jax.eval_shape(psi, point, jax.ShapeDtypeStruct((), entry.dtype)).shape
+    except Exception as error:  # whatever a user's map raises on a point of this shape
+        raise InputError(
+            f"{where}: psi", f"a map of points of shape {point.shape}", f"{type(error).__name__}: {error}"
+        ) from None
+    if shape != point.shape:
+        raise InputError(f"{where}: psi", f"a map returning a point of shape {point.shape}", f"shape {shape}")
+    return entry
+
+
 def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
     """Integrate segment after segment (a `lax.scan`, so segment count costs no compile)."""
     entry = jnp.asarray(entry)
@@ -274,7 +311,9 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         if isinstance(solver, Adaptive) and "forward-mode" in str(error) and "custom_vjp" in str(error):
             raise TypeError(_FORWARD_MODE_HINT) from error
         raise
-    return q, t, status, saved
+    # A NaN from the map or a traced input ends as `nonfinite`: never as ok, nor as a fold.
+    spoiled = ~jnp.all(jnp.isfinite(q)) | ~jnp.isfinite(needle.determinant(psi, q, t))
+    return q, t, jnp.where(spoiled, Status.nonfinite, status).astype(jnp.int32), saved
 
 
 def simulate_endpoint(
@@ -304,6 +343,7 @@ def simulate_endpoint(
     Returns:
         The `Endpoint`.
     """
+    entry = _checked("simulate_endpoint", psi, needle, controls, entry, t0, solver)
     q, t, status, _ = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, False)
     return Endpoint(t, q, needle.to_real(psi, q, t), status)
 
@@ -333,7 +373,7 @@ def simulate_path(
     Returns:
         The `TipPath`, `1 + segments × saves` points.
     """
-    entry = jnp.asarray(entry)
+    entry = _checked("simulate_path", psi, needle, controls, entry, t0, solver)
     controls = jax.tree.map(lambda leaf: _as_dtype(leaf, entry.dtype), controls)
     q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, True)
     t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])

@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _version() -> str:
@@ -202,8 +202,18 @@ def main(argv: list[str] | None = None) -> int:
         argv: the arguments (default: `sys.argv[1:]`).
 
     Returns:
-        The exit status: 0 done, 2 bad input or a singular map, 1 the solver failed.
+        The exit status: 0 done, 2 bad input or a singular map, 1 the solver failed, 130
+        interrupted (Ctrl-C: one line, no traceback; temporary files are removed on the way
+        out and `--out` is written whole or not at all).
     """
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("needlejax: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv):
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command == "figures" and args.thesis == (args.scenario is not None):
@@ -228,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         _configure_jax(args)
         import jax
 
+        from . import InputError
         from .runs import RunError
         from .scenario import ScenarioError, load
 
@@ -241,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                 _headless()
                 save_whole(run.save, args.out)
             error = None
-        except (ScenarioError, RunError) as caught:
+        except (ScenarioError, RunError, InputError) as caught:
             error = caught
         finally:
             if stdout is not None:
@@ -255,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     if lead:
         _report(run, args)
     status = run.result["status"]
-    if status == "singular_map":  # a sweep row's (a single rollout's raised above)
+    if status in ("singular_map", "nonfinite"):  # a sweep row's (a single rollout's raised above)
         return EXIT_BAD_INPUT
     return EXIT_FAILURE if status in ("max_steps", "solver_failed") else EXIT_OK
 
@@ -309,7 +320,7 @@ def _figures(args) -> int:
         progress.phase("importing JAX")
         _configure_jax()
         _headless()
-        from . import runs
+        from . import InputError, runs
         from .runs import RunError
         from .scenario import ScenarioError, load
 
@@ -324,7 +335,7 @@ def _figures(args) -> int:
             else:
                 scenario = load(args.scenario, args.set)
                 save_whole(lambda folder: written.extend(runs.scenario_figures(scenario, folder)), args.out)
-        except (ScenarioError, RunError) as error:
+        except (ScenarioError, RunError, InputError) as error:
             print(f"needlejax: {error}", file=sys.stderr)
             return EXIT_BAD_INPUT
     for path in written:

@@ -255,7 +255,6 @@ def test_plan_not_found_is_a_result():
         (["--set", 'planner.goal="middle"'], "planner.goal"),
         (["--set", "planner.segment_times=[]"], "planner.segment_times"),
         (["--set", "planner.segment_times=[2.0, -1.0]"], "planner.segment_times"),
-        (["--set", "planner.segment_times=[2.0, 4.0]"], "planner.segment_times"),  # beside segment_time
         (["--set", "needle.rotation_time=-1.0"], "needle.rotation_time"),
     ],
 )

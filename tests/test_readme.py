@@ -19,3 +19,18 @@ def test_readme_python_examples_run(monkeypatch):
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - the README's own code
     plan = namespace["plan"]
     assert bool(plan.found) and plan.segments() == [(1, 12.0), (-1, 20.0), (1, 1.0)]  # what the README says
+
+
+DOCS = sorted((README.parent / "docs").glob("*.md"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", DOCS, ids=[page.stem for page in DOCS])
+def test_the_docs_python_examples_run(page, monkeypatch):
+    """Every Python block of a docs page runs as written, the page's blocks in order in one
+    namespace, from the repository's root: no fragment that does not run."""
+    monkeypatch.chdir(README.parent)
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
+    namespace: dict = {}
+    for block in blocks:
+        exec(compile(block, str(page), "exec"), namespace)  # noqa: S102 - the docs' own code

@@ -112,7 +112,7 @@ WORKSPACE = {
         ),
         (
             {"target": {"center": [60.0, 25.0], "half_size": [1.0, 1.0]}},
-            "target: expected a target inside workspace.bounds",
+            "target: expected a target inside the bounds",
         ),
         (
             {"entry": {"x": 12.0, "y": 8.0, "angle": 0.0}},

@@ -7,12 +7,13 @@ edit inside them.
 """
 
 import abc
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
+from .._errors import InputError, concrete, finite
 from .._tissue import determinant
 
 
@@ -23,6 +24,48 @@ class AbstractNeedle(eqx.Module):
     `simulate`. The rollouts (`simulate_endpoint`, `simulate_path`, `propagate`) and the
     planner use nothing else, so a new model needs no edit inside them.
     """
+
+    state_size: ClassVar[int | None] = None
+    """The length of the canonical state, when the model fixes it (the rollouts then check
+    an entry's shape)."""
+
+    def check_controls(self, controls: Any, where: str) -> None:
+        """Refuse concrete controls this model cannot run; by default, negative durations.
+
+        Args:
+            controls: the control sequence (leaves of shape `(segments,)`).
+            where: the function checking, for the message.
+
+        Raises:
+            InputError: naming the field.
+        """
+        if hasattr(controls, "duration"):
+            check_durations(controls.duration, f"{where}: controls.duration")
+
+    def check_state(self, q: Any, where: str) -> Any:
+        """A canonical state as this model takes it: a float array of `state_size` numbers,
+        finite where it is known. Integers become floats.
+
+        Args:
+            q: the state.
+            where: the function checking, for the message.
+
+        Returns:
+            `q` as a float array.
+
+        Raises:
+            InputError: on a wrong shape or a non-finite value.
+        """
+        q = jnp.asarray(q)
+        if not jnp.issubdtype(q.dtype, jnp.floating):
+            if not jnp.issubdtype(q.dtype, jnp.integer) and q.dtype != bool:
+                raise InputError(f"{where}: entry", "real numbers", q.dtype)
+            q = q.astype(jnp.result_type(float))
+        if self.state_size is not None and q.shape != (self.state_size,):
+            name = type(self).__name__
+            raise InputError(f"{where}: entry", f"a state of shape ({self.state_size},) for {name}", f"shape {q.shape}")
+        finite(f"{where}: entry", q)
+        return q
 
     @abc.abstractmethod
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
@@ -116,3 +159,34 @@ class AbstractNeedle(eqx.Module):
             The model's trajectory type.
         """
         raise NotImplementedError(f"{type(self).__name__} does not describe trajectories; use simulate_path")
+
+
+def check_needle(needle: AbstractNeedle) -> None:
+    """Refuse a needle whose concrete parameters cannot be: a curvature that is not finite, a
+    speed that is not positive, a negative rotation time (traced values pass).
+
+    Args:
+        needle: a needle with `curvature`, `speed` and `rotation_time` fields.
+
+    Raises:
+        InputError: naming the field.
+    """
+    name = type(needle).__name__
+    finite(f"{name}.curvature", needle.curvature)
+    finite(f"{name}.speed", needle.speed, positive=True)
+    finite(f"{name}.rotation_time", needle.rotation_time, nonnegative=True)
+
+
+def check_durations(duration: Any, where: str) -> None:
+    """Refuse concrete durations that are negative or not finite (zero rows are padding).
+
+    Args:
+        duration: seconds per segment.
+        where: the field, for the message.
+
+    Raises:
+        InputError: naming it.
+    """
+    finite(where, duration, nonnegative=True)
+    if concrete(duration) is not None and concrete(duration).ndim != 1:
+        raise InputError(where, "one duration a segment, shape (segments,)", f"shape {concrete(duration).shape}")

@@ -12,18 +12,20 @@ body with its curvature. `needlejax.spatial` has the same names for the needle i
 """
 
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Configuration, Point, Scalar, ScalarLike, TissueMap
+from .._errors import InputError, concrete
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
 from ._body import _length, _piece_starts
-from .base import AbstractNeedle
+from .base import AbstractNeedle, check_durations, check_needle
 
 
 class Controls(NamedTuple):
@@ -74,6 +76,31 @@ class Needle(AbstractNeedle):
     """`v`, cm/s."""
     rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
     """The pause at a bevel change, s."""
+    state_size: ClassVar[int] = 3
+    """`(x_c, y_c, θ_c)`."""
+
+    def __check_init__(self):
+        check_needle(self)
+
+    def check_controls(self, controls: Any, where: str) -> None:
+        """Refuse concrete controls this model cannot run: a bevel other than −1, 0 (a pause)
+        or +1, or a negative duration (zero rows are padding).
+
+        Args:
+            controls: the `Controls`.
+            where: the function checking, for the message.
+
+        Raises:
+            InputError: naming the field.
+        """
+        if not isinstance(controls, Controls):
+            raise InputError(
+                f"{where}: controls", "the planar needle's Controls(bevel, duration)", type(controls).__name__
+            )
+        check_durations(controls.duration, f"{where}: controls.duration")
+        bevel = concrete(controls.bevel)
+        if bevel is not None and not np.all(np.isin(bevel, (-1.0, 0.0, 1.0))):
+            raise InputError(f"{where}: controls.bevel", "bevels of -1, 0 (a pause) or +1", bevel)
 
     def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
         rate, det = canonical_rate_and_determinant(psi, self, control.bevel, q, t)

@@ -14,18 +14,20 @@ written out on scalars (`J⁻¹` by its cofactor rows), which XLA fuses under `v
 """
 
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
+from .._errors import InputError, concrete, finite
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian
 from ._body import _length, _piece_starts
-from .base import AbstractNeedle
+from .base import AbstractNeedle, check_durations, check_needle
 
 
 class Controls(NamedTuple):
@@ -164,6 +166,35 @@ class Needle(AbstractNeedle):
     """`v`, cm/s."""
     rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
     """The pause a roll of π takes, s."""
+    state_size: ClassVar[int] = 9
+    """`(p_c, t_c, b_c)`."""
+
+    def __check_init__(self):
+        check_needle(self)
+
+    def check_controls(self, controls: Any, where: str) -> None:
+        """Refuse concrete controls this model cannot run: a negative duration, an `insert`
+        other than 0 or 1, or a roll or spin that is not finite.
+
+        Args:
+            controls: the spatial `Controls`.
+            where: the function checking, for the message.
+
+        Raises:
+            InputError: naming the field.
+        """
+        if not isinstance(controls, Controls):
+            raise InputError(
+                f"{where}: controls",
+                "the spatial needle's Controls(roll, spin, duration, insert)",
+                type(controls).__name__,
+            )
+        check_durations(controls.duration, f"{where}: controls.duration")
+        finite(f"{where}: controls.roll", controls.roll)
+        finite(f"{where}: controls.spin", controls.spin)
+        insert = concrete(controls.insert)
+        if insert is not None and not np.all(np.isin(insert, (0.0, 1.0))):
+            raise InputError(f"{where}: controls.insert", "0 (a pause) or 1 (inserting)", insert)
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
         p, tangent, bevel = q[:3], _vector(q[3:6]), _vector(q[6:9])

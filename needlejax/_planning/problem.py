@@ -17,6 +17,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
+from .._errors import InputError, positive_integer
 from .._geometry import Workspace, in_target, inside, path_feasible
 from .._needle.base import AbstractNeedle
 from .._needle.planar import Controls
@@ -96,17 +97,20 @@ class PlannerConfig:
 
     def __post_init__(self):
         if self.stop not in STOP_RULES:
-            raise ValueError(f"PlannerConfig.stop: expected one of {', '.join(STOP_RULES)}, got {self.stop!r}")
+            raise InputError("PlannerConfig.stop", f"one of {', '.join(STOP_RULES)}", repr(self.stop))
         if self.goal not in GOAL_TESTS:
-            raise ValueError(f"PlannerConfig.goal: expected one of {', '.join(GOAL_TESTS)}, got {self.goal!r}")
-        for name in ("iterations", "batch", "steps", "candidates"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"PlannerConfig.{name}: expected a positive integer, got {value!r}")
-        if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < self.steps):
-            raise ValueError(f"PlannerConfig.max_steps: expected an integer >= steps, got {self.max_steps!r}")
-        if self.capacity is not None and (not isinstance(self.capacity, int) or self.capacity < 1):
-            raise ValueError(f"PlannerConfig.capacity: expected a positive integer or None, got {self.capacity!r}")
+            raise InputError("PlannerConfig.goal", f"one of {', '.join(GOAL_TESTS)}", repr(self.goal))
+        # Counts live in int32 arrays inside the loop: 2^31 samples would wrap to none.
+        positive_integer("PlannerConfig.iterations", self.iterations, maximum=2**30)
+        positive_integer("PlannerConfig.batch", self.batch, maximum=self.iterations)
+        positive_integer("PlannerConfig.steps", self.steps, maximum=2**16)
+        positive_integer("PlannerConfig.candidates", self.candidates, maximum=2**16)
+        if self.max_steps is not None:
+            if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < self.steps:
+                raise InputError("PlannerConfig.max_steps", f"an integer >= steps ({self.steps})", self.max_steps)
+            positive_integer("PlannerConfig.max_steps", self.max_steps, maximum=2**16)
+        if self.capacity is not None:
+            positive_integer("PlannerConfig.capacity", self.capacity, maximum=2**30)
 
     def nodes(self, durations: int = 1) -> int:
         """The largest node capacity.

@@ -113,6 +113,8 @@ def random_workspace(
             break
     half = rng.uniform(1.5, 2.5, 2)
     center = path[-1] + rng.uniform(-0.5, 0.5, 2) * half
+    # Inside the bounds, as every workspace's target is (the witness path ends inside them).
+    center = np.clip(center, np.asarray([xmin, ymin]) + half, np.asarray([xmax, ymax]) - half)
     target = rectangle(center, half)
     keep_away = jnp.asarray(np.vstack([path, np.asarray(target + target[:1])]))
     outlines = [

@@ -102,6 +102,13 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
             f"at t = {t_end:.6g} s, canonical point ({point})",
             status="singular_map",
         )
+    if status == "nonfinite":
+        point = ", ".join(f"{x:.6g}" for x in floats(end.canonical[: scenario.dimension]))
+        raise RunError(
+            f"{scenario.source}: tissue: the map gave NaN or inf (psi or det J is not finite) "
+            f"at t = {t_end:.6g} s, canonical point ({point})",
+            status="nonfinite",
+        )
     three = scenario.dimension == 3
     result = {
         "status": status,

@@ -262,6 +262,16 @@ def sweep_scenario(
     rows = min(chunk, padded_rows(n, BLOCK, mesh.devices.size))
     executable, compile_seconds = _compile(blocked, blocked.prepare(_padded(grid.rows(0, min(rows, n)), rows)))
     folder = Path(tempfile.mkdtemp(prefix="needlejax-sweep-")) if n > SWEEP_ROWS_PRINTED else None
+    try:
+        return _sweep_rows(grid, keys, n, rows, blocked, executable, compile_seconds, mesh, one, folder)
+    except BaseException:  # Ctrl-C or an error: no spool folder outlives the sweep
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def _sweep_rows(grid, keys, n, rows, blocked, executable, compile_seconds, mesh, one, folder) -> "SweepRun":
+    """The chunks of a sweep, spooled to `folder` when they are many."""
     width = jax.eval_shape(one, {key: jax.ShapeDtypeStruct((), float) for key in keys})[0].shape[-1]
     shapes = {"real": ((width,), float), "canonical": ((width,), float), "codes": ((), np.int8)}
     rows_out = _Rows(n, {**shapes, **{key: ((), values.dtype) for key, values in grid.axes}}, folder)

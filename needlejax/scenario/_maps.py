@@ -58,14 +58,27 @@ def resolve_map(name: str, near: str | Path | None = None) -> Callable[..., Tiss
         for folder in folders:
             if folder not in sys.path:
                 sys.path.append(folder)
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as error:
-            raise ValueError(f"cannot import the map's module {module_name!r} ({error})") from None
+        module = _imported(module_name)
+    except Exception as error:  # the user's module raised while it was imported
+        raise ValueError(
+            f"the map's module {module_name!r} raised on import ({type(error).__name__}: {error})"
+        ) from None
     factory = getattr(module, attr, None)
     if not callable(factory):
         raise ValueError(f"module {module_name!r} has no callable {attr!r}")
     return factory
+
+
+def _imported(module_name: str):
+    """The module, or one line saying why not (its own exception, whatever it is)."""
+    try:
+        return importlib.import_module(module_name)
+    except ImportError as error:
+        raise ValueError(f"cannot import the map's module {module_name!r} ({error})") from None
+    except Exception as error:  # the user's module raised while it was imported
+        raise ValueError(
+            f"the map's module {module_name!r} raised on import ({type(error).__name__}: {error})"
+        ) from None
 
 
 def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, Any]:

@@ -16,8 +16,10 @@ from typing import Any
 
 import jax
 
+from .._errors import InputError
+from .._geometry import check_workspace
 from .._optimize import FREE_VALUES
-from .._planning.problem import GOAL_TESTS, STOP_RULES
+from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
 from ._maps import map_parameters, resolve_map
 from ._scenario import Scenario
 from ._schema import (
@@ -87,6 +89,10 @@ def parse_value(text: str) -> Any:
         return text
 
 
+_EXCLUSIVE = ({"planner.segment_time", "planner.segment_times"},)
+"""Keys of which a file gives one at most; setting one by `--set` drops the other."""
+
+
 def apply_override(raw: dict, override: str, source: str = "--set") -> None:
     """Set `a.b.0.c=VALUE` in the raw table: tables by key, lists by index.
 
@@ -111,6 +117,12 @@ def apply_override(raw: dict, override: str, source: str = "--set") -> None:
         node[int(last)] = parse_value(text)
     elif isinstance(node, dict):
         node[last] = parse_value(text)
+        # One of two exclusive keys replaces the other: --set planner.segment_times=[2, 4]
+        # on a file that sets segment_time.
+        for pair in _EXCLUSIVE:
+            if key in pair:
+                for other in pair - {key}:
+                    node.pop(other.rsplit(".", 1)[1], None)
     else:
         raise ScenarioError(f"{source}: {key}: cannot set inside a {type(node).__name__}")
 
@@ -336,6 +348,14 @@ def _validate_planner(table, fail):
         raise fail("planner.clearance", "a non-negative distance (cm)", table["clearance"])
     if table["stop"] not in STOP_RULES:
         raise fail("planner.stop", _choices(STOP_RULES), table["stop"])
+    try:  # the limits PlannerConfig itself puts on its counts (they live in int32 arrays)
+        PlannerConfig(
+            iterations=table["iterations"], batch=table["batch"], stop=table["stop"], goal=table["goal"],
+            steps=table["steps"], capacity=table.get("capacity"),
+        )  # fmt: skip
+    except InputError as error:
+        key = error.argument.removeprefix("PlannerConfig.")
+        raise fail(f"planner.{key}", error.expected, table.get(key)) from None
 
 
 def _validate_optimize(table, fail):
@@ -380,19 +400,6 @@ def _points(value, key, fail, expected):
     return [(float(x), float(y)) for x, y in value]
 
 
-def _validate_polygon(value, key, fail):
-    points = _points(value, key, fail, "a polygon: a list of [x, y] vertices")
-    if len(points) < 3:
-        raise fail(key, "a polygon with at least 3 vertices", value)
-    import shapely  # only files with polygons pay for the import
-
-    polygon = shapely.Polygon(points)
-    if not polygon.is_valid or len(set(points)) < len(points):
-        reason = shapely.is_valid_reason(polygon) if not polygon.is_valid else "a vertex repeats"
-        raise fail(key, f"a simple polygon ({reason})")
-    return polygon
-
-
 def _validate_workspace(data, fail):
     import shapely  # only files with a workspace pay for the import
 
@@ -401,11 +408,12 @@ def _validate_workspace(data, fail):
     if not (isinstance(bounds, list) and len(bounds) == 4 and all(_is_number(b) for b in bounds)):
         raise fail("workspace.bounds", "[xmin, ymin, xmax, ymax] numbers", bounds)
     xmin, ymin, xmax, ymax = bounds
-    if not (xmin < xmax and ymin < ymax):
-        raise fail("workspace.bounds", "xmin < xmax and ymin < ymax", bounds)
     if not isinstance(workspace["obstacles"], list):
         raise fail("workspace.obstacles", "a list of polygons", workspace["obstacles"])
-    obstacles = [_validate_polygon(o, f"workspace.obstacles.{i}", fail) for i, o in enumerate(workspace["obstacles"])]
+    for i, obstacle in enumerate(workspace["obstacles"]):
+        _points(obstacle, f"workspace.obstacles.{i}", fail, "a polygon: a list of [x, y] vertices")
+    _check_workspace(bounds, workspace["obstacles"], None, fail)
+    obstacles = [shapely.Polygon(o) for o in workspace["obstacles"]]
 
     def inside(x, y):
         return xmin <= x <= xmax and ymin <= y <= ymax
@@ -422,7 +430,7 @@ def _validate_workspace(data, fail):
         if "polygon" in target:
             if "center" in target or "half_size" in target:
                 raise fail("target", "either polygon or center and half_size, not both")
-            vertices = list(_validate_polygon(target["polygon"], "target.polygon", fail).exterior.coords)
+            vertices = _points(target["polygon"], "target.polygon", fail, "a polygon: a list of [x, y] vertices")
         else:
             for key in ("center", "half_size"):
                 if key not in target:
@@ -433,5 +441,15 @@ def _validate_workspace(data, fail):
             if hx <= 0 or hy <= 0:
                 raise fail("target.half_size", "positive half sizes", target["half_size"])
             vertices = [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
-        if not all(inside(x, y) for x, y in vertices):
-            raise fail("target", f"a target inside workspace.bounds {bounds}")
+        _check_workspace(
+            bounds, workspace["obstacles"], vertices, fail, "target.polygon" if "polygon" in target else "target"
+        )
+
+
+def _check_workspace(bounds, obstacles, target, fail, target_key="target"):
+    """The library's own check (`check_workspace`), its messages under the file's keys."""
+    try:
+        check_workspace(bounds, obstacles, target)
+    except InputError as error:
+        key = target_key if error.argument == "workspace.target" else error.argument
+        raise fail(key, error.expected) from None

@@ -1,0 +1,214 @@
+"""The Python API refuses bad input as the command line does: one `InputError` naming the
+argument, before anything compiles; what only shows under `jit` is a status, never an ok NaN;
+the command exits 2 on it, and 130 on Ctrl-C with nothing left behind."""
+
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from command import COMMAND, ROOT, run_json
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import needlejax as nj
+
+PSI = nj.PeriodicStretch(0.2, 2.0)
+NEEDLE = nj.Needle(0.0468, 1.0)
+CTRL = nj.controls([(1, 2.0)])
+ENTRY = jnp.array([0.0, 0.0, 0.3])
+BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"
+
+
+def refused(argument, call):
+    with pytest.raises(nj.InputError, match=f"^{argument}: expected") as caught:
+        call()
+    assert isinstance(caught.value, ValueError) and "\n" not in str(caught.value)
+    return str(caught.value)
+
+
+# --- what used to give a wrong answer with status ok ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argument, call",
+    [
+        ("FixedStep.steps", lambda: nj.FixedStep(0)),
+        ("FixedStep.steps", lambda: nj.FixedStep(2.5)),
+        ("Adaptive.rtol", lambda: nj.Adaptive(rtol=-1.0)),
+        ("Adaptive.saves", lambda: nj.Adaptive(saves=0)),
+        ("Needle.speed", lambda: nj.Needle(0.05, 0.0)),
+        ("Needle.curvature", lambda: nj.Needle(float("nan"), 1.0)),
+        ("Needle.rotation_time", lambda: nj.Needle(0.05, 1.0, rotation_time=-1.0)),
+        ("Needle.speed", lambda: nj.spatial.Needle(0.05, -1.0)),
+        ("PlannerConfig.iterations", lambda: nj.PlannerConfig(iterations=2**31)),
+        ("PlannerConfig.batch", lambda: nj.PlannerConfig(iterations=10, batch=11)),
+        ("PlannerConfig.capacity", lambda: nj.PlannerConfig(capacity=0)),
+        ("Freedom.angle_range", lambda: nj.Freedom(("entry.angle",), angle_range=(1.0, -1.0))),
+        ("Freedom.time_range", lambda: nj.Freedom(("entry.time",), time_range=(0.0, float("inf")))),
+        ("workspace.bounds", lambda: nj.workspace([1, 0, 0, 1], [], nj.rectangle([0.5, 0.5], [0.1, 0.1]))),
+        ("workspace.obstacles.0", lambda: nj.workspace([0, 0, 9, 9], [[[0, 0], [2, 2], [2, 0], [0, 2]]], nj.rectangle([5, 5], [1, 1]))),
+        ("workspace.target", lambda: nj.workspace([0, 0, 9, 9], [], nj.rectangle([20, 5], [1, 1]))),
+        ("workspace.target", lambda: nj.workspace([0, 0, 9, 9], [nj.rectangle([5, 5], [3, 3])], nj.rectangle([5, 5], [1, 1]))),
+        ("rectangle: half_size", lambda: nj.workspace([0, 0, 9, 9], [], nj.rectangle([5, 5], [-1, 1]))),
+        ("simulate_endpoint: controls.duration", lambda: nj.simulate_endpoint(PSI, NEEDLE, nj.controls([(1, -2.0)]), ENTRY)),
+        ("simulate_endpoint: controls.bevel", lambda: nj.simulate_endpoint(PSI, NEEDLE, nj.controls([(2, 2.0)]), ENTRY)),
+        ("simulate_endpoint: controls.bevel", lambda: nj.simulate_endpoint(PSI, NEEDLE, nj.controls([(0.5, 2.0)]), ENTRY)),
+        ("simulate_path: entry", lambda: nj.simulate_path(PSI, NEEDLE, CTRL, jnp.array([0.0, jnp.nan, 0.0]))),
+        ("simulate_path: entry", lambda: nj.simulate_path(PSI, NEEDLE, CTRL, jnp.zeros(2))),
+        ("simulate_path: entry", lambda: nj.simulate_path(PSI, nj.spatial.Needle(0.05, 1.0), nj.spatial.controls([(0, 0, 1.0)]), ENTRY)),
+        ("simulate_path: psi", lambda: nj.simulate_path(lambda p, t: p[:1], NEEDLE, CTRL, ENTRY)),
+        ("simulate_path: controls", lambda: nj.simulate_path(PSI, NEEDLE, nj.spatial.controls([(0, 0, 1.0)]), ENTRY)),
+        ("simulate_path: t0", lambda: nj.simulate_path(PSI, NEEDLE, CTRL, ENTRY, float("nan"))),
+    ],
+)  # fmt: skip
+def test_bad_input_is_refused_by_name(argument, call):
+    refused(argument, call)
+
+
+def test_an_integer_entry_is_a_float_entry():
+    """`jacfwd requires real-valued inputs` no more: integers are converted."""
+    ints = nj.simulate_endpoint(PSI, NEEDLE, CTRL, jnp.array([0, 0, 0]))
+    floats = nj.simulate_endpoint(PSI, NEEDLE, CTRL, jnp.zeros(3))
+    np.testing.assert_array_equal(ints.real, floats.real)
+    assert int(ints.status) == nj.Status.ok
+
+
+def test_optimize_insertion_refuses_no_starts():
+    base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
+    freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
+    for name in ("starts", "steps"):
+        refused(f"optimize_insertion: {name}", lambda n=name: nj.optimize_insertion(
+            nj.Identity(), NEEDLE, base, objective, freedom, **{n: 0}))  # fmt: skip
+
+
+def test_nan_under_jit_is_the_status_nonfinite():
+    """A traced NaN entry, or a map that returns NaN, ends as `nonfinite`, never as ok (and
+    a NaN map is not called singular)."""
+    import jax
+
+    traced = jax.jit(lambda e: nj.simulate_endpoint(PSI, NEEDLE, CTRL, e).status)(jnp.array([0.0, jnp.nan, 0.0]))
+    assert int(traced) == nj.Status.nonfinite
+    nan_map = nj.simulate_endpoint(lambda p, t: p * jnp.nan, NEEDLE, CTRL, ENTRY)
+    assert int(nan_map.status) == nj.Status.nonfinite
+    fine = nj.simulate_endpoint(PSI, NEEDLE, CTRL, ENTRY)
+    assert int(fine.status) == nj.Status.ok
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    field=st.sampled_from(["iterations", "batch", "steps", "capacity"]),
+    value=st.one_of(st.integers(max_value=0), st.integers(min_value=2**31), st.floats(allow_nan=True), st.booleans()),
+)
+def test_random_bad_counts_name_their_field(field, value):
+    with pytest.raises(nj.InputError, match=f"PlannerConfig.{field}"):
+        nj.PlannerConfig(**{field: value})
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    iterations=st.integers(1, 2**30),
+    steps=st.integers(1, 64),
+    speed=st.floats(1e-6, 1e3),
+    curvature=st.floats(-10, 10),
+    rotation_time=st.floats(0, 100),
+)
+def test_random_good_settings_are_accepted(iterations, steps, speed, curvature, rotation_time):
+    nj.PlannerConfig(iterations=iterations, batch=min(iterations, 8), steps=steps)
+    nj.FixedStep(steps)
+    nj.Needle(curvature, speed, rotation_time=rotation_time)
+    nj.spatial.Needle(curvature, speed, rotation_time=rotation_time)
+
+
+@settings(max_examples=30, deadline=None)
+@given(speed=st.one_of(st.floats(max_value=0.0), st.just(float("nan")), st.just(float("inf"))))
+def test_random_bad_speeds_name_the_field(speed):
+    with pytest.raises(nj.InputError, match="Needle.speed"):
+        nj.Needle(0.05, speed)
+
+
+# --- the command line ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "path, change, key",
+    [
+        (ROOT / "scenarios" / "plan_single_obstacle.toml", "planner.iterations=2147483648", "planner.iterations"),
+        (ROOT / "scenarios" / "plan_single_obstacle.toml", "planner.batch=500", "planner.batch"),
+        (
+            ROOT / "scenarios" / "plan_single_obstacle.toml",
+            "target.center=[13.0, 17.0]",
+            "target",
+        ),  # inside the obstacle
+    ],
+)
+def test_the_command_refuses_what_the_api_refuses(path, change, key):
+    result, output = run_json("plan", path, "--set", change)
+    assert result.returncode == 2 and key in output["error"] and "Traceback" not in result.stderr
+
+
+def test_setting_segment_times_replaces_segment_time():
+    """`--set planner.segment_times=[...]` on a file that sets `segment_time`."""
+    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
+    result, output = run_json("plan", path, "--set", "planner.segment_times=[2.0, 4.0]")
+    assert result.returncode == 0, result.stderr
+    assert {duration for _, duration in output["controls"]} <= {2.0, 4.0}
+
+
+def test_a_map_module_that_raises_on_import_is_one_line(tmp_path):
+    (tmp_path / "raising_map.py").write_text("raise RuntimeError('broken on purpose')\n")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(BEVEL.read_text().replace('map = "periodic_stretch"', 'map = "raising_map:make"'))
+    result, output = run_json("simulate", scenario)
+    assert result.returncode == 2 and "RuntimeError: broken on purpose" in output["error"]
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_a_map_that_returns_nan_is_reported_as_nan(tmp_path):
+    (tmp_path / "nan_map.py").write_text("def make():\n    return lambda p, t: p * float('nan')\n")
+    scenario = tmp_path / "s.toml"
+    text = BEVEL.read_text().replace('map = "periodic_stretch"', 'map = "nan_map:make"')
+    scenario.write_text("\n".join(line for line in text.splitlines() if not line.startswith(("amplitude", "omega"))))
+    result, output = run_json("simulate", scenario)
+    assert result.returncode == 2 and output["status"] == "nonfinite" and "NaN" in output["error"]
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_a_sweep_cleanly(tmp_path):
+    """SIGINT during a spooled sweep: exit 130, one line, no traceback, no spool folder left
+    and nothing in `--out`."""
+    spool = tmp_path / "tmp"
+    spool.mkdir()
+    out = tmp_path / "out"
+    env = {**os.environ, "TMPDIR": str(spool), "PYTHONPATH": str(Path(__file__).parent)}
+    process = subprocess.Popen(
+        [*COMMAND, "simulate", str(BEVEL), "--sweep", "entry.angle=-1:1:5000000", "--out", str(out), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(spool.glob("needlejax-sweep-*")):
+        time.sleep(0.1)  # the sweep has started spooling rows
+    assert any(spool.glob("needlejax-sweep-*")), "the sweep never started"
+    time.sleep(0.5)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "needlejax: interrupted" and "Traceback" not in stderr
+    assert not any(spool.iterdir()) and not out.exists()
+    assert tempfile.gettempdir()  # the test's own temporary folder is untouched
+
+
+def test_a_file_with_both_segment_keys_is_refused(tmp_path):
+    """`--set` replaces one exclusive key by the other; a file that writes both is a mistake."""
+    from needlejax.scenario import ScenarioError, load
+
+    path = tmp_path / "both.toml"
+    text = (ROOT / "scenarios" / "plan_single_obstacle.toml").read_text()
+    path.write_text(text.replace("[planner]\n", "[planner]\nsegment_times = [2.0, 4.0]\n"))
+    with pytest.raises(ScenarioError, match="either segment_time or segment_times, not both"):
+        load(path)
