@@ -59,6 +59,44 @@ def concrete(value: Any) -> np.ndarray | None:
         return None
 
 
+def available_memory() -> int | None:
+    """Bytes of memory the machine can still give (Linux `MemAvailable`), or `None` unknown.
+
+    Returns:
+        The bytes, or `None`.
+    """
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        import os
+
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def fits_in_memory(argument: str, needed: float) -> None:
+    """Refuse settings whose arrays would not fit, before they are allocated.
+
+    Args:
+        argument: the settings that decide the size, for the message.
+        needed: the bytes their arrays take (an estimate from their shapes).
+
+    Raises:
+        InputError: "needs N GB, M GB available".
+    """
+    available = available_memory()
+    if available is not None and needed > available:
+        raise InputError(
+            argument,
+            f"settings that fit in memory: they need {needed / 1e9:.1f} GB, {available / 1e9:.1f} GB available",
+        )
+
+
 def positive_integer(argument: str, value: Any, *, maximum: int = 2**31 - 1) -> int:
     """`value` when it is an integer in `[1, maximum]` (a count that fits an `int32`).
 

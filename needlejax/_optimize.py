@@ -23,7 +23,7 @@ import optax
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
-from ._errors import InputError, concrete, finite, positive_integer
+from ._errors import InputError, concrete, finite, fits_in_memory, positive_integer
 from ._geometry import FAR, Polygons
 from ._needle.base import AbstractNeedle
 from ._outcomes import bounds_penalty, clearance_penalty, final_distance2
@@ -501,6 +501,11 @@ def optimize_insertion(
     """
     positive_integer("optimize_insertion: starts", starts, maximum=2**20)
     positive_integer("optimize_insertion: steps", steps, maximum=2**20)
+    # Each start keeps its history and, while differentiated, a few copies of its whole path.
+    points = jnp.shape(base.controls.duration)[0] * solver.saves + 1
+    fits_in_memory(
+        "optimize_insertion: starts and steps", starts * (2 * steps + 8 * points * jnp.shape(base.entry)[0]) * 8
+    )
     key = jax.random.key(0) if key is None else key
     optimizer = optax.adam(0.01) if optimizer is None else optimizer
     mode = resolve_mode(mode, freedom.unconstrained(base))

@@ -212,3 +212,26 @@ def test_a_file_with_both_segment_keys_is_refused(tmp_path):
     path.write_text(text.replace("[planner]\n", "[planner]\nsegment_times = [2.0, 4.0]\n"))
     with pytest.raises(ScenarioError, match="either segment_time or segment_times, not both"):
         load(path)
+
+
+def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating():
+    """A capacity, batch or starts × steps whose arrays exceed the machine's memory: one
+    `InputError` saying how much, at once (not `RESOURCE_EXHAUSTED` after a compile)."""
+    from needlejax._errors import available_memory
+
+    assert available_memory() is not None and available_memory() < 2**30 * 400
+    space = nj.workspace([0, -20, 30, 40], [[[4, 12], [14, 12], [14, 16], [4, 16]]], nj.rectangle([14, 30], [2, 2]))
+    problem = nj.PlanningProblem(tissue=PSI, needle=NEEDLE, entry=ENTRY, workspace=space)
+    start = time.perf_counter()
+    message = refused(
+        "PlannerConfig.capacity and batch", lambda: nj.plan(problem, config=nj.PlannerConfig(capacity=2**30))
+    )
+    assert "GB available" in message and time.perf_counter() - start < 5
+    base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
+    freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
+    refused("optimize_insertion: starts and steps", lambda: nj.optimize_insertion(
+        nj.Identity(), NEEDLE, base, objective, freedom, starts=2**20, steps=2**20))  # fmt: skip
+    result, output = run_json(
+        "plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--set", "planner.capacity=1073741824"
+    )
+    assert result.returncode == 2 and "GB available" in output["error"]

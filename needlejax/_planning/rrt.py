@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .._errors import fits_in_memory
 from .._geometry import boundary_distance2, in_target
 from .._needle.planar import Controls
 from .._rollout import propagate as propagate_segment
@@ -527,6 +528,7 @@ def grow(
     """
     dynamic, static = eqx.partition(problem, eqx.is_array)
     capacity = capacity or config.nodes(problem.segment_times.shape[0])
+    _fits(problem, config, capacity)
     pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
 
     def run(dynamic, lockstep):
@@ -637,12 +639,28 @@ def plan(
     if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
         return grow(problem, config=config, capacity=config.nodes(durations), **pieces._asdict())
     capacity = config.first_capacity(durations)
+    _fits(problem, config, capacity)  # grow checks its own
     state, result = _first(problem, config, capacity, pieces)
     while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
         capacity = min(2 * capacity, config.nodes(durations))
         state = _advance_jit(_widen(state, problem, config, capacity), problem, config, capacity, pieces, aligned=False)
         result = _finish_jit(state, problem, capacity)
     return result
+
+
+def _fits(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> None:
+    """Refuse a capacity or batch whose arrays would not fit in memory, before allocating:
+    the node array at `capacity`, and one step's children with their paths (a few copies of
+    each live at once)."""
+    n = jnp.shape(problem.entry)[0]
+    columns = _Columns.of(n, min(n, 3)).width
+    nodes = capacity
+    steps = config.max_steps or config.steps
+    children_bytes = _step_children(problem, config) * (steps + 1) * (n + 4) * 8 * 4
+    fits_in_memory(
+        "PlannerConfig.capacity and batch",
+        _rows(nodes, _step_children(problem, config)) * columns * 8 * 3 + children_bytes,
+    )
 
 
 def _extract(tree: Tree) -> Plan:
