@@ -188,5 +188,6 @@ def check_durations(duration: Any, where: str) -> None:
         InputError: naming it.
     """
     finite(where, duration, nonnegative=True)
-    if concrete(duration) is not None and concrete(duration).ndim != 1:
-        raise InputError(where, "one duration a segment, shape (segments,)", f"shape {concrete(duration).shape}")
+    known = concrete(duration)
+    if known is not None and known.ndim != 1:
+        raise InputError(where, "one duration a segment, shape (segments,)", f"shape {known.shape}")

@@ -654,12 +654,11 @@ def _fits(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> Non
     each live at once)."""
     n = jnp.shape(problem.entry)[0]
     columns = _Columns.of(n, min(n, 3)).width
-    nodes = capacity
     steps = config.max_steps or config.steps
     children_bytes = _step_children(problem, config) * (steps + 1) * (n + 4) * 8 * 4
     fits_in_memory(
         "PlannerConfig.capacity and batch",
-        _rows(nodes, _step_children(problem, config)) * columns * 8 * 3 + children_bytes,
+        _rows(capacity, _step_children(problem, config)) * columns * 8 * 3 + children_bytes,
     )
 
 

@@ -67,6 +67,13 @@ class SimulationRun:
         return save_result(directory, draw, "result.json", self.result)
 
 
+_MAP_FAILURES = {
+    "singular_map": "the map is singular or orientation-reversing (det J <= 0)",
+    "nonfinite": "the map gave NaN or inf (psi or det J is not finite)",
+}
+"""The statuses that end a single rollout as bad input, and what they say about the map."""
+
+
 def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> SimulationRun:
     """Roll out a scenario's `[insertion]` with its `[solver]` (adaptive by default).
 
@@ -95,19 +102,11 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     end, length = compiled(base)
     status = Status(int(end.status)).name
     t_end = float(end.t)
-    if status == "singular_map":
+    if status in _MAP_FAILURES:
         point = ", ".join(f"{x:.6g}" for x in floats(end.canonical[: scenario.dimension]))
         raise RunError(
-            f"{scenario.source}: tissue: the map is singular or orientation-reversing (det J <= 0) "
-            f"at t = {t_end:.6g} s, canonical point ({point})",
-            status="singular_map",
-        )
-    if status == "nonfinite":
-        point = ", ".join(f"{x:.6g}" for x in floats(end.canonical[: scenario.dimension]))
-        raise RunError(
-            f"{scenario.source}: tissue: the map gave NaN or inf (psi or det J is not finite) "
-            f"at t = {t_end:.6g} s, canonical point ({point})",
-            status="nonfinite",
+            f"{scenario.source}: tissue: {_MAP_FAILURES[status]} at t = {t_end:.6g} s, canonical point ({point})",
+            status=status,
         )
     three = scenario.dimension == 3
     result = {

@@ -323,13 +323,6 @@ def _validate_solver(table, fail):
 
 
 def _validate_planner(table, fail):
-    for key in ("iterations", "batch"):
-        if not _is_integer(table[key]) or table[key] < 1:
-            raise fail(f"planner.{key}", "a positive integer", table[key])
-    if not _is_integer(table["steps"]) or table["steps"] < 1:
-        raise fail("planner.steps", "a positive integer", table["steps"])
-    if "capacity" in table and (not _is_integer(table["capacity"]) or table["capacity"] < 1):
-        raise fail("planner.capacity", "a positive integer", table["capacity"])
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("planner.seed", "an integer in [0, 2^31)", table["seed"])
     if "segment_time" in table and "segment_times" in table:
