@@ -45,7 +45,10 @@ class AbstractFixedMethod(eqx.Module):
         Args:
             rate: the right-hand side with its `det J`, `rate(t, y) -> (dy/dt, det J)`.
             t: the step's start time, s.
-            y: the state at `t`.
+            y: the state at `t`. States and rates are handed over component by component
+                (the fast layout under `vmap`): they add, subtract, negate and scale by
+                numbers as arrays do, and are PyTrees for `jax.tree.map`; write the method
+                with that arithmetic and it runs on either.
             h: the step, s.
 
         Returns:
@@ -63,6 +66,45 @@ class RK4(AbstractFixedMethod):
         k3, d3 = rate(t + h / 2, y + h / 2 * k2)
         k4, d4 = rate(t + h, y + h * k3)
         return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), jnp.minimum(jnp.minimum(d1, d2), jnp.minimum(d3, d4))
+
+
+class _Components(eqx.Module):
+    """A state as the tuple of its components, with the arithmetic of a vector: what a
+    fixed-step method sees as `y` and as each rate. Under `vmap` each component is one array
+    over the batch, which XLA-CPU fuses as it fuses a hand-written kernel; a stacked `(n, N)`
+    state runs ~1.25x slower, its stacks and slices between stages left in place
+    (`benchmarks/rollout.py`)."""
+
+    parts: tuple
+
+    def _map(self, other, op):
+        if isinstance(other, _Components):
+            return _Components(tuple(op(a, b) for a, b in zip(self.parts, other.parts, strict=True)))
+        return _Components(tuple(op(a, other) for a in self.parts))
+
+    def __add__(self, other):
+        return self._map(other, lambda a, b: a + b)
+
+    def __radd__(self, other):
+        return self._map(other, lambda a, b: b + a)
+
+    def __sub__(self, other):
+        return self._map(other, lambda a, b: a - b)
+
+    def __rsub__(self, other):
+        return self._map(other, lambda a, b: b - a)
+
+    def __mul__(self, other):
+        return self._map(other, lambda a, b: a * b)
+
+    def __rmul__(self, other):
+        return self._map(other, lambda a, b: b * a)
+
+    def __truediv__(self, other):
+        return self._map(other, lambda a, b: a / b)
+
+    def __neg__(self):
+        return _Components(tuple(-a for a in self.parts))
 
 
 # --- solvers ----------------------------------------------------------------------------------
@@ -199,14 +241,26 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
     h = duration / count
 
     def rate(s, y):
+        if isinstance(y, _Components):
+            k, det = needle.rate(psi, control, jnp.stack(y.parts), s)
+            return _Components(tuple(k)), det
         return needle.rate(psi, control, y, s)
 
     def advance(y, s, status, i):
-        y_next, least = method.step(rate, s, y, h)
+        # `y`: a tuple of components (the batch rollouts) or one array (`propagate`, whose
+        # handful of children per planner step runs faster so).
+        by_component = isinstance(y, tuple)
+        if by_component:
+            y_next, least = method.step(rate, t + i * h, _Components(y), h)
+        else:
+            y_next, least = method.step(rate, s, y, h)
         taken = i < count
         # A stage that met det J ≤ threshold spoils the step: stop before it.
         moving = (status == Status.ok) & (least > min_determinant) & taken
-        y = jnp.where(moving, y_next, y)
+        if by_component:
+            y = tuple(jnp.where(moving, a, b) for a, b in zip(y_next.parts, y, strict=True))
+        else:
+            y = jnp.where(moving, y_next, y)
         # From t, not s + h: no drift; the last step ends at t + duration, bit for bit.
         s = jnp.where(moving, jnp.where(i == count - 1, t + duration, t + (i + 1) * h), s)
         status = jnp.where(moving | (status != Status.ok) | ~taken, status, Status.singular_map)
@@ -268,43 +322,50 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         ts, ys = sol.ts[:-1], sol.ys[:-1]
         return sol.ys[last], sol.ts[last], _result_status(sol.result), (ts, ys, jnp.isfinite(ts))
 
-    def fixed_segment(q, t, duration, control):
-        advance = _fixed_step(needle, psi, control, solver.method, t, duration, solver.steps, min_determinant)
+    def fixed_segment(q, t, status, clock, control):
+        # Stages at the schedule `clock + i h`: a trajectory that stopped earlier has a status
+        # other than ok, and takes no step.
+        advance = _fixed_step(
+            needle, psi, control, solver.method, clock, control.duration, solver.steps, min_determinant
+        )
 
         def step(carry, i):
             components, s, status = carry
-            y, s, status, moving = advance(jnp.stack(components), s, status, i)
-            return (tuple(y), s, status), (s, y, moving) if save else None
+            y, s, status, moving = advance(components, s, status, i)
+            return (y, s, status), (s, jnp.stack(y), moving) if save else None
 
         # The state is carried component by component: under vmap each is one array over
         # the batch, which XLA-CPU fuses like a hand-written kernel (an (N, n) carry runs
         # ~1.3x slower, benchmarks/rollout.py).
-        carry = (tuple(q), t, jnp.int32(Status.ok))
+        carry = (tuple(q), t, status)
         (components, t, status), saved = jax.lax.scan(step, carry, jnp.arange(solver.steps, dtype=dtype))
         q = jnp.stack(components)
         status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)
         return q, t, status.astype(jnp.int32), saved
 
-    integrate = adaptive_segment if isinstance(solver, Adaptive) else fixed_segment
     fractions = jnp.arange(1, solver.saves + 1, dtype=dtype) / solver.saves
 
     def segment(carry, control):
-        q, t, status = carry
+        # `clock`: when the segment starts on the schedule, the time of a trajectory still running.
+        q, t, status, clock = carry
         # After an early stop the remaining segments run for no time and change nothing.
         running = status == Status.ok
         start = jnp.where(running, needle.start_segment(psi, control, q, t), q)
-        duration = jnp.where(running, control.duration, 0.0)
-        q_next, t_next, segment_status, saved = integrate(start, t, duration, control)
+        if isinstance(solver, Adaptive):
+            duration = jnp.where(running, control.duration, 0.0)
+            q_next, t_next, segment_status, saved = adaptive_segment(start, t, duration, control)
+        else:
+            q_next, t_next, segment_status, saved = fixed_segment(start, t, status, clock, control)
         q, t = jnp.where(running, q_next, q), jnp.where(running, t_next, t)
         status = jnp.where(running, segment_status, status)
         if save:
             ts, ys, ok = saved
             saved = (ts, ys, ok & running)
-        return (q, t, status), saved
+        return (q, t, status, clock + control.duration), saved
 
     entry_status = jnp.where(margin(t0, entry) > 0, Status.ok, Status.singular_map).astype(jnp.int32)
     try:
-        (q, t, status), saved = jax.lax.scan(segment, (entry, t0, entry_status), controls)
+        (q, t, status, _), saved = jax.lax.scan(segment, (entry, t0, entry_status, t0), controls)
     except TypeError as error:
         # JAX's own words ("can't apply forward-mode autodiff (jvp) to a custom_vjp function",
         # raised as the scan over segments is differentiated) name neither the solver nor the fix.

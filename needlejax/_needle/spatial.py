@@ -219,8 +219,11 @@ class Needle(AbstractNeedle):
         tdot = _sub(a, _scale(_dot(tangent, a), tangent))  # keeps |t_c| = 1
         turn = _add(_scale(-kv, t_r), _scale(control.spin, _cross(t_r, n_r)))
         bdot = inverse(_sub(_scale(width, turn), _scale(step, _vector(bend_b))))
-        # insert = 0 is a pause: not inserted, the tip holds its canonical state.
-        return _state(_scale(step, tangent), tdot, bdot) * control.insert, det
+        # insert = 0 is a pause: not inserted, the tip holds its canonical state. Materialised
+        # as one array: its nine components share the frame and J⁻¹, which XLA-CPU otherwise
+        # recomputes in each component's fusion when a fixed-step method reads them one by one
+        # (2.3x the hand-fused kernel's time at N = 10⁵, against 1.2x; benchmarks/rollout.py).
+        return jax.lax.optimization_barrier(_state(_scale(step, tangent), tdot, bdot) * control.insert), det
 
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction.
