@@ -179,10 +179,22 @@ def step_cost(repeat: int) -> None:
 
 
 def serial_ratio(rounds: int) -> None:
+    ratios, serial_s, needlejax_s, same = serial_rounds(rounds)
+    print(
+        f"\nthe single-obstacle plan (n = 400) against the frozen serial implementation, {rounds} interleaved rounds:"
+        f"\n  serial median {statistics.median(serial_s) * 1e3:.0f} ms, needlejax median {statistics.median(needlejax_s) * 1e3:.2f} ms; "
+        f"ratio median {statistics.median(ratios):.0f}x (rounds {min(ratios):.0f}-{max(ratios):.0f}x; target >= 60x); "
+        f"same tree: {'yes' if same else 'NO'}"
+    )
+
+
+def serial_rounds(rounds: int):
     """The headline target: the full single-obstacle plan (n = 400) against the frozen
     serial implementation. The machine is shared and its speed drifts by 2x within a minute,
     so the two are timed in interleaved rounds (the serial plan once, needlejax's 11 times
-    and its median) and the ratio is the median over rounds of each round's ratio."""
+    and its median) and the ratio is the median over rounds of each round's ratio.
+
+    Returns `(ratios, serial seconds, needlejax seconds, same tree)`, per round."""
     problem = Problem.from_file(ROOT / "scenarios" / "plan_single_obstacle.toml")
     p, c = problem.problem(), problem.config()
     plan = jax.block_until_ready(nj.plan(p, config=c))
@@ -200,13 +212,7 @@ def serial_ratio(rounds: int) -> None:
             times.append(time.perf_counter() - start)
         needlejax_s.append(statistics.median(times))
         ratios.append(serial_s[-1] / needlejax_s[-1])
-    same = nodes == int(plan.tree.count)
-    print(
-        f"\nthe single-obstacle plan (n = 400) against the frozen serial implementation, {rounds} interleaved rounds:"
-        f"\n  serial median {statistics.median(serial_s) * 1e3:.0f} ms, needlejax median {statistics.median(needlejax_s) * 1e3:.2f} ms; "
-        f"ratio median {statistics.median(ratios):.0f}x (rounds {min(ratios):.0f}-{max(ratios):.0f}x; target >= 60x); "
-        f"same tree: {'yes' if same else 'NO'}"
-    )
+    return ratios, serial_s, needlejax_s, nodes == int(plan.tree.count)
 
 
 def vmapped(repeat: int) -> None:
@@ -282,21 +288,44 @@ def budgets(repeat: int) -> None:
     )
 
 
+def command_rows(repeat: int, paths=None) -> list[tuple[str, float, float]]:
+    """`needlejax plan ... --json`'s `plan_seconds` (a fresh process each, medians of
+    `repeat`) and the library's `nj.plan` time on the same scenario, warm (median of
+    `repeat`): `(scenario, command s, library s)` for every shipped planning scenario."""
+    rows = []
+    for path in paths or sorted((ROOT / "scenarios").glob("plan_*.toml")):
+        reported = []
+        for _ in range(repeat):
+            result = subprocess.run(
+                [sys.executable, "-m", "needlejax", "plan", str(path), "--json"], capture_output=True, text=True
+            )
+            reported.append(json.loads(result.stdout)["plan_seconds"])
+        loaded = nj.scenario.load(path)
+        problem, config = loaded.planning_problem(), loaded.planner_config()
+        jax.block_until_ready(nj.plan(problem, config=config))
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            jax.block_until_ready(nj.plan(problem, config=config))
+            times.append(time.perf_counter() - start)
+        rows.append((path.stem, statistics.median(reported), statistics.median(times)))
+    return rows
+
+
+def command_passes(command_s: float, library_s: float) -> bool:
+    """The target: within 1.2x of the library's time, or within 5 ms of it."""
+    return command_s <= 1.2 * library_s or command_s - library_s <= 0.005
+
+
 def command(repeat: int) -> None:
-    """`needlejax plan ... --json`'s plan_seconds against the library's plan time."""
-    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
-    reported = []
-    for _ in range(repeat):
-        result = subprocess.run(
-            [sys.executable, "-m", "needlejax", "plan", str(path), "--json"], capture_output=True, text=True, check=True
-        )
-        reported.append(json.loads(result.stdout)["plan_seconds"])
-    problem = Problem.from_file(path)
-    _, library, _ = problem.needlejax(repeat=repeat)
     print(
-        f"\nthe command, plan_single_obstacle: plan_seconds median {statistics.median(reported) * 1e3:.2f} ms "
-        f"against the library's {library * 1e3:.2f} ms ({statistics.median(reported) / library:.2f}x, target <= 1.2x)"
+        f"\nthe command's plan_seconds against the library's plan time (medians of {repeat}; target <= 1.2x or +5 ms)"
     )
+    for name, command_s, library_s in command_rows(repeat):
+        print(
+            f"  {name:<34} command {command_s * 1e3:7.2f} ms, library {library_s * 1e3:7.2f} ms: "
+            f"{command_s / library_s:5.2f}x {'pass' if command_passes(command_s, library_s) else 'FAIL'}"
+        )
 
 
 SETTINGS = {

@@ -9,9 +9,11 @@ Rows:
 - hand-fused: the closed-form right-hand side of this one map, RK4 in a `lax.scan` over
   separate x, y, θ arrays: what a hand-written JAX kernel does.
 - diffrax: `vmap(diffeqsolve)` with a classical RK4 Butcher tableau and `ConstantStepSize`,
-  on needlejax's right-hand side. It shows why the fast path is a `lax.scan` of known length:
-  diffrax's step loop is a `while_loop` built for adaptive stepping, which XLA's CPU
-  runtime runs several times slower for the same arithmetic.
+  on needlejax's right-hand side: diffrax's step loop is a `while_loop` built for adaptive
+  stepping.
+- diffrax step: a `lax.scan` over diffrax's own `AbstractSolver.step` with the same tableau,
+  the state a tuple of components as in the library's scan. Together the two diffrax rows are
+  why the fast path keeps its own scan: neither comes within 1.1x of it.
 - SciPy: `solve_ivp` (RK45, rtol 1e-6) over a scalar-math right-hand side, one trajectory
   at a time, as a careful NumPy user writes it.
 
@@ -153,6 +155,34 @@ def make_diffrax(steps):
                 stepsize_controller=diffrax.ConstantStepSize(), max_steps=steps, saveat=diffrax.SaveAt(t1=True),
             )  # fmt: skip
             return sol.ys[-1]
+
+        return jax.vmap(one)(angles)
+
+    return run
+
+
+def make_diffrax_scan(steps):
+    """A `lax.scan` over diffrax's own `AbstractSolver.step` with the RK4 tableau, the state a
+    tuple of components (the layout the library's scan uses): diffrax's arithmetic without
+    its adaptive-ready loop."""
+    psi, needle, _ = _problem()
+    term = diffrax.ODETerm(lambda t, y, args: tuple(nj.canonical_rate(psi, needle, BEVEL, jnp.stack(y), t)))
+    solver = DiffraxRK4()
+    h = DURATION / steps
+
+    @jax.jit
+    def run(angles):
+        def one(angle):
+            y0 = (jnp.zeros_like(angle), jnp.zeros_like(angle), angle)
+            state = solver.init(term, 0.0, h, y0, None)
+
+            def step(carry, i):
+                y, state = carry
+                y, _, _, state, _ = solver.step(term, i * h, (i + 1) * h, y, None, state, False)
+                return (y, state), None
+
+            (y, _), _ = jax.lax.scan(step, (y0, state), jnp.arange(steps, dtype=angle.dtype))
+            return jnp.stack(y)
 
         return jax.vmap(one)(angles)
 
@@ -401,13 +431,15 @@ def main():
         "hand-fused": make_hand_fused(args.steps),
         "needlejax": make_needlejax(args.steps),
         "diffrax": make_diffrax(args.steps),
+        "diffrax step": make_diffrax_scan(args.steps),
     }
     print(
         f"jax {jax.__version__} on {jax.devices()[0].platform}, float64, RK4 {args.steps} steps, 4 s, periodic stretch"
     )
     header = (
         f"{'N':>8} | {'fused /s':>9} | {'needlejax /s':>12} {'x fused':>7} {'compile s':>9} | "
-        f"{'diffrax /s':>10} {'x fused':>7} | {'scipy /s':>8} {'nj/scipy':>8} | {'err nj':>7} {'err dfx':>7} {'err scipy':>9}"
+        f"{'diffrax /s':>10} {'x fused':>7} | {'dfx step /s':>11} {'x fused':>7} | "
+        f"{'scipy /s':>8} {'nj/scipy':>8} | {'err nj':>7} {'err dfx':>7} {'err scipy':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -431,10 +463,11 @@ def main():
         ]
         print(
             f"{n:>8} | {rate['hand-fused']:>9,.0f} | {rate['needlejax']:>12,.0f} {ratio['needlejax']:>6.2f}x {compile_s:>9.2f} | "
-            f"{rate['diffrax']:>10,.0f} {ratio['diffrax']:>6.2f}x | {rate_scipy:>8,.0f} {rate['needlejax'] / rate_scipy:>7.0f}x | "
+            f"{rate['diffrax']:>10,.0f} {ratio['diffrax']:>6.2f}x | "
+            f"{rate['diffrax step']:>11,.0f} {ratio['diffrax step']:>6.2f}x | {rate_scipy:>8,.0f} {rate['needlejax'] / rate_scipy:>7.0f}x | "
             f"{errors[0]:>7.1e} {errors[1]:>7.1e} {errors[2]:>9.1e}"
         )
-    print("x fused: time over the hand-fused kernel's, median of interleaved rounds (target for needlejax: <= 1.15)")
+    print("x fused: time over the hand-fused kernel's, median of interleaved rounds (target for needlejax: <= 1.1)")
 
     if not args.no_sweep:
         sweep_rounds(rows["hand-fused"], args.sweep_rounds)

@@ -452,6 +452,34 @@ def descend(
     return Descent(best, jnp.where(better, last, best_value), history, finite & jnp.isfinite(last))
 
 
+OPTIMIZERS = ("adam", "sgd", "lbfgs")
+"""The optimizers `optimize_insertion` takes by name: optax's `adam`, `sgd` and `lbfgs`."""
+
+
+def named_optimizer(name: str, learning_rate: Any = None) -> optax.GradientTransformation:
+    """The optax transformation of a name in `OPTIMIZERS` and a learning rate.
+
+    Args:
+        name: `"adam"`, `"sgd"` or `"lbfgs"`.
+        learning_rate: the step size (may be traced); default 0.01 for `adam` and `sgd`, and
+            none for `lbfgs`, whose line search chooses it.
+
+    Returns:
+        The transformation.
+
+    Raises:
+        InputError: an unknown name or a learning rate that is not a positive number.
+    """
+    if name not in OPTIMIZERS:
+        raise InputError("optimizer", f"one of {', '.join(map(repr, OPTIMIZERS))} or an optax transformation", name)
+    if learning_rate is not None:
+        finite("learning_rate", learning_rate, positive=True)
+    if name == "lbfgs":
+        return optax.lbfgs(learning_rate=learning_rate)
+    learning_rate = 0.01 if learning_rate is None else learning_rate
+    return optax.adam(learning_rate) if name == "adam" else optax.sgd(learning_rate)
+
+
 class Optimised(NamedTuple):
     """Every start of `optimize_insertion`, best point each (leading axis: the starts)."""
 
@@ -475,12 +503,15 @@ def optimize_insertion(
     key: Any = None,
     starts: int = 64,
     steps: int = 200,
-    optimizer: optax.GradientTransformation | None = None,
+    optimizer: str | optax.GradientTransformation = "adam",
+    learning_rate: float | None = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",
 ) -> Optimised:
     """Optimise the free values of an insertion from `starts` points (`Freedom.draw`) in one
-    vmapped call. Pure: `jax.jit` it (`eqx.filter_jit`), the settings static.
+    vmapped call, compiled inside: a second call with the same settings and new values of
+    the same shapes (another base, objective, map parameter or learning rate) runs without
+    compiling again.
 
     Args:
         psi: the tissue map.
@@ -491,7 +522,11 @@ def optimize_insertion(
         key: a JAX PRNG key for the other starts (default `jax.random.key(0)`).
         starts: how many starts.
         steps: optimiser steps.
-        optimizer: an optax transformation (default `optax.adam(0.01)`).
+        optimizer: a name in `OPTIMIZERS` (`"adam"`, `"sgd"`, `"lbfgs"`), with
+            `learning_rate`; or an optax transformation, compiled once per object (so make
+            it once and reuse it: a new `optax.adam(0.05)` each call compiles each call).
+        learning_rate: the named optimizer's step size (default 0.01; `lbfgs`: its line
+            search); a number, so a new value reuses the compiled code.
         solver: the rollout's solver (the fast path by default); an `Adaptive` solver is
             given the adjoint the mode needs (`Adaptive.for_mode`).
         mode: the gradient's mode (`value_and_gradient`).
@@ -501,15 +536,34 @@ def optimize_insertion(
     """
     positive_integer("optimize_insertion: starts", starts, maximum=2**20)
     positive_integer("optimize_insertion: steps", steps, maximum=2**20)
+    if isinstance(optimizer, str):
+        named_optimizer(optimizer, learning_rate)  # refuses a bad name or rate now
+        learning_rate = None if learning_rate is None else jnp.asarray(learning_rate, float)
+    elif not isinstance(optimizer, optax.GradientTransformation):
+        raise InputError("optimize_insertion: optimizer", "a name or an optax transformation", optimizer)
+    elif learning_rate is not None:
+        raise InputError(
+            "optimize_insertion: learning_rate", "none with an optax transformation (it has its own)", learning_rate
+        )
     # Each start keeps its history and, while differentiated, a few copies of its whole path.
     points = jnp.shape(base.controls.duration)[0] * solver.saves + 1
     fits_in_memory(
         "optimize_insertion: starts and steps", starts * (2 * steps + 8 * points * jnp.shape(base.entry)[0]) * 8
     )
     key = jax.random.key(0) if key is None else key
-    optimizer = optax.adam(0.01) if optimizer is None else optimizer
     mode = resolve_mode(mode, freedom.unconstrained(base))
-    solver = solver.for_mode(mode)
+    return _optimize_insertion(
+        psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode
+    )
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
+def _optimize_insertion(
+    psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver, mode
+):
+    if isinstance(optimizer, str):
+        optimizer = named_optimizer(optimizer, learning_rate)
     z0 = freedom.draw(key, base, starts)
 
     def loss(z):

@@ -364,17 +364,66 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         return (q, t, status, clock + control.duration), saved
 
     entry_status = jnp.where(margin(t0, entry) > 0, Status.ok, Status.singular_map).astype(jnp.int32)
-    try:
-        (q, t, status, _), saved = jax.lax.scan(segment, (entry, t0, entry_status, t0), controls)
-    except TypeError as error:
-        # JAX's own words ("can't apply forward-mode autodiff (jvp) to a custom_vjp function",
-        # raised as the scan over segments is differentiated) name neither the solver nor the fix.
-        if isinstance(solver, Adaptive) and "forward-mode" in str(error) and "custom_vjp" in str(error):
-            raise TypeError(_FORWARD_MODE_HINT) from error
-        raise
+    (q, t, status, _), saved = jax.lax.scan(segment, (entry, t0, entry_status, t0), controls)
     # A NaN from the map or a traced input ends as `nonfinite`: never as ok, nor as a fold.
     spoiled = ~jnp.all(jnp.isfinite(q)) | ~jnp.isfinite(needle.determinant(psi, q, t))
     return q, t, jnp.where(spoiled, Status.nonfinite, status).astype(jnp.int32), saved
+
+
+# The public rollouts check their input here, in Python, then run compiled: jitted inside as
+# diffrax's `diffeqsolve` is, so that a second call with new values of the same shapes reuses
+# the executable (inside a user's own `jit` or `vmap` they are inlined as any function). The
+# trace counters let the tests assert exactly that.
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
+def _endpoint(psi, needle, controls, entry, t0, solver, min_determinant):
+    q, t, status, _ = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, False)
+    return Endpoint(t, q, needle.to_real(psi, q, t), status)
+
+
+def _path(psi, needle, controls, entry, t0, solver, min_determinant):
+    controls = jax.tree.map(lambda leaf: _as_dtype(leaf, entry.dtype), controls)
+    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, True)
+    t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
+    canonical = jnp.concatenate([entry[None], ys.reshape(-1, entry.shape[-1])])
+    control = jax.tree.map(lambda c: jnp.concatenate([c[:1], jnp.repeat(c, solver.saves)]), controls)
+    valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
+    t = jnp.where(valid, t, t_end)
+    canonical = jnp.where(valid[:, None], canonical, q_end)
+    return TipPath(t, canonical, jax.vmap(needle.position)(canonical), control, valid, status)
+
+
+_compiled_path = eqx.filter_jit(eqx.debug.assert_max_traces(_path, max_traces=None))
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
+def _trajectory(psi, needle, controls, entry, t0, solver, min_determinant):
+    return needle.trajectory(psi, _path(psi, needle, controls, entry, t0, solver, min_determinant))
+
+
+def _run(compiled, where, psi, needle, controls, entry, t0, solver, min_determinant):
+    """`compiled` on the checked arguments. JAX's own words for forward mode through the
+    default adjoint ("can't apply forward-mode autodiff (jvp) to a custom_vjp function",
+    raised as the compiled rollout is differentiated) name neither the solver nor the fix."""
+    arguments = _arguments(where, psi, needle, controls, entry, t0, solver, min_determinant)
+    try:
+        return compiled(*arguments)
+    except TypeError as error:
+        if isinstance(solver, Adaptive) and "forward-mode" in str(error) and "custom_vjp" in str(error):
+            raise TypeError(_FORWARD_MODE_HINT) from error
+        raise
+
+
+def _arguments(where, psi, needle, controls, entry, t0, solver, min_determinant):
+    """The checked arguments, every number an array (a Python float would be a static
+    argument of the compiled rollout: a new value, a new compilation)."""
+    entry = _checked(where, psi, needle, controls, entry, t0, solver)
+    finite(f"{where}: min_determinant", min_determinant)
+    dtype = entry.dtype
+    return psi, needle, controls, entry, jnp.asarray(t0, dtype), solver, jnp.asarray(min_determinant, dtype)
 
 
 def simulate_endpoint(
@@ -404,9 +453,7 @@ def simulate_endpoint(
     Returns:
         The `Endpoint`.
     """
-    entry = _checked("simulate_endpoint", psi, needle, controls, entry, t0, solver)
-    q, t, status, _ = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, False)
-    return Endpoint(t, q, needle.to_real(psi, q, t), status)
+    return _run(_endpoint, "simulate_endpoint", psi, needle, controls, entry, t0, solver, min_determinant)
 
 
 def simulate_path(
@@ -434,16 +481,7 @@ def simulate_path(
     Returns:
         The `TipPath`, `1 + segments × saves` points.
     """
-    entry = _checked("simulate_path", psi, needle, controls, entry, t0, solver)
-    controls = jax.tree.map(lambda leaf: _as_dtype(leaf, entry.dtype), controls)
-    q_end, t_end, status, (ts, ys, ok) = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, True)
-    t = jnp.concatenate([jnp.asarray(t0, entry.dtype)[None], ts.reshape(-1)])
-    canonical = jnp.concatenate([entry[None], ys.reshape(-1, entry.shape[-1])])
-    control = jax.tree.map(lambda c: jnp.concatenate([c[:1], jnp.repeat(c, solver.saves)]), controls)
-    valid = jnp.concatenate([jnp.ones(1, bool), ok.reshape(-1)])
-    t = jnp.where(valid, t, t_end)
-    canonical = jnp.where(valid[:, None], canonical, q_end)
-    return TipPath(t, canonical, jax.vmap(needle.position)(canonical), control, valid, status)
+    return _run(_compiled_path, "simulate_path", psi, needle, controls, entry, t0, solver, min_determinant)
 
 
 def simulate(
@@ -474,8 +512,7 @@ def simulate(
     Returns:
         The model's trajectory (`needle.trajectory`).
     """
-    path = simulate_path(psi, needle, controls, entry, t0, solver=solver, min_determinant=min_determinant)
-    return needle.trajectory(psi, path)
+    return _run(_trajectory, "simulate", psi, needle, controls, entry, t0, solver, min_determinant)
 
 
 def propagate(

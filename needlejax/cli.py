@@ -213,6 +213,18 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def command() -> None:
+    """The `needlejax` executable: `main`, then exit with its status. After Ctrl-C the process
+    ends at once (`os._exit`): a compilation or computation it abandoned may still run in
+    XLA's threads, and the interpreter's teardown would wait for it, or crash under it."""
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 def _main(argv):
     parser = _parser()
     args = parser.parse_args(argv)
@@ -414,4 +426,4 @@ def _headless() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    command()

@@ -23,6 +23,7 @@ NEEDLE = nj.Needle(0.0468, 1.0)
 CTRL = nj.controls([(1, 2.0)])
 ENTRY = jnp.array([0.0, 0.0, 0.3])
 BEVEL = ROOT / "scenarios" / "periodic_bevel.toml"
+SPACE = nj.workspace([0, -20, 30, 40], [], nj.rectangle([14, 30], [2, 2]))
 
 
 def refused(argument, call):
@@ -65,6 +66,13 @@ def refused(argument, call):
         ("simulate_path: psi", lambda: nj.simulate_path(lambda p, t: p[:1], NEEDLE, CTRL, ENTRY)),
         ("simulate_path: controls", lambda: nj.simulate_path(PSI, NEEDLE, nj.spatial.controls([(0, 0, 1.0)]), ENTRY)),
         ("simulate_path: t0", lambda: nj.simulate_path(PSI, NEEDLE, CTRL, ENTRY, float("nan"))),
+        ("simulate: min_determinant", lambda: nj.simulate(PSI, NEEDLE, CTRL, ENTRY, min_determinant=float("nan"))),
+        ("PlanningProblem.entry", lambda: nj.PlanningProblem(PSI, NEEDLE, jnp.array([0.0, jnp.inf, 0.0]), SPACE)),
+        ("PlanningProblem.entry_time", lambda: nj.PlanningProblem(PSI, NEEDLE, ENTRY, SPACE, entry_time=jnp.nan)),
+        ("PlanningProblem.segment_times", lambda: nj.PlanningProblem(PSI, NEEDLE, ENTRY, SPACE, segment_times=[4.0, 0.0])),
+        ("PlanningProblem.goal_bias", lambda: nj.PlanningProblem(PSI, NEEDLE, ENTRY, SPACE, goal_bias=1.5)),
+        ("PlanningProblem.clearance", lambda: nj.PlanningProblem(PSI, NEEDLE, ENTRY, SPACE, clearance=-0.1)),
+        ("PlanningProblem.needle", lambda: nj.PlanningProblem(PSI, "needle", ENTRY, SPACE)),
     ],
 )  # fmt: skip
 def test_bad_input_is_refused_by_name(argument, call):
@@ -147,8 +155,10 @@ def test_random_bad_speeds_name_the_field(speed):
         ),  # inside the obstacle
     ],
 )
+@pytest.mark.slow
 def test_the_command_refuses_what_the_api_refuses(path, change, key):
-    result, output = run_json("plan", path, "--set", change)
+    """As a user meets it: a subprocess, its exit status and its one line."""
+    result, output = run_json("plan", path, "--set", change, in_subprocess=True)
     assert result.returncode == 2 and key in output["error"] and "Traceback" not in result.stderr
 
 
@@ -160,11 +170,12 @@ def test_setting_segment_times_replaces_segment_time():
     assert {duration for _, duration in output["controls"]} <= {2.0, 4.0}
 
 
+@pytest.mark.slow
 def test_a_map_module_that_raises_on_import_is_one_line(tmp_path):
     (tmp_path / "raising_map.py").write_text("raise RuntimeError('broken on purpose')\n")
     scenario = tmp_path / "s.toml"
     scenario.write_text(BEVEL.read_text().replace('map = "periodic_stretch"', 'map = "raising_map:make"'))
-    result, output = run_json("simulate", scenario)
+    result, output = run_json("simulate", scenario, in_subprocess=True)
     assert result.returncode == 2 and "RuntimeError: broken on purpose" in output["error"]
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
@@ -201,6 +212,28 @@ def test_ctrl_c_ends_a_sweep_cleanly(tmp_path):
     assert stderr.strip().splitlines()[-1] == "needlejax: interrupted" and "Traceback" not in stderr
     assert not any(spool.iterdir()) and not out.exists()
     assert tempfile.gettempdir()  # the test's own temporary folder is untouched
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_a_long_plan_at_once(tmp_path):
+    """SIGINT while a plan of millions of samples runs (or compiles) in XLA: the command
+    ends within a few seconds, not at the plan's end, with exit 130 and one line (no
+    traceback, no crash of the abandoned computation at exit)."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
+    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
+    process = subprocess.Popen(
+        [*COMMAND, "plan", str(path), "--set", "planner.iterations=3000000", "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    time.sleep(8)
+    assert process.poll() is None, "the plan ended before the signal"
+    process.send_signal(signal.SIGINT)
+    start = time.time()
+    _, stderr = process.communicate(timeout=60)
+    assert time.time() - start < 3, f"took {time.time() - start:.1f} s to end"
+    assert process.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "needlejax: interrupted" and "Traceback" not in stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_file_with_both_segment_keys_is_refused(tmp_path):

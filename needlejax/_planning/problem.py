@@ -17,7 +17,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
-from .._errors import InputError, positive_integer
+from .._errors import InputError, concrete, finite, positive_integer
 from .._geometry import Workspace, in_target, inside, path_feasible
 from .._needle.base import AbstractNeedle
 from .._needle.planar import Controls
@@ -179,6 +179,19 @@ class PlanningProblem(eqx.Module):
     """Distance kept from obstacles, cm."""
     key: Array = eqx.field(converter=_as_key, default=0)
     """The PRNG key that draws the samples."""
+
+    def __check_init__(self):
+        if not isinstance(self.needle, AbstractNeedle):
+            raise InputError("PlanningProblem.needle", "an AbstractNeedle (Needle(curvature, speed))", self.needle)
+        if not isinstance(self.workspace, Workspace):
+            raise InputError("PlanningProblem.workspace", "a Workspace (needlejax.workspace(...))", self.workspace)
+        finite("PlanningProblem.entry", self.entry)
+        finite("PlanningProblem.entry_time", self.entry_time)
+        finite("PlanningProblem.segment_times", self.segment_times, positive=True)
+        finite("PlanningProblem.clearance", self.clearance, nonnegative=True)
+        bias = concrete(self.goal_bias)
+        if bias is not None and not (np.all(np.isfinite(bias)) and np.all((bias >= 0) & (bias <= 1))):
+            raise InputError("PlanningProblem.goal_bias", "a probability in [0, 1]", bias)
 
 
 class Propagator(Protocol):

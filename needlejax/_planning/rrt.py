@@ -20,7 +20,7 @@ problems (entry angles, entry times, map parameters, seeds) in one call.
 """
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -500,6 +500,7 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
 
 
 @eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counts traces, for the tests
 def grow(
     problem: PlanningProblem,
     *,
@@ -578,15 +579,17 @@ def _in_turn(run: Callable) -> Callable:
 
 
 @eqx.filter_jit
-def _first(problem, config, capacity, pieces):
+@eqx.debug.assert_max_traces(max_traces=None)
+def first_run(problem, config, capacity, pieces):
     """The whole run at the first capacity in one call, and the loop's state to resume from
     should the arrays have filled."""
     state = _advance(_begin(problem, config, capacity), problem, config, capacity, pieces)
     return state, _finish(state, problem, capacity)
 
 
-_advance_jit = eqx.filter_jit(_advance)
-_finish_jit = eqx.filter_jit(_finish)
+_widen_jit = eqx.filter_jit(eqx.debug.assert_max_traces(_widen, max_traces=None))
+_advance_jit = eqx.filter_jit(eqx.debug.assert_max_traces(_advance, max_traces=None))
+_finish_jit = eqx.filter_jit(eqx.debug.assert_max_traces(_finish, max_traces=None))
 
 
 def _traced(tree) -> bool:
@@ -636,15 +639,45 @@ def plan(
     pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
     durations = problem.segment_times.shape[0]
     config = with_max_steps(config, problem.segment_times)
-    if config.capacity is not None or _traced(problem):  # inside jit or vmap: fixed shapes
+    if _traced(problem):  # inside jit or vmap: fixed shapes
         return grow(problem, config=config, capacity=config.nodes(durations), **pieces._asdict())
+    return growing(problem, config, pieces)
+
+
+def _call(function: Callable, *args, **kwargs) -> Any:
+    return function(*args, **kwargs)
+
+
+def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, call: Callable = _call) -> "Plan":
+    """`plan` from Python with a growing capacity: the run at the first capacity, and while
+    the arrays fill, the same loop continued in twice the room.
+
+    Args:
+        problem: the `PlanningProblem`, concrete.
+        config: the settings, with `max_steps` (`with_max_steps`).
+        pieces: the resolved `Pieces`.
+        call: `call(function, *args, **kwargs)` runs each jitted piece (`grow` at a capacity
+            that cannot fill; else `first_run` at the first capacity, then `_widen_jit`,
+            `_advance_jit` and `_finish_jit` at each larger one); the command passes one
+            that compiles each apart, to time the planning alone.
+
+    Returns:
+        The `Plan`.
+    """
+    durations = problem.segment_times.shape[0]
     capacity = config.first_capacity(durations)
-    _fits(problem, config, capacity)  # grow checks its own
-    state, result = _first(problem, config, capacity, pieces)
+    if capacity == config.nodes(durations):
+        # A fixed capacity, or a budget whose every node fits the first: it never grows, so
+        # it skips the resumable run's extra output (1.6x faster at 400 samples).
+        return call(grow, problem, config=config, capacity=capacity, **pieces._asdict())
+    _fits(problem, config, capacity)
+    state, result = call(first_run, problem, config, capacity, pieces)
     while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
         capacity = min(2 * capacity, config.nodes(durations))
-        state = _advance_jit(_widen(state, problem, config, capacity), problem, config, capacity, pieces, aligned=False)
-        result = _finish_jit(state, problem, capacity)
+        _fits(problem, config, capacity)
+        state = call(_widen_jit, state, problem, config, capacity)
+        state = call(_advance_jit, state, problem, config, capacity, pieces, aligned=False)
+        result = call(_finish_jit, state, problem, capacity)
     return result
 
 

@@ -4,6 +4,7 @@ writing files atomically, and the JSON the results are made of."""
 import json
 import os
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -48,8 +49,53 @@ def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]
         `(executable, compile_seconds)`.
     """
     start = time.perf_counter()
-    compiled = eqx.filter_jit(function).lower(*args, **kwargs).compile()
+    compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile)
     return compiled, time.perf_counter() - start
+
+
+def interruptible(function: Callable, *args, **kwargs) -> Any:
+    """`function(*args, **kwargs)` run on a worker thread while this one waits, so that Ctrl-C
+    ends the wait at once. A compilation or a computation in XLA holds the calling thread
+    until it returns, and Python handles a signal only between bytecodes: a plan of millions
+    of samples noticed Ctrl-C seconds late, at its next return to Python. The abandoned work
+    goes on in its thread, and the command ends the process without waiting for it
+    (`cli.command`).
+
+    Args:
+        function: what to run.
+        *args: its arguments.
+        **kwargs: its keyword arguments.
+
+    Returns:
+        What it returns; what it raises is raised here.
+    """
+    done, outcome = threading.Event(), {}
+
+    def work():
+        try:
+            outcome["value"] = function(*args, **kwargs)
+        except BaseException as error:  # handed to the waiting thread
+            outcome["error"] = error
+        finally:
+            done.set()
+
+    threading.Thread(target=work, daemon=True).start()
+    done.wait()
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+def ready(value: Any) -> Any:
+    """`jax.block_until_ready(value)`, interruptible by Ctrl-C (`interruptible`).
+
+    Args:
+        value: a pytree of arrays.
+
+    Returns:
+        `value`, computed.
+    """
+    return interruptible(jax.block_until_ready, value)
 
 
 _EXECUTABLES: dict = {}
@@ -79,7 +125,7 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     if executable is not None:
         return executable, 0.0
     start = time.perf_counter()
-    executable = function.lower(*args, **kwargs).compile()
+    executable = interruptible(function.lower(*args, **kwargs).compile)
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable

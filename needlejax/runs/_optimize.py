@@ -13,7 +13,6 @@ no planner and optimises the `[insertion]` itself from `starts` multi-starts.
 """
 
 import dataclasses
-import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,11 +21,19 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .._geometry import Workspace, workspace
 from .._needle.planar import Controls
-from .._optimize import UNBOUNDED, Freedom, Insertion, Objective, descend, insertion_loss, optimize_insertion
+from .._optimize import (
+    UNBOUNDED,
+    Freedom,
+    Insertion,
+    Objective,
+    descend,
+    insertion_loss,
+    named_optimizer,
+    optimize_insertion,
+)
 from .._planning.problem import PlannerConfig, PlanningProblem
 from .._planning.replay import PlanCheck, check_plan, edge_paths
 from .._planning.rrt import Plan, plan
@@ -34,7 +41,7 @@ from .._results import TipPath
 from .._rollout import FixedStep, simulate_path
 from ..plotting import save_optimization
 from ..scenario import Scenario
-from ._io import compiled, floats, save_result
+from ._io import compiled, floats, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
 OPTIMIZE_SOLVER = FixedStep(64)
@@ -149,14 +156,10 @@ def _landscape(psi, needle, base, objective, angles, times):
     return jax.vmap(lambda t: jax.vmap(lambda a: one(a, t))(angles))(times)
 
 
-def _optimizer(settings) -> optax.GradientTransformation:
-    return _make_optimizer(settings["optimizer"], float(settings["learning_rate"]))
-
-
-@functools.cache
-def _make_optimizer(name: str, learning_rate: float) -> optax.GradientTransformation:
-    # One object per setting: an optimizer is a static argument, and a new one would compile again.
-    return optax.lbfgs() if name == "lbfgs" else optax.adam(learning_rate)
+def _optimizer(settings) -> dict:
+    """The `[optimize]` optimizer by name (`lbfgs` chooses its steps by line search)."""
+    name = settings["optimizer"]
+    return {"optimizer": name, "learning_rate": None if name == "lbfgs" else float(settings["learning_rate"])}
 
 
 def _freedom(settings, names) -> Freedom:
@@ -186,10 +189,11 @@ def _plan_candidates(problem, entries, times, keys, config):
 
 
 @eqx.filter_jit
-def _refine(psi, needle, base, objective, freedom, optimizer, steps):
+def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_rate):
     def loss(z):
         return insertion_loss(psi, needle, freedom.apply(z, base), objective, solver=OPTIMIZE_SOLVER)
 
+    optimizer = named_optimizer(optimizer, learning_rate)
     descent = descend(loss, freedom.unconstrained(base), optimizer=optimizer, steps=steps)
     return freedom.apply(descent.z, base), descent
 
@@ -259,13 +263,13 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     objective = Objective(center=scenario.target_center(), obstacles=space.obstacles, bounds=space.bounds)
     freedom = _freedom(settings, settings["free"])
     key = jax.random.key(settings["seed"])
-    options = {"starts": settings["starts"], "steps": settings["steps"], "optimizer": _optimizer(settings)}
+    options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
     executable, compile_seconds = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
     phase("optimize")
     start = time.perf_counter()
-    starts = jax.block_until_ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
+    starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
     checks = _verify(psi, needle, starts.insertion, space)
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
@@ -323,7 +327,7 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     executable, compile_seconds = compiled(_plan_candidates, problem, entries, times, keys, config)
     phase("plan")
     start = time.perf_counter()
-    plans = jax.block_until_ready(executable(problem, entries, times, keys, config))
+    plans = ready(executable(problem, entries, times, keys, config))
     found, counts = np.asarray(plans.found), np.asarray(plans.count)
     rows = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
     padded = np.array(plans.controls[:, :rows])
@@ -352,9 +356,9 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     chosen, chosen_check = _take(insertions, best), _take(checks, best)
 
     phase("refine")
-    arguments = (psi, needle, chosen, objective, refine, _optimizer(settings), settings["steps"])
-    executable, refine_compile = compiled(_refine, *arguments)
-    refined, descent = executable(*arguments)
+    arguments = (psi, needle, chosen, objective, refine, settings["steps"])
+    executable, refine_compile = compiled(_refine, *arguments, **_optimizer(settings))
+    refined, descent = executable(*arguments, **_optimizer(settings))
     refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
 
     def distance(check):

@@ -15,15 +15,15 @@ from jaxtyping import Array, Bool, Float, Int
 from .._custom_types import ScalarLike, State, TissueMap
 from .._needle.base import AbstractNeedle
 from .._needle.planar import Controls
-from .._planning.problem import PlannerConfig, PlanningProblem, Stop
+from .._planning.problem import Pieces, PlannerConfig, PlanningProblem, Stop, with_max_steps
 from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
-from .._planning.rrt import Plan, grow, plan
+from .._planning.rrt import Plan, growing
 from .._results import TipPath
 from .._rollout import FixedStep
 from .._tissue import determinant
 from ..plotting import save_plan
 from ..scenario import Scenario
-from ._io import compiled, floats, save_result
+from ._io import compiled, floats, ready, save_result
 
 VERIFY_SOLVER = FixedStep(1024)
 """The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
@@ -182,6 +182,26 @@ def _one_step(problem: PlanningProblem) -> PlanningProblem:
     )
 
 
+FULL_CAPACITY = 4096
+"""The command plans a budget of up to this many nodes at its full capacity from the start.
+The nearest-node search runs over the whole capacity, so a larger array costs each step
+more; up to this size that costs less than growing into it (the complex-obstacle scenario,
+2,001 nodes: 10 ms against 14 ms, `benchmarks/plan.py`)."""
+
+
+class _CompiledCalls:
+    """Runs each piece of the planner through `compiled`, adding up the seconds spent
+    compiling (a capacity the tree grows into) apart from the planning."""
+
+    def __init__(self):
+        self.compile_seconds = 0.0
+
+    def __call__(self, function: Callable, *args, **kwargs):
+        executable, seconds = compiled(function, *args, **kwargs)
+        self.compile_seconds += seconds
+        return executable(*args, **kwargs)
+
+
 def plan_scenario(
     scenario: Scenario,
     *,
@@ -203,26 +223,27 @@ def plan_scenario(
     problem = scenario.planning_problem()
     config = scenario.planner_config()
     phase("compile")
+    # The planner compiled and timed apart. A budget of up to FULL_CAPACITY nodes gets them
+    # all at once: one executable, which never fills. A larger one grows as `plan`'s does,
+    # each larger capacity compiled when first needed, its compilation counted as
+    # compilation, not planning.
+    config = with_max_steps(config, problem.segment_times)
+    if config.capacity is None and config.nodes(problem.segment_times.shape[0]) <= FULL_CAPACITY:
+        config = dataclasses.replace(config, capacity=config.nodes(problem.segment_times.shape[0]))
+    pieces = Pieces(on_step=on_step).resolved(config)
+    calls = _CompiledCalls()
     start = time.perf_counter()
-    # The planner at its first capacity, compiled and timed apart and then called as it is
-    # (a call through `plan` would look the executable up again: 0.8 s when it comes from
-    # the persistent cache). A tree that outgrows it is planned again by `plan`, which
-    # grows the capacity (and compiles again, inside plan_seconds).
-    durations = problem.segment_times.shape[0]
-    capacity = config.first_capacity(durations)
-    executable, compile_seconds = compiled(grow, problem, config=config, capacity=capacity, on_step=on_step)
-    # A fresh executable's first call, on a one-step tree; a kept one has run before. (With
-    # a progress bar there is none: it would move the bar.)
-    if on_step is None and compile_seconds > 0:
-        start = time.perf_counter()
-        jax.block_until_ready(executable(_one_step(problem), config=config, capacity=capacity, on_step=None))
-        compile_seconds += time.perf_counter() - start
+    # A fresh executable's first call, on a one-step tree, pays its setup (with a progress
+    # bar there is none: it would move the bar).
+    if on_step is None:
+        ready(growing(_one_step(problem), config, pieces, calls))
+    warm_up = time.perf_counter() - start
     phase("plan")
+    compiling = calls.compile_seconds
     start = time.perf_counter()
-    planned = jax.block_until_ready(executable(problem, config=config, capacity=capacity, on_step=on_step))
-    if int(planned.tree.stop) == Stop.capacity and config.capacity is None and capacity < config.nodes(durations):
-        planned = jax.block_until_ready(plan(problem, config=config, on_step=on_step))
-    plan_seconds = time.perf_counter() - start
+    planned = ready(growing(problem, config, pieces, calls))
+    plan_seconds = time.perf_counter() - start - (calls.compile_seconds - compiling)
+    compile_seconds = warm_up + calls.compile_seconds - compiling
     summary = PlanSummary.of(planned)
     result = plan_json(summary)
     result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)

@@ -17,7 +17,7 @@ from .._needle.planar import Trajectory
 from .._results import Endpoint, Status
 from .._rollout import Adaptive, simulate, simulate_endpoint, simulate_path
 from ..scenario import Scenario
-from ._io import RunError, floats, save_result, timed_compile
+from ._io import RunError, floats, ready, save_result, timed_compile
 
 
 def _end_and_length(psi, needle, controls, entry, t0, solver):
@@ -99,7 +99,7 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
         return _end_and_length(*scenario.problem(values), solver)
 
     compiled, compile_seconds = timed_compile(run, base)
-    end, length = compiled(base)
+    end, length = ready(compiled(base))
     status = Status(int(end.status)).name
     t_end = float(end.t)
     if status in _MAP_FAILURES:

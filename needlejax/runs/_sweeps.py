@@ -33,7 +33,7 @@ from .._rollout import simulate_endpoint
 from ..plotting import save_figures, sweep_success_figure
 from ..scenario import Scenario
 from ._batches import BLOCK, Blocked, device_mesh, padded_rows
-from ._io import RunError, floats, save_result, write_atomically
+from ._io import RunError, floats, interruptible, ready, save_result, write_atomically
 from ._plan import PlanSummary, plan_json, verify
 
 SWEEP_ROWS_PRINTED = 10_000
@@ -128,7 +128,7 @@ def _mesh(devices: int | None):
 
 def _compile(blocked: Blocked, example) -> tuple[Callable, float]:
     tick = time.perf_counter()
-    executable = blocked.compiled_function.lower(example).compile()
+    executable = interruptible(blocked.compiled_function.lower(example).compile)
     return executable, time.perf_counter() - tick
 
 
@@ -283,7 +283,7 @@ def _sweep_rows(grid, keys, n, rows, blocked, executable, compile_seconds, mesh,
         batch = grid.rows(start, stop)
         prepared = blocked.prepare(_padded(batch, rows))
         tick = time.perf_counter()
-        r, c, status = (np.asarray(a) for a in blocked.finish(executable(prepared), stop - start))
+        r, c, status = (np.asarray(a) for a in blocked.finish(ready(executable(prepared)), stop - start))
         seconds += time.perf_counter() - tick
         rows_out.write(start, {"real": r, "canonical": c, "codes": status, **batch})
         counts += np.bincount(status, minlength=len(Status))
@@ -412,7 +412,9 @@ def plan_sweep_scenario(
     for start in range(0, n, rows):
         stop = min(start + rows, n)
         tick = time.perf_counter()
-        summary = blocked.finish(executable(blocked.prepare(_padded(grid.rows(start, stop), rows))), stop - start)
+        summary = blocked.finish(
+            ready(executable(blocked.prepare(_padded(grid.rows(start, stop), rows)))), stop - start
+        )
         seconds += time.perf_counter() - tick
         found[start:stop], reach_time[start:stop] = summary.found, np.where(summary.found, summary.reach_time, np.nan)
         earliest = np.argsort(np.where(summary.found, summary.reach_time, np.inf), kind="stable")[:VERIFY_TRIES]

@@ -1,0 +1,114 @@
+"""The guard: each headline ratio measured in one run and printed next to its target, pass
+or fail. Not a test (the machines are noisy): run it before you stop, and read a fail as a
+bug to find.
+
+- rollouts: `vmap(simulate_endpoint)` on the fast path against the hand-fused kernel of
+  `rollout.py`, 2D (periodic stretch) and 3D (`Breathing`); target <= 1.1x and <= 1.5x;
+- the planner: the single-obstacle plan against the frozen serial implementation of
+  `baselines.py`, interleaved rounds; target >= 60x;
+- gradients: the reverse-mode gradient of the final tip's x by the entry angle and the map's
+  amplitude together, at N = 10⁴, against a forward pass; target <= 5x (issue #26);
+- the command: `needlejax plan --json`'s `plan_seconds` (a fresh process) against the
+  library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms.
+
+    python benchmarks/check.py            # ~3 minutes on two cores
+    python benchmarks/check.py --quick    # ~45 s: N = 10⁴, few rounds, two scenarios
+"""
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import plan  # noqa: E402
+import rollout  # noqa: E402
+
+import needlejax as nj  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+ROWS: list[tuple[str, float, str, bool]] = []
+
+
+def report(name: str, value: float, target: str, passes: bool) -> None:
+    ROWS.append((name, value, target, passes))
+    print(f"{name:<58} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
+
+
+def rollouts(sizes, rounds: int) -> None:
+    for dimension, kernel, library, target in (
+        ("2D", rollout.make_hand_fused, rollout.make_needlejax, 1.1),
+        ("3D", rollout.make_hand_fused3, rollout.make_needlejax3, 1.5),
+    ):
+        rows = {"kernel": kernel(64), "needlejax": library(64)}
+        for n in sizes:
+            _, ratio = rollout.interleaved(rows, jnp.linspace(-1.0, 1.0, n), rounds)
+            value = ratio["needlejax"]
+            report(f"rollouts {dimension}, N = {n:,}: time / hand-fused kernel", value, f"<= {target}", value <= target)
+
+
+def planner(rounds: int) -> None:
+    ratios, _, _, same = plan.serial_rounds(rounds)
+    value = statistics.median(ratios)
+    report("planner, single obstacle: serial time / needlejax time", value, ">= 60 (same tree)", value >= 60 and same)
+
+
+def gradients(n: int, repeat: int) -> None:
+    needle, controls = nj.Needle(0.0468, 10.0), nj.controls([(1, 2.0), (-1, 2.0)])
+
+    def final_x(angles, amplitude):
+        psi = nj.PeriodicStretch(amplitude, 2.0)
+        entries = jnp.stack([jnp.zeros_like(angles), jnp.full_like(angles, 30.0), angles], axis=1)
+        return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[0])(entries)
+
+    forward = jax.jit(final_x)
+    reverse = jax.jit(jax.grad(lambda a, amplitude: jnp.sum(final_x(a, amplitude)), argnums=(0, 1)))
+    angles, amplitude = jnp.linspace(-0.5, 0.5, n), jnp.asarray(0.2)
+    rows = {"forward": lambda a: forward(a, amplitude), "reverse": lambda a: reverse(a, amplitude)}
+    _, ratio = rollout.interleaved(rows, angles, repeat)
+    value = ratio["reverse"]
+    report(f"gradients, N = {n:,}: reverse (angle + amplitude) / forward pass", value, "<= 5", value <= 5)
+
+
+def command(repeat: int, paths) -> None:
+    for name, command_s, library_s in plan.command_rows(repeat, paths):
+        value = command_s / library_s
+        passes = plan.command_passes(command_s, library_s)
+        report(f"command plan_seconds / library, {name}", value, "<= 1.2 or +5 ms", passes)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios (~45 s)")
+    args = parser.parse_args()
+    start = time.perf_counter()
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64{' (quick)' if args.quick else ''}")
+    print(f"{'ratio':<58} {'measured':>9}   {'target':<16} result")
+    if args.quick:
+        scenarios = [
+            ROOT / "scenarios" / f"{name}.toml" for name in ("plan_single_obstacle", "plan_complex_obstacle_found")
+        ]
+        rollouts([10_000], 3)
+        planner(3)
+        gradients(10_000, 3)
+        command(1, scenarios)
+    else:
+        rollouts([10_000, 100_000], 7)
+        planner(9)
+        gradients(10_000, 7)
+        command(3, None)
+    failed = [name for name, _, _, passes in ROWS if not passes]
+    print(f"{len(ROWS) - len(failed)}/{len(ROWS)} pass in {time.perf_counter() - start:.0f} s")
+    if failed:
+        print("failing: " + "; ".join(failed))
+
+
+if __name__ == "__main__":
+    main()
