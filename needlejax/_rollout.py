@@ -405,25 +405,20 @@ def _trajectory(psi, needle, controls, entry, t0, solver, min_determinant):
 
 
 def _run(compiled, where, psi, needle, controls, entry, t0, solver, min_determinant):
-    """`compiled` on the checked arguments. JAX's own words for forward mode through the
-    default adjoint ("can't apply forward-mode autodiff (jvp) to a custom_vjp function",
-    raised as the compiled rollout is differentiated) name neither the solver nor the fix."""
-    arguments = _arguments(where, psi, needle, controls, entry, t0, solver, min_determinant)
+    """`compiled` on the checked arguments, every number an array (a Python float would be a
+    static argument: a new value, a new compilation)."""
+    entry = _checked(where, psi, needle, controls, entry, t0, solver)
+    finite(f"{where}: min_determinant", min_determinant)
+    t0, min_determinant = jnp.asarray(t0, entry.dtype), jnp.asarray(min_determinant, entry.dtype)
     try:
-        return compiled(*arguments)
+        return compiled(psi, needle, controls, entry, t0, solver, min_determinant)
     except TypeError as error:
+        # JAX's own words for forward mode through the default adjoint ("can't apply
+        # forward-mode autodiff (jvp) to a custom_vjp function", raised as the compiled
+        # rollout is differentiated) name neither the solver nor the fix.
         if isinstance(solver, Adaptive) and "forward-mode" in str(error) and "custom_vjp" in str(error):
             raise TypeError(_FORWARD_MODE_HINT) from error
         raise
-
-
-def _arguments(where, psi, needle, controls, entry, t0, solver, min_determinant):
-    """The checked arguments, every number an array (a Python float would be a static
-    argument of the compiled rollout: a new value, a new compilation)."""
-    entry = _checked(where, psi, needle, controls, entry, t0, solver)
-    finite(f"{where}: min_determinant", min_determinant)
-    dtype = entry.dtype
-    return psi, needle, controls, entry, jnp.asarray(t0, dtype), solver, jnp.asarray(min_determinant, dtype)
 
 
 def simulate_endpoint(

@@ -316,12 +316,17 @@ def save_whole(save, out: str) -> None:
     import tempfile
 
     target = Path(out)
+    created = not target.exists()
     target.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=target, prefix=".needlejax-"))
     try:
         save(staging)
         for path in staging.iterdir():
             os.replace(path, target / path.name)
+    except BaseException:  # Ctrl-C or a failed save: a folder made for it goes too
+        if created:
+            shutil.rmtree(target, ignore_errors=True)
+        raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 

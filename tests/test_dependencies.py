@@ -30,7 +30,9 @@ def imported(folder: str) -> set[str]:
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names.add(node.module.split(".")[0])
     return (
-        names - set(sys.stdlib_module_names) - {"needlejax", "maps", "thesis", "baselines", "command", "planners"}
+        names
+        - set(sys.stdlib_module_names)
+        - {"needlejax", "maps", "thesis", "baselines", "command", "planners", "plan", "rollout"}
     )  # ours
 
 

@@ -222,7 +222,8 @@ def test_ctrl_c_ends_a_long_plan_at_once(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
     path = ROOT / "scenarios" / "plan_single_obstacle.toml"
     process = subprocess.Popen(
-        [*COMMAND, "plan", str(path), "--set", "planner.iterations=3000000", "--out", str(tmp_path / "out")],
+        [*COMMAND, "plan", str(path), "--set", "planner.iterations=3000000", "--set", 'planner.stop="budget"',
+         "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     time.sleep(8)

@@ -173,9 +173,10 @@ class PlanRun:
 
 def _one_step(problem: PlanningProblem) -> PlanningProblem:
     """The problem with its bounds shrunk to the entry's tip: every child leaves them, so the
-    tree ends after one step. Run once on a fresh executable, it pays the first call's setup
-    (about a millisecond on a 2-core CPU: buffers, the runtime's per-executable state), which
-    `plan_seconds` then leaves out, as the library's later calls do."""
+    tree ends after one step. Run before the timed plan, it compiles the first executable and
+    pays its first call's setup (about a millisecond on a 2-core CPU: buffers, the runtime's
+    per-executable state), which `plan_seconds` then leaves out, as the library's later
+    calls do."""
     tip = problem.needle.position(jnp.asarray(problem.entry))
     return eqx.tree_at(
         lambda p: p.workspace.bounds, problem, jnp.concatenate([tip, tip]).astype(problem.workspace.bounds.dtype)
