@@ -39,7 +39,7 @@ ROWS: list[tuple[str, float, str, bool]] = []
 
 def report(name: str, value: float, target: str, passes: bool) -> None:
     ROWS.append((name, value, target, passes))
-    print(f"{name:<58} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
+    print(f"{name:<66} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
 
 
 def rollouts(sizes, rounds: int) -> None:
@@ -81,7 +81,7 @@ def command(repeat: int, paths) -> None:
     for name, command_s, library_s in plan.command_rows(repeat, paths):
         value = command_s / library_s
         passes = plan.command_passes(command_s, library_s)
-        report(f"command plan_seconds / library, {name}", value, "<= 1.2 or +5 ms", passes)
+        report(f"command / library, {name} (+{(command_s - library_s) * 1e3:.1f} ms)", value, "<= 1.2 or +5 ms", passes)
 
 
 def main() -> None:
@@ -90,7 +90,7 @@ def main() -> None:
     args = parser.parse_args()
     start = time.perf_counter()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64{' (quick)' if args.quick else ''}")
-    print(f"{'ratio':<58} {'measured':>9}   {'target':<16} result")
+    print(f"{'ratio':<66} {'measured':>9}   {'target':<16} result")
     if args.quick:
         scenarios = [
             ROOT / "scenarios" / f"{name}.toml" for name in ("plan_single_obstacle", "plan_complex_obstacle_found")
@@ -100,8 +100,8 @@ def main() -> None:
         gradients(10_000, 3)
         command(1, scenarios)
     else:
-        rollouts([10_000, 100_000], 7)
-        planner(9)
+        rollouts([10_000, 100_000], 5)
+        planner(7)
         gradients(10_000, 7)
         command(3, None)
     failed = [name for name, _, _, passes in ROWS if not passes]

@@ -364,7 +364,14 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         return (q, t, status, clock + control.duration), saved
 
     entry_status = jnp.where(margin(t0, entry) > 0, Status.ok, Status.singular_map).astype(jnp.int32)
-    (q, t, status, _), saved = jax.lax.scan(segment, (entry, t0, entry_status, t0), controls)
+    carry = (entry, t0, entry_status, t0)
+    if jnp.shape(controls.duration)[0] == 1:
+        # One segment is not scanned: around diffrax's while loop, XLA's algebraic simplifier
+        # loops on a scan of one iteration (and logs "stuck in a circular simplification").
+        (q, t, status, _), saved = segment(carry, jax.tree.map(lambda leaf: leaf[0], controls))
+        saved = jax.tree.map(lambda leaf: leaf[None], saved)
+    else:
+        (q, t, status, _), saved = jax.lax.scan(segment, carry, controls)
     # A NaN from the map or a traced input ends as `nonfinite`: never as ok, nor as a fold.
     spoiled = ~jnp.all(jnp.isfinite(q)) | ~jnp.isfinite(needle.determinant(psi, q, t))
     return q, t, jnp.where(spoiled, Status.nonfinite, status).astype(jnp.int32), saved
