@@ -169,6 +169,17 @@ def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_plan_not_found_still_gets_its_figures(tmp_path):
+    """No path to draw: the tree, and the tissue and workspace moving for four periods."""
+    run_ = runs.plan_scenario(scenario.load(ROOT / "scenarios" / "plan_narrow_passage_blocked.toml"))
+    assert not bool(run_.plan.found) and run_.path() is None
+    written = plotting.save_plan(run_.plan, run_.problem, run_.edges(), None, tmp_path, period=12.0)
+    assert {p.name for p in written} == {"tree.png", "snapshots.png", "insertion.gif"}
+    gif = Image.open(tmp_path / "insertion.gif")
+    assert gif.n_frames == 4 * 12 + 1  # a frame a second of tissue time, and the end
+
+
+@pytest.mark.slow
 def test_figures_command_writes_every_figure(tmp_path):
     result = run("figures", ROOT / "scenarios" / "linear_stretch.toml", "--out", tmp_path)
     assert result.returncode == 0, result.stderr

@@ -159,7 +159,12 @@ class Scene:
 
 
 def _span(path, t0, end) -> tuple[float, float]:
-    """`t0` and `end`, by default the path's first and last valid times."""
+    """`t0` and `end`, by default the path's first and last valid times (with no path, as
+    when nothing was planned, both must be given)."""
+    if t0 is not None and end is not None:
+        return float(t0), float(end)
+    if path is None:
+        raise ValueError("with no path, give t0 and end: the times to show")
     t = np.asarray(path.t)[np.asarray(path.valid)]
     return (float(t[0]) if t0 is None else float(t0)), (float(t[-1]) if end is None else float(end))
 
