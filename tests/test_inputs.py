@@ -220,13 +220,15 @@ def test_ctrl_c_ends_a_long_plan_at_once(tmp_path):
     ends within a few seconds, not at the plan's end, with exit 130 and one line (no
     traceback, no crash of the abandoned computation at exit)."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
-    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
+    # Planned to its budget, this tree grows to 85,899 nodes (7 s of planning, 35 s with the
+    # compilation of each capacity it grows into): the signal lands in one or the other.
+    path = ROOT / "scenarios" / "plan_complex_obstacle_found.toml"
     process = subprocess.Popen(
         [*COMMAND, "plan", str(path), "--set", "planner.iterations=3000000", "--set", 'planner.stop="budget"',
          "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
-    time.sleep(8)
+    time.sleep(6)
     assert process.poll() is None, "the plan ended before the signal"
     process.send_signal(signal.SIGINT)
     start = time.time()

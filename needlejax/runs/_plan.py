@@ -192,7 +192,8 @@ more; up to this size that costs less than growing into it (the complex-obstacle
 
 class _CompiledCalls:
     """Runs each piece of the planner through `compiled`, adding up the seconds spent
-    compiling (a capacity the tree grows into) apart from the planning."""
+    compiling (a capacity the tree grows into) apart from the planning, and waits for each
+    interruptibly (`ready`: the loop then reads its stop reason at once)."""
 
     def __init__(self):
         self.compile_seconds = 0.0
@@ -200,7 +201,7 @@ class _CompiledCalls:
     def __call__(self, function: Callable, *args, **kwargs):
         executable, seconds = compiled(function, *args, **kwargs)
         self.compile_seconds += seconds
-        return executable(*args, **kwargs)
+        return ready(executable(*args, **kwargs))
 
 
 def plan_scenario(
@@ -237,12 +238,12 @@ def plan_scenario(
     # A fresh executable's first call, on a one-step tree, pays its setup (with a progress
     # bar there is none: it would move the bar).
     if on_step is None:
-        ready(growing(_one_step(problem), config, pieces, calls))
+        growing(_one_step(problem), config, pieces, calls)
     warm_up = time.perf_counter() - start
     phase("plan")
     compiling = calls.compile_seconds
     start = time.perf_counter()
-    planned = ready(growing(problem, config, pieces, calls))
+    planned = growing(problem, config, pieces, calls)  # each piece waited for by `calls`
     plan_seconds = time.perf_counter() - start - (calls.compile_seconds - compiling)
     compile_seconds = warm_up + calls.compile_seconds - compiling
     summary = PlanSummary.of(planned)
