@@ -81,7 +81,7 @@ def command(repeat: int, paths) -> None:
     for name, command_s, library_s in plan.command_rows(repeat, paths):
         value = command_s / library_s
         passes = plan.command_passes(command_s, library_s)
-        report(f"command / library, {name} (+{(command_s - library_s) * 1e3:.1f} ms)", value, "<= 1.2 or +5 ms", passes)
+        report(f"command / library, {name} ({(command_s - library_s) * 1e3:+.1f} ms)", value, "<= 1.2 or +5 ms", passes)
 
 
 def main() -> None:
