@@ -206,17 +206,26 @@ def main(argv: list[str] | None = None) -> int:
         interrupted (Ctrl-C: one line, no traceback; temporary files are removed on the way
         out and `--out` is written whole or not at all).
     """
+    from .runs._io import interrupted
+
     try:
-        return _main(argv)
+        status = _main(argv)
+        if not interrupted():
+            return status
     except KeyboardInterrupt:
-        print("needlejax: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        pass
+    # Also when the interrupt's exception was lost on the way (`runs._io.catch_interrupts`).
+    print("needlejax: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 def command() -> None:
     """The `needlejax` executable: `main`, then exit with its status. After Ctrl-C the process
     ends at once (`os._exit`): a compilation or computation it abandoned may still run in
     XLA's threads, and the interpreter's teardown would wait for it, or crash under it."""
+    from .runs._io import catch_interrupts
+
+    catch_interrupts()
     status = main()
     if status == EXIT_INTERRUPTED:
         sys.stdout.flush()
@@ -319,8 +328,12 @@ def save_whole(save, out: str) -> None:
     created = not target.exists()
     target.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=target, prefix=".needlejax-"))
+    from .runs._io import interrupted
+
     try:
         save(staging)
+        if interrupted():  # a Ctrl-C whose exception was lost on the way: nothing goes in
+            raise KeyboardInterrupt
         for path in staging.iterdir():
             os.replace(path, target / path.name)
     except BaseException:  # Ctrl-C or a failed save: a folder made for it goes too

@@ -12,7 +12,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from command import COMMAND, ROOT, run_json
+from command import COMMAND, ROOT, run, run_json
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -271,3 +271,21 @@ def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating():
         "plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--set", "planner.capacity=1073741824"
     )
     assert result.returncode == 2 and "GB available" in output["error"]
+
+
+def test_an_interrupt_whose_exception_was_lost_still_ends_the_command(monkeypatch, tmp_path):
+    """Ctrl-C raised inside a garbage-collection callback is printed and lost by Python; the
+    flag the command's handler sets is checked at every wait, and before `--out` is filled:
+    the run ends as interrupted, with nothing written."""
+    import threading
+
+    from needlejax.runs import _io
+
+    flag = threading.Event()
+    flag.set()  # as the handler leaves it
+    monkeypatch.setattr(_io, "_INTERRUPTED", flag)
+    with pytest.raises(KeyboardInterrupt):
+        _io.interruptible(lambda: 1)  # the work finished; the interrupt still counts
+    result = run("simulate", BEVEL, "--out", tmp_path / "out")
+    assert result.returncode == 130 and result.stderr.strip().splitlines()[-1] == "needlejax: interrupted"
+    assert not (tmp_path / "out").exists()

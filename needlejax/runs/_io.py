@@ -3,6 +3,8 @@ writing files atomically, and the JSON the results are made of."""
 
 import json
 import os
+import signal
+import sys
 import tempfile
 import threading
 import time
@@ -53,6 +55,39 @@ def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]
     return compiled, time.perf_counter() - start
 
 
+_INTERRUPTED = threading.Event()
+"""Set by `catch_interrupts`' handler: Ctrl-C was pressed."""
+
+
+def catch_interrupts() -> None:
+    """Make Ctrl-C stick (the command calls this; the library installs no handler). Python's
+    own handler raises `KeyboardInterrupt` wherever the main thread is, and raised inside a
+    garbage-collection callback (JAX registers one) it is printed as "Exception ignored" with
+    a traceback, and lost: the run went on to the end. This handler also sets a flag, which
+    every `interruptible` wait checks, so a lost exception is raised again there (and its
+    "Exception ignored" report is not printed)."""
+
+    def handler(signum, frame):
+        _INTERRUPTED.set()
+        raise KeyboardInterrupt
+
+    def unraisable(report, default=sys.unraisablehook):
+        if not issubclass(report.exc_type, KeyboardInterrupt):  # that one the flag carries
+            default(report)
+
+    signal.signal(signal.SIGINT, handler)
+    sys.unraisablehook = unraisable
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C was pressed since `catch_interrupts`.
+
+    Returns:
+        The flag.
+    """
+    return _INTERRUPTED.is_set()
+
+
 def interruptible(function: Callable, *args, **kwargs) -> Any:
     """`function(*args, **kwargs)` run on a worker thread while this one waits, so that Ctrl-C
     ends the wait at once. A compilation or a computation in XLA holds the calling thread
@@ -80,7 +115,11 @@ def interruptible(function: Callable, *args, **kwargs) -> Any:
             done.set()
 
     threading.Thread(target=work, daemon=True).start()
-    done.wait()
+    while not done.wait(0.05):
+        if interrupted():
+            raise KeyboardInterrupt
+    if interrupted():
+        raise KeyboardInterrupt
     if "error" in outcome:
         raise outcome["error"]
     return outcome["value"]
