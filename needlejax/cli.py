@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         interrupted (Ctrl-C: one line, no traceback; temporary files are removed on the way
         out and `--out` is written whole or not at all).
     """
-    from .runs._io import interrupted
+    from ._interrupts import interrupted
 
     try:
         status = _main(argv)
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             return status
     except KeyboardInterrupt:
         pass
-    # Also when the interrupt's exception was lost on the way (`runs._io.catch_interrupts`).
+    # Also when the interrupt's exception was lost on the way (`_interrupts.catch_interrupts`).
     print("needlejax: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
 
@@ -223,7 +223,7 @@ def command() -> None:
     """The `needlejax` executable: `main`, then exit with its status. After Ctrl-C the process
     ends at once (`os._exit`): a compilation or computation it abandoned may still run in
     XLA's threads, and the interpreter's teardown would wait for it, or crash under it."""
-    from .runs._io import catch_interrupts
+    from ._interrupts import catch_interrupts
 
     catch_interrupts()
     status = main()
@@ -328,7 +328,7 @@ def save_whole(save, out: str) -> None:
     created = not target.exists()
     target.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=target, prefix=".needlejax-"))
-    from .runs._io import interrupted
+    from ._interrupts import interrupted
 
     try:
         save(staging)

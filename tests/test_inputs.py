@@ -279,11 +279,12 @@ def test_an_interrupt_whose_exception_was_lost_still_ends_the_command(monkeypatc
     the run ends as interrupted, with nothing written."""
     import threading
 
+    from needlejax import _interrupts
     from needlejax.runs import _io
 
     flag = threading.Event()
     flag.set()  # as the handler leaves it
-    monkeypatch.setattr(_io, "_INTERRUPTED", flag)
+    monkeypatch.setattr(_interrupts, "_INTERRUPTED", flag)
     with pytest.raises(KeyboardInterrupt):
         _io.interruptible(lambda: 1)  # the work finished; the interrupt still counts
     result = run("simulate", BEVEL, "--out", tmp_path / "out")

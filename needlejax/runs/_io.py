@@ -3,8 +3,6 @@ writing files atomically, and the JSON the results are made of."""
 
 import json
 import os
-import signal
-import sys
 import tempfile
 import threading
 import time
@@ -15,6 +13,8 @@ from typing import Any
 import equinox as eqx
 import jax
 import numpy as np
+
+from .._interrupts import interrupted
 
 
 class RunError(ValueError):
@@ -53,39 +53,6 @@ def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]
     start = time.perf_counter()
     compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile)
     return compiled, time.perf_counter() - start
-
-
-_INTERRUPTED = threading.Event()
-"""Set by `catch_interrupts`' handler: Ctrl-C was pressed."""
-
-
-def catch_interrupts() -> None:
-    """Make Ctrl-C stick (the command calls this; the library installs no handler). Python's
-    own handler raises `KeyboardInterrupt` wherever the main thread is, and raised inside a
-    garbage-collection callback (JAX registers one) it is printed as "Exception ignored" with
-    a traceback, and lost: the run went on to the end. This handler also sets a flag, which
-    every `interruptible` wait checks, so a lost exception is raised again there (and its
-    "Exception ignored" report is not printed)."""
-
-    def handler(signum, frame):
-        _INTERRUPTED.set()
-        raise KeyboardInterrupt
-
-    def unraisable(report, default=sys.unraisablehook):
-        if not issubclass(report.exc_type, KeyboardInterrupt):  # that one the flag carries
-            default(report)
-
-    signal.signal(signal.SIGINT, handler)
-    sys.unraisablehook = unraisable
-
-
-def interrupted() -> bool:
-    """Whether Ctrl-C was pressed since `catch_interrupts`.
-
-    Returns:
-        The flag.
-    """
-    return _INTERRUPTED.is_set()
 
 
 def interruptible(function: Callable, *args, **kwargs) -> Any:
