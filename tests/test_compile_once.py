@@ -5,9 +5,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import optax
 import pytest
+from command import ROOT
 
 import needlejax as nj
-from needlejax import _optimize, _rollout
+from needlejax import _optimize, _rollout, runs, scenario
 
 NEEDLE = nj.Needle(curvature=0.0468, speed=10.0)
 CONTROLS = nj.controls([(1, 1.0), (-1, 1.0)])
@@ -96,11 +97,7 @@ def planner_traces():
 def test_the_command_plans_a_shipped_scenario_at_one_capacity():
     """Every node of the budget fits one array: one executable, and a second run of the same
     shapes with another seed compiles nothing."""
-    from pathlib import Path
-
-    from needlejax import runs, scenario
-
-    path = Path(__file__).parent.parent / "scenarios" / "plan_complex_obstacle_found.toml"
+    path = ROOT / "scenarios" / "plan_complex_obstacle_found.toml"
     first = runs.plan_scenario(scenario.load(path))
     before = planner_traces()
     second = runs.plan_scenario(scenario.load(path, ["planner.seed=7"]))
@@ -113,15 +110,12 @@ def test_the_command_plans_a_shipped_scenario_at_one_capacity():
 def test_the_command_grows_a_tree_without_compiling_again(monkeypatch):
     """A budget too large for one array grows as `plan` grows it, each capacity compiled
     once: a second run traces nothing, and the tree is the library's."""
-    from pathlib import Path
-
-    from needlejax import runs, scenario
     from needlejax._planning import problem
     from needlejax.runs import _plan
 
     monkeypatch.setattr(problem, "INITIAL_CAPACITY", 256)
     monkeypatch.setattr(_plan, "FULL_CAPACITY", 0)
-    path = Path(__file__).parent.parent / "scenarios" / "plan_single_obstacle.toml"
+    path = ROOT / "scenarios" / "plan_single_obstacle.toml"
     runs.plan_scenario(scenario.load(path))
     before = planner_traces()
     loaded = scenario.load(path, ["planner.seed=3"])

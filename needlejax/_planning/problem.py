@@ -190,7 +190,7 @@ class PlanningProblem(eqx.Module):
         finite("PlanningProblem.segment_times", self.segment_times, positive=True)
         finite("PlanningProblem.clearance", self.clearance, nonnegative=True)
         bias = concrete(self.goal_bias)
-        if bias is not None and not (np.all(np.isfinite(bias)) and np.all((bias >= 0) & (bias <= 1))):
+        if bias is not None and not np.all((bias >= 0) & (bias <= 1)):  # NaN fails both
             raise InputError("PlanningProblem.goal_bias", "a probability in [0, 1]", bias)
 
 

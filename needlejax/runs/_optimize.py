@@ -356,9 +356,9 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     chosen, chosen_check = _take(insertions, best), _take(checks, best)
 
     phase("refine")
-    arguments = (psi, needle, chosen, objective, refine, settings["steps"])
-    executable, refine_compile = compiled(_refine, *arguments, **_optimizer(settings))
-    refined, descent = executable(*arguments, **_optimizer(settings))
+    arguments, optimizer = (psi, needle, chosen, objective, refine, settings["steps"]), _optimizer(settings)
+    executable, refine_compile = compiled(_refine, *arguments, **optimizer)
+    refined, descent = ready(executable(*arguments, **optimizer))
     refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
 
     def distance(check):
