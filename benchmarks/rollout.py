@@ -259,10 +259,10 @@ def sweep_rounds(kernel, rounds: int) -> None:
     print("\nneedlejax simulate --sweep entry.angle=-1:1:N on scenarios/periodic_bevel.toml (this case, from y = 30)")
     print(f"  medians of {rounds} rounds: walls {small:.2f} s (N = 1,000) and {large:.2f} s (N = 101,000);")
     print(f"  reported seconds at N = 101,000: {reported:.3f} s; the kernel on the same rows: {kernel_s:.3f} s")
-    print(f"  reported seconds / kernel: {statistics.median(seconds_ratio):.2f}x (target <= 1.15)")
+    print(f"  reported seconds / kernel: {statistics.median(seconds_ratio):.2f}x (target <= 1.1)")
     print(
         f"  wall per extra row, (T(101,000) - T(1,000)) / 100,000, / the kernel's per row: "
-        f"{statistics.median(row_ratio):.2f}x (target <= 1.15)"
+        f"{statistics.median(row_ratio):.2f}x (target <= 1.1)"
     )
 
 
