@@ -28,6 +28,7 @@ from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
 from ._results import Endpoint, Status, TipPath
+from ._tissue import components
 
 # --- fixed-step methods ---------------------------------------------------------------------
 
@@ -243,7 +244,8 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
     def rate(s, y):
         if isinstance(y, _Components):
             k, det = needle.rate(psi, control, jnp.stack(y.parts), s)
-            return _Components(tuple(k)), det
+            # Split, not iterated: reverse mode turns each index into a pad of the whole rate.
+            return _Components(components(k)), det
         return needle.rate(psi, control, y, s)
 
     def advance(y, s, status, i):
@@ -330,16 +332,16 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
         )
 
         def step(carry, i):
-            components, s, status = carry
-            y, s, status, moving = advance(components, s, status, i)
+            parts, s, status = carry
+            y, s, status, moving = advance(parts, s, status, i)
             return (y, s, status), (s, jnp.stack(y), moving) if save else None
 
         # The state is carried component by component: under vmap each is one array over
         # the batch, which XLA-CPU fuses like a hand-written kernel (an (N, n) carry runs
         # ~1.3x slower, benchmarks/rollout.py).
         carry = (tuple(q), t, status)
-        (components, t, status), saved = jax.lax.scan(step, carry, jnp.arange(solver.steps, dtype=dtype))
-        q = jnp.stack(components)
+        (parts, t, status), saved = jax.lax.scan(step, carry, jnp.arange(solver.steps, dtype=dtype))
+        q = jnp.stack(parts)
         status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)
         return q, t, status.astype(jnp.int32), saved
 

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from ._custom_types import Matrix, Point, Scalar, ScalarLike, TissueMap
@@ -49,6 +50,23 @@ def _dimension(p: Point) -> int:
     return p.shape[0]
 
 
+def components(p: Point) -> tuple[Scalar, ...]:
+    """The coordinates of `p` as scalars, split rather than indexed.
+
+    Reverse mode turns a split into one concatenation of the coordinates' cotangents; an
+    index becomes a pad, and the pads' sum a kernel that XLA-CPU fuses with everything that
+    feeds it, reading every saved residual. The built-in maps and the motion models take
+    their coordinates so.
+
+    Args:
+        p: a point or vector, shape `(d,)`.
+
+    Returns:
+        Its `d` coordinates.
+    """
+    return tuple(jnp.squeeze(x, 0) for x in jax.lax.split(p, (1,) * p.shape[0]))
+
+
 def _axis(value) -> int:
     if value not in (0, 1, 2):
         raise ValueError(f"axis must be 0, 1 or 2, got {value!r}")
@@ -60,7 +78,7 @@ def _stretched(p: Point, axis: int, factor) -> Point:
     d = _dimension(p)
     if axis >= d:
         raise ValueError(f"axis {axis} is outside a {d}D point")
-    return jnp.stack([factor * p[i] if i == axis else p[i] for i in range(d)])
+    return jnp.stack([factor * x if i == axis else x for i, x in enumerate(components(p))])
 
 
 class Scale(AbstractMap):
@@ -82,7 +100,7 @@ class Scale(AbstractMap):
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
         factors = (self.sx, self.sy, self.sz)
-        return jnp.stack([factors[i] * p[i] for i in range(_dimension(p))])
+        return jnp.stack([factors[i] * x for i, x in zip(range(_dimension(p)), components(p), strict=True)])
 
 
 class LinearStretch(AbstractMap):
@@ -153,8 +171,9 @@ class Breathing(AbstractMap):
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
         phase = jnp.sin(0.5 * self.omega * t)
-        lift = self.amplitude * phase * phase * jnp.exp(-(p[0] * p[0] + p[1] * p[1]) / (self.width * self.width))
-        return jnp.stack([p[0], p[1], p[2] + lift])
+        x, y, z = components(p)
+        lift = self.amplitude * phase * phase * jnp.exp(-(x * x + y * y) / (self.width * self.width))
+        return jnp.stack([x, y, z + lift])
 
 
 class FunctionMap(AbstractMap):
@@ -200,6 +219,30 @@ def jacobian(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:
         `J` (dimensionless, d×d).
     """
     return jax.jacfwd(psi, argnums=0)(p, t)
+
+
+def jacobian_columns(psi: TissueMap, p: Point | tuple, t: ScalarLike) -> tuple[Point, ...]:
+    """The columns of `J = ∂psi/∂p`, one forward-mode derivative per canonical axis.
+
+    The same numbers as `jacobian`, cheaper inside a batched rollout. The unit tangents are
+    constants that XLA folds into each column, where `jax.jacfwd`'s `vmap` over them leaves
+    an `(N, d, d)` array under the batch's `vmap`. Each derivative starts from its own stack
+    of `p`'s coordinates, so that reverse mode sums their cotangents coordinate by
+    coordinate, not as `d`-vectors (3D rollouts: 1.9x the hand-fused kernel's time against
+    1.4x; their reverse-mode gradient 19x a forward pass against 9.5x; `benchmarks/rollout.py`,
+    `benchmarks/check.py`).
+
+    Args:
+        psi: the tissue map.
+        p: canonical point, cm: an array, or its coordinates.
+        t: time, s.
+
+    Returns:
+        `(∂psi/∂p_0, ..., ∂psi/∂p_{d-1})`, each a `(d,)` array (dimensionless).
+    """
+    coordinates = p if isinstance(p, tuple) else components(p)
+    axes = np.eye(len(coordinates), dtype=jnp.result_type(*coordinates))
+    return tuple(jax.jvp(lambda r: psi(r, t), (jnp.stack(coordinates),), (axis,))[1] for axis in axes)
 
 
 def jacobian_rate(psi: TissueMap, p: Point, t: ScalarLike) -> Matrix:

@@ -6,7 +6,7 @@ import pytest
 from maps import ALL, Swirl, breathing_bulge
 
 import needlejax as nj
-from needlejax._tissue import as_map, velocity
+from needlejax._tissue import as_map, jacobian_columns, velocity
 from needlejax.scenario import map_parameters, resolve_map
 
 
@@ -37,6 +37,22 @@ def test_jacobian_rate_is_partial_at_fixed_point():
     np.testing.assert_allclose(nj.jacobian_rate(psi, p, t), fd, rtol=1e-7, atol=1e-9)
     fd_velocity = (psi(p, t + h) - psi(p, t - h)) / (2 * h)
     np.testing.assert_allclose(velocity(psi, p, t), fd_velocity, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "psi, p",
+    [
+        *[(ALL[name], jnp.array([1.0, -2.5])) for name in sorted(ALL)],
+        (nj.Breathing(1.5, 1.3, 10.0), jnp.array([1.0, -2.0, 0.5])),
+        (nj.PeriodicStretch(0.2, 2.0, axis=2), jnp.array([1.0, -2.0, 0.5])),
+        (lambda p, t: jnp.stack([p[0] + t * p[1] ** 2, jnp.sin(p[1]) + p[2], p[2] * p[0]]), jnp.array([0.3, 0.4, 2.0])),
+    ],
+)
+def test_jacobian_columns_are_the_columns_of_the_jacobian(psi, p):
+    """The rollouts' J, a jvp per axis, is jax.jacfwd's, in the plane and in space."""
+    columns = eqx.filter_jit(jacobian_columns)(as_map(psi), p, 0.7)
+    assert len(columns) == p.shape[0]
+    np.testing.assert_allclose(jnp.stack(columns, axis=1), nj.jacobian(psi, p, 0.7), rtol=1e-15, atol=1e-15)
 
 
 @pytest.mark.parametrize("name", sorted(ALL))

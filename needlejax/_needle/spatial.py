@@ -25,7 +25,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, finite
 from .._results import Endpoint, TipPath
-from .._tissue import jacobian
+from .._tissue import components, jacobian_columns
 from ._body import _length, _piece_starts
 from .base import AbstractNeedle, check_durations, check_needle
 
@@ -88,11 +88,12 @@ def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> 
 
 
 def _vector(a):
-    return a[0], a[1], a[2]
+    return a if isinstance(a, tuple) else components(a)
 
 
-def _columns(J):
-    return tuple((J[0, j], J[1, j], J[2, j]) for j in range(3))
+def _columns(psi, p, t):
+    """`J`'s columns as 3-vectors of scalars, `p` an array or its coordinates."""
+    return tuple(_vector(column) for column in jacobian_columns(psi, p, t))
 
 
 def _dot(a, b):
@@ -197,28 +198,31 @@ class Needle(AbstractNeedle):
             raise InputError(f"{where}: controls.insert", "0 (a pause) or 1 (inserting)", insert)
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        p, tangent, bevel = q[:3], _vector(q[3:6]), _vector(q[6:9])
+        # The state as nine scalars, and the map evaluated at a fresh stack of the position's
+        # coordinates each time: reverse mode then sums cotangents scalar by scalar, where
+        # slices of one (9,) state summed padded (9,)- and (3,)-vectors in kernels that read
+        # every saved residual (the gradient 2x slower; benchmarks/check.py).
+        coordinates = components(q)
+        p, tangent, bevel = coordinates[:3], coordinates[3:6], coordinates[6:9]
+        t_c, b_c = jnp.stack(tangent), jnp.stack(bevel)
 
         def second(direction):  # D²psi[t_c, direction] = D_pJ[t_c] direction
             def first(p_):
                 return jax.jvp(lambda r: psi(r, t), (p_,), (direction,))[1]
 
-            return jax.jvp(first, (p,), (q[3:6],))[1]
+            return components(jax.jvp(first, (jnp.stack(p),), (t_c,))[1])
 
-        J = jacobian(psi, p, t)
-        bend_t, bend_b = second(q[3:6]), second(q[6:9])
         # Materialised once: XLA-CPU would otherwise copy the map's derivatives (an exp, a sin)
         # into every consumer's fusion, 2x the time (benchmarks/rollout.py, 3D table).
-        J, bend_t, bend_b = jax.lax.optimization_barrier((J, bend_t, bend_b))
-        columns = _columns(J)
+        columns, bend_t, bend_b = jax.lax.optimization_barrier((_columns(psi, p, t), second(t_c), second(b_c)))
         inverse, det = _inverse(columns)
         length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
         kv = self.curvature * self.speed
         step = self.speed / length
-        a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, _vector(bend_t)))))
+        a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, bend_t))))
         tdot = _sub(a, _scale(_dot(tangent, a), tangent))  # keeps |t_c| = 1
         turn = _add(_scale(-kv, t_r), _scale(control.spin, _cross(t_r, n_r)))
-        bdot = inverse(_sub(_scale(width, turn), _scale(step, _vector(bend_b))))
+        bdot = inverse(_sub(_scale(width, turn), _scale(step, bend_b)))
         # insert = 0 is a pause: not inserted, the tip holds its canonical state. Materialised
         # as one array: its nine components share the frame and J⁻¹, which XLA-CPU otherwise
         # recomputes in each component's fusion when a fixed-step method reads them one by one
@@ -237,7 +241,7 @@ class Needle(AbstractNeedle):
             The real configuration, 9 numbers (cm; unit; unit).
         """
         p = q[:3]
-        _, t_r, _, n_r = _frame(_columns(jacobian(psi, p, t)), _vector(q[3:6]), _vector(q[6:9]))
+        _, t_r, _, n_r = _frame(_columns(psi, p, t), _vector(q[3:6]), _vector(q[6:9]))
         return jnp.concatenate([psi(p, t), jnp.stack(t_r), jnp.stack(n_r)])
 
     def position(self, q: State) -> Point:
@@ -270,7 +274,7 @@ class Needle(AbstractNeedle):
             The state with its bevel rolled.
         """
         p = q[:3]
-        columns = _columns(jacobian(psi, p, t))
+        columns = _columns(psi, p, t)
         _, t_r, _, n_r = _frame(columns, _vector(q[3:6]), _vector(q[6:9]))
         rolled = _add(_scale(jnp.cos(control.roll), n_r), _scale(jnp.sin(control.roll), _cross(t_r, n_r)))
         return jnp.concatenate([p, q[3:6], jnp.stack(_inverse(columns)[0](rolled))])
