@@ -6,13 +6,15 @@ bug to find.
   `rollout.py`, 2D (periodic stretch) and 3D (`Breathing`); target <= 1.1x and <= 1.5x;
 - the planner: the single-obstacle plan against the frozen serial implementation of
   `baselines.py`, interleaved rounds; target >= 60x;
-- gradients: the reverse-mode gradient of the final tip's x by the entry angle and the map's
-  amplitude together, at N = 10⁴, against a forward pass; target <= 5x (issue #26);
+- gradients, 2D (periodic stretch) and 3D (`Breathing`), at N = 10⁴, against a forward
+  pass: one forward-mode tangent (the entry angle), target <= 3x; the reverse-mode gradient
+  of the final tip's x (2D) or z (3D) by the entry angle and the map's amplitude together,
+  target <= 5x;
 - the command: `needlejax plan --json`'s `plan_seconds` (a fresh process) against the
   library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms.
 
-    python benchmarks/check.py            # ~3 minutes on two cores
-    python benchmarks/check.py --quick    # ~45 s: N = 10⁴, few rounds, two scenarios
+    python benchmarks/check.py            # ~4 minutes on two cores
+    python benchmarks/check.py --quick    # ~95 s: N = 10⁴, few rounds, two scenarios
 """
 
 import argparse
@@ -39,7 +41,7 @@ ROWS: list[tuple[str, float, str, bool]] = []
 
 def report(name: str, value: float, target: str, passes: bool) -> None:
     ROWS.append((name, value, target, passes))
-    print(f"{name:<66} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
+    print(f"{name:<70} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
 
 
 def rollouts(sizes, rounds: int) -> None:
@@ -60,21 +62,37 @@ def planner(rounds: int) -> None:
     report("planner, single obstacle: serial time / needlejax time", value, ">= 60 (same tree)", value >= 60 and same)
 
 
-def gradients(n: int, repeat: int) -> None:
+def _final_2d(angles, amplitude):
+    """The final real x of insertions from (0, 30) at `angles`, periodic stretch of `amplitude`."""
     needle, controls = nj.Needle(0.0468, 10.0), nj.controls([(1, 2.0), (-1, 2.0)])
+    psi = nj.PeriodicStretch(amplitude, 2.0)
+    entries = jnp.stack([jnp.zeros_like(angles), jnp.full_like(angles, 30.0), angles], axis=1)
+    return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[0])(entries)
 
-    def final_x(angles, amplitude):
-        psi = nj.PeriodicStretch(amplitude, 2.0)
-        entries = jnp.stack([jnp.zeros_like(angles), jnp.full_like(angles, 30.0), angles], axis=1)
-        return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[0])(entries)
 
-    forward = jax.jit(final_x)
-    reverse = jax.jit(jax.grad(lambda a, amplitude: jnp.sum(final_x(a, amplitude)), argnums=(0, 1)))
-    angles, amplitude = jnp.linspace(-0.5, 0.5, n), jnp.asarray(0.2)
-    rows = {"forward": lambda a: forward(a, amplitude), "reverse": lambda a: reverse(a, amplitude)}
-    _, ratio = rollout.interleaved(rows, angles, repeat)
-    value = ratio["reverse"]
-    report(f"gradients, N = {n:,}: reverse (angle + amplitude) / forward pass", value, "<= 5", value <= 5)
+def _final_3d(elevations, amplitude):
+    """The final real z of `rollout.py`'s 3D case at `elevations`, breathing of `amplitude`."""
+    _, needle, controls = rollout._problem3()
+    psi = nj.Breathing(amplitude, rollout.B_OMEGA, rollout.B_WIDTH)
+    entries = rollout.breathing_entries(elevations)
+    return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[2])(entries)
+
+
+def gradients(n: int, repeat: int) -> None:
+    for dimension, final, amplitude in (("2D", _final_2d, 0.2), ("3D", _final_3d, rollout.B_AMPLITUDE)):
+        amplitude = jnp.asarray(amplitude)
+        forward = jax.jit(final)
+        tangent = jax.jit(lambda a, f=final, m=amplitude: jax.jvp(lambda b: f(b, m), (a,), (jnp.ones_like(a),))[1])
+        reverse = jax.jit(jax.grad(lambda a, m, f=final: jnp.sum(f(a, m)), argnums=(0, 1)))
+        rows = {
+            "forward": lambda a, f=forward, m=amplitude: f(a, m),
+            "tangent": tangent,
+            "reverse": lambda a, f=reverse, m=amplitude: f(a, m),
+        }
+        _, ratio = rollout.interleaved(rows, jnp.linspace(-0.5, 0.5, n), repeat)
+        name = f"gradients {dimension}, N = {n:,}"
+        report(f"{name}: forward mode (one tangent) / forward pass", ratio["tangent"], "<= 3", ratio["tangent"] <= 3)
+        report(f"{name}: reverse (angle + amplitude) / forward pass", ratio["reverse"], "<= 5", ratio["reverse"] <= 5)
 
 
 def command(repeat: int, paths) -> None:
@@ -86,11 +104,11 @@ def command(repeat: int, paths) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios (~45 s)")
+    parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios (~95 s)")
     args = parser.parse_args()
     start = time.perf_counter()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64{' (quick)' if args.quick else ''}")
-    print(f"{'ratio':<66} {'measured':>9}   {'target':<16} result")
+    print(f"{'ratio':<70} {'measured':>9}   {'target':<16} result")
     if args.quick:
         scenarios = [
             ROOT / "scenarios" / f"{name}.toml" for name in ("plan_single_obstacle", "plan_complex_obstacle_found")
