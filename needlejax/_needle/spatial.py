@@ -201,7 +201,7 @@ class Needle(AbstractNeedle):
         # The state as nine scalars, and the map evaluated at a fresh stack of the position's
         # coordinates each time: reverse mode then sums cotangents scalar by scalar, where
         # slices of one (9,) state summed padded (9,)- and (3,)-vectors in kernels that read
-        # every saved residual (the gradient 2x slower; benchmarks/check.py).
+        # every saved residual (the gradient 1.5-2x slower; benchmarks/check.py).
         coordinates = components(q)
         p, tangent, bevel = coordinates[:3], coordinates[3:6], coordinates[6:9]
         t_c, b_c = jnp.stack(tangent), jnp.stack(bevel)
