@@ -15,6 +15,7 @@ real configuration and its tip position are the model's. Write one trajectory, b
 """
 
 import abc
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -28,7 +29,7 @@ from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
 from ._results import Endpoint, Status, TipPath
-from ._tissue import components
+from ._tissue import as_map, components
 
 # --- fixed-step methods ---------------------------------------------------------------------
 
@@ -235,6 +236,22 @@ def _as_dtype(leaf, dtype):
     return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
 
 
+@functools.partial(jax.checkpoint, prevent_cse=False)  # in a scan, which already keeps stages apart
+def _rate_by_parts(needle, psi, control, parts, s):
+    """The model's rate at the state of components `parts`, as components.
+
+    Recomputed, not saved, in reverse mode: the backward pass keeps a stage's inputs, not
+    its ~70 (2D) to ~135 (3D) intermediates, whose writes and reads were most of a
+    gradient's time (2D: 6.2x a forward pass -> 3.7x; 3D: 9-13x -> 7x; benchmarks/check.py).
+    Components in and out, each one array over the batch: a stacked state would enter the
+    rematerialised rate with its batch axis moved first, and the forward pass would run
+    1.2-1.45x slower. Split, not iterated: reverse mode turns an index into a pad of the
+    whole rate. `psi` is a pytree here (`as_map`).
+    """
+    k, det = needle.rate(psi, control, jnp.stack(parts), s)
+    return components(k), det
+
+
 def _fixed_step(needle, psi, control, method, t, duration, count, min_determinant):
     """One fixed step of a segment from `t` lasting `duration` in `count` steps, as a function
     of the state, the step's start time, the status and the step's number; steps from
@@ -243,9 +260,8 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
 
     def rate(s, y):
         if isinstance(y, _Components):
-            k, det = needle.rate(psi, control, jnp.stack(y.parts), s)
-            # Split, not iterated: reverse mode turns each index into a pad of the whole rate.
-            return _Components(components(k)), det
+            k, det = _rate_by_parts(needle, as_map(psi), control, y.parts, s)
+            return _Components(k), det
         return needle.rate(psi, control, y, s)
 
     def advance(y, s, status, i):

@@ -229,7 +229,7 @@ def jacobian_columns(psi: TissueMap, p: Point | tuple, t: ScalarLike) -> tuple[P
     an `(N, d, d)` array under the batch's `vmap`. Each derivative starts from its own stack
     of `p`'s coordinates, so that reverse mode sums their cotangents coordinate by
     coordinate, not as `d`-vectors (3D rollouts: 1.9x the hand-fused kernel's time against
-    1.3-1.4x; their reverse-mode gradient 19x a forward pass against 9-13x; `benchmarks/rollout.py`,
+    1.3-1.4x; with the split coordinates, their reverse-mode gradient 19x a forward pass against 9-13x; `benchmarks/rollout.py`,
     `benchmarks/check.py`).
 
     Args:
