@@ -99,8 +99,9 @@ class Scale(AbstractMap):
     """Scale factor along z (3D only)."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
-        factors = (self.sx, self.sy, self.sz)
-        return jnp.stack([factors[i] * x for i, x in zip(range(_dimension(p)), components(p), strict=True)])
+        _dimension(p)  # refuses a point that is neither planar nor spatial
+        factors = (self.sx, self.sy, self.sz)  # a planar point leaves sz unused
+        return jnp.stack([factor * x for factor, x in zip(factors, components(p), strict=False)])
 
 
 class LinearStretch(AbstractMap):
@@ -228,9 +229,9 @@ def jacobian_columns(psi: TissueMap, p: Point | tuple, t: ScalarLike) -> tuple[P
     constants that XLA folds into each column, where `jax.jacfwd`'s `vmap` over them leaves
     an `(N, d, d)` array under the batch's `vmap`. Each derivative starts from its own stack
     of `p`'s coordinates, so that reverse mode sums their cotangents coordinate by
-    coordinate, not as `d`-vectors (3D rollouts: 1.9x the hand-fused kernel's time against
-    1.3-1.4x; with the split coordinates, their reverse-mode gradient 19x a forward pass against 9-13x; `benchmarks/rollout.py`,
-    `benchmarks/check.py`).
+    coordinate, not as `d`-vectors. 3D rollouts: 1.9x the hand-fused kernel's time against
+    1.3-1.4x; with the split coordinates, their reverse-mode gradient 19x a forward pass
+    against 9-13x (`benchmarks/rollout.py`, `benchmarks/check.py`).
 
     Args:
         psi: the tissue map.
