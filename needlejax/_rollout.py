@@ -246,7 +246,7 @@ def _rate_by_parts(needle, psi, control, parts, s):
     Components in and out, each one array over the batch: a stacked state would enter the
     rematerialised rate with its batch axis moved first, and the forward pass would run
     1.2-1.45x slower. Split, not iterated: reverse mode turns an index into a pad of the
-    whole rate. `psi` is a pytree here (`as_map`).
+    whole rate. `psi` is a pytree here (`as_map`, in `_fixed_step`).
     """
     k, det = needle.rate(psi, control, jnp.stack(parts), s)
     return components(k), det
@@ -257,10 +257,11 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
     of the state, the step's start time, the status and the step's number; steps from
     `count` on are not taken (they pad a segment to a longer one's step count)."""
     h = duration / count
+    tissue = as_map(psi)  # a pytree, as jax.checkpoint takes arguments
 
     def rate(s, y):
         if isinstance(y, _Components):
-            k, det = _rate_by_parts(needle, as_map(psi), control, y.parts, s)
+            k, det = _rate_by_parts(needle, tissue, control, y.parts, s)
             return _Components(k), det
         return needle.rate(psi, control, y, s)
 

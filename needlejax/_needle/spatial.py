@@ -87,13 +87,9 @@ def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> 
 # (slices and stacks of (N, 3) arrays run ~2x slower, benchmarks/rollout.py).
 
 
-def _vector(a):
-    return a if isinstance(a, tuple) else components(a)
-
-
 def _columns(psi, p, t):
     """`J`'s columns as 3-vectors of scalars, `p` an array or its coordinates."""
-    return tuple(_vector(column) for column in jacobian_columns(psi, p, t))
+    return tuple(components(column) for column in jacobian_columns(psi, p, t))
 
 
 def _dot(a, b):
@@ -241,7 +237,7 @@ class Needle(AbstractNeedle):
             The real configuration, 9 numbers (cm; unit; unit).
         """
         p = q[:3]
-        _, t_r, _, n_r = _frame(_columns(psi, p, t), _vector(q[3:6]), _vector(q[6:9]))
+        _, t_r, _, n_r = _frame(_columns(psi, p, t), components(q[3:6]), components(q[6:9]))
         return jnp.concatenate([psi(p, t), jnp.stack(t_r), jnp.stack(n_r)])
 
     def position(self, q: State) -> Point:
@@ -275,7 +271,7 @@ class Needle(AbstractNeedle):
         """
         p = q[:3]
         columns = _columns(psi, p, t)
-        _, t_r, _, n_r = _frame(columns, _vector(q[3:6]), _vector(q[6:9]))
+        _, t_r, _, n_r = _frame(columns, components(q[3:6]), components(q[6:9]))
         rolled = _add(_scale(jnp.cos(control.roll), n_r), _scale(jnp.sin(control.roll), _cross(t_r, n_r)))
         return jnp.concatenate([p, q[3:6], jnp.stack(_inverse(columns)[0](rolled))])
 
