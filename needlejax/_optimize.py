@@ -18,27 +18,35 @@ from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import optax
-from jaxtyping import Array, Bool, Float, PyTree
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
 from ._errors import InputError, concrete, finite, fits_in_memory, positive_integer
 from ._geometry import FAR, Polygons
 from ._needle.base import AbstractNeedle
-from ._outcomes import bounds_penalty, clearance_penalty, final_distance2
+from ._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
 from ._results import TipPath
 from ._rollout import FixedStep, Solver, simulate_path
 
-FREE_VALUES = ("entry.angle", "entry.time", "entry.along", "insertion.durations")
+FREE_VALUES = (
+    "entry.angle", "entry.time", "entry.along", "insertion.durations", "entry.direction", "entry.roll",
+    "insertion.rolls",
+)  # fmt: skip
 """The names `Freedom` accepts (the scenario's `[optimize].free`)."""
+PLANAR_VALUES = ("entry.angle",)
+"""The free values of a planar entry `(x, y, θ)` alone: its heading."""
+SPATIAL_VALUES = ("entry.direction", "entry.roll", "insertion.rolls")
+"""The free values of a 3D insertion alone: the entry's direction and the bevel's rolls."""
 FORWARD_MODE_MAX_PARAMETERS = 64
 """Up to this many scalar parameters, `value_and_gradient(mode="auto")` differentiates in
 forward mode (one `jvp` a parameter, vmapped), above it in reverse mode. On the fast path
-one forward-mode derivative costs ~2–3× a rollout and a reverse-mode gradient ~8–12×
-(reverse mode through a `lax.scan` stores and re-reads every step); for one insertion's
-objective forward mode stays the faster up to ~128 parameters on a 2-core CPU
-(`benchmarks/optimize.py` prints the table)."""
+one forward-mode derivative costs ~2–3× a rollout and a reverse-mode gradient ~4–7×; for
+one insertion's objective forward mode stays the faster up to ~64 parameters on a 2-core
+CPU (`benchmarks/optimize.py` prints the table)."""
 UNBOUNDED = (-FAR, -FAR, FAR, FAR)
 """Bounds that bound nothing (an aim problem without `[workspace]`)."""
 
@@ -78,28 +86,60 @@ def _free_duration(controls: Any) -> Bool[Array, " S"]:
     return controls.inserting & (controls.duration > 0)
 
 
-PLANAR_ENTRY = ("entry.angle", "entry.along")
-"""The free values that move a planar entry `(x, y, θ)`: its heading and its point on a
-planar edge."""
+def _first_inserting(controls: Any) -> Bool[Array, " S"]:
+    """The first inserting segment (`entry.roll`'s); pauses before it do not count."""
+    inserting = _free_duration(controls)
+    return inserting & (jnp.cumsum(inserting) == 1)
+
+
+def _unit(v):
+    return v / jnp.sqrt(jnp.sum(v * v))
+
+
+def _tangent_basis(direction, bevel):
+    """Two unit vectors spanning the plane normal to `direction`: the bevel's part in it first."""
+    e1 = _unit(bevel - jnp.dot(bevel, direction) * direction)
+    return e1, jnp.cross(direction, e1)
+
+
+def _smallest_rotation(a, b, v):
+    """`v` turned by the rotation about `a × b` that takes the unit `a` to the unit `b`
+    (Rodrigues' formula, `a·b > -1`)."""
+    axis, cosine = jnp.cross(a, b), jnp.dot(a, b)
+    turned = jnp.cross(axis, v)
+    return v + turned + jnp.cross(axis, turned) / (1 + cosine)
 
 
 class Freedom(eqx.Module):
     """Which values of an `Insertion` an optimiser may change, and their ranges.
 
+    Every free value reaches its range through a smooth map of an unconstrained coordinate
+    (`apply`), so no optimiser clips.
+
     Args:
-        names: any of `FREE_VALUES`: `"entry.angle"` (rad, in `angle_range`), `"entry.time"`
-            (s, in `time_range`), `"entry.along"` (a fraction in [0, 1] of `entry_edge`:
-            the entry point slides on that segment) and `"insertion.durations"` (every
-            inserting segment's duration, s, positive). `entry.time` and
-            `insertion.durations` apply to any motion model; `entry.angle` and
-            `entry.along` move a planar entry `(x, y, θ)` and refuse any other.
+        names: any of `FREE_VALUES`:
+
+            - `"entry.time"` (s, in `time_range`) and `"insertion.durations"` (every
+              inserting segment's duration, s, positive): any needle;
+            - `"entry.along"`: a fraction in [0, 1] of `entry_edge`, the segment the entry
+              point slides on (planar or 3D, as the entry);
+            - `"entry.angle"` (rad, in `angle_range`): a planar entry `(x, y, θ)`;
+            - `"entry.direction"`: a 3D entry's tangent, within `direction_cone` of the
+              base's (two coordinates: a tangent-plane offset `w`, `|w| < tan(cone)`, the
+              direction `normalize(t + w)`), its bevel turned along by the smallest
+              rotation;
+            - `"entry.roll"`: the roll of the first inserting 3D segment (rad, unbounded);
+            - `"insertion.rolls"`: the rolls of the other inserting 3D segments.
+
         angle_range: `(lo, hi)` of the entry angle, rad.
         time_range: `(lo, hi)` of the entry time, s.
-        entry_edge: `[[x0, y0], [x1, y1]]`, cm, the segment `entry.along` moves on.
+        entry_edge: `[start, end]`, two points of the entry's dimension, cm.
+        direction_cone: the largest angle between the entry's direction and the base's,
+            rad, in (0, π/2).
 
     Raises:
         ValueError: for an unknown or repeated name, an empty `names`, `entry.along` without
-            an edge, or an edge that is not two planar points.
+            an edge, an edge that is not two points, or a cone outside (0, π/2).
     """
 
     names: tuple[str, ...] = eqx.field(static=True)
@@ -110,6 +150,8 @@ class Freedom(eqx.Module):
     """Entry-time range, s."""
     entry_edge: Array | None = eqx.field(converter=lambda e: None if e is None else jnp.asarray(e), default=None)
     """The entry point's segment, cm."""
+    direction_cone: Array = eqx.field(converter=jnp.asarray, default=math.pi / 4)
+    """The entry direction's largest turn from the base's, rad."""
 
     def __check_init__(self):
         if not self.names:
@@ -120,11 +162,9 @@ class Freedom(eqx.Module):
         if len(set(self.names)) < len(self.names):
             raise InputError("Freedom.names", "each name once", self.names)
         if "entry.along" in self.names and self.entry_edge is None:
-            raise InputError("Freedom.entry_edge", "the edge entry.along slides on, [[x0, y0], [x1, y1]]", None)
-        if self.entry_edge is not None and self.entry_edge.shape != (2, 2):
-            raise InputError(
-                "Freedom.entry_edge", "two planar points [[x0, y0], [x1, y1]]", f"shape {self.entry_edge.shape}"
-            )
+            raise InputError("Freedom.entry_edge", "the edge entry.along slides on, [start, end]", None)
+        if self.entry_edge is not None and (self.entry_edge.ndim != 2 or self.entry_edge.shape[0] != 2):
+            raise InputError("Freedom.entry_edge", "two points [start, end]", f"shape {self.entry_edge.shape}")
         for name in ("angle_range", "time_range"):
             value = getattr(self, name)
             if value.shape != (2,):
@@ -133,6 +173,9 @@ class Freedom(eqx.Module):
             known = concrete(value)
             if known is not None and not known[0] < known[1]:
                 raise InputError(f"Freedom.{name}", "lo < hi", known)
+        cone = concrete(self.direction_cone)
+        if self.direction_cone.shape != () or (cone is not None and not 0 < cone < math.pi / 2):
+            raise InputError("Freedom.direction_cone", "an angle in (0, π/2) rad", self.direction_cone)
 
     def check(self, base: Insertion) -> None:
         """Refuse an insertion these free values cannot move, at trace time.
@@ -141,36 +184,47 @@ class Freedom(eqx.Module):
             base: the insertion to optimise.
 
         Raises:
-            ValueError: for `entry.angle` or `entry.along` with an entry that is not planar
-                `(x, y, θ)`, naming the entry's shape.
+            ValueError: for `entry.angle` with an entry that is not planar `(x, y, θ)`,
+                `entry.direction`, `entry.roll` or `insertion.rolls` with one that is not 3D
+                `(p, t, b)`, or an `entry_edge` of another dimension than the entry's point.
         """
-        planar = [name for name in self.names if name in PLANAR_ENTRY]
-        if planar and jnp.shape(base.entry) != (3,):
-            raise ValueError(
-                f"Freedom: {', '.join(planar)} move a planar entry (x, y, θ), shape (3,), but base.entry has shape "
-                f"{jnp.shape(base.entry)}; entry.time and insertion.durations apply to any needle"
-            )
+        shape = jnp.shape(base.entry)
+        for names, expected, what in ((PLANAR_VALUES, (3,), "a planar entry (x, y, θ)"),
+                                      (SPATIAL_VALUES, (9,), "a 3D entry (p, t, b)")):  # fmt: skip
+            moved = [name for name in self.names if name in names]
+            if moved and shape != expected:
+                raise ValueError(
+                    f"Freedom: {', '.join(moved)} move {what}, shape {expected}, but base.entry has shape {shape}; "
+                    "entry.time, entry.along and insertion.durations apply to any needle"
+                )
+        if "entry.along" in self.names:
+            size = 2 if shape == (3,) else 3
+            if self.entry_edge.shape != (2, size):
+                raise ValueError(
+                    f"Freedom.entry_edge: expected two points of the entry's dimension, shape (2, {size}), "
+                    f"got shape {self.entry_edge.shape}"
+                )
 
-    def apply(self, z: dict[str, Array], base: Insertion) -> Insertion:
+    def apply(self, z: dict[str, Array], base: Insertion, needle: AbstractNeedle | None = None) -> Insertion:
         """The insertion at unconstrained coordinates `z`.
 
         Args:
-            z: one unconstrained value per free name (durations: one per segment).
+            z: one unconstrained value per free name (durations and rolls: one per segment;
+                the direction: two).
             base: the insertion whose other values are kept.
+            needle: the motion model, whose `rotation_pause` sets a pause before a segment
+                whose roll is free (a 3D needle with `rotation_time > 0`; pauses are rows
+                with `insert = 0`). Without it, pauses keep their durations.
 
         Returns:
             The `Insertion`.
         """
         self.check(base)
         entry, entry_time, controls = base.entry, base.entry_time, base.controls
-        if "entry.angle" in z or "entry.along" in z:
-            x, y, angle = entry[0], entry[1], entry[2]
-            if "entry.angle" in z:
-                angle = _to_range(z["entry.angle"], self.angle_range)
-            if "entry.along" in z:
-                start, end = self.entry_edge[0], self.entry_edge[1]
-                x, y = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
-            entry = jnp.stack([x, y, angle])
+        if jnp.shape(entry) == (3,):
+            entry = self._planar_entry(z, entry)
+        elif "entry.direction" in z or "entry.along" in z:
+            entry = self._spatial_entry(z, entry)
         if "entry.time" in z:
             entry_time = _to_range(z["entry.time"], self.time_range)
         if "insertion.durations" in z:
@@ -178,7 +232,49 @@ class Freedom(eqx.Module):
             controls = controls._replace(
                 duration=jnp.where(free, jax.nn.softplus(z["insertion.durations"]), controls.duration)
             )
+        if "entry.roll" in z or "insertion.rolls" in z:
+            controls = self._rolled(z, controls, needle)
         return Insertion(entry, jnp.asarray(entry_time, base.entry.dtype), controls)
+
+    def _planar_entry(self, z, entry):
+        x, y, angle = entry[0], entry[1], entry[2]
+        if "entry.angle" in z:
+            angle = _to_range(z["entry.angle"], self.angle_range)
+        if "entry.along" in z:
+            start, end = self.entry_edge[0], self.entry_edge[1]
+            x, y = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
+        return jnp.stack([x, y, angle])
+
+    def _spatial_entry(self, z, entry):
+        position, direction, bevel = entry[:3], entry[3:6], entry[6:9]
+        if "entry.along" in z:
+            start, end = self.entry_edge[0], self.entry_edge[1]
+            position = start + jax.nn.sigmoid(z["entry.along"]) * (end - start)
+        if "entry.direction" in z:
+            v = z["entry.direction"]
+            e1, e2 = _tangent_basis(direction, bevel)
+            # |w| < tan(cone) on all of R²: the new direction stays inside the cone, smoothly.
+            w = jnp.tan(self.direction_cone) * (v[0] * e1 + v[1] * e2) / jnp.sqrt(1 + v[0] * v[0] + v[1] * v[1])
+            turned = _unit(direction + w)
+            direction, bevel = turned, _smallest_rotation(direction, turned, bevel)
+        return jnp.concatenate([position, direction, bevel])
+
+    def _rolled(self, z, controls, needle):
+        first = _first_inserting(controls)
+        free = jnp.zeros_like(first)
+        roll = controls.roll
+        if "entry.roll" in z:
+            roll, free = jnp.where(first, z["entry.roll"], roll), free | first
+        if "insertion.rolls" in z:
+            others = _free_duration(controls) & ~first
+            roll, free = jnp.where(others, z["insertion.rolls"], roll), free | others
+        controls = controls._replace(roll=roll)
+        if needle is None or not hasattr(needle, "rotation_pause"):
+            return controls
+        # A pause is the row before the segment it turns the bevel for (`with_pauses`).
+        following = jax.tree.map(lambda a: jnp.roll(a, -1), controls)
+        pause = ~controls.inserting & jnp.roll(free, -1) & (jnp.arange(free.shape[0]) < free.shape[0] - 1)
+        return controls._replace(duration=jnp.where(pause, needle.rotation_pause(None, following), controls.duration))
 
     def unconstrained(self, base: Insertion) -> dict[str, Array]:
         """The coordinates `z` of `base` itself (values outside a range are moved just
@@ -192,6 +288,7 @@ class Freedom(eqx.Module):
         """
         self.check(base)
         z = {}
+        size = 2 if jnp.shape(base.entry) == (3,) else 3
         for name in self.names:
             if name == "entry.angle":
                 z[name] = _from_range(base.entry[2], self.angle_range)
@@ -200,15 +297,22 @@ class Freedom(eqx.Module):
             elif name == "entry.along":
                 start, end = self.entry_edge[0], self.entry_edge[1]
                 edge = end - start
-                along = jnp.dot(base.entry[:2] - start, edge) / jnp.dot(edge, edge)
+                along = jnp.dot(base.entry[:size] - start, edge) / jnp.dot(edge, edge)
                 z[name] = _from_range(along, jnp.array([0.0, 1.0]))
+            elif name == "entry.direction":
+                z[name] = jnp.zeros(2, base.entry.dtype)
+            elif name == "entry.roll":
+                z[name] = jnp.sum(jnp.where(_first_inserting(base.controls), base.controls.roll, 0.0))
+            elif name == "insertion.rolls":
+                z[name] = base.controls.roll
             else:
                 z[name] = _from_positive(base.controls.duration)
         return z
 
     def draw(self, key: Array, base: Insertion, count: int) -> dict[str, Array]:
         """`count` starting points: the first is `base` itself, the others uniform over the
-        ranges (durations: `base`'s scaled by a factor in [e^-½, e^½]).
+        ranges (durations: `base`'s scaled by a factor in [e^-½, e^½]; rolls uniform in
+        [-π, π); directions spread over the cone).
 
         Args:
             key: a JAX PRNG key.
@@ -225,6 +329,10 @@ class Freedom(eqx.Module):
             if name == "insertion.durations":
                 factor = jnp.exp(jax.random.uniform(keys[name], (count, *value.shape), minval=-0.5, maxval=0.5))
                 drawn = _from_positive(base.controls.duration * factor)
+            elif name in ("entry.roll", "insertion.rolls"):
+                drawn = jax.random.uniform(keys[name], (count, *value.shape), minval=-math.pi, maxval=math.pi)
+            elif name == "entry.direction":
+                drawn = jax.random.normal(keys[name], (count, 2))
             else:
                 drawn = jax.random.logistic(keys[name], (count,))  # sigmoid(z) uniform in (0, 1)
             z[name] = drawn.at[0].set(value)
@@ -262,7 +370,7 @@ class Objective(eqx.Module):
     """Soft-minimum sharpness, 1/cm."""
 
     def __call__(self, path: TipPath) -> Scalar:
-        """The loss of `path`, cm².
+        """The loss of `path`, cm²: the sum of squares of `residuals(path)`.
 
         Args:
             path: a rollout's `TipPath`.
@@ -279,6 +387,27 @@ class Objective(eqx.Module):
         if not penalties:
             return distance2
         return distance2 + self.penalty * sum(penalties[1:], penalties[0])  # as one weighted sum
+
+    def residuals(self, path: TipPath) -> Float[Array, " r"]:
+        """The loss as least-squares residuals, cm: the final tip minus `center`, then the
+        penalties' residuals (`outcomes.clearance_residuals`, `outcomes.bounds_residuals`)
+        times `√penalty`. Their sum of squares is `self(path)`.
+
+        Args:
+            path: a rollout's `TipPath`.
+
+        Returns:
+            The residuals: the tip's offset first (`d` of them), then the penalties'.
+        """
+        final_distance2(path, self.center)  # refuses a centre of another dimension, by name
+        parts = [path.position[-1] - self.center]
+        weight = jnp.sqrt(self.penalty)
+        if self.obstacles is not None:
+            residuals = clearance_residuals(path, self.obstacles, margin=self.margin, sharpness=self.sharpness)
+            parts.append(weight * residuals)
+        if self.bounds is not None:
+            parts.append(weight * bounds_residuals(path, self.bounds))
+        return jnp.concatenate(parts)
 
 
 def insertion_loss(
@@ -402,6 +531,9 @@ class Descent(NamedTuple):
     """The loss at each step, before its update."""
     finite: Bool[Array, ""]
     """Whether every loss and gradient stayed finite (a diverging start is not)."""
+    iterations: Int[Array, ""]
+    """How many steps ran: `steps` for a gradient optimizer, up to `steps` for a least-squares
+    solver, which stops once it has converged (`history` is NaN after that)."""
 
 
 def descend(
@@ -449,15 +581,131 @@ def descend(
     last = loss(z_last)
     better = jnp.isfinite(last) & (last < best_value)
     best = jax.tree.map(lambda new, old: jnp.where(better, new, old), z_last, best)
-    return Descent(best, jnp.where(better, last, best_value), history, finite & jnp.isfinite(last))
+    value = jnp.where(better, last, best_value)
+    return Descent(best, value, history, finite & jnp.isfinite(last), jnp.asarray(steps))
 
 
-OPTIMIZERS = ("adam", "sgd", "lbfgs")
-"""The optimizers `optimize_insertion` takes by name: optax's `adam`, `sgd` and `lbfgs`."""
+LEAST_SQUARES = ("levenberg_marquardt", "gauss_newton")
+"""The least-squares solvers `least_squares` takes by name: optimistix's
+`LevenbergMarquardt` and `GaussNewton`."""
+TOLERANCE = 1e-10
+"""`least_squares`' default tolerance: its steps stop once both the unconstrained values and
+the residuals (cm) change by less than `TOLERANCE·(1 + |value|)` (optimistix's Cauchy test)."""
+
+
+def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.AbstractLeastSquaresSolver:
+    """The optimistix solver of a name in `LEAST_SQUARES`.
+
+    Args:
+        name: `"levenberg_marquardt"` or `"gauss_newton"`.
+        tolerance: the relative and absolute tolerance of its termination test.
+
+    Returns:
+        The solver.
+
+    Raises:
+        InputError: for an unknown name or a tolerance that is not a positive number.
+    """
+    if name not in LEAST_SQUARES:
+        raise InputError("optimizer", f"one of {', '.join(map(repr, LEAST_SQUARES))}", name)
+    finite("tolerance", tolerance, positive=True)
+    solver = optx.LevenbergMarquardt if name == "levenberg_marquardt" else optx.GaussNewton
+    return solver(rtol=tolerance, atol=tolerance)
+
+
+def _with_jacobian(residuals: Callable[[PyTree], Array], mode: str) -> Callable[[PyTree], Array]:
+    """`residuals`, whose derivative is its Jacobian, materialised in one pass (`jax.jacfwd`,
+    or `jax.jacrev` in reverse mode) with the value. A solver that linearises the residuals
+    then multiplies by a small matrix: the rollout is compiled once, where linearising it
+    compiles its tangent apart for each use of the Jacobian (a 3D aim: 3 MB of StableHLO
+    and 20 s of compilation)."""
+
+    @jax.custom_jvp
+    def wrapped(z):
+        return residuals(z)
+
+    @wrapped.defjvp
+    def rule(primals, tangents):
+        (z,), (dz,) = primals, tangents
+        flat, unravel = jax.flatten_util.ravel_pytree(z)
+
+        def twice(w):
+            value = residuals(unravel(w))
+            return value, value
+
+        jacobian = jax.jacfwd if mode == "forward" else jax.jacrev
+        matrix, value = jacobian(twice, has_aux=True)(flat)
+        return value, matrix @ jax.flatten_util.ravel_pytree(dz)[0]
+
+    return wrapped
+
+
+def least_squares(
+    residuals: Callable[[PyTree], Array],
+    z: PyTree,
+    *,
+    optimizer: str | optx.AbstractLeastSquaresSolver = "levenberg_marquardt",
+    steps: int,
+    mode: str = "forward",
+) -> Descent:
+    """Minimise the sum of squares of `residuals` from `z` by a Gauss–Newton-type solver, for
+    at most `steps` iterations (a `lax.while_loop` that stops at convergence). No learning
+    rate: each step solves the linearised problem, damped (Levenberg–Marquardt) or not.
+
+    Args:
+        residuals: a function of the unconstrained pytree, returning a vector (cm).
+        z: the starting point.
+        optimizer: a name in `LEAST_SQUARES`, or an optimistix least-squares solver.
+        steps: the iteration limit (static).
+        mode: how the residuals' Jacobian is taken: `"forward"` (one `jvp` a parameter,
+            the default) or `"reverse"` (one `vjp` a residual).
+
+    Returns:
+        The `Descent`: the last accepted point, its sum of squares (cm²), the sum at each
+        iteration, and the iterations run.
+    """
+    positive_integer("least_squares: steps", steps, maximum=2**20)
+    if mode not in ("forward", "reverse"):
+        raise ValueError(f"mode: expected 'forward' or 'reverse', got {mode!r}")
+    solver = least_squares_solver(optimizer) if isinstance(optimizer, str) else optimizer
+    with_jacobian = _with_jacobian(residuals, mode)
+
+    def fn(y, args):
+        return with_jacobian(y), None
+
+    options, tags = {"jac": "fwd"}, frozenset()
+    state = solver.init(fn, z, None, options, jax.eval_shape(residuals, z), None, tags)
+    dynamic, static = eqx.partition(state, eqx.is_array)
+    dtype = jnp.result_type(*jax.tree.leaves(z))
+
+    # optimistix's own loop, keeping the sum of squares at each iteration's accepted point.
+    def cond(carry):
+        i, _, _, done, result, _ = carry
+        return (i < steps) & ~done & (result == optx.RESULTS.successful)
+
+    def body(carry):
+        i, y, dynamic, _, _, history = carry
+        y, state, _ = solver.step(fn, y, None, options, eqx.combine(dynamic, static), tags)
+        done, result = solver.terminate(fn, y, None, options, state, tags)
+        history = history.at[i].set(jnp.sum(state.f_info.residual**2))
+        return i + 1, y, eqx.filter(state, eqx.is_array), done, result, history
+
+    history = jnp.full(steps, jnp.nan, dtype)
+    carry = (jnp.asarray(0), z, dynamic, jnp.asarray(False), optx.RESULTS.successful, history)
+    iterations, y, dynamic, _, _, history = jax.lax.while_loop(cond, body, carry)
+    value = jnp.sum(eqx.combine(dynamic, static).f_info.residual ** 2)
+    ok = jnp.isfinite(value) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(y)]))
+    return Descent(y, value, history, ok, iterations)
+
+
+GRADIENT_OPTIMIZERS = ("adam", "sgd", "lbfgs")
+"""The gradient optimizers `optimize_insertion` takes by name: optax's `adam`, `sgd` and `lbfgs`."""
+OPTIMIZERS = (*LEAST_SQUARES, *GRADIENT_OPTIMIZERS)
+"""Every optimizer `optimize_insertion` takes by name."""
 
 
 def named_optimizer(name: str, learning_rate: Any = None) -> optax.GradientTransformation:
-    """The optax transformation of a name in `OPTIMIZERS` and a learning rate.
+    """The optax transformation of a name in `GRADIENT_OPTIMIZERS` and a learning rate.
 
     Args:
         name: `"adam"`, `"sgd"` or `"lbfgs"`.
@@ -470,8 +718,10 @@ def named_optimizer(name: str, learning_rate: Any = None) -> optax.GradientTrans
     Raises:
         InputError: an unknown name or a learning rate that is not a positive number.
     """
-    if name not in OPTIMIZERS:
-        raise InputError("optimizer", f"one of {', '.join(map(repr, OPTIMIZERS))} or an optax transformation", name)
+    if name not in GRADIENT_OPTIMIZERS:
+        raise InputError(
+            "optimizer", f"one of {', '.join(map(repr, GRADIENT_OPTIMIZERS))} or an optax transformation", name
+        )
     if learning_rate is not None:
         finite("learning_rate", learning_rate, positive=True)
     if name == "lbfgs":
@@ -486,11 +736,72 @@ class Optimised(NamedTuple):
     insertion: Insertion
     """Each start's best insertion."""
     value: Float[Array, " starts"]
-    """Its loss."""
+    """Its loss, cm² for an `Objective`."""
     history: Float[Array, "starts steps"]
-    """Each start's loss history."""
+    """Each start's loss at each step (NaN after a least-squares solver converged)."""
     finite: Bool[Array, " starts"]
     """Whether each start stayed finite."""
+    iterations: Int[Array, " starts"]
+    """The steps each start ran."""
+
+    def best(self) -> int:
+        """The start with the lowest finite loss (the first start when none is finite).
+
+        Returns:
+            Its index.
+        """
+        value = jnp.where(self.finite & jnp.isfinite(self.value), self.value, jnp.inf)
+        return int(jnp.argmin(value))
+
+    def take(self, index: int) -> "Optimised":
+        """One start, its leading axis dropped.
+
+        Args:
+            index: which start.
+
+        Returns:
+            That start's `Optimised`.
+        """
+        return jax.tree.map(lambda leaf: leaf[index], self)
+
+
+def _check_optimizer(optimizer, learning_rate, objective):
+    """The optimizer as `_optimize_insertion` takes it, refusing bad names, rates and pairings."""
+    if optimizer is None:
+        optimizer = "levenberg_marquardt" if hasattr(objective, "residuals") else "adam"
+    least = (
+        optimizer in LEAST_SQUARES
+        if isinstance(optimizer, str)
+        else isinstance(optimizer, optx.AbstractLeastSquaresSolver)
+    )
+    if least:
+        if not hasattr(objective, "residuals"):
+            raise InputError(
+                "optimize_insertion: objective", "an objective with residuals(path) (an Objective) for a least-squares "
+                "optimizer; or a gradient optimizer such as 'adam'", type(objective).__name__,
+            )  # fmt: skip
+        if learning_rate is not None:
+            raise InputError("optimize_insertion: learning_rate", "none for a least-squares optimizer", learning_rate)
+        if isinstance(optimizer, str):
+            least_squares_solver(optimizer)
+        return optimizer, None
+    if isinstance(optimizer, str):
+        if optimizer not in OPTIMIZERS:
+            raise InputError(
+                "optimize_insertion: optimizer", f"one of {', '.join(map(repr, OPTIMIZERS))} or an optax transformation",
+                optimizer,
+            )  # fmt: skip
+        named_optimizer(optimizer, learning_rate)  # refuses a bad rate now
+        return optimizer, None if learning_rate is None else jnp.asarray(learning_rate, float)
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise InputError(
+            "optimize_insertion: optimizer", "a name, an optax transformation or an optimistix solver", optimizer
+        )
+    if learning_rate is not None:
+        raise InputError(
+            "optimize_insertion: learning_rate", "none with an optax transformation (it has its own)", learning_rate
+        )
+    return optimizer, None
 
 
 def optimize_insertion(
@@ -503,7 +814,7 @@ def optimize_insertion(
     key: Any = None,
     starts: int = 64,
     steps: int = 200,
-    optimizer: str | optax.GradientTransformation = "adam",
+    optimizer: str | optax.GradientTransformation | optx.AbstractLeastSquaresSolver | None = None,
     learning_rate: float | None = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",
@@ -517,43 +828,56 @@ def optimize_insertion(
         psi: the tissue map.
         needle: the motion model and its parameters.
         base: the insertion whose free values are optimised (and the first start).
-        objective: `objective(path) -> loss` (an `Objective`).
+        objective: `objective(path) -> loss` (an `Objective`). A least-squares optimizer
+            needs its `residuals(path)`, which an `Objective` has.
         freedom: the free values and their ranges.
         key: a JAX PRNG key for the other starts (default `jax.random.key(0)`).
         starts: how many starts.
-        steps: optimiser steps.
-        optimizer: a name in `OPTIMIZERS` (`"adam"`, `"sgd"`, `"lbfgs"`), with
-            `learning_rate`; or an optax transformation, compiled once per object (so make
-            it once and reuse it: a new `optax.adam(0.05)` each call compiles each call).
-        learning_rate: the named optimizer's step size (default 0.01; `lbfgs`: its line
-            search); a number, so a new value reuses the compiled code.
+        steps: optimiser steps; for a least-squares solver the iteration limit (it stops
+            at convergence, `least_squares`).
+        optimizer: a name in `OPTIMIZERS`: `"levenberg_marquardt"` or `"gauss_newton"`
+            (optimistix, on `objective.residuals`; no learning rate), or `"adam"`, `"sgd"`,
+            `"lbfgs"` (optax, on the loss, with `learning_rate`). Or an optax transformation
+            or an optimistix least-squares solver, compiled once per object (so make it once
+            and reuse it: a new `optax.adam(0.05)` each call compiles each call). Default:
+            `"levenberg_marquardt"` for an objective with residuals, else `"adam"`.
+        learning_rate: a named gradient optimizer's step size (default 0.01; `lbfgs`: its
+            line search); a number, so a new value reuses the compiled code.
         solver: the rollout's solver (the fast path by default); an `Adaptive` solver is
             given the adjoint the mode needs (`Adaptive.for_mode`).
-        mode: the gradient's mode (`value_and_gradient`).
+        mode: the derivatives' mode (`value_and_gradient`; a least-squares solver's
+            Jacobian: `"auto"` is forward mode).
 
     Returns:
         The `Optimised` starts.
+
+    Raises:
+        InputError: for a bad count, optimizer or rate, a learning rate with a
+            least-squares solver or an optax object, or a least-squares solver with an
+            objective that has no residuals.
     """
     positive_integer("optimize_insertion: starts", starts, maximum=2**20)
     positive_integer("optimize_insertion: steps", steps, maximum=2**20)
-    if isinstance(optimizer, str):
-        named_optimizer(optimizer, learning_rate)  # refuses a bad name or rate now
-        learning_rate = None if learning_rate is None else jnp.asarray(learning_rate, float)
-    elif not isinstance(optimizer, optax.GradientTransformation):
-        raise InputError("optimize_insertion: optimizer", "a name or an optax transformation", optimizer)
-    elif learning_rate is not None:
-        raise InputError(
-            "optimize_insertion: learning_rate", "none with an optax transformation (it has its own)", learning_rate
-        )
+    optimizer, learning_rate = _check_optimizer(optimizer, learning_rate, objective)
     # Each start keeps its history and, while differentiated, a few copies of its whole path.
     points = jnp.shape(base.controls.duration)[0] * solver.saves + 1
     fits_in_memory(
         "optimize_insertion: starts and steps", starts * (2 * steps + 8 * points * jnp.shape(base.entry)[0]) * 8
     )
     key = jax.random.key(0) if key is None else key
-    mode = resolve_mode(mode, freedom.unconstrained(base))
+    least = _is_least_squares(optimizer)
+    z = freedom.unconstrained(base)
+    mode = ("forward" if mode == "auto" else resolve_mode(mode, z)) if least else resolve_mode(mode, z)
     return _optimize_insertion(
         psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode
+    )
+
+
+def _is_least_squares(optimizer) -> bool:
+    return (
+        optimizer in LEAST_SQUARES
+        if isinstance(optimizer, str)
+        else isinstance(optimizer, optx.AbstractLeastSquaresSolver)
     )
 
 
@@ -562,13 +886,53 @@ def optimize_insertion(
 def _optimize_insertion(
     psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver, mode
 ):
-    if isinstance(optimizer, str):
-        optimizer = named_optimizer(optimizer, learning_rate)
     z0 = freedom.draw(key, base, starts)
 
-    def loss(z):
-        return insertion_loss(psi, needle, freedom.apply(z, base), objective, solver=solver)
+    def path(z):
+        insertion = freedom.apply(z, base, needle)
+        return simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=solver)
 
-    runs = jax.vmap(lambda z: descend(loss, z, optimizer=optimizer, steps=steps, mode=mode))(z0)
-    insertions = jax.vmap(lambda z: freedom.apply(z, base))(runs.z)
-    return Optimised(insertions, runs.value, runs.history, runs.finite)
+    if _is_least_squares(optimizer):
+
+        def run(z):
+            return least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps, mode=mode)
+    else:
+        transformation = named_optimizer(optimizer, learning_rate) if isinstance(optimizer, str) else optimizer
+
+        def run(z):
+            return descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps, mode=mode)
+
+    runs = jax.vmap(run)(z0)
+    insertions = jax.vmap(lambda z: freedom.apply(z, base, needle))(runs.z)
+    return Optimised(insertions, runs.value, runs.history, runs.finite, runs.iterations)
+
+
+def aim(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    base: Insertion,
+    target: ArrayLike,
+    freedom: Freedom,
+    **options: Any,
+) -> Optimised:
+    """Aim an insertion at a point: `optimize_insertion` on `Objective(center=target)`, by
+    Levenberg–Marquardt unless `options` name another optimizer. What `needlejax optimize`
+    runs in mode `"aim"` without a `[workspace]`.
+
+        result = nj.aim(psi, needle, base, jnp.array([18.0, 8.0]), freedom, starts=16)
+        best = result.take(result.best())
+        distance = jnp.sqrt(best.value)  # cm, the final tip to the target
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        base: the insertion whose free values are chosen.
+        target: the point, cm, canonical, of the needle's dimension.
+        freedom: the free values and their ranges.
+        **options: `optimize_insertion`'s keywords (`key`, `starts`, `steps`, `optimizer`, ...).
+
+    Returns:
+        The `Optimised` starts; each `value` is the squared distance of the final tip to
+        `target`, cm².
+    """
+    return optimize_insertion(psi, needle, base, Objective(center=target), freedom, **options)

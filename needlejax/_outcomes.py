@@ -60,6 +60,36 @@ def closest_approach(path: TipPath, center: Float[Array, " d"], *, sharpness: Sc
     return -jax.nn.logsumexp(jnp.where(path.valid, -sharpness * distance, -jnp.inf)) / sharpness
 
 
+def clearance_residuals(
+    path: TipPath, obstacles: Polygons, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+) -> Float[Array, " m"]:
+    """How far each saved point goes inside `margin` of the obstacles, as least-squares
+    residuals: `max(0, margin - d)/√m` for `m` saved points, `d` the smooth signed distance
+    (`geometry.smooth_signed_distance`), 0 where the point keeps the margin or lies after an
+    early stop. Their sum of squares is `clearance_penalty`.
+
+    Args:
+        path: a rollout's `TipPath`.
+        obstacles: the obstacles (canonical).
+        margin: the clearance to keep, cm.
+        sharpness: the soft minimum's sharpness over obstacles, 1/cm.
+
+    Returns:
+        One residual per saved point, cm.
+
+    Raises:
+        ValueError: for a path that is not planar (the obstacles are polygons).
+    """
+    return _clearance_residuals("clearance_residuals", path, obstacles, margin, sharpness)
+
+
+def _clearance_residuals(function, path, obstacles, margin, sharpness):
+    require_planar(function, "path.position", path.position, "its obstacles are polygons")
+    distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
+    inside = jnp.where(path.valid, jnp.maximum(margin - distance, 0.0), 0.0)
+    return inside / jnp.sqrt(inside.shape[0])
+
+
 def clearance_penalty(
     path: TipPath, obstacles: Polygons, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
 ) -> Scalar:
@@ -80,9 +110,33 @@ def clearance_penalty(
     Raises:
         ValueError: for a path that is not planar (the obstacles are polygons).
     """
-    require_planar("clearance_penalty", "path.position", path.position, "its obstacles are polygons")
-    distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
-    return jnp.mean(jnp.where(path.valid, jnp.maximum(margin - distance, 0.0) ** 2, 0.0))
+    residuals = _clearance_residuals("clearance_penalty", path, obstacles, margin, sharpness)
+    return dot(residuals, residuals)
+
+
+def bounds_residuals(path: TipPath, bounds: Float[Array, " 2d"]) -> Float[Array, " m*2d"]:
+    """How far each saved point lies outside the bounds, coordinate by coordinate, as
+    least-squares residuals scaled by `1/√m` for `m` saved points (0 inside, and after an
+    early stop). Their sum of squares is `bounds_penalty`.
+
+    Args:
+        path: a rollout's `TipPath`.
+        bounds: the `d` lower limits then the `d` upper, cm.
+
+    Returns:
+        `2d` residuals per saved point, flattened, cm.
+    """
+    return _bounds_residuals("bounds_residuals", path, bounds)
+
+
+def _bounds_residuals(function, path, bounds):
+    size = _tip_dimension(path)
+    require_bounds(function, "bounds", bounds, size)
+    bounds = jnp.asarray(bounds)
+    low = jnp.maximum(bounds[:size] - path.position, 0.0)
+    high = jnp.maximum(path.position - bounds[size:], 0.0)
+    outside = jnp.where(path.valid[:, None], jnp.concatenate([low, high], axis=1), 0.0)
+    return jnp.ravel(outside) / jnp.sqrt(outside.shape[0])
 
 
 def bounds_penalty(path: TipPath, bounds: Float[Array, " 2d"]) -> Scalar:
@@ -97,13 +151,8 @@ def bounds_penalty(path: TipPath, bounds: Float[Array, " 2d"]) -> Scalar:
     Returns:
         The penalty, cm².
     """
-    size = _tip_dimension(path)
-    require_bounds("bounds_penalty", "bounds", bounds, size)
-    bounds = jnp.asarray(bounds)
-    low = jnp.maximum(bounds[:size] - path.position, 0.0)
-    high = jnp.maximum(path.position - bounds[size:], 0.0)
-    outside = dot(low, low) + dot(high, high)
-    return jnp.mean(jnp.where(path.valid, outside, 0.0))
+    residuals = _bounds_residuals("bounds_penalty", path, bounds)
+    return dot(residuals, residuals)
 
 
 def path_length(path: TipPath) -> Scalar:

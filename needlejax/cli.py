@@ -13,6 +13,7 @@ import importlib.metadata
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -261,13 +262,20 @@ def _main(argv):
 
         from . import InputError
         from .runs import RunError
-        from .scenario import ScenarioError, load
+        from .scenario import IgnoredKeyWarning, ScenarioError, load
 
         lead = jax.process_index() == 0  # with several processes, process 0 reports and writes
         try:
             check_out(args.out)
             scenario = load(args.scenario, args.set)
-            run = _run(scenario, args, progress)
+            with warnings.catch_warnings(record=True) as ignored:
+                warnings.simplefilter("always", IgnoredKeyWarning)
+                run = _run(scenario, args, progress)
+            for warning in ignored:  # one line each; any other warning goes on as Python shows it
+                if issubclass(warning.category, IgnoredKeyWarning):
+                    print(f"needlejax: warning: {warning.message}", file=sys.stderr)
+                else:
+                    warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
             if args.out and lead:
                 progress.phase("writing figures")
                 _headless()

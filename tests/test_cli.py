@@ -335,7 +335,9 @@ def test_optimize_chooses_when_to_enter(tmp_path):
     assert 30.0 < output["entry"]["time"] <= 78.0 and output["entry"]["angle"] == 0.3
     assert abs(output["reach_time"] - output["entry"]["time"] - sum(d for _, d in output["controls"])) < 1e-9
     assert output["candidates"] == 64 and 1 <= output["candidates_found"] <= 64
-    assert len(output["objective"]) == 200 and output["clearance"] > 0
+    # Levenberg–Marquardt stops once converged: one value per iteration, up to optimize.steps.
+    assert 1 <= len(output["objective"]) <= 200 and output["clearance"] > 0
+    assert np.all(np.isfinite(output["objective"]))
     written = {p.name for p in tmp_path.iterdir()}
     assert {"objective.png", "landscape.png", "tree.png", "snapshots.png", "insertion.gif", "optimize.json"} <= written
     assert json.loads((tmp_path / "optimize.json").read_text())["entry"] == output["entry"]
@@ -351,6 +353,80 @@ def test_optimize_aims_an_insertion():
     assert output["status"] == "found" and output["mode"] == "aim" and output["verified"] is True
     assert output["target_distance"] < 1e-4 and output["clearance"] is None
     assert [b for b, _ in output["controls"]] == [1, -1] and -1.0 <= output["entry"]["angle"] <= 1.0
+
+
+@pytest.mark.slow
+def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
+    path = ROOT / "scenarios" / "optimize_aim3d.toml"
+    result, output = run_json("optimize", path)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["verified"] is True and output["mode"] == "aim"
+    assert output["iterations"] <= 50 and output["residual"] < 1e-6 and output["target_distance"] < 1e-6
+    assert set(output["entry"]) == {"x", "y", "z", "direction", "bevel", "time"}
+    assert set(output["final"]) == {"canonical", "real"} and "controls" not in output
+    # The answer in [insertion] form: simulate, with the file's rotation_time, replays it.
+    scenario = load(path)
+    entry = output["entry"]
+    segments = ", ".join(
+        f"{{ roll = {s['roll']!r}, spin = {s['spin']!r}, duration = {s['duration']!r} }}" for s in output["segments"]
+    )
+    text = "\n".join(
+        [
+            "[needle]", *(f"{k} = {v!r}" for k, v in scenario.data["needle"].items()),
+            "[tissue]", *(f"{k} = {v!r}" for k, v in scenario.data["tissue"].items()),
+            "[entry]", *(f"{k} = {entry[k]!r}" for k in ("x", "y", "z", "direction", "bevel", "time")),
+            "[insertion]", f"segments = [{segments}]",
+            "[solver]", 'method = "adaptive"', "rtol = 1e-10", "atol = 1e-10",
+        ]
+    ).replace("'", '"')  # fmt: skip
+    replay = tmp_path / "replay.toml"
+    replay.write_text(text + "\n")
+    result, simulated = run_json("simulate", replay)
+    assert result.returncode == 0, result.stderr
+    centre = np.asarray(scenario.data["target"]["center"])
+    assert np.linalg.norm(np.asarray(simulated["canonical"]["position"]) - centre) < 1e-5
+    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_an_unreachable_centre_is_not_found_with_the_closest_distance():
+    # Behind the entry, with the angle kept within 1 rad of the x axis: no arc gets there.
+    args = ["--set", "optimize.starts=4", "--set", "target.center=[-10.0, 0.0]", "--set", "optimize.learning_rate=0.1"]
+    result, output = run_json("optimize", ROOT / "scenarios" / "optimize_aim.toml", *args)
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "not_found" and output["target_distance"] > 1.0
+    assert f"closest: {output['target_distance']:.3g} cm" in result.stderr
+    # learning_rate with Levenberg–Marquardt: one line on standard error, nothing else changes
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == [
+        "needlejax: warning: optimize.learning_rate is not used by optimizer 'levenberg_marquardt' "
+        "(a least-squares solver needs none)"
+    ]
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", 'optimize.optimizer="newton"'], "optimize.optimizer"),
+        (["--set", "optimize.direction_cone=2.0"], "optimize.direction_cone"),
+        (["--set", 'optimize.mode="plan"'], "optimize.mode"),
+        (["--set", 'optimize.free=["entry.angle"]'], "optimize.free.0"),
+        (["--set", 'optimize.free=["entry.along"]'], "optimize.entry_edge"),
+        (["--set", "optimize.entry_edge=[[0.0, 0.0], [1.0, 0.0]]"], "optimize.entry_edge"),
+        (["--set", "target.radius=0.0"], "target.radius"),
+        (["--set", "target.center=[1.0, 2.0]"], "target.center"),
+    ],
+)
+def test_optimize_bad_3d_input_exits_2(args, key):
+    result, output = run_json("optimize", ROOT / "scenarios" / "optimize_aim3d.toml", *args)
+    assert result.returncode == 2 and key in output["error"] and key in result.stderr
+
+
+def test_a_2d_scenario_refuses_3d_free_values():
+    result, output = run_json(
+        "optimize", ROOT / "scenarios" / "optimize_aim.toml", "--set", 'optimize.free=["entry.roll"]'
+    )
+    assert result.returncode == 2 and "optimize.free.0" in output["error"] and "3D" in output["error"]
 
 
 @pytest.mark.parametrize(

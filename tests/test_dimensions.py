@@ -140,6 +140,8 @@ SPACE = g.workspace([0.0, 0.0, 10.0, 10.0], [[[4.0, 4.0], [6.0, 4.0], [6.0, 6.0]
         (lambda path: nj.closest_approach(path, jnp.zeros(2)), ["closest_approach", "center"]),
         (lambda path: nj.bounds_penalty(path, jnp.zeros(4)), ["bounds_penalty", "bounds", "(4,)"]),
         (lambda path: nj.clearance_penalty(path, SPACE.obstacles), ["clearance_penalty", "path.position", "planar"]),
+        (lambda path: nj.bounds_residuals(path, jnp.zeros(4)), ["bounds_residuals", "bounds", "(4,)"]),
+        (lambda path: nj.clearance_residuals(path, SPACE.obstacles), ["clearance_residuals", "path.position"]),
         (lambda path: g.path_feasible(path.position, SPACE, 0.05), ["path_feasible", "points", "(65, 3)"]),
         (lambda path: g.inside(path.position[0], SPACE.obstacles), ["inside", "p", "(3,)"]),
         (lambda path: g.signed_distance(path.position[0], SPACE.obstacles), ["inside", "p"]),
@@ -197,8 +199,8 @@ def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_
     objective = nj.Objective(jnp.array([10.0, 0.0, 5.0]))
     with pytest.raises(ValueError, match="base.entry"):
         nj.optimize_insertion(nj.Identity(), needle, base, objective, nj.Freedom(("entry.angle",)), starts=2, steps=2)
-    with pytest.raises(ValueError, match="entry_edge"):
-        nj.Freedom(("entry.along",), entry_edge=[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"entry_edge: expected two points of the entry's dimension, shape \(2, 3\)"):
+        nj.Freedom(("entry.along",), entry_edge=[[0.0, 0.0], [1.0, 0.0]]).unconstrained(base)
 
 
 @pytest.mark.slow

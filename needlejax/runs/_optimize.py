@@ -13,7 +13,9 @@ no planner and optimises the `[insertion]` itself from `starts` multi-starts.
 """
 
 import dataclasses
+import math
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,26 +25,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._geometry import Workspace, workspace
+from .._needle import spatial
 from .._needle.planar import Controls
 from .._optimize import (
+    LEAST_SQUARES,
     UNBOUNDED,
     Freedom,
     Insertion,
     Objective,
     descend,
-    insertion_loss,
+    least_squares,
     named_optimizer,
     optimize_insertion,
 )
 from .._planning.problem import PlannerConfig, PlanningProblem
 from .._planning.replay import PlanCheck, check_plan, edge_paths
 from .._planning.rrt import Plan, plan
-from .._results import TipPath
+from .._results import Status, TipPath
 from .._rollout import FixedStep, simulate_path
 from ..plotting import save_optimization
-from ..scenario import Scenario
+from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._io import compiled, floats, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
+from ._simulate import _frame
 
 OPTIMIZE_SOLVER = FixedStep(64)
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
@@ -157,15 +162,19 @@ def _landscape(psi, needle, base, objective, angles, times):
 
 
 def _optimizer(settings) -> dict:
-    """The `[optimize]` optimizer by name (`lbfgs` chooses its steps by line search)."""
+    """The `[optimize]` optimizer by name, with the learning rate only a gradient optimizer
+    uses (`lbfgs` chooses its steps by line search; a least-squares solver needs none)."""
     name = settings["optimizer"]
-    return {"optimizer": name, "learning_rate": None if name == "lbfgs" else float(settings["learning_rate"])}
+    if name in LEAST_SQUARES or name == "lbfgs":
+        return {"optimizer": name, "learning_rate": None}
+    rate = settings.get("learning_rate")
+    return {"optimizer": name, "learning_rate": 0.01 if rate is None else float(rate)}
 
 
 def _freedom(settings, names) -> Freedom:
     return Freedom(
         tuple(names), angle_range=settings["angle_range"], time_range=settings["time_range"],
-        entry_edge=settings.get("entry_edge"),
+        entry_edge=settings.get("entry_edge"), direction_cone=settings["direction_cone"],
     )  # fmt: skip
 
 
@@ -190,12 +199,32 @@ def _plan_candidates(problem, entries, times, keys, config):
 
 @eqx.filter_jit
 def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_rate):
-    def loss(z):
-        return insertion_loss(psi, needle, freedom.apply(z, base), objective, solver=OPTIMIZE_SOLVER)
+    def path(z):
+        insertion = freedom.apply(z, base, needle)
+        return simulate_path(
+            psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=OPTIMIZE_SOLVER
+        )
 
-    optimizer = named_optimizer(optimizer, learning_rate)
-    descent = descend(loss, freedom.unconstrained(base), optimizer=optimizer, steps=steps)
-    return freedom.apply(descent.z, base), descent
+    z = freedom.unconstrained(base)
+    if optimizer in LEAST_SQUARES:  # the penalties' residuals keep the path clear and inside
+        descent = least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps)
+    else:
+        transformation = named_optimizer(optimizer, learning_rate)
+        descent = descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps)
+    return freedom.apply(descent.z, base, needle), descent
+
+
+@eqx.filter_jit
+def _verify_ball(psi, needle, insertions: Insertion, center, radius) -> PlanCheck:
+    """Every 3D insertion (leading axis) re-simulated accurately; the target is a ball."""
+
+    def one(i):
+        path = simulate_path(psi, needle, i.controls, i.entry, i.entry_time, solver=VERIFY_SOLVER)
+        final = path.canonical[-1]
+        inside = jnp.linalg.norm(final[:3] - center) <= radius
+        return PlanCheck(jnp.asarray(True), jnp.asarray(jnp.inf), inside, final, path.status)
+
+    return jax.vmap(one)(insertions)
 
 
 def _take(tree, index):
@@ -205,6 +234,26 @@ def _take(tree, index):
 def _rows(controls: Controls) -> list[list[float]]:
     bevel, duration = np.asarray(controls.bevel), np.asarray(controls.duration)
     return [[int(b), float(d)] for b, d in zip(bevel, duration, strict=True) if d > 0]
+
+
+def _segments(controls: spatial.Controls) -> list[dict[str, float]]:
+    """3D controls in `[insertion]` form: the inserting segments, rolls wrapped to (-π, π];
+    the pauses before rolls are the needle's `rotation_time`'s, which `simulate` adds back."""
+    rows = zip(
+        *(np.asarray(a) for a in (controls.roll, controls.spin, controls.duration, controls.insert)), strict=True
+    )
+    return [
+        {"roll": float(math.pi - (math.pi - r) % (2 * math.pi)), "spin": float(w), "duration": float(d)}
+        for r, w, d, inserting in rows
+        if inserting and d > 0
+    ]
+
+
+def _free_rolls(scenario: Scenario, free) -> list[str]:
+    """The roll keys the free values vary: each gets its pause (`Scenario.problem`)."""
+    count = len(scenario.data["insertion"]["segments"])
+    first = ["insertion.segments.0.roll"] if "entry.roll" in free else []
+    return first + ([f"insertion.segments.{i}.roll" for i in range(1, count)] if "insertion.rolls" in free else [])
 
 
 def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | None = None) -> OptimizeRun:
@@ -222,6 +271,8 @@ def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | N
     """
     phase = on_phase or (lambda name: None)
     settings = scenario.optimize_settings()
+    for message in ignored_optimize_keys(scenario.data.get("optimize", {})):
+        warnings.warn(message, IgnoredKeyWarning, stacklevel=2)
     if settings["mode"] == "aim":
         return _aim(scenario, settings, phase)
     return _plan_mode(scenario, settings, phase)
@@ -232,16 +283,26 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     final = np.asarray(check.final_canonical)
     reach = float(insertion.entry_time) + float(jnp.sum(insertion.controls.duration))
     has_obstacles = "workspace" in scenario.data and bool(scenario.data["workspace"]["obstacles"])
+    size = scenario.dimension
+    real = final_real(needle, psi, jnp.asarray(final), reach)
+    if size == 3:
+        canonical = _frame(final, canonical=True)
+        entry = dict(zip("xyz", floats(insertion.entry[:3]), strict=True)) | {
+            "direction": _frame(insertion.entry, canonical=True)["tangent"],
+            "bevel": _frame(insertion.entry, canonical=True)["bevel"],
+        }
+        moves = {"segments": _segments(insertion.controls), "final": {"canonical": canonical, "real": _frame(real)}}
+    else:
+        entry = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
+        moves = {"controls": _rows(insertion.controls), "final_canonical": floats(final), "final_real": floats(real)}
     return {
         "status": "found" if bool(check.ok) else "not_found",
         "mode": mode,
-        "entry": dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
-        | {"time": float(insertion.entry_time)},
-        "controls": _rows(insertion.controls),
+        "entry": entry | {"time": float(insertion.entry_time)},
+        **{key: value for key, value in moves.items() if key in ("controls", "segments")},
         "reach_time": reach,
-        "final_canonical": floats(final),
-        "final_real": floats(final_real(needle, psi, jnp.asarray(final), reach)),
-        "target_distance": float(np.linalg.norm(final[:2] - np.asarray(objective.center))),
+        **{key: value for key, value in moves.items() if key not in ("controls", "segments")},
+        "target_distance": float(np.linalg.norm(final[:size] - np.asarray(objective.center))),
         "clearance": float(check.clearance) if has_obstacles else None,
         "verified": bool(check.ok),
         "candidates": starts,
@@ -254,13 +315,21 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
 
 def _aim(scenario, settings, phase) -> OptimizeRun:
     scenario.require("needle", "tissue", "entry", "insertion", "target")
-    psi, needle, controls, entry, t0 = scenario.problem()
+    three = scenario.dimension == 3
+    psi, needle, controls, entry, t0 = scenario.problem(
+        varying=_free_rolls(scenario, settings["free"]) if three else ()
+    )
     base = Insertion(entry, jnp.asarray(t0, float), controls)
-    if "workspace" in scenario.data:
-        space = scenario.workspace()
+    center = jnp.asarray(scenario.target_center())
+    if three:  # no 3D workspace yet: the target ball alone
+        space = None
+        objective = Objective(center=center)
     else:
-        space = workspace([UNBOUNDED[0], UNBOUNDED[1], UNBOUNDED[2], UNBOUNDED[3]], [], scenario.target_outline())
-    objective = Objective(center=scenario.target_center(), obstacles=space.obstacles, bounds=space.bounds)
+        if "workspace" in scenario.data:
+            space = scenario.workspace()
+        else:
+            space = workspace([UNBOUNDED[0], UNBOUNDED[1], UNBOUNDED[2], UNBOUNDED[3]], [], scenario.target_outline())
+        objective = Objective(center=center, obstacles=space.obstacles, bounds=space.bounds)
     freedom = _freedom(settings, settings["free"])
     key = jax.random.key(settings["seed"])
     options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
@@ -271,19 +340,26 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     start = time.perf_counter()
     starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
-    checks = _verify(psi, needle, starts.insertion, space)
+    if three:
+        checks = _verify_ball(psi, needle, starts.insertion, center, scenario.data["target"]["radius"])
+    else:
+        checks = _verify(psi, needle, starts.insertion, space)
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
-    distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :2] - np.asarray(objective.center), axis=1)
+    size = scenario.dimension
+    distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :size] - np.asarray(center), axis=1)
     # The verified start nearest the centre; with none verified, the lowest loss (reported not_found).
-    best = int(np.argmin(np.where(ok, distance, np.inf))) if ok.any() else int(np.nanargmin(np.asarray(starts.value)))
+    best = int(np.argmin(np.where(ok, distance, np.inf))) if ok.any() else starts.best()
     insertion, check = _take(starts.insertion, best), _take(checks, best)
     seconds = (compile_seconds, time.perf_counter() - start)
-    history = np.asarray(starts.history[best])
+    iterations = int(starts.iterations[best])
+    history = np.asarray(starts.history[best])[:iterations]
     result = _result(
         scenario, insertion, check, space, objective, "aim", settings["starts"], int(ok.sum()), history, seconds
     )
+    result["iterations"] = iterations
+    result["residual"] = float(np.sqrt(starts.value[best]))
     if not ok.any():
-        result["reason"] = _why_not(np.asarray(starts.finite), checks)
+        result["reason"] = f"{_why_not(np.asarray(starts.finite), checks)}; closest: {result['target_distance']:.3g} cm"
     return OptimizeRun(scenario, insertion, history, freedom, objective, space, result)
 
 
@@ -291,6 +367,8 @@ def _why_not(finite, checks) -> str:
     if not finite.any():
         return "every start diverged (a non-finite loss or gradient)"
     misses = []
+    if not (np.asarray(checks.status) == Status.ok).any():
+        misses.append("every start meets a singular map")
     if not np.asarray(checks.inside_bounds).any():
         misses.append("every start leaves the bounds")
     if not (np.asarray(checks.clearance) > 0).any():
@@ -369,7 +447,7 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     keeps = float(refined_check.clearance) >= min(float(problem.clearance), float(chosen_check.clearance))
     improved = bool(refined_check.ok) and keeps and distance(refined_check) < distance(chosen_check)
     insertion, check = (refined, refined_check) if improved else (chosen, chosen_check)
-    history = np.asarray(descent.history)
+    history = np.asarray(descent.history)[: int(descent.iterations)]
     seconds = (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile)
     result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
     result["refined"] = improved

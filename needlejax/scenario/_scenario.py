@@ -49,7 +49,9 @@ class Scenario:
         """Raise unless every named section is present (what a command needs)."""
         if self.dimension == 3 and set(sections) & set(_PLANAR_ONLY):
             raise self.fail(
-                "entry.z", "a planar scenario for this command: 3D scenarios simulate (plan and optimize are planar)"
+                "entry.z",
+                'a planar scenario for this command: 3D scenarios simulate and optimize in mode "aim" '
+                "(the planner is planar)",
             )
         for section in sections:
             if section not in self.data:
@@ -249,7 +251,7 @@ class Scenario:
         return defaults | self.data.get("optimize", {})
 
     def target_center(self) -> list[float]:
-        """The `[target]`'s centre, cm: `center`, or a polygon's centroid."""
+        """The `[target]`'s centre, cm: `center` (a 3D ball's too), or a polygon's centroid."""
         self.require("target")
         target = self.data["target"]
         if "polygon" not in target:

@@ -8,13 +8,18 @@ import math
 from typing import Any
 
 from .._needle.planar import Needle
-from .._optimize import Freedom, optimize_insertion
+from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._rollout import Adaptive, FixedStep
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be used; `str(error)` is the one-line message for the user."""
+
+
+class IgnoredKeyWarning(UserWarning):
+    """A scenario key the chosen settings do not use (`learning_rate` with a least-squares
+    optimizer); the command prints it as one line on standard error."""
 
 
 _NUMBER = "a finite number"
@@ -42,10 +47,11 @@ def _choices(values) -> str:
 
 SOLVER_METHODS = ("adaptive", "fixed")
 """`[solver] method`: `Adaptive` or `FixedStep`."""
+OPTIMIZERS = (*LEAST_SQUARES, "adam", "lbfgs")
+"""`[optimize] optimizer`: optimistix's `levenberg_marquardt` (the default) or `gauss_newton`
+on the residuals, or optax's `adam` or `lbfgs` on the loss."""
 OPTIMIZE_MODES = ("plan", "aim")
 """`[optimize] mode`: plan from candidate entries and refine, or aim an `[insertion]`."""
-OPTIMIZERS = ("adam", "lbfgs")
-"""`[optimize] optimizer`: optax's `adam` or `lbfgs`."""
 
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
 _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
@@ -97,7 +103,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "starts": ("an integer", _default(optimize_insertion, "starts")),
         "steps": ("an integer", _default(optimize_insertion, "steps")),
         "optimizer": (_choices(OPTIMIZERS), OPTIMIZERS[0]),
-        "learning_rate": (_NUMBER, 0.01),
+        "learning_rate": (_NUMBER, None),
+        "direction_cone": (_NUMBER, float(_default(Freedom, "direction_cone"))),
         "seed": ("an integer", 0),
     },
 }
@@ -113,9 +120,10 @@ _ENTRY_3D: dict[str, tuple[str, Any]] = {
     "bevel": ("[bx, by, bz] (the side the needle curves towards)", _REQUIRED),
     "time": (_NUMBER, 0.0),
 }
+_TARGET_3D: dict[str, tuple[str, Any]] = {"center": ("[x, y, z]", _REQUIRED), "radius": (_NUMBER, _REQUIRED)}
 _SEGMENT_2D = ("bevel", "duration")
 _SEGMENT_3D = ("duration", "roll", "spin")
-_PLANAR_ONLY = ("workspace", "target", "planner", "optimize")
+_PLANAR_ONLY = ("workspace", "planner")
 
 
 def _did_you_mean(name: str, known) -> str:

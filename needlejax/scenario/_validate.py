@@ -18,7 +18,7 @@ import jax
 
 from .._errors import InputError
 from .._geometry import check_workspace
-from .._optimize import FREE_VALUES
+from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
 from ._maps import map_parameters, resolve_map
 from ._scenario import Scenario
@@ -31,6 +31,7 @@ from ._schema import (
     _SECTIONS,
     _SEGMENT_2D,
     _SEGMENT_3D,
+    _TARGET_3D,
     OPTIMIZE_MODES,
     OPTIMIZERS,
     SOLVER_METHODS,
@@ -173,9 +174,9 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if three:
         for section in _PLANAR_ONLY:
             if section in data:
-                raise fail(f"[{section}]", "no such section in a 3D scenario (entry.z given): 3D scenarios simulate; "
-                           "planning and optimising are planar")  # fmt: skip
-    schemas = {**_SCHEMA, "entry": _ENTRY_3D} if three else _SCHEMA
+                raise fail(f"[{section}]", "no such section in a 3D scenario (entry.z given): 3D scenarios simulate "
+                           "and optimize in mode \"aim\"; the planner is planar")  # fmt: skip
+    schemas = {**_SCHEMA, "entry": _ENTRY_3D, "target": _TARGET_3D} if three else _SCHEMA
     for section, schema in schemas.items():
         if section not in data:
             continue
@@ -200,6 +201,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
     if three:
         _validate_entry3(data["entry"], fail)
+        if "target" in data:
+            _validate_target3(data["target"], fail)
     if "tissue" in data:
         _validate_tissue(data["tissue"], fail, source, 3 if three else 2)
     if "insertion" in data:
@@ -211,7 +214,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "workspace" in data:
         _validate_workspace(data, fail)
     if "optimize" in data:
-        _validate_optimize(data["optimize"], fail)
+        _validate_optimize(data["optimize"], fail, 3 if three else 2)
     return Scenario(data=data, source=source)
 
 
@@ -229,6 +232,14 @@ def _validate_entry3(entry, fail):
     if cross <= 1e-9 * math.hypot(dx, dy, dz) * math.hypot(bx, by, bz):
         raise fail("entry.bevel", "a vector not parallel to entry.direction (its perpendicular part is the side "
                    "the needle curves towards)", entry["bevel"])  # fmt: skip
+
+
+def _validate_target3(target, fail):
+    center = target["center"]
+    if not (isinstance(center, list) and len(center) == 3 and all(_is_number(c) for c in center)):
+        raise fail("target.center", "[x, y, z] finite numbers", center)
+    if target["radius"] <= 0:
+        raise fail("target.radius", "a positive radius (cm)", target["radius"])
 
 
 def _validate_tissue(table, fail, source, dimension):
@@ -351,15 +362,22 @@ def _validate_planner(table, fail):
         raise fail(f"planner.{key}", error.expected, table.get(key)) from None
 
 
-def _validate_optimize(table, fail):
+def _validate_optimize(table, fail, dimension=2):
     if table["mode"] not in OPTIMIZE_MODES:
         raise fail("optimize.mode", _choices(OPTIMIZE_MODES), table["mode"])
+    if dimension == 3 and table["mode"] == "plan":
+        raise fail("optimize.mode", '"aim" in a 3D scenario (the planner is planar)', table["mode"])
+    other = PLANAR_VALUES if dimension == 3 else SPATIAL_VALUES
+    names = [name for name in FREE_VALUES if name not in other]
     free = table["free"]
     if not isinstance(free, list) or not free:
-        raise fail("optimize.free", f"a non-empty list of {', '.join(FREE_VALUES)}", free)
+        raise fail("optimize.free", f"a non-empty list of {', '.join(names)}", free)
     for index, name in enumerate(free):
-        if name not in FREE_VALUES:
-            raise fail(f"optimize.free.{index}", f"one of {', '.join(FREE_VALUES)}", name)
+        if name in other:
+            why = "is planar: entry.direction turns a 3D entry" if dimension == 3 else "belongs to 3D scenarios"
+            raise fail(f"optimize.free.{index}", f"a free value of a {dimension}D scenario ({name} {why})", name)
+        if name not in names:
+            raise fail(f"optimize.free.{index}", f"one of {', '.join(names)}", name)
     if len(set(free)) < len(free):
         raise fail("optimize.free", "each free value once", free)
     for key in ("angle_range", "time_range"):
@@ -368,29 +386,49 @@ def _validate_optimize(table, fail):
             raise fail(f"optimize.{key}", "[lo, hi] numbers", value)
         if value[0] >= value[1]:
             raise fail(f"optimize.{key}", "lo < hi", value)
+    if not 0 < table["direction_cone"] < math.pi / 2:
+        raise fail("optimize.direction_cone", "an angle in (0, π/2) rad", table["direction_cone"])
+    shape = "[[x0, y0, z0], [x1, y1, z1]]" if dimension == 3 else "[[x0, y0], [x1, y1]]"
     if "entry_edge" in table:
-        edge = _points(table["entry_edge"], "optimize.entry_edge", fail, "[[x0, y0], [x1, y1]]")
+        edge = _points(table["entry_edge"], "optimize.entry_edge", fail, shape, dimension)
         if len(edge) != 2 or edge[0] == edge[1]:
-            raise fail("optimize.entry_edge", "two distinct points [[x0, y0], [x1, y1]]", table["entry_edge"])
+            raise fail("optimize.entry_edge", f"two distinct points {shape}", table["entry_edge"])
     elif "entry.along" in free:
-        raise fail("optimize.entry_edge", "a segment [[x0, y0], [x1, y1]] (entry.along is free)")
+        raise fail("optimize.entry_edge", f"a segment {shape} (entry.along is free)")
     for key in ("starts", "steps"):
         if not _is_integer(table[key]) or table[key] < 1:
             raise fail(f"optimize.{key}", "a positive integer", table[key])
     if table["optimizer"] not in OPTIMIZERS:
         raise fail("optimize.optimizer", _choices(OPTIMIZERS), table["optimizer"])
-    if table["learning_rate"] <= 0:
+    if "learning_rate" in table and (not _is_number(table["learning_rate"]) or table["learning_rate"] <= 0):
         raise fail("optimize.learning_rate", "a positive learning rate", table["learning_rate"])
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("optimize.seed", "an integer in [0, 2^31)", table["seed"])
 
 
-def _points(value, key, fail, expected):
+def ignored_optimize_keys(table) -> list[str]:
+    """The `[optimize]` keys the file gives that its optimizer does not use, each with why:
+    what `needlejax optimize` warns about.
+
+    Args:
+        table: the file's `[optimize]` table, as given (defaults not filled in).
+
+    Returns:
+        One message per unused key.
+    """
+    name = table.get("optimizer", OPTIMIZERS[0])
+    if "learning_rate" in table and name in (*LEAST_SQUARES, "lbfgs"):
+        why = "a least-squares solver needs none" if name in LEAST_SQUARES else "its line search chooses the step"
+        return [f"optimize.learning_rate is not used by optimizer {name!r} ({why})"]
+    return []
+
+
+def _points(value, key, fail, expected, dimension=2):
     if not isinstance(value, list) or not all(
-        isinstance(v, list) and len(v) == 2 and all(_is_number(c) for c in v) for v in value
+        isinstance(v, list) and len(v) == dimension and all(_is_number(c) for c in v) for v in value
     ):
         raise fail(key, expected, value)
-    return [(float(x), float(y)) for x, y in value]
+    return [tuple(float(c) for c in v) for v in value]
 
 
 def _validate_workspace(data, fail):
