@@ -1,14 +1,23 @@
 """Gradients and the entry optimiser: what a derivative costs beside a rollout, in forward
 and reverse mode, on the fast and the adaptive path; the mode table behind
-`FORWARD_MODE_MAX_PARAMETERS`; optimising 1,024 starts in one call; and the success rate
-of a fixed entry against an optimised one on random workspaces whose entry is blocked.
+`FORWARD_MODE_MAX_PARAMETERS`; optimising 1,024 starts in one call; the success rate of a
+fixed entry against an optimised one on random workspaces whose entry is blocked; and
+aiming: iterations and wall time to 1e-6 cm for Levenberg–Marquardt, Gauss–Newton, L-BFGS
+and Adam on the same 2D and 3D aims, and `needlejax optimize`'s cold and warm wall time.
 
-    python benchmarks/optimize.py                  # everything (~10 minutes on 2 cores)
+    python benchmarks/optimize.py                  # everything (~15 minutes on 2 cores)
     python benchmarks/optimize.py --workspaces 10  # fewer workspaces
+    python benchmarks/optimize.py --aim-only       # the aiming table and the command (~5 minutes)
 """
 
 import argparse
+import json
+import math
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -159,13 +168,98 @@ def success_rate(count: int) -> None:
     )
 
 
+# --- aiming -----------------------------------------------------------------------------------
+
+AIM_OPTIMIZERS = {  # name -> (optimize_insertion's options, iteration limit)
+    "levenberg_marquardt": ({"optimizer": "levenberg_marquardt"}, 50),
+    "gauss_newton": ({"optimizer": "gauss_newton"}, 50),
+    "lbfgs": ({"optimizer": "lbfgs"}, 60),  # no early stop, and a line search each step: slow
+    "adam (0.01)": ({"optimizer": "adam", "learning_rate": 0.01}, 300),
+}
+
+
+def aim_cases() -> dict:
+    """The aims of `tests/test_aim.py`: identity tissue and one arc in 2D (answers known in
+    closed form), and a 3D aim in breathing tissue (direction, roll and durations free)."""
+    planar = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
+    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.2, 1.2))
+    cases = {
+        f"2D, target {t}": (nj.Identity(), nj.Needle(0.05, 1.0), planar, jnp.asarray(t), freedom)
+        for t in ((10.0, 5.0), (15.0, -3.0), (25.0, 10.0))
+    }
+    needle = nj.spatial.Needle(0.0468, 1.0, rotation_time=0.5)
+    controls = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 6.0), (1.5, 0.0, 6.0)]), where=[False, True])
+    spatial = nj.Insertion(nj.spatial.entry_state([-8.0, 0, 0], [1.0, 0, 0.2], [0, 0, 1.0]), jnp.asarray(0.0), controls)
+    free3 = nj.Freedom(("entry.direction", "insertion.rolls", "insertion.durations"), direction_cone=0.5)
+    cases["3D breathing, target (3, 1, 2.5)"] = (
+        nj.Breathing(1.5, math.pi / 2, 10.0), needle, spatial, jnp.array([3.0, 1.0, 2.5]), free3,
+    )  # fmt: skip
+    return cases
+
+
+def aiming(starts: int = 16) -> None:
+    """Per case and optimizer: how many starts reach 1e-6 cm, the best start's iterations to
+    it, and the wall time of the first call (compiling) and of a second one."""
+    print(f"\naiming, {starts} starts in one call: starts within 1e-6 cm, iterations to 1e-6 cm (best start), wall s")
+    print(f"{'case':<36} {'optimizer':<20} {'hit':>5} {'iterations':>10} {'first':>7} {'again':>7}")
+    for case, (psi, needle, base, target, freedom) in aim_cases().items():
+        for name, (options, steps) in AIM_OPTIMIZERS.items():
+            if name == "lbfgs" and case.startswith("3D"):
+                # 60 steps, each with its line search, over 16 3D starts ran past 8 minutes.
+                print(f"{case:<36} {name:<20} not run: over 8 minutes on 2 cores")
+                continue
+            start = time.perf_counter()
+            result = jax.block_until_ready(
+                nj.aim(psi, needle, base, target, freedom, starts=starts, steps=steps, **options)
+            )
+            first = time.perf_counter() - start
+            start = time.perf_counter()
+            jax.block_until_ready(nj.aim(psi, needle, base, target, freedom, starts=starts, steps=steps, **options))
+            again = time.perf_counter() - start
+            history = jnp.where(jnp.isnan(result.history), jnp.inf, result.history)
+            reached = jnp.cumsum(history < 1e-12, axis=1) > 0  # 1e-6 cm, squared
+            hits = reached[:, -1] | (result.value < 1e-12)
+            to = jnp.where(reached.any(axis=1), jnp.argmax(reached, axis=1) + 1, steps + 1)
+            best = int(jnp.min(to))
+            shown = f"{best}" if best <= steps else f"> {steps}"
+            print(f"{case:<36} {name:<20} {int(hits.sum()):>2}/{starts:<2} {shown:>10} {first:>7.2f} {again:>7.2f}")
+
+
+def command_times(names=("optimize_aim", "optimize_aim3d")) -> None:
+    """`needlejax optimize` on the shipped aiming scenarios, wall time in a fresh process:
+    cold (an empty compilation cache) and warm (the cache filled by the cold run)."""
+    print(
+        "\nneedlejax optimize, a fresh process: wall s (cold, an empty compilation cache / warm), and what it reports"
+    )
+    for name in names:
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "NEEDLEJAX_CACHE_DIR": cache}
+            walls, result = [], {}
+            for _ in range(2):
+                start = time.perf_counter()
+                command = [sys.executable, "-m", "needlejax", "optimize", str(ROOT / "scenarios" / f"{name}.toml")]
+                done = subprocess.run([*command, "--json"], capture_output=True, text=True, env=env, check=True)
+                walls.append(time.perf_counter() - start)
+                result = json.loads(done.stdout)
+            print(
+                f"{name + '.toml':<22} cold {walls[0]:6.2f}  warm {walls[1]:6.2f}  status {result['status']}, "
+                f"{result['iterations']} iterations, {result['target_distance']:.1e} cm; warm compile_seconds "
+                f"{result['compile_seconds']:.2f}, seconds {result['seconds']:.2f}"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--count", type=int, default=10_000, help="batch of the fast-path derivative costs")
     parser.add_argument("--starts", type=int, default=1024)
     parser.add_argument("--workspaces", type=int, default=30)
+    parser.add_argument("--aim-only", action="store_true", help="only the aiming table and the command's times")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, float64")
+    aiming()
+    command_times()
+    if args.aim_only:
+        return
     derivative_costs(args.count)
     mode_table()
     print("\noptimising many starts in one call")

@@ -79,7 +79,8 @@ def landscape_figure(landscape: dict, chosen: dict) -> Figure:
 
 def save_optimization(run, path, edges, directory) -> list[Path]:
     """Write `objective.png`, `landscape.png`, and the returned insertion's `snapshots.png`
-    and `insertion.gif` (mode `"plan"`: also the chosen candidate's `tree.png`).
+    and `insertion.gif` (mode `"plan"`: also the chosen candidate's `tree.png`). A 3D aim
+    writes `objective.png` and the 3D rollout's figures (`spatial.save_simulation`) instead.
 
     Args:
         run: an `OptimizeRun`.
@@ -105,6 +106,11 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
         written.append(directory / "tree.png")
     if run.insertion is None:
         return written
+    if run.scenario.dimension == 3:  # the 3D rollout's own figures; the landscape is the planar angle's
+        from . import spatial
+
+        psi, needle = run.scenario.tissue_map(), run.scenario.needle()
+        return written + spatial.save_simulation(needle.trajectory(psi, path), psi, needle, directory)
     fig = landscape_figure(run.landscape(), run.result["entry"])
     fig.savefig(directory / "landscape.png", dpi=100)
     plt.close(fig)
