@@ -769,12 +769,7 @@ def _check_optimizer(optimizer, learning_rate, objective):
     """The optimizer as `_optimize_insertion` takes it, refusing bad names, rates and pairings."""
     if optimizer is None:
         optimizer = "levenberg_marquardt" if hasattr(objective, "residuals") else "adam"
-    least = (
-        optimizer in LEAST_SQUARES
-        if isinstance(optimizer, str)
-        else isinstance(optimizer, optx.AbstractLeastSquaresSolver)
-    )
-    if least:
+    if _is_least_squares(optimizer):
         if not hasattr(objective, "residuals"):
             raise InputError(
                 "optimize_insertion: objective", "an objective with residuals(path) (an Objective) for a least-squares "
@@ -865,15 +860,16 @@ def optimize_insertion(
         "optimize_insertion: starts and steps", starts * (2 * steps + 8 * points * jnp.shape(base.entry)[0]) * 8
     )
     key = jax.random.key(0) if key is None else key
-    least = _is_least_squares(optimizer)
-    z = freedom.unconstrained(base)
-    mode = ("forward" if mode == "auto" else resolve_mode(mode, z)) if least else resolve_mode(mode, z)
+    # A least-squares solver's Jacobian has one column a free value: forward mode, unless asked.
+    auto_forward = mode == "auto" and _is_least_squares(optimizer)
+    mode = "forward" if auto_forward else resolve_mode(mode, freedom.unconstrained(base))
     return _optimize_insertion(
         psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode
     )
 
 
 def _is_least_squares(optimizer) -> bool:
+    """Whether `optimizer` names or is a least-squares solver (else a gradient optimizer)."""
     return (
         optimizer in LEAST_SQUARES
         if isinstance(optimizer, str)
