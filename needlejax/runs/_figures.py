@@ -8,9 +8,6 @@ scenarios: what `needlejax figures` writes.
 
 from pathlib import Path
 
-import matplotlib.pyplot as plt
-
-from .. import plotting
 from ..scenario import Scenario, load
 from ._optimize import optimize_scenario
 from ._plan import plan_scenario
@@ -38,6 +35,8 @@ THESIS = {
 
 
 def _save(fig, path: Path, dpi: int = 100) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
@@ -59,6 +58,10 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     Returns:
         The paths written.
     """
+    import matplotlib.pyplot as plt  # here: importing plotting costs every command 0.45 s
+
+    from .. import plotting
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

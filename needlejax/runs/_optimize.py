@@ -17,6 +17,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -43,7 +44,6 @@ from .._planning.replay import PlanCheck, check_plan, edge_paths
 from .._planning.rrt import Plan, plan
 from .._results import Status, TipPath
 from .._rollout import FixedStep, simulate_path
-from ..plotting import save_optimization
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._io import compiled, floats, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
@@ -93,6 +93,8 @@ class OptimizeRun:
         """
 
         def draw(folder):
+            from ..plotting import save_optimization  # on first use: plotting imports matplotlib
+
             return save_optimization(self, self.path(), self.edges(), folder)
 
         return save_result(directory, draw, "optimize.json", self.result)
@@ -335,15 +337,22 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
-    executable, compile_seconds = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
+    radius = jnp.asarray(scenario.data["target"]["radius"], float) if three else None
+    verify, target = (_verify_ball, (center, radius)) if three else (_verify, (space,))
+    # Each start's insertion has the base's shapes: the verification compiles beside the solver
+    # (XLA compiles each on one core), 2 s of a cold 2D aim's 12.
+    shaped = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (settings["starts"], *jnp.shape(leaf))), base)
+    start = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        verifying = pool.submit(compiled, verify, psi, needle, shaped, *target)
+        executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
+        verified = verifying.result()[0]
+    compile_seconds = time.perf_counter() - start
     phase("optimize")
     start = time.perf_counter()
     starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
-    if three:
-        checks = _verify_ball(psi, needle, starts.insertion, center, scenario.data["target"]["radius"])
-    else:
-        checks = _verify(psi, needle, starts.insertion, space)
+    checks = verified(psi, needle, starts.insertion, *target)
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
     size = scenario.dimension
     distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :size] - np.asarray(center), axis=1)

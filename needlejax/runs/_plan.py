@@ -21,7 +21,6 @@ from .._planning.rrt import Plan, growing
 from .._results import TipPath
 from .._rollout import FixedStep
 from .._tissue import determinant
-from ..plotting import save_plan
 from ..scenario import Scenario
 from ._io import compiled, floats, ready, save_result
 
@@ -149,6 +148,8 @@ class PlanRun:
         """
 
         def draw(folder):
+            from ..plotting import save_plan  # on first use: plotting imports matplotlib
+
             return save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
 
         return save_result(directory, draw, "plan.json", self.result)

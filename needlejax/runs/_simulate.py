@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import plotting, spatial
+from .. import spatial
 from .._needle._body import insertion_length
 from .._needle.planar import Trajectory
 from .._results import Endpoint, Status
@@ -58,6 +58,8 @@ class SimulationRun:
         Returns:
             The paths written.
         """
+        from .. import plotting  # on first use: plotting imports matplotlib
+
         figures = plotting.spatial if self.scenario.dimension == 3 else plotting.planar
         psi, needle = self.scenario.tissue_map(), self.scenario.needle()
 

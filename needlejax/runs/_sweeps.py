@@ -30,7 +30,6 @@ from .._planning.problem import longest_child_steps
 from .._planning.rrt import plan
 from .._results import Status
 from .._rollout import simulate_endpoint
-from ..plotting import save_figures, sweep_success_figure
 from ..scenario import Scenario
 from ._batches import BLOCK, Blocked, device_mesh, padded_rows
 from ._io import RunError, floats, interruptible, ready, save_result, write_atomically
@@ -349,6 +348,8 @@ class PlanSweepRun:
             arrays = {**self.columns, "found": self.found, "reach_time": self.reach_time}
             path = folder / "plan_sweep.npz"
             write_atomically(path, lambda p: np.savez(p, **arrays))
+            from ..plotting import save_figures, sweep_success_figure  # on first use: matplotlib
+
             figure = sweep_success_figure(self.columns, self.found, self.reach_time)
             return [path, *save_figures({"plan_sweep": figure}, folder)]
 
