@@ -1,0 +1,306 @@
+"""Canonical-space geometry for planning in 3D (`docs/model3d.md`, "Planning in 3D"): a box
+for the bounds, spheres and capsules for the obstacles (a capsule is every point within its
+radius of a segment: a vessel), and a ball for the target, with exact vectorised tests of
+whole rolled-out segments: the point–segment distance to a sphere's centre and the
+segment–segment distance to a capsule's axis, on every saved point and every chord between
+them, no sampling.
+
+Obstacle lists are padded to a multiple of `BUCKET` with far-away spheres and capsules of
+radius 0, so workspaces of the same padded sizes share one compiled planner.
+"""
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._custom_types import Point, ScalarLike
+from ._errors import InputError
+from ._geometry import FAR, dot, in_bounds, point_segment_distance
+from ._shapes import dimension
+
+BUCKET = 4
+"""Obstacle lists are padded to a multiple of this many entries."""
+
+
+class Spheres(NamedTuple):
+    """Spherical obstacles (padding: radius 0 at `FAR`)."""
+
+    center: Float[Array, "S 3"]
+    """Centres, cm."""
+    radius: Float[Array, " S"]
+    """Radii, cm."""
+
+
+class Capsules(NamedTuple):
+    """Capsule obstacles: the points within `radius` of the segment `a`–`b` (padding: radius
+    0 at `FAR`)."""
+
+    a: Float[Array, "C 3"]
+    """Axis starts, cm."""
+    b: Float[Array, "C 3"]
+    """Axis ends, cm."""
+    radius: Float[Array, " C"]
+    """Radii, cm."""
+
+
+class Ball(NamedTuple):
+    """The target: a closed ball."""
+
+    center: Float[Array, " 3"]
+    """Centre, cm."""
+    radius: Float[Array, ""]
+    """Radius, cm."""
+
+
+class SpatialWorkspace(NamedTuple):
+    """Everything a 3D planner checks, in canonical space (cm)."""
+
+    bounds: Float[Array, " 6"]
+    """`xmin, ymin, zmin, xmax, ymax, zmax`; a point on the boundary counts as inside."""
+    spheres: Spheres
+    """The spherical obstacles."""
+    capsules: Capsules
+    """The capsule obstacles."""
+    target: Ball
+    """The target ball."""
+
+
+def _padded(count: int) -> int:
+    return max(BUCKET, -(-count // BUCKET) * BUCKET)
+
+
+def _vector(value: Any, argument: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float) if _numeric(value) else None
+    if array is None or array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise InputError(argument, "[x, y, z], finite numbers", value)
+    return array
+
+
+def _radius(value: Any, argument: str) -> float:
+    if not _numeric(value) or np.ndim(value) != 0 or not np.isfinite(value) or float(value) <= 0:
+        raise InputError(argument, "a positive radius (cm)", value)
+    return float(value)
+
+
+def _numeric(value) -> bool:
+    try:
+        return np.issubdtype(np.asarray(value).dtype, np.number)
+    except (TypeError, ValueError):  # ragged lists
+        return False
+
+
+def check_spatial_workspace(
+    bounds: Any, spheres: Sequence[dict] = (), capsules: Sequence[dict] = (), target: dict | None = None
+) -> None:
+    """What makes a 3D workspace one: ordered finite bounds, obstacles of positive radius, and
+    a target ball inside the bounds whose centre is outside every obstacle. The scenario
+    files are checked by the same function.
+
+    Args:
+        bounds: `xmin, ymin, zmin, xmax, ymax, zmax`, cm.
+        spheres: `{"center": [x, y, z], "radius": r}` each, cm.
+        capsules: `{"a": [x, y, z], "b": [x, y, z], "radius": r}` each, cm.
+        target: `{"center": [x, y, z], "radius": r}`, or `None` (nothing to check).
+
+    Raises:
+        InputError: naming `workspace.bounds`, `workspace.spheres.i.center`, ...,
+            `target.radius` or `target`.
+    """
+    box = np.asarray(bounds, dtype=float) if _numeric(bounds) else None
+    if box is None or box.shape != (6,) or not np.all(np.isfinite(box)):
+        raise InputError("workspace.bounds", "[xmin, ymin, zmin, xmax, ymax, zmax], finite numbers", bounds)
+    if not np.all(box[:3] < box[3:]):
+        raise InputError("workspace.bounds", "xmin < xmax, ymin < ymax and zmin < zmax", bounds)
+    parsed = _parse(spheres, capsules)
+    if target is None:
+        return
+    center, radius = _vector(target.get("center"), "target.center"), _radius(target.get("radius"), "target.radius")
+    if np.any(center - radius < box[:3]) or np.any(center + radius > box[3:]):
+        raise InputError("target", f"a target ball inside the bounds {box.tolist()}")
+    distance = _obstacle_distance_numpy(center, *parsed)
+    if distance.size and distance.min() <= 0:
+        raise InputError("target", f"a target centre outside obstacle {_name(int(distance.argmin()), len(spheres))}")
+
+
+def _parse(spheres, capsules):
+    centers = [_vector(s.get("center"), f"workspace.spheres.{i}.center") for i, s in enumerate(spheres)]
+    radii = [_radius(s.get("radius"), f"workspace.spheres.{i}.radius") for i, s in enumerate(spheres)]
+    a = [_vector(c.get("a"), f"workspace.capsules.{i}.a") for i, c in enumerate(capsules)]
+    b = [_vector(c.get("b"), f"workspace.capsules.{i}.b") for i, c in enumerate(capsules)]
+    widths = [_radius(c.get("radius"), f"workspace.capsules.{i}.radius") for i, c in enumerate(capsules)]
+    return centers, radii, a, b, widths
+
+
+def _name(index: int, spheres: int) -> str:
+    return f"workspace.spheres.{index}" if index < spheres else f"workspace.capsules.{index - spheres}"
+
+
+def _obstacle_distance_numpy(p, centers, radii, a, b, widths) -> np.ndarray:
+    """Signed distances of `p` to each obstacle, spheres first (for the checks, on the host)."""
+    out = [np.linalg.norm(p - c) - r for c, r in zip(centers, radii, strict=True)]
+    for start, end, r in zip(a, b, widths, strict=True):
+        axis = end - start
+        s = np.clip(np.dot(p - start, axis) / max(np.dot(axis, axis), 1e-300), 0.0, 1.0)
+        out.append(np.linalg.norm(p - (start + s * axis)) - r)
+    return np.asarray(out)
+
+
+def spatial_workspace(
+    bounds: Sequence[float], spheres: Sequence[dict] = (), capsules: Sequence[dict] = (), target: dict | None = None
+) -> SpatialWorkspace:
+    """A `SpatialWorkspace` from plain values, as the scenario's `[workspace]` and `[target]`
+    write them.
+
+    Args:
+        bounds: `xmin, ymin, zmin, xmax, ymax, zmax`, cm.
+        spheres: `{"center": [x, y, z], "radius": r}` each, cm.
+        capsules: `{"a": [x, y, z], "b": [x, y, z], "radius": r}` each, cm.
+        target: `{"center": [x, y, z], "radius": r}`, cm.
+
+    Returns:
+        The workspace, its obstacle lists padded to a multiple of `BUCKET`.
+
+    Raises:
+        InputError: as `check_spatial_workspace` does, and for a missing target.
+    """
+    if target is None:
+        raise InputError("target", "a target ball {center = [x, y, z], radius = r}", None)
+    check_spatial_workspace(bounds, spheres, capsules, target)
+    centers, radii, a, b, widths = _parse(spheres, capsules)
+    far = np.full(3, FAR)
+
+    def pad(rows, count, fill):
+        return jnp.asarray(np.array(rows + [fill] * (count - len(rows)), dtype=float).reshape(count, *np.shape(fill)))
+
+    count, capsule_count = _padded(len(centers)), _padded(len(a))
+    return SpatialWorkspace(
+        bounds=jnp.asarray(bounds, dtype=float),
+        spheres=Spheres(pad(centers, count, far), pad(radii, count, 0.0)),
+        capsules=Capsules(pad(a, capsule_count, far), pad(b, capsule_count, far), pad(widths, capsule_count, 0.0)),
+        target=Ball(jnp.asarray(target["center"], dtype=float), jnp.asarray(target["radius"], dtype=float)),
+    )
+
+
+# --- distances -------------------------------------------------------------------------
+
+
+def segment_segment_distance(p0: Point, p1: Point, q0: Point, q1: Point):
+    """The least distance between the segments `p0p1` and `q0q1`, exactly, in any dimension
+    (either may be a point). Broadcasts.
+
+    The closest parameters `(s, t)` minimise a convex quadratic over the unit square: the
+    unconstrained minimiser clamped to `[0, 1]`, then `t` recomputed and clamped, then `s`
+    (Ericson, *Real-Time Collision Detection*, 5.1.9), written without branches.
+
+    Args:
+        p0: the first segment's start, cm.
+        p1: the first segment's end, cm.
+        q0: the second segment's start, cm.
+        q1: the second segment's end, cm.
+
+    Returns:
+        The distance, cm.
+    """
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f = dot(d1, d1), dot(d2, d2), dot(d2, r)
+    c, b = dot(d1, r), dot(d1, d2)
+    tiny = 1e-300
+    first_point, second_point = a <= tiny, e <= tiny
+    # Parallel within 1e-6 rad (sin² ≤ 1e-12): every s is as good, up to that angle times
+    # the length; take s = 0, as for a first segment that is a point.
+    denom = a * e - b * b
+    general = denom > 1e-12 * a * e
+    s = jnp.where(general & ~first_point, jnp.clip((b * f - c * e) / jnp.where(general, denom, 1.0), 0.0, 1.0), 0.0)
+    t = jnp.where(second_point, 0.0, (b * s + f) / jnp.where(second_point, 1.0, e))
+    # t outside [0, 1] (or the second segment a point): clamp it, then take the s nearest
+    # that point of the second segment.
+    t_clamped = jnp.clip(t, 0.0, 1.0)
+    redo = ((t_clamped != t) | second_point) & ~first_point
+    s = jnp.where(redo, jnp.clip((b * t_clamped - c) / jnp.where(first_point, 1.0, a), 0.0, 1.0), s)
+    offset = (p0 + s[..., None] * d1) - (q0 + t_clamped[..., None] * d2)
+    return jnp.sqrt(dot(offset, offset))
+
+
+def _require_spatial(function: str, name: str, value) -> None:
+    size = dimension(function, name, value)
+    if size != 3:
+        raise ValueError(
+            f"{function}: {name} has shape {jnp.shape(value)}: {size}-dimensional points, but this function is "
+            "spatial (its obstacles are spheres and capsules) and takes points of shape (..., 3)"
+        )
+
+
+def obstacle_distance(p: Float[Array, "... 3"], space: SpatialWorkspace) -> Float[Array, "..."]:
+    """The signed distance of points to the nearest obstacle's surface: negative inside one.
+
+    Args:
+        p: points, cm, shape `(..., 3)`.
+        space: the workspace.
+
+    Returns:
+        The distance, cm (`FAR`-sized without obstacles).
+    """
+    _require_spatial("obstacle_distance", "p", p)
+    spheres, capsules = space.spheres, space.capsules
+    point = p[..., None, :]
+    to_spheres = jnp.sqrt(dot(point - spheres.center, point - spheres.center)) - spheres.radius
+    to_capsules = point_segment_distance(point, capsules.a, capsules.b) - capsules.radius
+    return jnp.minimum(jnp.min(to_spheres, axis=-1), jnp.min(to_capsules, axis=-1))
+
+
+def path_clearance3(points: Float[Array, "K 3"], space: SpatialWorkspace):
+    """The least signed distance between a polyline (its points and the chords between them)
+    and any obstacle's surface: negative where it goes inside one. Exact: a chord's distance
+    to a sphere is its distance to the centre less the radius, to a capsule its distance to
+    the axis less the radius.
+
+    Args:
+        points: the polyline, cm.
+        space: the workspace.
+
+    Returns:
+        The clearance, cm.
+    """
+    _require_spatial("path_clearance3", "points", points)
+    if points.shape[0] == 1:  # one point, no chord
+        return obstacle_distance(points[0], space)
+    spheres, capsules = space.spheres, space.capsules
+    a0, a1 = points[:-1, None, :], points[1:, None, :]
+    to_spheres = point_segment_distance(spheres.center[None], a0, a1) - spheres.radius
+    to_capsules = segment_segment_distance(a0, a1, capsules.a[None], capsules.b[None]) - capsules.radius
+    return jnp.minimum(jnp.min(to_spheres), jnp.min(to_capsules))
+
+
+def path_feasible3(points: Float[Array, "K 3"], space: SpatialWorkspace, clearance: ScalarLike) -> Bool[Array, ""]:
+    """Whether a rolled-out 3D segment (every saved sub-step and the chords between them)
+    stays inside the box and at least `clearance` outside every obstacle. The box is convex,
+    so chords between inside points are inside.
+
+    Args:
+        points: the segment's saved positions, cm.
+        space: the workspace.
+        clearance: the distance to keep, cm.
+
+    Returns:
+        The flag.
+    """
+    _require_spatial("path_feasible3", "points", points)
+    return jnp.all(in_bounds(points, space.bounds)) & (path_clearance3(points, space) >= clearance)
+
+
+def in_ball(p: Float[Array, "... 3"], ball: Ball) -> Bool[Array, "..."]:
+    """Whether points lie in the closed target ball.
+
+    Args:
+        p: points, cm.
+        ball: the target.
+
+    Returns:
+        One flag per point.
+    """
+    _require_spatial("in_ball", "p", p)
+    offset = p - ball.center
+    return dot(offset, offset) <= ball.radius * ball.radius
