@@ -593,7 +593,7 @@ TOLERANCE = 1e-10
 the residuals (cm) change by less than `TOLERANCE·(1 + |value|)` (optimistix's Cauchy test)."""
 
 
-def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.AbstractLeastSquaresSolver:
+def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.AbstractGaussNewton:
     """The optimistix solver of a name in `LEAST_SQUARES`.
 
     Args:
@@ -644,7 +644,7 @@ def least_squares(
     residuals: Callable[[PyTree], Array],
     z: PyTree,
     *,
-    optimizer: str | optx.AbstractLeastSquaresSolver = "levenberg_marquardt",
+    optimizer: str | optx.AbstractGaussNewton = "levenberg_marquardt",
     steps: int,
     mode: str = "forward",
 ) -> Descent:
@@ -655,7 +655,9 @@ def least_squares(
     Args:
         residuals: a function of the unconstrained pytree, returning a vector (cm).
         z: the starting point.
-        optimizer: a name in `LEAST_SQUARES`, or an optimistix least-squares solver.
+        optimizer: a name in `LEAST_SQUARES`, or an optimistix Gauss–Newton-type solver
+            (`optx.AbstractGaussNewton`: `LevenbergMarquardt`, `GaussNewton`, `Dogleg`), whose
+            state holds the residuals this loop records.
         steps: the iteration limit (static).
         mode: how the residuals' Jacobian is taken: `"forward"` (one `jvp` a parameter,
             the default) or `"reverse"` (one `vjp` a residual).
@@ -809,7 +811,7 @@ def optimize_insertion(
     key: Any = None,
     starts: int = 64,
     steps: int = 200,
-    optimizer: str | optax.GradientTransformation | optx.AbstractLeastSquaresSolver | None = None,
+    optimizer: str | optax.GradientTransformation | optx.AbstractGaussNewton | None = None,
     learning_rate: float | None = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",
@@ -833,7 +835,7 @@ def optimize_insertion(
         optimizer: a name in `OPTIMIZERS`: `"levenberg_marquardt"` or `"gauss_newton"`
             (optimistix, on `objective.residuals`; no learning rate), or `"adam"`, `"sgd"`,
             `"lbfgs"` (optax, on the loss, with `learning_rate`). Or an optax transformation
-            or an optimistix least-squares solver, compiled once per object (so make it once
+            or an optimistix Gauss–Newton-type solver (`optx.AbstractGaussNewton`), compiled once per object (so make it once
             and reuse it: a new `optax.adam(0.05)` each call compiles each call). Default:
             `"levenberg_marquardt"` for an objective with residuals, else `"adam"`.
         learning_rate: a named gradient optimizer's step size (default 0.01; `lbfgs`: its
@@ -870,11 +872,7 @@ def optimize_insertion(
 
 def _is_least_squares(optimizer) -> bool:
     """Whether `optimizer` names or is a least-squares solver (else a gradient optimizer)."""
-    return (
-        optimizer in LEAST_SQUARES
-        if isinstance(optimizer, str)
-        else isinstance(optimizer, optx.AbstractLeastSquaresSolver)
-    )
+    return optimizer in LEAST_SQUARES if isinstance(optimizer, str) else isinstance(optimizer, optx.AbstractGaussNewton)
 
 
 @eqx.filter_jit

@@ -287,23 +287,19 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     has_obstacles = "workspace" in scenario.data and bool(scenario.data["workspace"]["obstacles"])
     size = scenario.dimension
     real = final_real(needle, psi, jnp.asarray(final), reach)
-    if size == 3:
-        canonical = _frame(final, canonical=True)
-        entry = dict(zip("xyz", floats(insertion.entry[:3]), strict=True)) | {
-            "direction": _frame(insertion.entry, canonical=True)["tangent"],
-            "bevel": _frame(insertion.entry, canonical=True)["bevel"],
-        }
-        moves = {"segments": _segments(insertion.controls), "final": {"canonical": canonical, "real": _frame(real)}}
+    result = {"status": "found" if bool(check.ok) else "not_found", "mode": mode}
+    if size == 3:  # docs/optimizer.md: the 3D entry, [insertion]-form segments, final as 3D simulate
+        frame = _frame(insertion.entry, canonical=True)
+        entry = dict(zip("xyz", floats(insertion.entry[:3]), strict=True))
+        result["entry"] = entry | {"direction": frame["tangent"], "bevel": frame["bevel"]}
+        result |= {"segments": _segments(insertion.controls), "reach_time": reach}
+        result["final"] = {"canonical": _frame(final, canonical=True), "real": _frame(real)}
     else:
-        entry = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
-        moves = {"controls": _rows(insertion.controls), "final_canonical": floats(final), "final_real": floats(real)}
-    return {
-        "status": "found" if bool(check.ok) else "not_found",
-        "mode": mode,
-        "entry": entry | {"time": float(insertion.entry_time)},
-        **{key: value for key, value in moves.items() if key in ("controls", "segments")},
-        "reach_time": reach,
-        **{key: value for key, value in moves.items() if key not in ("controls", "segments")},
+        result["entry"] = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
+        result |= {"controls": _rows(insertion.controls), "reach_time": reach}
+        result |= {"final_canonical": floats(final), "final_real": floats(real)}
+    result["entry"]["time"] = float(insertion.entry_time)
+    return result | {
         "target_distance": float(np.linalg.norm(final[:size] - np.asarray(objective.center))),
         "clearance": float(check.clearance) if has_obstacles else None,
         "verified": bool(check.ok),
