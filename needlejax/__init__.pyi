@@ -14,6 +14,17 @@ from ._geometry import rectangle as rectangle
 from ._geometry import signed_distance as signed_distance
 from ._geometry import smooth_signed_distance as smooth_signed_distance
 from ._geometry import workspace as workspace
+from ._geometry3d import Ball as Ball
+from ._geometry3d import Capsules as Capsules
+from ._geometry3d import SpatialObstacles as SpatialObstacles
+from ._geometry3d import SpatialWorkspace as SpatialWorkspace
+from ._geometry3d import Spheres as Spheres
+from ._geometry3d import in_ball as in_ball
+from ._geometry3d import obstacle_distance as obstacle_distance
+from ._geometry3d import segment_segment_distance as segment_segment_distance
+from ._geometry3d import spatial_path_clearance as spatial_path_clearance
+from ._geometry3d import spatial_path_feasible as spatial_path_feasible
+from ._geometry3d import spatial_workspace as spatial_workspace
 from ._needle import planar as planar
 from ._needle import spatial as spatial
 from ._needle._body import insertion_length as insertion_length

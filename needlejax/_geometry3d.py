@@ -19,7 +19,7 @@ from jaxtyping import Array, Bool, Float
 from ._custom_types import Point, ScalarLike
 from ._errors import InputError
 from ._geometry import FAR, dot, in_bounds, point_segment_distance
-from ._shapes import dimension
+from ._shapes import require_spatial
 
 BUCKET = 4
 """Obstacle lists are padded to a multiple of this many entries."""
@@ -55,15 +55,22 @@ class Ball(NamedTuple):
     """Radius, cm."""
 
 
+class SpatialObstacles(NamedTuple):
+    """A 3D workspace's obstacles: spheres and capsules."""
+
+    spheres: Spheres
+    """The spherical obstacles."""
+    capsules: Capsules
+    """The capsule obstacles."""
+
+
 class SpatialWorkspace(NamedTuple):
     """Everything a 3D planner checks, in canonical space (cm)."""
 
     bounds: Float[Array, " 6"]
     """`xmin, ymin, zmin, xmax, ymax, zmax`; a point on the boundary counts as inside."""
-    spheres: Spheres
-    """The spherical obstacles."""
-    capsules: Capsules
-    """The capsule obstacles."""
+    obstacles: SpatialObstacles
+    """The obstacles."""
     target: Ball
     """The target ball."""
 
@@ -93,21 +100,28 @@ def _numeric(value) -> bool:
 
 
 def check_spatial_workspace(
-    bounds: Any, spheres: Sequence[dict] = (), capsules: Sequence[dict] = (), target: dict | None = None
+    bounds: Any,
+    spheres: Sequence[dict] = (),
+    capsules: Sequence[dict] = (),
+    target: dict | None = None,
+    *,
+    entry: Sequence[float] | None = None,
 ) -> None:
-    """What makes a 3D workspace one: ordered finite bounds, obstacles of positive radius, and
-    a target ball inside the bounds whose centre is outside every obstacle. The scenario
-    files are checked by the same function.
+    """What makes a 3D workspace one: ordered finite bounds, obstacles of positive radius, a
+    target ball inside the bounds whose centre is outside every obstacle, and an entry point
+    inside the bounds and outside every obstacle. The scenario files are checked by the same
+    function.
 
     Args:
         bounds: `xmin, ymin, zmin, xmax, ymax, zmax`, cm.
         spheres: `{"center": [x, y, z], "radius": r}` each, cm.
         capsules: `{"a": [x, y, z], "b": [x, y, z], "radius": r}` each, cm.
         target: `{"center": [x, y, z], "radius": r}`, or `None` (nothing to check).
+        entry: the entry point, cm, or `None` (nothing to check).
 
     Raises:
         InputError: naming `workspace.bounds`, `workspace.spheres.i.center`, ...,
-            `target.radius` or `target`.
+            `target.radius`, `target` or `entry`.
     """
     box = np.asarray(bounds, dtype=float) if _numeric(bounds) else None
     if box is None or box.shape != (6,) or not np.all(np.isfinite(box)):
@@ -115,6 +129,13 @@ def check_spatial_workspace(
     if not np.all(box[:3] < box[3:]):
         raise InputError("workspace.bounds", "xmin < xmax, ymin < ymax and zmin < zmax", bounds)
     parsed = _parse(spheres, capsules)
+    if entry is not None:
+        point = _vector(entry, "entry")
+        if np.any(point < box[:3]) or np.any(point > box[3:]):
+            raise InputError("entry", f"an entry inside workspace.bounds {box.tolist()}")
+        distance = _obstacle_distance_numpy(point, *parsed)
+        if distance.size and distance.min() <= 0:
+            raise InputError("entry", f"an entry outside obstacle {_name(int(distance.argmin()), len(spheres))}")
     if target is None:
         return
     center, radius = _vector(target.get("center"), "target.center"), _radius(target.get("radius"), "target.radius")
@@ -178,8 +199,10 @@ def spatial_workspace(
     count, capsule_count = _padded(len(centers)), _padded(len(a))
     return SpatialWorkspace(
         bounds=jnp.asarray(bounds, dtype=float),
-        spheres=Spheres(pad(centers, count, far), pad(radii, count, 0.0)),
-        capsules=Capsules(pad(a, capsule_count, far), pad(b, capsule_count, far), pad(widths, capsule_count, 0.0)),
+        obstacles=SpatialObstacles(
+            Spheres(pad(centers, count, far), pad(radii, count, 0.0)),
+            Capsules(pad(a, capsule_count, far), pad(b, capsule_count, far), pad(widths, capsule_count, 0.0)),
+        ),
         target=Ball(jnp.asarray(target["center"], dtype=float), jnp.asarray(target["radius"], dtype=float)),
     )
 
@@ -225,33 +248,28 @@ def segment_segment_distance(p0: Point, p1: Point, q0: Point, q1: Point):
 
 
 def _require_spatial(function: str, name: str, value) -> None:
-    size = dimension(function, name, value)
-    if size != 3:
-        raise ValueError(
-            f"{function}: {name} has shape {jnp.shape(value)}: {size}-dimensional points, but this function is "
-            "spatial (its obstacles are spheres and capsules) and takes points of shape (..., 3)"
-        )
+    require_spatial(function, name, value, "its obstacles are spheres and capsules")
 
 
-def obstacle_distance(p: Float[Array, "... 3"], space: SpatialWorkspace) -> Float[Array, "..."]:
+def obstacle_distance(p: Float[Array, "... 3"], obstacles: SpatialObstacles) -> Float[Array, "..."]:
     """The signed distance of points to the nearest obstacle's surface: negative inside one.
 
     Args:
         p: points, cm, shape `(..., 3)`.
-        space: the workspace.
+        obstacles: the obstacles.
 
     Returns:
         The distance, cm (`FAR`-sized without obstacles).
     """
     _require_spatial("obstacle_distance", "p", p)
-    spheres, capsules = space.spheres, space.capsules
+    spheres, capsules = obstacles
     point = p[..., None, :]
     to_spheres = jnp.sqrt(dot(point - spheres.center, point - spheres.center)) - spheres.radius
     to_capsules = point_segment_distance(point, capsules.a, capsules.b) - capsules.radius
     return jnp.minimum(jnp.min(to_spheres, axis=-1), jnp.min(to_capsules, axis=-1))
 
 
-def path_clearance3(points: Float[Array, "K 3"], space: SpatialWorkspace):
+def spatial_path_clearance(points: Float[Array, "K 3"], obstacles: SpatialObstacles):
     """The least signed distance between a polyline (its points and the chords between them)
     and any obstacle's surface: negative where it goes inside one. Exact: a chord's distance
     to a sphere is its distance to the centre less the radius, to a capsule its distance to
@@ -259,22 +277,24 @@ def path_clearance3(points: Float[Array, "K 3"], space: SpatialWorkspace):
 
     Args:
         points: the polyline, cm.
-        space: the workspace.
+        obstacles: the obstacles.
 
     Returns:
         The clearance, cm.
     """
-    _require_spatial("path_clearance3", "points", points)
+    _require_spatial("spatial_path_clearance", "points", points)
     if points.shape[0] == 1:  # one point, no chord
-        return obstacle_distance(points[0], space)
-    spheres, capsules = space.spheres, space.capsules
+        return obstacle_distance(points[0], obstacles)
+    spheres, capsules = obstacles
     a0, a1 = points[:-1, None, :], points[1:, None, :]
     to_spheres = point_segment_distance(spheres.center[None], a0, a1) - spheres.radius
     to_capsules = segment_segment_distance(a0, a1, capsules.a[None], capsules.b[None]) - capsules.radius
     return jnp.minimum(jnp.min(to_spheres), jnp.min(to_capsules))
 
 
-def path_feasible3(points: Float[Array, "K 3"], space: SpatialWorkspace, clearance: ScalarLike) -> Bool[Array, ""]:
+def spatial_path_feasible(
+    points: Float[Array, "K 3"], space: SpatialWorkspace, clearance: ScalarLike
+) -> Bool[Array, ""]:
     """Whether a rolled-out 3D segment (every saved sub-step and the chords between them)
     stays inside the box and at least `clearance` outside every obstacle. The box is convex,
     so chords between inside points are inside.
@@ -287,8 +307,8 @@ def path_feasible3(points: Float[Array, "K 3"], space: SpatialWorkspace, clearan
     Returns:
         The flag.
     """
-    _require_spatial("path_feasible3", "points", points)
-    return jnp.all(in_bounds(points, space.bounds)) & (path_clearance3(points, space) >= clearance)
+    _require_spatial("spatial_path_feasible", "points", points)
+    return jnp.all(in_bounds(points, space.bounds)) & (spatial_path_clearance(points, space.obstacles) >= clearance)
 
 
 def in_ball(p: Float[Array, "... 3"], ball: Ball) -> Bool[Array, "..."]:

@@ -27,6 +27,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 from ._custom_types import Scalar, State, TissueMap
 from ._errors import InputError, concrete, finite, fits_in_memory, positive_integer
 from ._geometry import FAR, Polygons
+from ._geometry3d import SpatialObstacles
 from ._needle.base import AbstractNeedle
 from ._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
 from ._results import TipPath
@@ -343,12 +344,13 @@ class Objective(eqx.Module):
     """The loss of an insertion's path: the final tip's squared distance to `center`, plus
     `penalty` times the clearance and bounds penalties (`outcomes.clearance_penalty`,
     `outcomes.bounds_penalty`), all in canonical space. In the path's dimension: a 3D
-    needle's path takes a 3D `center` and bounds of six values; obstacles are planar
-    polygons, for a planar path.
+    needle's path takes a 3D `center`, bounds of six values and spheres and capsules for
+    obstacles; a planar path, polygons.
 
     Args:
         center: the target's centre, cm, a point of the path's dimension.
-        obstacles: planar obstacles (default none: no clearance term).
+        obstacles: planar `Polygons` or 3D `SpatialObstacles` (default none: no clearance
+            term).
         bounds: the lower limits then the upper, cm (`xmin, ymin, xmax, ymax` in the
             plane; default none: no bounds term).
         margin: clearance kept from the obstacles, cm.
@@ -358,7 +360,7 @@ class Objective(eqx.Module):
 
     center: Array = eqx.field(converter=jnp.asarray)
     """The target's centre, cm."""
-    obstacles: Polygons | None = None
+    obstacles: Polygons | SpatialObstacles | None = None
     """The obstacles, or none."""
     bounds: Array | None = eqx.field(converter=lambda b: None if b is None else jnp.asarray(b), default=None)
     """The bounds, cm, or none."""

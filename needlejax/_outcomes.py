@@ -4,9 +4,10 @@ Each is a plain function of the path (and of the workspace pieces it needs), so
 `jax.grad`, `jax.jacfwd` and `jax.vmap` go through it and through the rollout behind it, to
 the entry, the needle's parameters, the segment durations and the map's parameters alike.
 Everything is measured in canonical space, where the target and the obstacles are fixed.
-Each works in the dimension of the path's positions (a planar or a 3D needle alike), except
-`clearance_penalty`, whose obstacles are planar polygons; a point or bounds of another
-dimension is refused at trace time, naming the argument.
+Each works in the dimension of the path's positions (a planar or a 3D needle alike); the
+clearance takes planar polygons for a planar path and spheres and capsules for a 3D one. A
+point, bounds or obstacles of another dimension are refused at trace time, naming the
+argument.
 
     path = nj.simulate_path(psi, needle, controls, entry, t0)
     loss = nj.final_distance2(path, center) + 10.0 * nj.clearance_penalty(path, obstacles, margin=0.05)
@@ -18,8 +19,9 @@ from jaxtyping import Array, Float
 
 from ._custom_types import Scalar, ScalarLike
 from ._geometry import Polygons, dot, smooth_signed_distance
+from ._geometry3d import SpatialObstacles, obstacle_distance
 from ._results import TipPath
-from ._shapes import dimension, require_bounds, require_planar, require_point
+from ._shapes import dimension, require_bounds, require_planar, require_point, require_spatial
 
 
 def _tip_dimension(path: TipPath) -> int:
@@ -61,7 +63,7 @@ def closest_approach(path: TipPath, center: Float[Array, " d"], *, sharpness: Sc
 
 
 def clearance_residuals(
-    path: TipPath, obstacles: Polygons, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+    path: TipPath, obstacles: Polygons | SpatialObstacles, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
 ) -> Float[Array, " m"]:
     """How far each saved point goes inside `margin` of the obstacles, as least-squares
     residuals: `max(0, margin - d)/√m` for `m` saved points, `d` the smooth signed distance
@@ -70,28 +72,33 @@ def clearance_residuals(
 
     Args:
         path: a rollout's `TipPath`.
-        obstacles: the obstacles (canonical).
+        obstacles: the obstacles (canonical): planar polygons for a planar path, spheres
+            and capsules (`SpatialObstacles`, exact distances) for a 3D one.
         margin: the clearance to keep, cm.
-        sharpness: the soft minimum's sharpness over obstacles, 1/cm.
+        sharpness: the soft minimum's sharpness over polygons, 1/cm.
 
     Returns:
         One residual per saved point, cm.
 
     Raises:
-        ValueError: for a path that is not planar (the obstacles are polygons).
+        ValueError: for a path whose dimension is not the obstacles'.
     """
     return _clearance_residuals("clearance_residuals", path, obstacles, margin, sharpness)
 
 
 def _clearance_residuals(function, path, obstacles, margin, sharpness):
-    require_planar(function, "path.position", path.position, "its obstacles are polygons")
-    distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
+    if isinstance(obstacles, SpatialObstacles):  # exact distances to spheres and capsules
+        require_spatial(function, "path.position", path.position, "its obstacles are spheres and capsules")
+        distance = obstacle_distance(path.position, obstacles)
+    else:
+        require_planar(function, "path.position", path.position, "its obstacles are polygons")
+        distance = jax.vmap(lambda p: smooth_signed_distance(p, obstacles, sharpness))(path.position)
     inside = jnp.where(path.valid, jnp.maximum(margin - distance, 0.0), 0.0)
     return inside / jnp.sqrt(inside.shape[0])
 
 
 def clearance_penalty(
-    path: TipPath, obstacles: Polygons, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+    path: TipPath, obstacles: Polygons | SpatialObstacles, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
 ) -> Scalar:
     """How far the path goes inside `margin` of the obstacles: the mean over the saved points
     of `max(0, margin - d)²`, with `d` the smooth signed distance to the obstacles
@@ -100,15 +107,16 @@ def clearance_penalty(
 
     Args:
         path: a rollout's `TipPath`.
-        obstacles: the obstacles (canonical).
+        obstacles: the obstacles (canonical): planar polygons for a planar path, spheres
+            and capsules (`SpatialObstacles`, exact distances) for a 3D one.
         margin: the clearance to keep, cm.
-        sharpness: the soft minimum's sharpness over obstacles, 1/cm.
+        sharpness: the soft minimum's sharpness over polygons, 1/cm.
 
     Returns:
         The penalty, cm².
 
     Raises:
-        ValueError: for a path that is not planar (the obstacles are polygons).
+        ValueError: for a path whose dimension is not the obstacles'.
     """
     residuals = _clearance_residuals("clearance_penalty", path, obstacles, margin, sharpness)
     return dot(residuals, residuals)

@@ -77,6 +77,27 @@ def require_planar(function: str, name: str, value: Any, why: str = "") -> None:
         )
 
 
+def require_spatial(function: str, name: str, value: Any, why: str = "") -> None:
+    """`value`'s points must be 3D (a last axis of 3).
+
+    Args:
+        function: the public function checking, for the message.
+        name: the argument's name.
+        value: the points.
+        why: why the function is 3D, for the message.
+
+    Raises:
+        ValueError: naming `name` and its shape.
+    """
+    size = dimension(function, name, value)
+    if size != 3:
+        reason = f" ({why})" if why else ""
+        raise ValueError(
+            f"{function}: {name} has shape {shape_of(value)}: {size}-dimensional points, "
+            f"but this function is spatial{reason} and takes points of shape (..., 3)"
+        )
+
+
 def require_bounds(function: str, name: str, bounds: Any, size: int) -> None:
     """`bounds` must be `size` lower then `size` upper limits.
 

@@ -386,6 +386,17 @@ def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
     centre = np.asarray(scenario.data["target"]["center"])
     assert np.linalg.norm(np.asarray(simulated["canonical"]["position"]) - centre) < 1e-5
     assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-9)
+    # Clear of the vessel and inside the box, by NumPy on a dense replay (chords of ≤ 0.01 cm).
+    psi, needle, controls, entry_state, t0 = load(replay).problem()
+    path = nj.simulate_path(psi, needle, controls, entry_state, t0, solver=nj.FixedStep(2048))
+    points = np.asarray(path.position)
+    vessel = scenario.data["workspace"]["capsules"][0]
+    a, b = np.asarray(vessel["a"]), np.asarray(vessel["b"])
+    s = np.clip((points - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    gap = np.linalg.norm(points - (a + s[:, None] * (b - a)), axis=1) - vessel["radius"]
+    assert gap.min() > 0 and abs(gap.min() - output["clearance"]) < 1e-3
+    bounds = np.asarray(scenario.data["workspace"]["bounds"])
+    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
 
 
 @pytest.mark.slow
@@ -415,11 +426,29 @@ def test_an_unreachable_centre_is_not_found_with_the_closest_distance():
         (["--set", "optimize.entry_edge=[[0.0, 0.0], [1.0, 0.0]]"], "optimize.entry_edge"),
         (["--set", "target.radius=0.0"], "target.radius"),
         (["--set", "target.center=[1.0, 2.0]"], "target.center"),
+        (["--set", "target.center=[3.0, 1.5, 7.8]"], "target"),  # pokes out of the box
+        (["--set", "workspace.bounds=[-10.0, -6.0, -6.0, 8.0, 6.0]"], "workspace.bounds"),
+        (["--set", "workspace.obstacles=[[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]]"], "workspace.obstacles"),
+        (
+            ["--set", "workspace.capsules=[{ a = [0.0, 0.0, 0.0], b = [1.0, 0.0, 0.0], radius = -1.0 }]"],
+            "workspace.capsules.0.radius",
+        ),  # fmt: skip
+        (["--set", "workspace.spheres=[{ center = [-8.0, 0.0, 0.5], radius = 1.0 }]"], "entry"),
     ],
 )
 def test_optimize_bad_3d_input_exits_2(args, key):
     result, output = run_json("optimize", ROOT / "scenarios" / "optimize_aim3d.toml", *args)
     assert result.returncode == 2 and key in output["error"] and key in result.stderr
+
+
+def test_plan_refuses_a_3d_scenario_and_a_2d_one_refuses_spheres():
+    for args in (["plan", ROOT / "scenarios" / "optimize_aim3d.toml"],
+                 ["plan", ROOT / "scenarios" / "optimize_aim3d.toml", "--sweep", "entry.x=-9:-8:2"]):  # fmt: skip
+        result, output = run_json(*args)
+        assert result.returncode == 2 and "entry.z" in output["error"] and "planner is planar" in output["error"]
+    spheres = "workspace.spheres=[{ center = [20.0, 10.0], radius = 1.0 }]"
+    result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--set", spheres)
+    assert result.returncode == 2 and "workspace.spheres" in output["error"]
 
 
 def test_a_2d_scenario_refuses_3d_free_values():

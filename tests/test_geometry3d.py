@@ -86,33 +86,35 @@ def reference_clearance(points):
 def test_clearance_of_random_polylines_matches_loops():
     space = g3.spatial_workspace(**WORKSPACE)
     rng = np.random.default_rng(0)
-    clearance = jax.jit(g3.path_clearance3)
+    clearance = jax.jit(g3.spatial_path_clearance)
     for _ in range(30):
         points = np.cumsum(rng.normal(scale=1.5, size=(12, 3)), axis=0) + [0.0, 0.0, 8.0]
-        assert abs(float(clearance(jnp.asarray(points), space)) - reference_clearance(points)) < 1e-10
+        assert abs(float(clearance(jnp.asarray(points), space.obstacles)) - reference_clearance(points)) < 1e-10
 
 
 def test_a_chord_through_a_sphere_is_caught_though_its_ends_are_clear():
     space = g3.spatial_workspace(**WORKSPACE)
     points = jnp.array([[-4.0, 0.0, 10.0], [4.0, 0.0, 10.0]])  # both ends 2 cm outside the sphere
-    assert float(g3.obstacle_distance(points, space).min()) == pytest.approx(2.0)
-    assert float(g3.path_clearance3(points, space)) == pytest.approx(-2.0)
-    assert not bool(g3.path_feasible3(points, space, 0.0))
+    assert float(g3.obstacle_distance(points, space.obstacles).min()) == pytest.approx(2.0)
+    assert float(g3.spatial_path_clearance(points, space.obstacles)) == pytest.approx(-2.0)
+    assert not bool(g3.spatial_path_feasible(points, space, 0.0))
     beside = jnp.array([[-4.0, -3.0, 10.0], [4.0, -3.0, 10.0]])  # 1 cm from the sphere
-    assert bool(g3.path_feasible3(beside, space, 0.99)) and not bool(g3.path_feasible3(beside, space, 1.01))
+    assert bool(g3.spatial_path_feasible(beside, space, 0.99)) and not bool(
+        g3.spatial_path_feasible(beside, space, 1.01)
+    )
     vessel = jnp.array([[0.0, 3.0, 12.0], [0.0, 3.0, 18.0]])  # crosses the capsule's axis 1 cm away
-    assert float(g3.path_clearance3(vessel, space)) == pytest.approx(0.5)
+    assert float(g3.spatial_path_clearance(vessel, space.obstacles)) == pytest.approx(0.5)
     outside = jnp.array([[0.0, -3.0, 10.0], [0.0, -3.0, 20.5]])  # leaves the box through zmax
-    assert not bool(g3.path_feasible3(outside, space, 0.0))
+    assert not bool(g3.spatial_path_feasible(outside, space, 0.0))
 
 
 def test_padding_changes_nothing_and_sizes_share_compilations():
     space = g3.spatial_workspace(**WORKSPACE)
-    assert space.spheres.center.shape == (4, 3) and space.capsules.a.shape == (4, 3)
+    assert space.obstacles.spheres.center.shape == (4, 3) and space.obstacles.capsules.a.shape == (4, 3)
     alone = g3.spatial_workspace(WORKSPACE["bounds"], [WORKSPACE["spheres"][0]], [], WORKSPACE["target"])
     far = jnp.array([[-4.0, -3.0, 10.0], [4.0, -3.0, 10.0]])
-    assert float(g3.path_clearance3(far, alone)) == pytest.approx(1.0)
-    assert float(g3.obstacle_distance(jnp.array([0.0, 0.0, 13.0]), alone)) == pytest.approx(1.0)
+    assert float(g3.spatial_path_clearance(far, alone.obstacles)) == pytest.approx(1.0)
+    assert float(g3.obstacle_distance(jnp.array([0.0, 0.0, 13.0]), alone.obstacles)) == pytest.approx(1.0)
 
 
 def test_the_target_ball_is_closed():
@@ -124,9 +126,9 @@ def test_the_target_ball_is_closed():
 def test_planar_points_are_refused_by_name():
     space = g3.spatial_workspace(**WORKSPACE)
     for call, name in (
-        (lambda: g3.path_clearance3(jnp.zeros((3, 2)), space), "path_clearance3: points"),
-        (lambda: g3.path_feasible3(jnp.zeros((3, 2)), space, 0.1), "path_feasible3: points"),
-        (lambda: g3.obstacle_distance(jnp.zeros(2), space), "obstacle_distance: p"),
+        (lambda: g3.spatial_path_clearance(jnp.zeros((3, 2)), space.obstacles), "spatial_path_clearance: points"),
+        (lambda: g3.spatial_path_feasible(jnp.zeros((3, 2)), space, 0.1), "spatial_path_feasible: points"),
+        (lambda: g3.obstacle_distance(jnp.zeros(2), space.obstacles), "obstacle_distance: p"),
         (lambda: g3.in_ball(jnp.zeros(2), space.target), "in_ball: p"),
     ):
         with pytest.raises(ValueError, match=f"{name} has shape .*takes points of shape"):
@@ -151,3 +153,19 @@ def test_bad_workspaces_name_the_key(change, key):
     with pytest.raises(InputError) as error:
         g3.spatial_workspace(**(WORKSPACE | change))
     assert error.value.argument == key
+
+
+def test_the_clearance_residuals_of_a_3d_path_are_the_depths_inside_the_margin():
+    import needlejax as nj
+
+    space = g3.spatial_workspace(**WORKSPACE)
+    entry = nj.spatial.entry_state([-6.0, -2.2, 10.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    path = nj.simulate_path(nj.Identity(), nj.spatial.Needle(0.0, 1.0), nj.spatial.controls([(0.0, 0.0, 12.0)]), entry)
+    residuals = np.asarray(nj.clearance_residuals(path, space.obstacles, margin=0.5))
+    points = np.asarray(path.position)
+    depth = np.array([max(0.5 - (np.linalg.norm(p - [0.0, 0.0, 10.0]) - 2.0), 0.0) for p in points])
+    np.testing.assert_allclose(residuals, depth / np.sqrt(len(points)), atol=1e-12)
+    assert residuals.max() > 0  # the straight path passes 0.2 cm from the sphere
+    with pytest.raises(ValueError, match="clearance_residuals: path.position has shape .*spatial"):
+        planar = nj.simulate_path(nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 5.0)]), jnp.zeros(3))
+        nj.clearance_residuals(planar, space.obstacles)

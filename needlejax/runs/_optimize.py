@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._geometry import Workspace, workspace
+from .._geometry import FAR, Workspace, in_bounds, workspace
+from .._geometry3d import SpatialWorkspace, in_ball, spatial_path_clearance, spatial_workspace
 from .._needle import spatial
 from .._needle.planar import Controls
 from .._optimize import (
@@ -69,7 +70,7 @@ class OptimizeRun:
     """The free values and their ranges."""
     objective: Objective
     """What was minimised."""
-    space: Workspace
+    space: Workspace | SpatialWorkspace
     """The workspace the result was verified in."""
     result: dict
     """What `optimize --json` prints."""
@@ -217,14 +218,20 @@ def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_ra
 
 
 @eqx.filter_jit
-def _verify_ball(psi, needle, insertions: Insertion, center, radius) -> PlanCheck:
-    """Every 3D insertion (leading axis) re-simulated accurately; the target is a ball."""
+def _verify_space(psi, needle, insertions: Insertion, space: SpatialWorkspace) -> PlanCheck:
+    """Every 3D insertion (leading axis) re-simulated accurately and checked: inside the box,
+    clear of the spheres and capsules on every point and chord, the tip in the target ball."""
 
     def one(i):
         path = simulate_path(psi, needle, i.controls, i.entry, i.entry_time, solver=VERIFY_SOLVER)
-        final = path.canonical[-1]
-        inside = jnp.linalg.norm(final[:3] - center) <= radius
-        return PlanCheck(jnp.asarray(True), jnp.asarray(jnp.inf), inside, final, path.status)
+        points = path.position  # after an early stop, the stop state
+        return PlanCheck(
+            inside_bounds=jnp.all(in_bounds(points, space.bounds)),
+            clearance=spatial_path_clearance(points, space.obstacles),
+            in_target=in_ball(points[-1], space.target),
+            final_canonical=path.canonical[-1],
+            status=path.status,
+        )
 
     return jax.vmap(one)(insertions)
 
@@ -284,7 +291,8 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     psi, needle = scenario.tissue_map(), scenario.needle()
     final = np.asarray(check.final_canonical)
     reach = float(insertion.entry_time) + float(jnp.sum(insertion.controls.duration))
-    has_obstacles = "workspace" in scenario.data and bool(scenario.data["workspace"]["obstacles"])
+    table = scenario.data.get("workspace", {})
+    has_obstacles = any(table.get(key) for key in ("obstacles", "spheres", "capsules"))
     size = scenario.dimension
     real = final_real(needle, psi, jnp.asarray(final), reach)
     result = {"status": "found" if bool(check.ok) else "not_found", "mode": mode}
@@ -319,9 +327,13 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     )
     base = Insertion(entry, jnp.asarray(t0, float), controls)
     center = jnp.asarray(scenario.target_center())
-    if three:  # no 3D workspace yet: the target ball alone
-        space = None
-        objective = Objective(center=center)
+    if three:
+        if "workspace" in scenario.data:
+            space = scenario.workspace()
+            objective = Objective(center=center, obstacles=space.obstacles, bounds=space.bounds)
+        else:  # the target ball alone
+            space = spatial_workspace([-FAR] * 3 + [FAR] * 3, target=scenario.data["target"])
+            objective = Objective(center=center)
     else:
         if "workspace" in scenario.data:
             space = scenario.workspace()
@@ -333,14 +345,13 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
-    radius = jnp.asarray(scenario.data["target"]["radius"], float) if three else None
-    verify, target = (_verify_ball, (center, radius)) if three else (_verify, (space,))
+    verify = _verify_space if three else _verify
     # Each start's insertion has the base's shapes: the verification compiles beside the solver
     # (XLA compiles each on one core), 2 s of a cold 2D aim's 12.
     shaped = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (settings["starts"], *jnp.shape(leaf))), base)
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:
-        verifying = pool.submit(compiled, verify, psi, needle, shaped, *target)
+        verifying = pool.submit(compiled, verify, psi, needle, shaped, space)
         executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
         verified = verifying.result()[0]
     compile_seconds = time.perf_counter() - start
@@ -348,7 +359,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     start = time.perf_counter()
     starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
-    checks = verified(psi, needle, starts.insertion, *target)
+    checks = verified(psi, needle, starts.insertion, space)
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
     size = scenario.dimension
     distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :size] - np.asarray(center), axis=1)

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .. import spatial
 from .._geometry import Workspace, rectangle, workspace
+from .._geometry3d import SpatialWorkspace, spatial_workspace
 from .._needle.planar import Controls, Needle
 from .._planning.problem import PlannerConfig, PlanningProblem
 from .._rollout import Adaptive, FixedStep, Solver
@@ -197,10 +198,14 @@ class Scenario:
         target = self.data["target"]
         return target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
 
-    def workspace(self) -> Workspace:
-        """The `[workspace]` and `[target]` sections as a planner's `Workspace`."""
+    def workspace(self) -> Workspace | SpatialWorkspace:
+        """The `[workspace]` and `[target]` sections as a `Workspace` (a `SpatialWorkspace`
+        of spheres, capsules and a target ball in a 3D scenario)."""
         self.require("workspace", "target")
-        return workspace(self.data["workspace"]["bounds"], self.data["workspace"]["obstacles"], self.target_outline())
+        table = self.data["workspace"]
+        if self.dimension == 3:
+            return spatial_workspace(table["bounds"], table["spheres"], table["capsules"], self.data["target"])
+        return workspace(table["bounds"], table["obstacles"], self.target_outline())
 
     def planning_problem(self, values: Mapping[str, Any] | None = None) -> PlanningProblem:
         """The `PlanningProblem` of `[needle]`, `[tissue]`, `[entry]`, `[workspace]`,
@@ -214,6 +219,8 @@ class Scenario:
             The problem.
         """
         self.require("needle", "tissue", "entry", "workspace", "target")
+        if self.dimension == 3:
+            raise self.fail("entry.z", "a planar scenario for planning: the planner is planar")
         merged = {**self.planning_parameters(), **(values or {})}
         times = len(self.planner_settings()["segment_times"])
         return PlanningProblem(

@@ -121,9 +121,14 @@ _ENTRY_3D: dict[str, tuple[str, Any]] = {
     "time": (_NUMBER, 0.0),
 }
 _TARGET_3D: dict[str, tuple[str, Any]] = {"center": ("[x, y, z]", _REQUIRED), "radius": (_NUMBER, _REQUIRED)}
+_WORKSPACE_3D: dict[str, tuple[str, Any]] = {
+    "bounds": ("[xmin, ymin, zmin, xmax, ymax, zmax]", _REQUIRED),
+    "spheres": ("a list of {center, radius} tables", []),
+    "capsules": ("a list of {a, b, radius} tables", []),
+}
 _SEGMENT_2D = ("bevel", "duration")
 _SEGMENT_3D = ("duration", "roll", "spin")
-_PLANAR_ONLY = ("workspace", "planner")
+_PLANAR_ONLY = ("planner",)
 
 
 def _did_you_mean(name: str, known) -> str:

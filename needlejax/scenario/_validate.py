@@ -18,6 +18,7 @@ import jax
 
 from .._errors import InputError
 from .._geometry import check_workspace
+from .._geometry3d import check_spatial_workspace
 from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
 from ._maps import map_parameters, resolve_map
@@ -32,6 +33,7 @@ from ._schema import (
     _SEGMENT_2D,
     _SEGMENT_3D,
     _TARGET_3D,
+    _WORKSPACE_3D,
     OPTIMIZE_MODES,
     OPTIMIZERS,
     SOLVER_METHODS,
@@ -176,7 +178,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
             if section in data:
                 raise fail(f"[{section}]", "no such section in a 3D scenario (entry.z given): 3D scenarios simulate "
                            "and optimize in mode \"aim\"; the planner is planar")  # fmt: skip
-    schemas = {**_SCHEMA, "entry": _ENTRY_3D, "target": _TARGET_3D} if three else _SCHEMA
+    spatial = {"entry": _ENTRY_3D, "target": _TARGET_3D, "workspace": _WORKSPACE_3D}
+    schemas = {**_SCHEMA, **spatial} if three else _SCHEMA
     for section, schema in schemas.items():
         if section not in data:
             continue
@@ -212,7 +215,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "planner" in data:
         _validate_planner(data["planner"], fail)
     if "workspace" in data:
-        _validate_workspace(data, fail)
+        (_validate_workspace3 if three else _validate_workspace)(data, fail)
     if "optimize" in data:
         _validate_optimize(data["optimize"], fail, 3 if three else 2)
     return Scenario(data=data, source=source)
@@ -421,6 +424,28 @@ def ignored_optimize_keys(table) -> list[str]:
         why = "a least-squares solver needs none" if name in LEAST_SQUARES else "its line search chooses the step"
         return [f"optimize.learning_rate is not used by optimizer {name!r} ({why})"]
     return []
+
+
+def _validate_workspace3(data, fail):
+    """The library's own check (`check_spatial_workspace`), its messages under the file's
+    keys; and the entry inside the box, outside every obstacle."""
+    table = data["workspace"]
+    for key in ("spheres", "capsules"):
+        if not isinstance(table[key], list) or not all(isinstance(item, dict) for item in table[key]):
+            raise fail(f"workspace.{key}", _WORKSPACE_3D[key][0], table[key])
+        known = ("center", "radius") if key == "spheres" else ("a", "b", "radius")
+        for i, item in enumerate(table[key]):
+            for name in item:
+                if name not in known:
+                    raise fail(f"workspace.{key}.{i}.{name}", f"a key of a {key[:-1]} ({', '.join(known)})")
+    entry = data.get("entry")
+    try:
+        check_spatial_workspace(
+            table["bounds"], table["spheres"], table["capsules"], data.get("target"),
+            entry=None if entry is None else [entry["x"], entry["y"], entry["z"]],
+        )  # fmt: skip
+    except InputError as error:
+        raise fail(error.argument, error.expected) from None
 
 
 def _points(value, key, fail, expected, dimension=2):
