@@ -395,7 +395,7 @@ def _why_not(finite, checks) -> str:
 
 
 def _plan_mode(scenario, settings, phase) -> OptimizeRun:
-    scenario.require("needle", "tissue", "entry", "workspace", "target")
+    scenario.require_planning()
     problem, config = scenario.planning_problem(), scenario.planner_config()
     psi, needle, space = problem.tissue, problem.needle, problem.workspace
     # Twice the planner's clearance: the refined path, whose penalty lets it graze that

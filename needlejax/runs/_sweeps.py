@@ -393,7 +393,7 @@ def plan_sweep_scenario(
     Raises:
         RunError: for a malformed or repeated sweep, or more devices than there are.
     """
-    scenario.require("needle", "tissue", "entry", "workspace", "target")
+    scenario.require_planning()
     grid = _Grid.parse(scenario, sweeps, planning=True)
     if chunk % PLAN_BLOCK:
         raise RunError(f"a plan sweep's chunk must be a multiple of {PLAN_BLOCK} problems, got {chunk}")

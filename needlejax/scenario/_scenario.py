@@ -58,6 +58,12 @@ class Scenario:
             if section not in self.data:
                 raise self.fail(f"[{section}]", f"this command needs the [{section}] section")
 
+    def require_planning(self) -> None:
+        """Raise unless the scenario can be planned: planar, with every section a plan needs."""
+        if self.dimension == 3:
+            raise self.fail("entry.z", "a planar scenario for planning: the planner is planar")
+        self.require("needle", "tissue", "entry", "workspace", "target")
+
     # --- the differentiable scalars -------------------------------------------------
 
     def parameters(self) -> dict[str, float]:
@@ -218,9 +224,7 @@ class Scenario:
         Returns:
             The problem.
         """
-        self.require("needle", "tissue", "entry", "workspace", "target")
-        if self.dimension == 3:
-            raise self.fail("entry.z", "a planar scenario for planning: the planner is planar")
+        self.require_planning()
         merged = {**self.planning_parameters(), **(values or {})}
         times = len(self.planner_settings()["segment_times"])
         return PlanningProblem(
