@@ -2,6 +2,7 @@
 each checked for what it shows, not just that it returns."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -82,6 +83,33 @@ def test_rollout_figures_show_the_rollout(trajectory):
     np.testing.assert_allclose(real[-1], tip, atol=1e-9)
     assert len(fig.axes) == 2 and "t = 2 s" in fig.axes[1].get_title()
     plt.close("all")
+
+
+def test_the_3d_tip_trace_draws_the_workspace_where_the_tissue_has_moved_it():
+    space = nj.spatial_workspace(
+        [-10.0, -6.0, -6.0, 8.0, 6.0, 8.0], [{"center": [0.0, 3.0, 4.0], "radius": 1.0}],
+        [{"a": [-2.0, -6.0, 1.0], "b": [-2.0, 6.0, 1.0], "radius": 0.5}], {"center": [3.0, 1.5, 2.5], "radius": 0.5},
+    )  # fmt: skip
+    psi = nj.Breathing(1.5, math.pi / 2, 10.0)
+    needle = nj.spatial.Needle(0.0468, 1.0)
+    entry = nj.spatial.entry_state([-8.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    trajectory = nj.simulate(psi, needle, nj.spatial.controls([(0.0, 0.0, 5.0)]), entry, solver=nj.FixedStep(8))
+    fig = plotting.spatial.tip_trace(trajectory, psi=psi, space=space)
+    end = float(trajectory.t[-1])
+    for column, ax in enumerate(fig.axes):
+        wireframes = ax.collections[2:]  # after the entry and end markers: target, sphere, capsule
+        assert len(wireframes) == 3
+        labels = [text.get_text() for text in ax.get_legend().get_texts()]
+        assert ("target" if column == 0 else f"target at t = {end:.3g} s") in labels
+    with pytest.raises(ValueError, match="psi"):
+        plotting.spatial.tip_trace(trajectory, space=space)
+    plt.close("all")
+    # The wireframes: a sphere's points at its radius, a tube's at its radius from the axis.
+    sphere = plotting.spatial._sphere_grid([1.0, 2.0, 3.0], 0.5).reshape(-1, 3)
+    np.testing.assert_allclose(np.linalg.norm(sphere - [1.0, 2.0, 3.0], axis=1), 0.5, rtol=1e-12)
+    tube = plotting.spatial._tube_grid([0.0, 0.0, 0.0], [0.0, 0.0, 4.0], 0.25).reshape(-1, 3)
+    np.testing.assert_allclose(np.hypot(tube[:, 0], tube[:, 1]), 0.25, rtol=1e-12)
+    assert tube[:, 2].min() == 0.0 and tube[:, 2].max() == 4.0
 
 
 @pytest.mark.slow

@@ -110,7 +110,8 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
         from . import spatial
 
         psi, needle = run.scenario.tissue_map(), run.scenario.needle()
-        return written + spatial.save_simulation(needle.trajectory(psi, path), psi, needle, directory)
+        trajectory = needle.trajectory(psi, path)
+        return written + spatial.save_simulation(trajectory, psi, needle, directory, space=run.space)
     fig = landscape_figure(run.landscape(), run.result["entry"])
     fig.savefig(directory / "landscape.png", dpi=100)
     plt.close(fig)

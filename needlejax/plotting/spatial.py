@@ -44,15 +44,57 @@ def _valid(trajectory: Trajectory, values) -> np.ndarray:
     return np.asarray(values)[np.asarray(trajectory.valid)]
 
 
-def tip_trace(trajectory: Trajectory) -> Figure:
-    """The tip trace in canonical and real space, side by side, start and end marked.
+def _sphere_grid(center, radius, count: int = 16) -> np.ndarray:
+    """A sphere's wireframe, `(count // 2 + 1, count + 1, 3)` points."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, count + 1), np.linspace(0, np.pi, count // 2 + 1))
+    return np.asarray(center) + radius * np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
+
+
+def _tube_grid(a, b, radius, count: int = 16) -> np.ndarray:
+    """A capsule's tube (its axis a–b, its radius), `(9, count + 1, 3)` points."""
+    a, b = np.asarray(a), np.asarray(b)
+    axis = (b - a) / np.linalg.norm(b - a)
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = np.cross(axis, helper) / np.linalg.norm(np.cross(axis, helper))
+    e2 = np.cross(axis, e1)
+    s, u = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 2 * np.pi, count + 1), indexing="ij")
+    ring = radius * (np.cos(u)[..., None] * e1 + np.sin(u)[..., None] * e2)
+    return a + s[..., None] * (b - a) + ring
+
+
+def _scene(space) -> list[tuple[np.ndarray, str, str]]:
+    """`(grid, colour, label)` for the target ball and every obstacle (padding left out)."""
+    items = [(_sphere_grid(space.target.center, float(space.target.radius)), "C2", "target")]
+    spheres, capsules = space.obstacles
+    for center, radius in zip(np.asarray(spheres.center), np.asarray(spheres.radius), strict=True):
+        if radius > 0:
+            items.append((_sphere_grid(center, float(radius)), "0.35", "obstacle"))
+    for a, b, radius in zip(np.asarray(capsules.a), np.asarray(capsules.b), np.asarray(capsules.radius), strict=True):
+        if radius > 0:
+            items.append((_tube_grid(a, b, float(radius)), "0.35", "obstacle"))
+    return items
+
+
+def tip_trace(trajectory: Trajectory, *, psi: TissueMap | None = None, space=None) -> Figure:
+    """The tip trace in canonical and real space, side by side, start and end marked; with a
+    `SpatialWorkspace`, its target ball and obstacles as wireframes, in real space where the
+    tissue has moved them at the trace's last time.
 
     Args:
         trajectory: a `Trajectory` from `simulate`.
+        psi: its tissue map (needed with `space`).
+        space: a `SpatialWorkspace`, or `None`.
 
     Returns:
         The figure.
+
+    Raises:
+        ValueError: for a `space` without `psi`.
     """
+    if space is not None and psi is None:
+        raise ValueError("tip_trace: a space needs its tissue map, psi, to be drawn in real space")
+    scene = [] if space is None else _scene(space)
+    end = float(np.asarray(trajectory.t)[np.asarray(trajectory.valid)][-1])
     fig = plt.figure(figsize=(11, 5.2))
     for column, (title, points) in enumerate(
         (("canonical space", trajectory.position), ("real space", trajectory.real_position))
@@ -62,10 +104,18 @@ def tip_trace(trajectory: Trajectory) -> Figure:
         ax.plot(*xyz.T, color="C0", linewidth=1.6, label="tip trace")
         ax.scatter(*xyz[0], color="C2", s=30, label="entry", depthshade=False)
         ax.scatter(*xyz[-1], color="C3", s=30, label="end", depthshade=False)
-        _equal_aspect(ax, xyz)
+        grids, labelled = [], set()
+        for grid, colour, label in scene:
+            if column == 1:  # where the tissue has moved it at the end
+                flat = jax.vmap(lambda p: psi(p, end))(jnp.asarray(grid.reshape(-1, 3)))
+                grid = np.asarray(flat).reshape(grid.shape)
+            name = None if label in labelled else (label if column == 0 else f"{label} at t = {end:.3g} s")
+            labelled.add(label)
+            ax.plot_wireframe(*np.moveaxis(grid, -1, 0), color=colour, linewidth=0.4, alpha=0.6, label=name)
+            grids.append(grid)
+        _equal_aspect(ax, xyz, *grids)
         ax.set_title(title)
-        if column == 0:
-            ax.legend(loc="upper left", fontsize=8)
+        ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -210,7 +260,7 @@ def animated(path, psi: TissueMap, *, t0=None, end=None, frames: int = 40, latti
 
 
 def save_simulation(trajectory: Trajectory, psi: TissueMap, needle: AbstractNeedle, directory: str | Path, *,
-                    prefix: str = "") -> list[Path]:  # fmt: skip
+                    prefix: str = "", space=None) -> list[Path]:  # fmt: skip
     """Write a 3D rollout's figures and animation (what `simulate --out` writes in 3D):
     `tip_trace.png`, `needle_body.png`, `curvature_torsion.png`, `insertion.gif`.
 
@@ -220,12 +270,13 @@ def save_simulation(trajectory: Trajectory, psi: TissueMap, needle: AbstractNeed
         needle: its needle (its curvature is drawn for reference).
         directory: where to write; created if missing.
         prefix: put before every file name.
+        space: a `SpatialWorkspace` whose target and obstacles the tip trace draws, or `None`.
 
     Returns:
         The paths written.
     """
     figures = {
-        "tip_trace": tip_trace(trajectory),
+        "tip_trace": tip_trace(trajectory, psi=psi, space=space),
         "needle_body": body_figure(trajectory, psi),
         "curvature_torsion": curvature_figure(trajectory, float(needle.curvature)),
     }
