@@ -18,7 +18,7 @@ from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike
 from ._errors import InputError
-from ._geometry import FAR, dot, in_bounds, point_segment_distance
+from ._geometry import FAR, _is_numeric, dot, in_bounds, point_segment_distance
 from ._shapes import require_spatial
 
 BUCKET = 4
@@ -80,23 +80,16 @@ def _padded(count: int) -> int:
 
 
 def _vector(value: Any, argument: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float) if _numeric(value) else None
+    array = np.asarray(value, dtype=float) if _is_numeric(value) else None
     if array is None or array.shape != (3,) or not np.all(np.isfinite(array)):
         raise InputError(argument, "[x, y, z], finite numbers", value)
     return array
 
 
 def _radius(value: Any, argument: str) -> float:
-    if not _numeric(value) or np.ndim(value) != 0 or not np.isfinite(value) or float(value) <= 0:
+    if not _is_numeric(value) or np.ndim(value) != 0 or not np.isfinite(value) or float(value) <= 0:
         raise InputError(argument, "a positive radius (cm)", value)
     return float(value)
-
-
-def _numeric(value) -> bool:
-    try:
-        return np.issubdtype(np.asarray(value).dtype, np.number)
-    except (TypeError, ValueError):  # ragged lists
-        return False
 
 
 def check_spatial_workspace(
@@ -123,7 +116,7 @@ def check_spatial_workspace(
         InputError: naming `workspace.bounds`, `workspace.spheres.i.center`, ...,
             `target.radius`, `target` or `entry`.
     """
-    box = np.asarray(bounds, dtype=float) if _numeric(bounds) else None
+    box = np.asarray(bounds, dtype=float) if _is_numeric(bounds) else None
     if box is None or box.shape != (6,) or not np.all(np.isfinite(box)):
         raise InputError("workspace.bounds", "[xmin, ymin, zmin, xmax, ymax, zmax], finite numbers", bounds)
     if not np.all(box[:3] < box[3:]):

@@ -872,6 +872,52 @@ def optimize_insertion(
     )
 
 
+def descend_insertion(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    base: Insertion,
+    objective: Callable[[TipPath], Scalar],
+    freedom: Freedom,
+    z: dict[str, Array],
+    *,
+    steps: int,
+    optimizer: Any,
+    learning_rate: Any = None,
+    solver: Solver = FixedStep(64),
+    mode: str = "auto",
+) -> Descent:
+    """One start's descent over the free values from `z`: `least_squares` on
+    `objective.residuals` for a least-squares optimizer, else `descend` on `objective`.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        base: the insertion whose free values are optimised.
+        objective: the loss of a path (an `Objective`; its `residuals` for least squares).
+        freedom: the free values and their ranges.
+        z: the start, unconstrained.
+        steps: the iteration limit (static).
+        optimizer: a name in `OPTIMIZERS`, an optax transformation or an optimistix
+            Gauss–Newton-type solver.
+        learning_rate: a named gradient optimizer's step size, or `None`.
+        solver: the rollout's solver.
+        mode: the derivatives' mode; `"auto"` is forward mode for least squares.
+
+    Returns:
+        The `Descent`.
+    """
+
+    def path(w):
+        insertion = freedom.apply(w, base, needle)
+        return simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=solver)
+
+    if _is_least_squares(optimizer):
+        mode = "forward" if mode == "auto" else mode
+        return least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps, mode=mode)
+    transformation = named_optimizer(optimizer, learning_rate) if isinstance(optimizer, str) else optimizer
+    return descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps, mode=mode)
+
+
 def _is_least_squares(optimizer) -> bool:
     """Whether `optimizer` names or is a least-squares solver (else a gradient optimizer)."""
     return optimizer in LEAST_SQUARES if isinstance(optimizer, str) else isinstance(optimizer, optx.AbstractGaussNewton)
@@ -884,19 +930,9 @@ def _optimize_insertion(
 ):
     z0 = freedom.draw(key, base, starts)
 
-    def path(z):
-        insertion = freedom.apply(z, base, needle)
-        return simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=solver)
-
-    if _is_least_squares(optimizer):
-
-        def run(z):
-            return least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps, mode=mode)
-    else:
-        transformation = named_optimizer(optimizer, learning_rate) if isinstance(optimizer, str) else optimizer
-
-        def run(z):
-            return descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps, mode=mode)
+    def run(z):
+        options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": solver, "mode": mode}
+        return descend_insertion(psi, needle, base, objective, freedom, z, steps=steps, **options)
 
     runs = jax.vmap(run)(z0)
     insertions = jax.vmap(lambda z: freedom.apply(z, base, needle))(runs.z)

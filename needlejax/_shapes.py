@@ -68,13 +68,7 @@ def require_planar(function: str, name: str, value: Any, why: str = "") -> None:
     Raises:
         ValueError: naming `name` and its shape.
     """
-    size = dimension(function, name, value)
-    if size != 2:
-        reason = f" ({why})" if why else ""
-        raise ValueError(
-            f"{function}: {name} has shape {shape_of(value)}: {size}-dimensional points, "
-            f"but this function is planar{reason} and takes points of shape (..., 2)"
-        )
+    _require_dimension(function, name, value, 2, "planar", why)
 
 
 def require_spatial(function: str, name: str, value: Any, why: str = "") -> None:
@@ -89,12 +83,16 @@ def require_spatial(function: str, name: str, value: Any, why: str = "") -> None
     Raises:
         ValueError: naming `name` and its shape.
     """
+    _require_dimension(function, name, value, 3, "spatial", why)
+
+
+def _require_dimension(function, name, value, expected, kind, why):
     size = dimension(function, name, value)
-    if size != 3:
+    if size != expected:
         reason = f" ({why})" if why else ""
         raise ValueError(
             f"{function}: {name} has shape {shape_of(value)}: {size}-dimensional points, "
-            f"but this function is spatial{reason} and takes points of shape (..., 3)"
+            f"but this function is {kind}{reason} and takes points of shape (..., {expected})"
         )
 
 

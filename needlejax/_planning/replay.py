@@ -12,6 +12,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._geometry import Workspace, in_bounds, in_target, path_clearance
+from .._geometry3d import SpatialWorkspace, in_ball, spatial_path_clearance
 from .._needle.base import AbstractNeedle
 from .._needle.planar import Controls
 from .._results import Status, TipPath
@@ -131,12 +132,13 @@ def check_plan(
     controls: Any,
     entry: State,
     t0: ScalarLike,
-    space: Workspace,
+    space: Workspace | SpatialWorkspace,
     *,
     solver: Solver = Adaptive(),
 ) -> PlanCheck:
     """Run `controls` from `entry` at `t0` with the accurate solver and test the whole path
-    against the bounds, the obstacles and the target.
+    against the bounds, the obstacles and the target: polygons in the plane, spheres,
+    capsules and a target ball in 3D (`SpatialWorkspace`), every point and chord.
 
     Args:
         psi: the tissue map.
@@ -144,18 +146,22 @@ def check_plan(
         controls: the plan's controls (`Plan.controls_used()`).
         entry: canonical state at `t0`.
         t0: entry time, s.
-        space: the workspace.
+        space: the workspace, of the needle's dimension.
         solver: the rollout's solver (`Adaptive()`).
 
     Returns:
         The `PlanCheck`.
     """
     path = simulate_path(psi, needle, controls, entry, t0, solver=solver)
-    points = path.position
+    points = path.position  # after an early stop, the stop state
+    if isinstance(space, SpatialWorkspace):
+        clearance, arrived = spatial_path_clearance(points, space.obstacles), in_ball(points[-1], space.target)
+    else:
+        clearance, arrived = path_clearance(points, space.obstacles), in_target(points[-1], space.target)
     return PlanCheck(
         inside_bounds=jnp.all(in_bounds(points, space.bounds)),
-        clearance=path_clearance(points, space.obstacles),
-        in_target=in_target(points[-1], space.target),
+        clearance=clearance,
+        in_target=arrived,
         final_canonical=path.canonical[-1],
         status=path.status,
     )

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._geometry import FAR, Workspace, in_bounds, workspace
-from .._geometry3d import SpatialWorkspace, in_ball, spatial_path_clearance, spatial_workspace
+from .._geometry import FAR, Workspace, workspace
+from .._geometry3d import SpatialWorkspace, spatial_workspace
 from .._needle import spatial
 from .._needle.planar import Controls
 from .._optimize import (
@@ -35,9 +35,7 @@ from .._optimize import (
     Freedom,
     Insertion,
     Objective,
-    descend,
-    least_squares,
-    named_optimizer,
+    descend_insertion,
     optimize_insertion,
 )
 from .._planning.problem import PlannerConfig, PlanningProblem
@@ -185,8 +183,8 @@ _optimize = eqx.filter_jit(optimize_insertion)
 
 
 @eqx.filter_jit
-def _verify(psi, needle, insertions: Insertion, space: Workspace) -> PlanCheck:
-    """Every insertion (leading axis) re-simulated accurately and checked."""
+def _verify(psi, needle, insertions: Insertion, space: Workspace | SpatialWorkspace) -> PlanCheck:
+    """Every insertion (leading axis) re-simulated accurately and checked (`check_plan`)."""
     return jax.vmap(lambda i: check_plan(psi, needle, i.controls, i.entry, i.entry_time, space, solver=VERIFY_SOLVER))(
         insertions
     )
@@ -202,38 +200,12 @@ def _plan_candidates(problem, entries, times, keys, config):
 
 @eqx.filter_jit
 def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_rate):
-    def path(z):
-        insertion = freedom.apply(z, base, needle)
-        return simulate_path(
-            psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=OPTIMIZE_SOLVER
-        )
-
-    z = freedom.unconstrained(base)
-    if optimizer in LEAST_SQUARES:  # the penalties' residuals keep the path clear and inside
-        descent = least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps)
-    else:
-        transformation = named_optimizer(optimizer, learning_rate)
-        descent = descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps)
+    # By least squares, the penalties' residuals keep the path clear and inside.
+    options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": OPTIMIZE_SOLVER}
+    descent = descend_insertion(
+        psi, needle, base, objective, freedom, freedom.unconstrained(base), steps=steps, **options
+    )
     return freedom.apply(descent.z, base, needle), descent
-
-
-@eqx.filter_jit
-def _verify_space(psi, needle, insertions: Insertion, space: SpatialWorkspace) -> PlanCheck:
-    """Every 3D insertion (leading axis) re-simulated accurately and checked: inside the box,
-    clear of the spheres and capsules on every point and chord, the tip in the target ball."""
-
-    def one(i):
-        path = simulate_path(psi, needle, i.controls, i.entry, i.entry_time, solver=VERIFY_SOLVER)
-        points = path.position  # after an early stop, the stop state
-        return PlanCheck(
-            inside_bounds=jnp.all(in_bounds(points, space.bounds)),
-            clearance=spatial_path_clearance(points, space.obstacles),
-            in_target=in_ball(points[-1], space.target),
-            final_canonical=path.canonical[-1],
-            status=path.status,
-        )
-
-    return jax.vmap(one)(insertions)
 
 
 def _take(tree, index):
@@ -345,13 +317,12 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
-    verify = _verify_space if three else _verify
     # Each start's insertion has the base's shapes: the verification compiles beside the solver
     # (XLA compiles each on one core), 2 s of a cold 2D aim's 12.
     shaped = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (settings["starts"], *jnp.shape(leaf))), base)
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:
-        verifying = pool.submit(compiled, verify, psi, needle, shaped, space)
+        verifying = pool.submit(compiled, _verify, psi, needle, shaped, space)
         executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
         verified = verifying.result()[0]
     compile_seconds = time.perf_counter() - start
