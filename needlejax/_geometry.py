@@ -109,6 +109,75 @@ class Workspace(NamedTuple):
     target: Polygons
     """The target: one polygon (`P = 1`)."""
 
+    # What a planner asks of a workspace, in any dimension (`SpatialWorkspace` answers the
+    # same questions in 3D): the planner's loop and its default pieces ask only these.
+    dimension = 2
+    """The dimension of its points."""
+
+    def target_contains(self, p: Point) -> Bool[Array, ""]:
+        """Whether a point is in the target.
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The flag.
+        """
+        return in_target(p, self.target)
+
+    def target_gap2(self, p: Point) -> Float[Array, ""]:
+        """The squared distance from a point outside the target to it (the planner's `closest`).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The squared distance, cm².
+        """
+        return boundary_distance2(p, self.target)[0]
+
+    def target_box(self) -> tuple[Point, Point]:
+        """The target's bounding box (where goal-biased samples are drawn).
+
+        Returns:
+            `(lower, upper)` corners, cm.
+        """
+        return jnp.min(self.target.vertices[0], axis=0), jnp.max(self.target.vertices[0], axis=0)
+
+    def blocks(self, p: Point) -> Bool[Array, ""]:
+        """Whether a point lies inside an obstacle (a rejected sample).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The flag.
+        """
+        return jnp.any(inside(p, self.obstacles))
+
+    def feasible(self, points: Float[Array, "K 2"], clearance: ScalarLike) -> Bool[Array, ""]:
+        """Whether a polyline stays in the bounds and `clearance` from every obstacle, every point and chord.
+
+        Args:
+            points: the polyline, cm.
+            clearance: the distance to keep, cm.
+
+        Returns:
+            The flag.
+        """
+        return path_feasible(points, self, clearance)
+
+    def clearance(self, points: Float[Array, "K 2"]) -> Float[Array, ""]:
+        """The least distance between a polyline (points and chords) and any obstacle.
+
+        Args:
+            points: the polyline, cm.
+
+        Returns:
+            The distance, cm (negative inside an obstacle, in 3D).
+        """
+        return path_clearance(points, self.obstacles)
+
 
 def workspace(
     bounds: Sequence[float], obstacles: Sequence[Sequence[Sequence[float]]], target: Sequence[Sequence[float]]

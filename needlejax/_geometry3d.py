@@ -74,6 +74,76 @@ class SpatialWorkspace(NamedTuple):
     target: Ball
     """The target ball."""
 
+    # The planner's questions, as `Workspace` answers them in the plane.
+    dimension = 3
+    """The dimension of its points."""
+
+    def target_contains(self, p: Point) -> Bool[Array, ""]:
+        """Whether a point is in the target.
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The flag.
+        """
+        return in_ball(p, self.target)
+
+    def target_gap2(self, p: Point) -> Float[Array, ""]:
+        """The squared distance from a point outside the target to it (the planner's `closest`).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The squared distance, cm².
+        """
+        offset = p - self.target.center
+        gap = jnp.maximum(jnp.sqrt(dot(offset, offset)) - self.target.radius, 0.0)
+        return gap * gap
+
+    def target_box(self) -> tuple[Point, Point]:
+        """The target's bounding box (where goal-biased samples are drawn).
+
+        Returns:
+            `(lower, upper)` corners, cm.
+        """
+        return self.target.center - self.target.radius, self.target.center + self.target.radius
+
+    def blocks(self, p: Point) -> Bool[Array, ""]:
+        """Whether a point lies inside an obstacle (a rejected sample).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The flag.
+        """
+        return obstacle_distance(p, self.obstacles) < 0
+
+    def feasible(self, points: Float[Array, "K 3"], clearance: ScalarLike) -> Bool[Array, ""]:
+        """Whether a polyline stays in the bounds and `clearance` from every obstacle, every point and chord.
+
+        Args:
+            points: the polyline, cm.
+            clearance: the distance to keep, cm.
+
+        Returns:
+            The flag.
+        """
+        return spatial_path_feasible(points, self, clearance)
+
+    def clearance(self, points: Float[Array, "K 3"]) -> Float[Array, ""]:
+        """The least distance between a polyline (points and chords) and any obstacle.
+
+        Args:
+            points: the polyline, cm.
+
+        Returns:
+            The distance, cm (negative inside an obstacle, in 3D).
+        """
+        return spatial_path_clearance(points, self.obstacles)
+
 
 def _padded(count: int) -> int:
     return max(BUCKET, -(-count // BUCKET) * BUCKET)

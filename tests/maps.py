@@ -64,3 +64,12 @@ def collapsing(rate=0.5):
         return jnp.stack([(1 - rate * t) * p[0], p[1]])
 
     return psi
+
+
+class Planar(eqx.Module):
+    """A 2D map acting in the x–y plane of 3D tissue: `(psi₂(x, y, t), z)`."""
+
+    inner: eqx.Module
+
+    def __call__(self, p, t):
+        return jnp.concatenate([self.inner(p[:2], t), p[2:]])

@@ -6,22 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from maps import Swirl
+from maps import Planar, Swirl
 
 import needlejax as nj
 
 KAPPA, SPEED = 0.0468, 10.0
 NEEDLE = nj.spatial.Needle(KAPPA, SPEED)
 TIGHT = nj.Adaptive(rtol=1e-12, atol=1e-12)
-
-
-class Planar(eqx.Module):
-    """A 2D map acting in the x–y plane of 3D tissue: `(psi₂(x, y, t), z)`."""
-
-    inner: eqx.Module
-
-    def __call__(self, p, t):
-        return jnp.concatenate([self.inner(p[:2], t), p[2:]])
 
 
 class TwistedBulge(eqx.Module):

@@ -11,10 +11,12 @@ from typing import Any, ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, finite
 from .._tissue import determinant
+from ._controls import Controls
 
 
 class AbstractNeedle(eqx.Module):
@@ -147,6 +149,71 @@ class AbstractNeedle(eqx.Module):
             The pause, s.
         """
         return jnp.zeros(())
+
+    # The planner's control set (OMPL's control space): the sides an expansion's children
+    # take, the control of a side, and how a plan's rows become controls again. The
+    # defaults are the planar needle's (`Controls(bevel, duration)`, bevels ±1); the 3D
+    # needle rolls its bevel instead.
+
+    def sides(self, rolls: int | None) -> np.ndarray:
+        """The sides of the children every expansion rolls out, in the planner's order: by
+        default the bevels `+1, −1` (the thesis's children); the 3D needle's rolls
+        `2πk/rolls`.
+
+        Args:
+            rolls: `PlannerConfig.rolls`, or `None` for the model's default (here 2, the
+                only value a two-sided needle takes).
+
+        Returns:
+            One float per side (static: a NumPy array).
+
+        Raises:
+            InputError: for `rolls` other than `None` or 2.
+        """
+        if rolls not in (None, 2):
+            raise InputError("PlannerConfig.rolls", f"2 or None for the {type(self).__name__} (bevels ±1)", rolls)
+        return np.array([1.0, -1.0])
+
+    def side_control(self, side: Any, duration: Any) -> Any:
+        """The control that inserts for `duration` s on `side`, with no spin: a planner's
+        child; with `duration = 0`, the control before a child, for its `rotation_pause`.
+        By default `Controls(bevel=side, duration)`.
+
+        Args:
+            side: a value of `sides` (arrays broadcast).
+            duration: s.
+
+        Returns:
+            The model's control.
+        """
+        return Controls(side, duration)
+
+    def continues(self, previous: Any, side: Any) -> Any:
+        """Whether a segment on `side` after a run on `previous` only lengthens that run, so
+        a plan merges them into one row: by default the same bevel (3D: no roll).
+
+        Args:
+            previous: the side of the run before.
+            side: the side of the segment after it.
+
+        Returns:
+            A boolean (array).
+        """
+        return side == previous
+
+    def plan_controls(self, side: Any, duration: Any, pause: Any) -> Any:
+        """A plan's rows as the model's controls, ready to roll out: by default
+        `Controls(bevel, duration)` with bevel 0 (a pause) on the pause rows.
+
+        Args:
+            side: per row.
+            duration: s, per row.
+            pause: booleans, per row: the rows that are bevel-rotation pauses.
+
+        Returns:
+            The model's controls.
+        """
+        return Controls(jnp.where(pause, 0.0, side), duration)
 
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
         """Everything derived from a saved rollout (`simulate`'s result).

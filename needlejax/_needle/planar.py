@@ -25,23 +25,8 @@ from .._errors import InputError, concrete
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
 from ._body import _length, _piece_starts
+from ._controls import Controls
 from .base import AbstractNeedle, check_durations, check_needle
-
-
-class Controls(NamedTuple):
-    """Piecewise-constant controls of the planar needle: segment `i` runs bevel `bevel[i]`
-    (`+1`, `−1`, or `0` for a pause) for `duration[i]` seconds. Another motion model brings
-    its own control type; every control type has a `duration` field."""
-
-    bevel: Float[Array, " segments"]
-    """`s = ±1` per segment, or `0`: a pause (not inserted; the tissue keeps moving)."""
-    duration: Float[Array, " segments"]
-    """Seconds per segment (0 runs nothing: padding)."""
-
-    @property
-    def inserting(self) -> Bool[Array, " segments"]:
-        """Whether each segment inserts the needle (bevel ±1, not a pause)."""
-        return self.bevel != 0
 
 
 def controls(segments: Sequence[tuple[float, float]]) -> Controls:

@@ -243,6 +243,33 @@ class Needle(AbstractNeedle):
     def position(self, q: State) -> Point:
         return q[:3]
 
+    def sides(self, rolls: int | None) -> np.ndarray:
+        """The rolls `φ_k = 2πk/rolls`, `k = 0 … rolls − 1`, wrapped to (−π, π]: `φ₀ = 0`
+        keeps the bevel.
+
+        Args:
+            rolls: children per expansion (default 4).
+
+        Returns:
+            The rolls, rad.
+        """
+        rolls = 4 if rolls is None else rolls
+        if isinstance(rolls, bool) or not isinstance(rolls, int) or not 1 <= rolls <= 64:
+            raise InputError("PlannerConfig.rolls", "an integer from 1 to 64 (children per expansion)", rolls)
+        turns = 2 * np.arange(rolls) / rolls  # in half turns: k = rolls/2 is exactly 1
+        return np.pi * np.where(turns > 1, turns - 2, turns)
+
+    def side_control(self, side: Any, duration: Any) -> Controls:
+        side = jnp.asarray(side)
+        return Controls(side, jnp.zeros_like(side), duration, jnp.ones_like(side))
+
+    def continues(self, previous: Any, side: Any) -> Any:
+        return side == 0  # no roll: the same bevel, inserting on
+
+    def plan_controls(self, side: Any, duration: Any, pause: Any) -> Controls:
+        side = jnp.where(pause, 0.0, side)
+        return Controls(side, jnp.zeros_like(side), duration, jnp.where(pause, 0.0, 1.0).astype(side.dtype))
+
     def rotation_pause(self, previous: Any, control: Any) -> Scalar:
         """`rotation_time·|roll|/π`: a roll takes time in proportion to its angle, whatever
         came before (the entry's first roll too).

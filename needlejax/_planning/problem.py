@@ -18,9 +18,9 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, finite, positive_integer
-from .._geometry import Workspace, in_target, inside, path_feasible
+from .._geometry import Workspace
+from .._geometry3d import SpatialWorkspace
 from .._needle.base import AbstractNeedle
-from .._needle.planar import Controls
 from .._results import Status, TipPath
 from .._rollout import propagate as propagate_segment
 from .._shapes import shape_of
@@ -80,7 +80,10 @@ class PlannerConfig:
             segment times), which never fills. An integer fixes it (a tree that fills stops:
             `capacity`).
         candidates: rejection-sampling tries per sample for a point outside the obstacles
-            (or inside a polygonal target); the last try is kept if all fail.
+            (or inside the target); the last try is kept if all fail.
+        rolls: children per expansion, one a side (`AbstractNeedle.sides`): the 3D needle
+            rolls its bevel by `2πk/rolls` (default 4); the planar needle's two bevels are
+            `rolls = 2` (its default). Each side takes every segment time.
 
     Raises:
         ValueError: for an unknown `stop` or `goal`, or a non-positive count.
@@ -94,6 +97,7 @@ class PlannerConfig:
     max_steps: int | None = None
     capacity: int | None = None
     candidates: int = 16
+    rolls: int | None = None
 
     def __post_init__(self):
         if self.stop not in STOP_RULES:
@@ -111,29 +115,33 @@ class PlannerConfig:
             positive_integer("PlannerConfig.max_steps", self.max_steps, maximum=2**16)
         if self.capacity is not None:
             positive_integer("PlannerConfig.capacity", self.capacity, maximum=2**30)
+        if self.rolls is not None:
+            positive_integer("PlannerConfig.rolls", self.rolls, maximum=64)
 
-    def nodes(self, durations: int = 1) -> int:
+    def nodes(self, durations: int = 1, sides: int = 2) -> int:
         """The largest node capacity.
 
         Args:
             durations: how many segment times the problem has.
+            sides: children per expansion and segment time (`AbstractNeedle.sides`).
 
         Returns:
-            `capacity`, or `2·durations·iterations + 1`, which never fills (every sample
-            adds at most the `2·durations` children of one node).
+            `capacity`, or `sides·durations·iterations + 1`, which never fills (every sample
+            adds at most the `sides·durations` children of one node).
         """
-        return self.capacity if self.capacity is not None else 2 * durations * self.iterations + 1
+        return self.capacity if self.capacity is not None else sides * durations * self.iterations + 1
 
-    def first_capacity(self, durations: int = 1) -> int:
+    def first_capacity(self, durations: int = 1, sides: int = 2) -> int:
         """The capacity a call from Python starts with.
 
         Args:
             durations: how many segment times the problem has.
+            sides: children per expansion and segment time.
 
         Returns:
-            `capacity`, or `min(nodes(durations), INITIAL_CAPACITY)`.
+            `capacity`, or `min(nodes(durations, sides), INITIAL_CAPACITY)`.
         """
-        return self.capacity if self.capacity is not None else min(self.nodes(durations), INITIAL_CAPACITY)
+        return self.capacity if self.capacity is not None else min(self.nodes(durations, sides), INITIAL_CAPACITY)
 
 
 def _as_key(seed):
@@ -152,8 +160,11 @@ class PlanningProblem(eqx.Module):
         tissue: the tissue map (a Module map, or a plain `psi(p, t)`, wrapped in a
             `FunctionMap`).
         needle: the motion model and its parameters (`Needle`).
-        entry: canonical state at the entry (planar: `(x_c, y_c, θ_c)`, cm, cm, rad).
-        workspace: bounds, obstacles and target, in canonical space.
+        entry: canonical state at the entry (planar: `(x_c, y_c, θ_c)`, cm, cm, rad; 3D:
+            `spatial.entry_state(p, t, b)`).
+        workspace: bounds, obstacles and target, in canonical space: a `Workspace` of
+            polygons in the plane, a `SpatialWorkspace` of spheres, capsules and a target
+            ball in 3D.
         entry_time: when the needle enters, s (the tissue's phase).
         segment_times: the durations a child segment may take, s, shape `(D,)`.
         goal_bias: probability that a sample is drawn inside the target.
@@ -167,7 +178,7 @@ class PlanningProblem(eqx.Module):
     """The motion model."""
     entry: Array = eqx.field(converter=jnp.asarray)
     """Canonical state at the entry."""
-    workspace: Workspace
+    workspace: Workspace | SpatialWorkspace
     """Bounds, obstacles and target."""
     entry_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
     """Entry time, s."""
@@ -183,8 +194,12 @@ class PlanningProblem(eqx.Module):
     def __check_init__(self):
         if not isinstance(self.needle, AbstractNeedle):
             raise InputError("PlanningProblem.needle", "an AbstractNeedle (Needle(curvature, speed))", self.needle)
-        if not isinstance(self.workspace, Workspace):
-            raise InputError("PlanningProblem.workspace", "a Workspace (needlejax.workspace(...))", self.workspace)
+        if not isinstance(self.workspace, (Workspace, SpatialWorkspace)):
+            raise InputError(
+                "PlanningProblem.workspace",
+                "a Workspace (needlejax.workspace(...)) or a SpatialWorkspace (needlejax.spatial_workspace(...))",
+                type(self.workspace).__name__,
+            )
         finite("PlanningProblem.entry", self.entry)
         finite("PlanningProblem.entry_time", self.entry_time)
         finite("PlanningProblem.segment_times", self.segment_times, positive=True)
@@ -206,7 +221,7 @@ class Propagator(Protocol):
         Args:
             psi: the tissue map.
             needle: the motion model.
-            control: one segment's control, scalar leaves (planar: `Controls(bevel, duration)`).
+            control: one segment's control, scalar leaves (`AbstractNeedle.side_control`).
             q: canonical state at `t`.
             t: the segment's start, s (after any bevel-rotation pause).
             steps: the path's fixed step count (static): it holds `steps + 1` points.
@@ -250,18 +265,13 @@ def check_dimensions(problem: PlanningProblem) -> int:
         )
     size = position.shape[0]
     space = problem.workspace
-    if shape_of(space.bounds) != (2 * size,):
+    if space.dimension != size or shape_of(space.bounds) != (2 * size,):
         raise ValueError(
             f"PlanningProblem: the {type(problem.needle).__name__}'s tip is {size}-dimensional (entry of shape "
-            f"{entry.shape}), but workspace.bounds has shape {shape_of(space.bounds)}: expected ({2 * size},)"
+            f"{entry.shape}), but the workspace is a {type(space).__name__} of {space.dimension}-dimensional points: "
+            f"workspace.bounds has shape {shape_of(space.bounds)}, expected a "
+            f"{'SpatialWorkspace' if size == 3 else 'Workspace'} with bounds of shape ({2 * size},)"
         )
-    for name, polys in (("obstacles", space.obstacles), ("target", space.target)):
-        if shape_of(polys.vertices)[-1] != size:
-            raise ValueError(
-                f"PlanningProblem: the {type(problem.needle).__name__}'s tip is {size}-dimensional (entry of shape "
-                f"{entry.shape}), but workspace.{name} holds points of shape {shape_of(polys.vertices)[-1:]}: "
-                "the workspace's polygons are planar"
-            )
     return size
 
 
@@ -277,7 +287,7 @@ def segment_valid(path: TipPath, problem: PlanningProblem) -> Bool[Array, ""]:
     Returns:
         Whether the segment is valid.
     """
-    return (path.status == Status.ok) & path_feasible(path.position, problem.workspace, problem.clearance)
+    return (path.status == Status.ok) & problem.workspace.feasible(path.position, problem.clearance)
 
 
 def goal_test(*, truncates: bool) -> Callable[[GoalTest], GoalTest]:
@@ -339,7 +349,7 @@ def goal_at_end(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""
         child node is made from (the last).
     """
     last = path.t.shape[0] - 1
-    return in_target(path.position[last], problem.workspace.target), jnp.int32(last)
+    return problem.workspace.target_contains(path.position[last]), jnp.int32(last)
 
 
 @goal_test(truncates=True)
@@ -355,7 +365,7 @@ def goal_along(path: TipPath, problem: PlanningProblem) -> tuple[Bool[Array, ""]
         `(hit, index)`: whether a step end lies in the target, and the first that does (the
         last point when none does).
     """
-    hits = jax.vmap(lambda p: in_target(p, problem.workspace.target))(path.position) & path.valid
+    hits = jax.vmap(problem.workspace.target_contains)(path.position) & path.valid
     last = path.t.shape[0] - 1
     return jnp.any(hits), jnp.where(jnp.any(hits), jnp.argmax(hits), last).astype(jnp.int32)
 
@@ -375,6 +385,8 @@ class Pieces(NamedTuple):
     """The goal test (default: the one `PlannerConfig.goal` names)."""
     on_step: Callable[[Any, Any], None] | None = None
     """`(samples drawn, nodes)` on the host after every step, or `None`."""
+    sample: "Sampler | None" = None
+    """The samples, a block at a time (`Sampler`; default `sample_block`)."""
 
     def resolved(self, config: PlannerConfig) -> "Pieces":
         """The pieces with the defaults filled in, and the goal test's `truncates` checked.
@@ -387,7 +399,7 @@ class Pieces(NamedTuple):
         """
         goal = _GOALS[config.goal] if self.goal is None else self.goal
         truncates(goal)
-        return self._replace(goal=goal)
+        return self._replace(goal=goal, sample=sample_block if self.sample is None else self.sample)
 
 
 SAMPLE_BLOCK = 16
@@ -437,31 +449,56 @@ def sample_block(problem: PlanningProblem, block, *, candidates: int = 16) -> Fl
     words = _uniform_words(problem.key, block, SAMPLE_BLOCK * (1 + size * candidates))
     towards_goal = words[:SAMPLE_BLOCK] < problem.goal_bias
     unit = words[SAMPLE_BLOCK:].reshape(SAMPLE_BLOCK, candidates, size).astype(dtype)
-    target = space.target.vertices[0]
-    goal_lower, goal_upper = jnp.min(target, axis=0), jnp.max(target, axis=0)
+    goal_lower, goal_upper = space.target_box()
     lower = jnp.where(towards_goal[:, None], goal_lower, space.bounds[:size])[:, None, :]
     upper = jnp.where(towards_goal[:, None], goal_upper, space.bounds[size:])[:, None, :]
     points = lower + (upper - lower) * unit
-    blocked = jax.vmap(jax.vmap(lambda p: jnp.any(inside(p, space.obstacles))))(points)
-    outside_goal = ~jax.vmap(jax.vmap(lambda p: in_target(p, space.target)))(points)
+    blocked = jax.vmap(jax.vmap(space.blocks))(points)
+    outside_goal = ~jax.vmap(jax.vmap(space.target_contains))(points)
     rejected = jnp.where(towards_goal[:, None], outside_goal, blocked)
     index = jnp.where(jnp.all(rejected, axis=1), candidates - 1, jnp.argmin(rejected, axis=1))
     return points[jnp.arange(SAMPLE_BLOCK), index]
 
 
-def samples(problem: PlanningProblem, count: int, *, candidates: int = 16) -> Float[Array, "count d"]:
+class Sampler(Protocol):
+    """The planner's sampler: block `block` of `SAMPLE_BLOCK` samples, a pure function of the
+    problem (its key) and the block's number, so that sample `i` is the same whenever it is
+    drawn. `sample_block` is the library's; a custom one (another distribution, or another
+    planner's samples, as a test feeds the 2D planner's to the 3D one) takes the same
+    arguments."""
+
+    def __call__(self, problem: PlanningProblem, block: Any, *, candidates: int) -> Float[Array, "16 d"]:
+        """One block of samples.
+
+        Args:
+            problem: the planning problem (its key, workspace and goal bias).
+            block: the block's number (a traced int32 scalar).
+            candidates: rejection-sampling tries per sample (`PlannerConfig.candidates`).
+
+        Returns:
+            Samples `SAMPLE_BLOCK·block …`, cm, shape `(SAMPLE_BLOCK, d)` (`d` the tip's
+            dimension).
+        """
+        ...
+
+
+def samples(
+    problem: PlanningProblem, count: int, *, candidates: int = 16, sample: "Sampler | None" = None
+) -> Float[Array, "count d"]:
     """The first `count` samples of a problem, as the planner draws them.
 
     Args:
         problem: the planning problem.
         count: how many.
         candidates: rejection-sampling tries per sample (`PlannerConfig.candidates`).
+        sample: the sampler (default `sample_block`).
 
     Returns:
         The samples, cm, shape `(count, d)`.
     """
+    sample = sample_block if sample is None else sample
     blocks = -(-count // SAMPLE_BLOCK)
-    drawn = jax.vmap(lambda b: sample_block(problem, b, candidates=candidates))(jnp.arange(blocks))
+    drawn = jax.vmap(lambda b: sample(problem, b, candidates=candidates))(jnp.arange(blocks))
     return drawn.reshape(blocks * SAMPLE_BLOCK, -1)[:count]
 
 
@@ -541,14 +578,46 @@ def path_steps(config: PlannerConfig, durations: int) -> int:
     return config.max_steps
 
 
-def children(segment_times: Float[Array, " D"]) -> Controls:
-    """The controls every expansion rolls out: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`.
+def expansion(problem: PlanningProblem, config: PlannerConfig) -> tuple[int, int]:
+    """`(segment times, sides)` of the problem's expansions: `config.nodes(*expansion(...))`
+    is its largest tree.
 
     Args:
-        segment_times: the durations, s.
+        problem: the planning problem.
+        config: the planner's settings (`rolls`).
 
     Returns:
-        `Controls` of length `2·D`.
+        Two Python ints.
     """
-    bevel = jnp.repeat(jnp.array([1.0, -1.0], segment_times.dtype), segment_times.shape[0])
-    return Controls(bevel, jnp.tile(segment_times, 2))
+    return problem.segment_times.shape[0], problem.needle.sides(config.rolls).shape[0]
+
+
+class Children(NamedTuple):
+    """The children every expansion rolls out, one row a child (`children`)."""
+
+    side: Float[Array, " M"]
+    """Each child's side (`AbstractNeedle.sides`: planar, the bevel; 3D, the roll, rad)."""
+    control: Any
+    """Each child's control (`AbstractNeedle.side_control`), leaves of shape `(M,)`."""
+    segment: Int[Array, " M"]
+    """Which of the problem's segment times each child takes."""
+
+
+def children(needle: AbstractNeedle, segment_times: Float[Array, " D"], rolls: int | None = None) -> Children:
+    """The children every expansion rolls out: each side of `needle.sides(rolls)` with every
+    segment time, side by side (planar: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`; 3D: `(φ₀,
+    d₁ … d_D)`, `(φ₁, d₁ … d_D)`, …).
+
+    Args:
+        needle: the motion model (its sides and their controls).
+        segment_times: the durations, s.
+        rolls: `PlannerConfig.rolls`.
+
+    Returns:
+        The `Children`, `len(sides)·D` of them.
+    """
+    sides = needle.sides(rolls)
+    durations = segment_times.shape[0]
+    side = jnp.repeat(jnp.asarray(sides, segment_times.dtype), durations)
+    segment = jnp.tile(jnp.arange(durations, dtype=jnp.int32), sides.shape[0])
+    return Children(side, needle.side_control(side, jnp.tile(segment_times, sides.shape[0])), segment)

@@ -11,10 +11,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
-from .._geometry import Workspace, in_bounds, in_target, path_clearance
-from .._geometry3d import SpatialWorkspace, in_ball, spatial_path_clearance
+from .._geometry import Workspace, in_bounds
+from .._geometry3d import SpatialWorkspace
 from .._needle.base import AbstractNeedle
-from .._needle.planar import Controls
 from .._results import Status, TipPath
 from .._rollout import Adaptive, Solver, simulate_path
 from .._rollout import propagate as propagate_segment
@@ -69,7 +68,7 @@ def _replayed_edges(tree: Tree, problem: PlanningProblem, config: PlannerConfig,
     return jax.vmap(replay)(
         tree.canonical[parent],
         start,
-        Controls(tree.bevel, duration),
+        problem.needle.side_control(tree.bevel, duration),
         counts[tree.segment],
         jnp.where(child, tree.cut, 0),
     )
@@ -143,7 +142,7 @@ def check_plan(
     Args:
         psi: the tissue map.
         needle: the motion model and its parameters.
-        controls: the plan's controls (`Plan.controls_used()`).
+        controls: the plan's controls (`Plan.controls_used(needle)`).
         entry: canonical state at `t0`.
         t0: entry time, s.
         space: the workspace, of the needle's dimension.
@@ -154,14 +153,10 @@ def check_plan(
     """
     path = simulate_path(psi, needle, controls, entry, t0, solver=solver)
     points = path.position  # after an early stop, the stop state
-    if isinstance(space, SpatialWorkspace):
-        clearance, arrived = spatial_path_clearance(points, space.obstacles), in_ball(points[-1], space.target)
-    else:
-        clearance, arrived = path_clearance(points, space.obstacles), in_target(points[-1], space.target)
     return PlanCheck(
         inside_bounds=jnp.all(in_bounds(points, space.bounds)),
-        clearance=clearance,
-        in_target=arrived,
+        clearance=space.clearance(points),
+        in_target=space.target_contains(points[-1]),
         final_canonical=path.canonical[-1],
         status=path.status,
     )

@@ -2,7 +2,10 @@
 fixed-capacity node arrays inside one jitted loop.
 
 The planner sees only the pieces of `problem.py` (`Pieces`), each an argument of `plan` with
-the library's as its default: `propagate`, `valid`, `goal`. `docs/model.md` ("The planner")
+the library's as its default: `propagate`, `valid`, `goal`, `sample`; of the needle, only its
+motion model and its control set (`AbstractNeedle.sides`, `side_control`, `continues`); of
+the workspace, only what `Workspace` and `SpatialWorkspace` both answer. So one loop plans
+in the plane and in 3D. `docs/model.md` ("The planner")
 fixes every choice made here: the sample budget, what "expanded" means, goal nodes as
 leaves, the batched frontier, the stop reasons and ties.
 
@@ -29,7 +32,6 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._errors import fits_in_memory
-from .._geometry import boundary_distance2, in_target
 from .._needle.planar import Controls
 from .._rollout import propagate as propagate_segment
 from .problem import (
@@ -39,13 +41,14 @@ from .problem import (
     PlannerConfig,
     PlanningProblem,
     Propagator,
+    Sampler,
     Stop,
     Validity,
     check_dimensions,
     child_steps,
     children,
+    expansion,
     path_steps,
-    sample_block,
     segment_valid,
     truncates,
     with_max_steps,
@@ -70,7 +73,8 @@ class Tree(NamedTuple):
     parent: Int[Array, " C"]
     """Parent index (-1 for the root)."""
     bevel: Float[Array, " C"]
-    """Bevel of the segment that led to the node (0 for the root)."""
+    """The side of the segment that led to the node (0 for the root): its bevel ±1 in the
+    plane, its roll φ (rad) in 3D (`AbstractNeedle.sides`)."""
     pause: Float[Array, " C"]
     """The bevel-rotation pause (s) before that segment (`AbstractNeedle.rotation_pause`)."""
     segment: Int[Array, " C"]
@@ -106,11 +110,14 @@ class Plan(NamedTuple):
     found: Bool[Array, ""]
     """Whether a goal node exists."""
     controls: Float[Array, "2C 2"]
-    """`(bevel, duration s)` rows, consecutive equal bevels merged, each bevel-rotation pause a
-    row `(0, rotation_time)` before the segment that needed it; durations are differences of
-    node times."""
+    """`(side, duration s)` rows (the side: the bevel in the plane, the roll in 3D), segments
+    that continue one another merged (`AbstractNeedle.continues`), each bevel-rotation pause
+    a row `(0, pause)` before the segment that needed it; durations are differences of node
+    times."""
     count: Int[Array, ""]
     """Rows of `controls` in use."""
+    pause: Bool[Array, " 2C"]
+    """Which rows of `controls` are bevel-rotation pauses."""
     reach_time: Float[Array, ""]
     """When the tip reaches the target, s (absolute), NaN when not found."""
     final_canonical: Float[Array, " n"]
@@ -121,7 +128,8 @@ class Plan(NamedTuple):
     """The tree the plan was taken from."""
 
     def segments(self) -> list[tuple[int, float]]:
-        """The plan's `(bevel, duration s)` pairs as Python numbers (one unbatched plan).
+        """The plan's `(bevel, duration s)` pairs as Python numbers (one unbatched planar
+        plan; a pause is bevel 0).
 
         Returns:
             `count` pairs; empty when nothing was found.
@@ -129,14 +137,21 @@ class Plan(NamedTuple):
         rows = np.asarray(self.controls)[: int(self.count)]
         return [(int(bevel), float(duration)) for bevel, duration in rows]
 
-    def controls_used(self) -> Controls:
-        """`Controls` of the rows in use (one unbatched plan), to roll out or verify.
+    def controls_used(self, needle: Any = None) -> Any:
+        """The controls of the rows in use (one unbatched plan), to roll out or verify.
+
+        Args:
+            needle: the problem's needle (`AbstractNeedle.plan_controls` builds them);
+                default: the planar needle's `Controls(bevel, duration)`.
 
         Returns:
-            `Controls` of length `count`.
+            Controls of length `count`, pauses included.
         """
-        rows = self.controls[: int(self.count)]
-        return Controls(rows[:, 0], rows[:, 1])
+        count = int(self.count)
+        rows = self.controls[:count]
+        if needle is None:
+            return Controls(rows[:, 0], rows[:, 1])
+        return needle.plan_controls(rows[:, 0], rows[:, 1], self.pause[:count])
 
 
 class _Columns(NamedTuple):
@@ -242,7 +257,8 @@ def _layout(problem: PlanningProblem) -> _Columns:
 
 def _step_children(problem: PlanningProblem, config: PlannerConfig) -> int:
     """The most nodes one step adds."""
-    return config.batch * children(problem.segment_times).bevel.shape[0]
+    durations, sides = expansion(problem, config)
+    return config.batch * sides * durations
 
 
 def _rows(capacity: int, step_children: int) -> int:
@@ -257,7 +273,7 @@ def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _G
     dtype = entry.dtype
     columns = _layout(problem)
     root_position = problem.needle.position(entry)
-    root_goal = in_target(root_position, problem.workspace.target)
+    root_goal = problem.workspace.target_contains(root_position)
     root = jnp.concatenate(
         [
             entry,
@@ -299,20 +315,25 @@ def _advance(
     resolved `pieces`. `aligned` (static) promises that `state.drawn` is a multiple of
     `CHUNK·batch`, as it is from the start; a loop resumed after growing its arrays may be
     anywhere. `lockstep` (static): the loop is to be vmapped in lockstep."""
-    propagate, valid, goal_test, on_step = pieces.propagate, pieces.valid, pieces.goal, pieces.on_step
+    propagate, valid, goal_test, on_step, sample = (
+        pieces.propagate,
+        pieces.valid,
+        pieces.goal,
+        pieces.on_step,
+        pieces.sample,
+    )
     cuts = truncates(goal_test)
     psi, needle = problem.tissue, problem.needle
     dtype = state.nodes.dtype
     n, batch = config.iterations, config.batch
     segment_times = problem.segment_times.astype(dtype)
     durations = segment_times.shape[0]
-    options = children(segment_times)
-    width = options.bevel.shape[0]  # children per expansion
+    options = children(needle, segment_times, config.rolls)
+    width = options.side.shape[0]  # children per expansion
     length = path_steps(config, durations)
     # Per child, as `options`: its step count (a Python int for one segment time, as the
-    # propagator's contract says) and which segment time it takes.
-    counts = jnp.tile(child_steps(segment_times, config), 2)
-    segment = jnp.tile(jnp.arange(durations), 2)
+    # propagator's contract says).
+    counts = child_steps(segment_times, config)[options.segment]
     columns = _layout(problem)
     end_width = columns.time + 1  # a child's end: state, position, time
 
@@ -322,7 +343,7 @@ def _advance(
 
         def one(q, t, previous, control, count):
             # Turning the bevel takes a pause: the tip holds its state, the tissue moves on.
-            before = Controls(previous, jnp.zeros_like(previous))
+            before = needle.side_control(previous, jnp.zeros_like(previous))
             pause = needle.rotation_pause(before, control).astype(dtype)
             path = propagate(psi, needle, control, q, t + pause, steps=length, count=count if durations > 1 else length)
             hit, first = goal_test(path, problem)
@@ -334,12 +355,12 @@ def _advance(
 
         every = jax.vmap(one, in_axes=(None, None, None, 0, 0))  # children of one node
         return jax.vmap(every, in_axes=(0, 0, 0, None, None))(
-            rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options, counts
+            rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options.control, counts
         )
 
     m = batch * width  # the most nodes one step adds
-    bevel = jnp.tile(options.bevel, batch)
-    child_segment = jnp.tile(segment, batch).astype(dtype)
+    bevel = jnp.tile(options.side, batch)
+    child_segment = jnp.tile(options.segment, batch).astype(dtype)
 
     def free_rows():
         """Rows past the last node: zeros, off the frontier (made where they are used: a
@@ -439,7 +460,7 @@ def _advance(
         drawn = tally[_TALLY.drawn]
         count = CHUNK * batch
         blocks = count // SAMPLE_BLOCK + (0 if aligned else 1)
-        points = jax.vmap(lambda b: sample_block(problem, b, candidates=config.candidates))(
+        points = jax.vmap(lambda b: sample(problem, b, candidates=config.candidates))(
             drawn // SAMPLE_BLOCK + jnp.arange(blocks)
         ).reshape(blocks * SAMPLE_BLOCK, -1)
         if not aligned:
@@ -477,8 +498,7 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
     best = jnp.where(jnp.any(is_goal), jnp.argmin(jnp.where(is_goal, time, jnp.inf)), -1).astype(jnp.int32)
     # Only goal nodes lie in the target: elsewhere the distance is to its boundary. Squared
     # distances, one square root of their least.
-    target = problem.workspace.target
-    gap2 = jax.vmap(lambda p: boundary_distance2(p, target)[0])(nodes[:, columns.position])
+    gap2 = jax.vmap(problem.workspace.target_gap2)(nodes[:, columns.position])
     closest = jnp.where(jnp.any(is_goal), 0.0, jnp.sqrt(jnp.min(jnp.where(is_node, gap2, jnp.inf))))
     tree = Tree(
         canonical=nodes[:, columns.state],
@@ -496,7 +516,7 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
         best=best,
         closest=closest,
     )
-    return _extract(tree)
+    return _extract(tree, problem.needle)
 
 
 @eqx.filter_jit
@@ -510,27 +530,29 @@ def grow(
     propagate: Propagator = propagate_segment,
     valid: Validity = segment_valid,
     goal: GoalTest | None = None,
+    sample: Sampler | None = None,
 ) -> "Plan":
     """`plan` at a fixed node capacity: pure, jitted, one compilation per capacity.
 
     Args:
         problem: the `PlanningProblem`.
         config: the static settings (with `max_steps` for several segment times).
-        capacity: node capacity (default `config.nodes(D)`); a tree that fills stops with
+        capacity: node capacity (default `config.nodes(D, sides)`); a tree that fills stops with
             `Stop.capacity`.
         on_step: `(samples drawn, nodes)` on the host after every step (`jax.debug.callback`).
         propagate: one segment (`planning.Propagator`).
         valid: `valid(path, problem) -> bool`, whether a segment may join the tree.
         goal: `goal(path, problem) -> (hit, index)` with a `truncates` attribute
             (`goal_test`); by default the test `config.goal` names.
+        sample: the samples, a block at a time (`planning.Sampler`; default `sample_block`).
 
     Returns:
         The `Plan`, with its `Tree`.
     """
     dynamic, static = eqx.partition(problem, eqx.is_array)
-    capacity = capacity or config.nodes(problem.segment_times.shape[0])
+    capacity = capacity or config.nodes(*expansion(problem, config))
     _fits(problem, config, capacity)
-    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
+    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step, sample=sample).resolved(config)
 
     def run(dynamic, lockstep):
         problem = eqx.combine(dynamic, static)
@@ -604,6 +626,7 @@ def plan(
     propagate: Propagator = propagate_segment,
     valid: Validity = segment_valid,
     goal: GoalTest | None = None,
+    sample: Sampler | None = None,
 ) -> "Plan":
     """Grow the tree of Algorithm 1 from the problem's entry and take its best plan. Pure:
     `jax.jit` and `jax.vmap` it over problems.
@@ -632,15 +655,17 @@ def plan(
             the point the child is made from, with a boolean `truncates` attribute saying
             whether the segment is cut there (`goal_test`); by default the test
             `config.goal` names.
+        sample: `sample(problem, block, *, candidates) -> points`, the samples a block at a
+            time, sample `i` a pure function of the key and `i` (`planning.Sampler`); by
+            default `sample_block`.
 
     Returns:
         The `Plan`, with its `Tree`.
     """
-    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step).resolved(config)
-    durations = problem.segment_times.shape[0]
+    pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step, sample=sample).resolved(config)
     config = with_max_steps(config, problem.segment_times)
     if _traced(problem):  # inside jit or vmap: fixed shapes
-        return grow(problem, config=config, capacity=config.nodes(durations), **pieces._asdict())
+        return grow(problem, config=config, capacity=config.nodes(*expansion(problem, config)), **pieces._asdict())
     return growing(problem, config, pieces)
 
 
@@ -664,16 +689,16 @@ def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, cal
     Returns:
         The `Plan`.
     """
-    durations = problem.segment_times.shape[0]
-    capacity = config.first_capacity(durations)
-    if capacity == config.nodes(durations):
+    shape = expansion(problem, config)
+    capacity = config.first_capacity(*shape)
+    if capacity == config.nodes(*shape):
         # A fixed capacity, or a budget whose every node fits the first: it never grows, so
         # it skips the resumable run's extra output (1.6x faster at 400 samples).
         return call(grow, problem, config=config, capacity=capacity, **pieces._asdict())
     _fits(problem, config, capacity)
     state, result = call(first_run, problem, config, capacity, pieces)
-    while int(state.stop) == Stop.capacity and capacity < config.nodes(durations):
-        capacity = min(2 * capacity, config.nodes(durations))
+    while int(state.stop) == Stop.capacity and capacity < config.nodes(*shape):
+        capacity = min(2 * capacity, config.nodes(*shape))
         _fits(problem, config, capacity)
         state = call(_widen_jit, state, problem, config, capacity)
         state = call(_advance_jit, state, problem, config, capacity, pieces, aligned=False)
@@ -695,9 +720,10 @@ def _fits(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> Non
     )
 
 
-def _extract(tree: Tree) -> Plan:
-    """Walk back from the best goal node, then forward along the path merging equal
-    consecutive bevels, in jit. Both loops read and write a row at a time, which XLA's CPU
+def _extract(tree: Tree, needle: Any) -> Plan:
+    """Walk back from the best goal node, then forward along the path merging the segments
+    that continue one another (`needle.continues`: equal bevels in the plane, no roll in 3D),
+    in jit. Both loops read and write a row at a time, which XLA's CPU
     runtime compiles as one function each (no cumulative sums or scatters over the whole
     capacity, which cost more than the walk)."""
     capacity = tree.time.shape[0]
@@ -714,37 +740,40 @@ def _extract(tree: Tree) -> Plan:
     ordered = jnp.where(position < depth, chain[jnp.clip(depth - 1 - position, 0, capacity - 1)], -1)
 
     def merge(carry):
-        # Edge i leads from ordered[i - 1] to ordered[i]. A bevel change starts a run: its
-        # rotation pause a row (0, pause) first, then the run's own row, rewritten as the run
-        # grows (duration = its last node's time - its start - the pause).
-        i, controls, rows, run_row, start, pause, bevel = carry
+        # Edge i leads from ordered[i - 1] to ordered[i]. A segment that does not continue
+        # the run before starts one: its rotation pause a row (0, pause, 1) first, then the
+        # run's own row (side, duration, 0), rewritten as the run grows (duration = its last
+        # node's time - its start - the pause).
+        i, controls, rows, run_row, start, pause, side = carry
         node, before = ordered[i], ordered[i - 1]
-        fresh = (i == 1) | (tree.bevel[node] != bevel)
+        fresh = (i == 1) | ~needle.continues(side, tree.bevel[node])
         paused = fresh & (tree.pause[node] > 0)
-        pause_row = jnp.where(paused, jnp.stack([jnp.zeros((), dtype), tree.pause[node]]), controls[rows])
+        zero = jnp.zeros((), dtype)
+        pause_row = jnp.where(paused, jnp.stack([zero, tree.pause[node], jnp.ones((), dtype)]), controls[rows])
         controls = jax.lax.dynamic_update_index_in_dim(controls, pause_row, rows, 0)
         rows = rows + paused
         run_row = jnp.where(fresh, rows, run_row)
         rows = rows + fresh
         start = jnp.where(fresh, tree.time[before], start)
         pause = jnp.where(fresh, tree.pause[node], pause)
-        bevel = tree.bevel[node]
-        row = jnp.stack([bevel, tree.time[node] - start - pause])
+        side = jnp.where(fresh, tree.bevel[node], side)  # the run's: a 3D run rolls at its start only
+        row = jnp.stack([side, tree.time[node] - start - pause, zero])
         controls = jax.lax.dynamic_update_index_in_dim(controls, row, run_row, 0)
-        return i + 1, controls, rows, run_row, start, pause, bevel
+        return i + 1, controls, rows, run_row, start, pause, side
 
     zero = jnp.zeros((), dtype)
     _, controls, count, *_ = jax.lax.while_loop(
         lambda carry: carry[0] < depth,
         merge,
-        (jnp.int32(1), jnp.zeros((2 * capacity, 2), dtype), jnp.int32(0), jnp.int32(0), zero, zero, zero),
+        (jnp.int32(1), jnp.zeros((2 * capacity, 3), dtype), jnp.int32(0), jnp.int32(0), zero, zero, zero),
     )
     found = tree.best >= 0
     goal = jnp.maximum(tree.best, 0)
     return Plan(
         found=found,
-        controls=controls,
+        controls=controls[:, :2],
         count=count,
+        pause=controls[:, 2] > 0,
         reach_time=jnp.where(found, tree.time[goal], jnp.nan),
         final_canonical=jnp.where(found, tree.canonical[goal], jnp.nan),
         nodes=ordered.astype(jnp.int32),
