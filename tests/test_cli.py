@@ -441,14 +441,13 @@ def test_optimize_bad_3d_input_exits_2(args, key):
     assert result.returncode == 2 and key in output["error"] and key in result.stderr
 
 
-def test_plan_refuses_a_3d_scenario_and_a_2d_one_refuses_spheres():
-    for args in (["plan", ROOT / "scenarios" / "optimize_aim3d.toml"],
-                 ["plan", ROOT / "scenarios" / "optimize_aim3d.toml", "--sweep", "entry.x=-9:-8:2"]):  # fmt: skip
-        result, output = run_json(*args)
-        assert result.returncode == 2 and "entry.z" in output["error"] and "planner is planar" in output["error"]
-    spheres = "workspace.spheres=[{ center = [20.0, 10.0], radius = 1.0 }]"
-    result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--set", spheres)
-    assert result.returncode == 2 and "workspace.spheres" in output["error"]
+def test_a_2d_plan_refuses_spheres_and_rolls():
+    for key, value in (
+        ("workspace.spheres", "[{ center = [20.0, 10.0], radius = 1.0 }]"),
+        ("planner.rolls", "4"),
+    ):
+        result, output = run_json("plan", ROOT / "scenarios" / "plan_single_obstacle.toml", "--set", f"{key}={value}")
+        assert result.returncode == 2 and key in output["error"], output
 
 
 def test_a_2d_scenario_refuses_3d_free_values():
@@ -471,3 +470,81 @@ def test_a_2d_scenario_refuses_3d_free_values():
 def test_optimize_bad_input_exits_2(args, key):
     result, output = run_json("optimize", ROOT / "scenarios" / "plan_two_obstacles_blocked.toml", *args)
     assert result.returncode == 2 and key in output["error"] and key in result.stderr
+
+
+# --- planning in 3D ---------------------------------------------------------------------------
+
+
+def _sphere_and_capsule_gaps(points, workspace):
+    """Each point's distance to the nearest obstacle surface, by NumPy (docs/cli.md's keys)."""
+    gaps = [np.full(len(points), np.inf)]
+    for sphere in workspace.get("spheres", []):
+        gaps.append(np.linalg.norm(points - np.asarray(sphere["center"]), axis=1) - sphere["radius"])
+    for capsule in workspace.get("capsules", []):
+        a, b = np.asarray(capsule["a"]), np.asarray(capsule["b"])
+        s = np.clip((points - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        gaps.append(np.linalg.norm(points - (a + s[:, None] * (b - a)), axis=1) - capsule["radius"])
+    return np.min(gaps, axis=0)
+
+
+@pytest.mark.slow
+def test_plan_in_3d_as_a_subprocess_and_simulate_replays_the_plan(tmp_path):
+    path = ROOT / "scenarios" / "plan3d_lung.toml"
+    result = run_subprocess("plan", path, "--json", "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stderr
+    output = json.loads(result.stdout)
+    assert output["status"] == "found" and output["verified"] is True and output["stop"] == "budget"
+    assert {"stop", "closest", "plan_seconds", "compile_seconds", "iterations", "nodes", "clearance"} <= set(output)
+    assert "controls" not in output and set(output["final"]) == {"canonical", "real"}
+    assert all(set(s) == {"roll", "duration"} and -math.pi < s["roll"] <= math.pi for s in output["segments"])
+    written = {p.name for p in (tmp_path / "out").iterdir()}
+    assert written == {"plan.json", "tree.png", "plan.png", "snapshots.png", "insertion.gif"}
+    # The plan's segments pasted into [insertion]: simulate (adaptive, the file's rotation_time) replays it.
+    scenario = load(path)
+    data = scenario.data
+    segments = ", ".join(f"{{ roll = {s['roll']!r}, duration = {s['duration']!r} }}" for s in output["segments"])
+    text = "\n".join(
+        [
+            "[needle]", *(f"{k} = {v!r}" for k, v in data["needle"].items()),
+            "[tissue]", *(f"{k} = {v!r}" for k, v in data["tissue"].items()),
+            "[entry]", *(f"{k} = {v!r}" for k, v in data["entry"].items()),
+            "[insertion]", f"segments = [{segments}]",
+            "[solver]", 'method = "adaptive"', "rtol = 1e-10", "atol = 1e-10",
+        ]
+    ).replace("'", '"')  # fmt: skip
+    replay = tmp_path / "replay.toml"
+    replay.write_text(text + "\n")
+    result, simulated = run_json("simulate", replay)
+    assert result.returncode == 0, result.stderr
+    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-6)
+    end = np.asarray(simulated["canonical"]["position"])
+    assert np.linalg.norm(end - np.asarray(data["target"]["center"])) <= data["target"]["radius"]
+    np.testing.assert_allclose(end, output["final"]["canonical"]["position"], atol=1e-3)  # the planner's RK4
+    psi, needle, controls, entry, t0 = load(replay).problem()
+    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
+    bounds = np.asarray(data["workspace"]["bounds"])
+    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
+    assert _sphere_and_capsule_gaps(points, data["workspace"]).min() >= data["planner"].get("clearance", 0.05) / 2
+
+
+@pytest.mark.slow
+def test_a_blocked_3d_plan_is_not_found_with_its_closest_distance():
+    result, output = run_json("plan", ROOT / "scenarios" / "plan3d_blocked.toml")
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "not_found" and output["segments"] == [] and output["final"] is None
+    assert output["stop"] in ("budget", "exhausted") and output["closest"] > 3.0  # the wall is at x = 0
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", "workspace.obstacles=[[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]]"], "workspace.obstacles"),
+        (["--set", "workspace.spheres=[{ center = [0.0, 0.0, 0.0], radius = 0.0 }]"], "workspace.spheres.0.radius"),
+        (["--set", "target.center=[4.0, 1.5, 7.8]"], "target"),  # pokes out of the box
+        (["--set", "workspace.spheres=[{ center = [-8.0, 0.0, 0.5], radius = 1.0 }]"], "entry"),
+        (["--set", "planner.rolls=0"], "planner.rolls"),
+    ],
+)
+def test_plan_bad_3d_input_exits_2(args, key):
+    result, output = run_json("plan", ROOT / "scenarios" / "plan3d_lung.toml", *args)
+    assert result.returncode == 2 and key in output["error"] and key in result.stderr, output

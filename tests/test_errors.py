@@ -162,7 +162,7 @@ HELIX = ROOT / "scenarios" / "3d_helix.toml"
         ("insertion.segments.2.spin=inf", "insertion.segments.2.spin"),
         ("insertion.segments.0.rol=1", "did you mean 'roll'?"),
         ('tissue.map="maps:bulge"', "tissue.map"),  # a 2D map in 3D tissue
-        ("planner.seed=1", "[planner]"),  # planning is planar
+        ("planner.rolls=0", "planner.rolls"),
     ],
 )
 def test_a_broken_3d_scenario_names_its_key(change, key, tmp_path):
@@ -170,9 +170,8 @@ def test_a_broken_3d_scenario_names_its_key(change, key, tmp_path):
     refused(run("simulate", path, "--set", change, "--json", "--out", tmp_path / "out"), key, tmp_path / "out")
 
 
-@pytest.mark.slow
-def test_planning_a_3d_scenario_is_refused_plainly():
-    refused(run("plan", BREATHING, "--json"), "entry.z")
+def test_planning_a_3d_scenario_without_a_workspace_names_the_section():
+    refused(run("plan", BREATHING, "--json"), "[workspace]")
 
 
 @pytest.mark.slow

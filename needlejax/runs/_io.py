@@ -39,6 +39,26 @@ def floats(array) -> list[float]:
     return [float(x) for x in np.asarray(array).reshape(-1)]
 
 
+def frame(state, canonical: bool = False) -> dict[str, list[float]]:
+    """A 3D configuration as printed: position, tangent and bevel; a canonical bevel is made
+    unit and perpendicular to the tangent (its other parts are gauge).
+
+    Args:
+        state: a 3D state, 9 numbers `(p, t, b)`.
+        canonical: whether it is canonical (normalise its tangent and bevel).
+
+    Returns:
+        `{"position", "tangent", "bevel"}`, each three floats.
+    """
+    state = np.asarray(state)
+    position, tangent, bevel = state[:3], state[3:6], state[6:9]
+    if canonical:
+        tangent = tangent / np.linalg.norm(tangent)
+        bevel = bevel - (bevel @ tangent) * tangent
+        bevel = bevel / np.linalg.norm(bevel)
+    return {"position": floats(position), "tangent": floats(tangent), "bevel": floats(bevel)}
+
+
 def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     """Compile `function` for these arguments, every time (nothing is kept).
 

@@ -44,9 +44,8 @@ from .._planning.rrt import Plan, plan
 from .._results import Status, TipPath
 from .._rollout import FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
-from ._io import compiled, floats, ready, save_result
+from ._io import compiled, floats, frame, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
-from ._simulate import _frame
 
 OPTIMIZE_SOLVER = FixedStep(64)
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
@@ -269,11 +268,11 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     real = final_real(needle, psi, jnp.asarray(final), reach)
     result = {"status": "found" if bool(check.ok) else "not_found", "mode": mode}
     if size == 3:  # docs/optimizer.md: the 3D entry, [insertion]-form segments, final as 3D simulate
-        frame = _frame(insertion.entry, canonical=True)
+        start = frame(insertion.entry, canonical=True)
         entry = dict(zip("xyz", floats(insertion.entry[:3]), strict=True))
-        result["entry"] = entry | {"direction": frame["tangent"], "bevel": frame["bevel"]}
+        result["entry"] = entry | {"direction": start["tangent"], "bevel": start["bevel"]}
         result |= {"segments": _segments(insertion.controls), "reach_time": reach}
-        result["final"] = {"canonical": _frame(final, canonical=True), "real": _frame(real)}
+        result["final"] = {"canonical": frame(final, canonical=True), "real": frame(real)}
     else:
         result["entry"] = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
         result |= {"controls": _rows(insertion.controls), "reach_time": reach}

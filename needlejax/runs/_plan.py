@@ -4,7 +4,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -14,32 +14,36 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._needle.base import AbstractNeedle
-from .._needle.planar import Controls
-from .._planning.problem import Pieces, PlannerConfig, PlanningProblem, Stop, with_max_steps
+from .._planning.problem import Pieces, PlannerConfig, PlanningProblem, Stop, expansion, with_max_steps
 from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
 from .._planning.rrt import Plan, growing
 from .._results import TipPath
-from .._rollout import FixedStep
+from .._rollout import FixedStep, simulate_path
 from .._tissue import determinant
 from ..scenario import Scenario
-from ._io import compiled, floats, ready, save_result
+from ._io import compiled, floats, frame, ready, save_result
 
 VERIFY_SOLVER = FixedStep(1024)
 """The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
 of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
 the error)."""
+FIGURE_SOLVER = FixedStep(256)
+"""The re-simulation the 3D figures draw: RK4, 256 steps a segment (it compiles in a
+fraction of the adaptive solver's time, and a figure cannot tell them apart)."""
 VERIFY_BUCKET = 8
 """Plans are verified padded to a multiple of this many segments: one compilation serves
 them all."""
 
 
-def _padded(rows: np.ndarray, count: int) -> Controls:
-    """A plan's `(bevel, duration)` rows as `Controls`, padded with zero-length segments to a
-    multiple of `VERIFY_BUCKET` (on the host: no small compilations)."""
+def _padded(summary: "PlanSummary", needle: AbstractNeedle) -> Any:
+    """A plan's rows as the needle's controls (`AbstractNeedle.plan_controls`), padded with
+    zero-length segments to a multiple of `VERIFY_BUCKET` (on the host: no small
+    compilations)."""
+    count = int(summary.count)
     size = max(VERIFY_BUCKET, -(-count // VERIFY_BUCKET) * VERIFY_BUCKET)
-    padded = np.zeros((size, 2), rows.dtype)
-    padded[:count] = rows[:count]
-    return Controls(jnp.asarray(padded[:, 0]), jnp.asarray(padded[:, 1]))
+    rows, pause = np.zeros((size, 2)), np.zeros(size, bool)
+    rows[:count], pause[:count] = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
+    return needle.plan_controls(jnp.asarray(rows[:, 0]), jnp.asarray(rows[:, 1]), jnp.asarray(pause))
 
 
 class PlanSummary(NamedTuple):
@@ -51,9 +55,11 @@ class PlanSummary(NamedTuple):
     stop: Int[Array, ""]
     """Why growing the tree ended (a `Stop` value)."""
     controls: Float[Array, "2C 2"]
-    """The plan's `(bevel, duration s)` rows (`Plan.controls`)."""
+    """The plan's `(side, duration s)` rows (`Plan.controls`)."""
     count: Int[Array, ""]
     """Rows of `controls` in use."""
+    pause: Bool[Array, " 2C"]
+    """Which rows are bevel-rotation pauses (`Plan.pause`)."""
     reach_time: Float[Array, ""]
     """When the tip reaches the target, s (NaN when not found)."""
     final_canonical: Float[Array, " n"]
@@ -70,13 +76,19 @@ class PlanSummary(NamedTuple):
         """The summary of a `Plan` (traced or not)."""
         tree = planned.tree
         return cls(
-            planned.found, tree.stop, planned.controls, planned.count, planned.reach_time, planned.final_canonical,
-            tree.drawn, tree.count, tree.closest,
+            planned.found, tree.stop, planned.controls, planned.count, planned.pause, planned.reach_time,
+            planned.final_canonical, tree.drawn, tree.count, tree.closest,
         )  # fmt: skip
 
 
 def plan_json(summary: PlanSummary) -> dict:
-    """`plan --json`'s fields of one plan (docs/cli.md), `final_real` still `None`.
+    """`plan --json`'s fields of one plan (docs/cli.md), before `verify` fills in the real
+    end (`final_real`, or `final.real` in 3D).
+
+    A 3D plan (a 9-number canonical state) gives `segments` in `[insertion]` form (`roll`,
+    `duration`; no pause rows: `simulate` puts them back from `needle.rotation_time`) in
+    place of `controls`, and `final` with its `canonical` frame in place of
+    `final_canonical`/`final_real`.
 
     Args:
         summary: one plan's `PlanSummary` (no leading axis).
@@ -85,18 +97,28 @@ def plan_json(summary: PlanSummary) -> dict:
         The fields, as JSON-ready Python values.
     """
     found = bool(summary.found)
-    rows = np.asarray(summary.controls)[: int(summary.count)]
-    return {
-        "status": "found" if found else "not_found",
-        "stop": Stop(int(summary.stop)).name,
-        "controls": [[int(bevel), float(duration)] for bevel, duration in rows],
+    count = int(summary.count)
+    rows, pause = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
+    result = {"status": "found" if found else "not_found", "stop": Stop(int(summary.stop)).name}
+    if np.shape(summary.final_canonical)[-1] == 9:
+        result["segments"] = [
+            {"roll": float(roll), "duration": float(duration)}
+            for (roll, duration), paused in zip(rows, pause, strict=True)
+            if not paused
+        ]
+    else:
+        result["controls"] = [[int(bevel), float(duration)] for bevel, duration in rows]
+    result |= {
         "reach_time": float(summary.reach_time) if found else None,
         "iterations": int(summary.drawn),
         "nodes": int(summary.nodes),
-        "final_canonical": floats(summary.final_canonical) if found else None,
-        "final_real": None,
-        "closest": float(summary.closest),
     }
+    if "segments" in result:
+        final = {"canonical": frame(summary.final_canonical, canonical=True), "real": None} if found else None
+        result["final"] = final
+    else:
+        result |= {"final_canonical": floats(summary.final_canonical) if found else None, "final_real": None}
+    return result | {"closest": float(summary.closest)}
 
 
 def verify(problem: PlanningProblem, summary: PlanSummary, result: dict) -> PlanCheck:
@@ -112,12 +134,17 @@ def verify(problem: PlanningProblem, summary: PlanSummary, result: dict) -> Plan
         The `PlanCheck`.
     """
     final = jnp.asarray(summary.final_canonical), jnp.asarray(summary.reach_time)
-    result["final_real"] = floats(final_real(problem.needle, problem.tissue, *final))
-    controls = _padded(np.asarray(summary.controls), int(summary.count))
+    real = final_real(problem.needle, problem.tissue, *final)
+    if "final" in result:  # 3D
+        result["final"]["real"] = frame(real)
+    else:
+        result["final_real"] = floats(real)
     check = check_plan(
-        problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, problem.workspace,
-        solver=VERIFY_SOLVER,
+        problem.tissue, problem.needle, _padded(summary, problem.needle), problem.entry, problem.entry_time,
+        problem.workspace, solver=VERIFY_SOLVER,
     )  # fmt: skip
+    if "final" in result:
+        result["clearance"] = float(check.clearance)
     result["verified"] = bool(check.ok)
     return check
 
@@ -148,11 +175,28 @@ class PlanRun:
         """
 
         def draw(folder):
-            from ..plotting import save_plan  # on first use: plotting imports matplotlib
+            from .. import plotting  # on first use: plotting imports matplotlib
 
-            return save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
+            if self.problem.workspace.dimension == 3:
+                return plotting.save_plan3(self.plan, self.problem, self.edges(), self.trajectory(), folder)
+            return plotting.save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
 
         return save_result(directory, draw, "plan.json", self.result)
+
+    def trajectory(self) -> TipPath | None:
+        """The plan re-simulated (`simulate_path`, `FIGURE_SOLVER`): the 3D figures' needle
+        body and traces; `None` when nothing was found.
+
+        Returns:
+            The `TipPath`, or `None`.
+        """
+        if not bool(self.plan.found):
+            return None
+        problem = self.problem
+        controls = self.plan.controls_used(problem.needle)
+        return eqx.filter_jit(simulate_path)(
+            problem.tissue, problem.needle, controls, problem.entry, problem.entry_time, solver=FIGURE_SOLVER
+        )
 
     def edges(self) -> TipPath:
         """Every edge of the tree, replayed as the planner grew it (`needlejax.edge_paths`).
@@ -231,8 +275,9 @@ def plan_scenario(
     # each larger capacity compiled when first needed, its compilation counted as
     # compilation, not planning.
     config = with_max_steps(config, problem.segment_times)
-    if config.capacity is None and config.nodes(problem.segment_times.shape[0]) <= FULL_CAPACITY:
-        config = dataclasses.replace(config, capacity=config.nodes(problem.segment_times.shape[0]))
+    most = config.nodes(*expansion(problem, config))
+    if config.capacity is None and most <= FULL_CAPACITY:
+        config = dataclasses.replace(config, capacity=most)
     pieces = Pieces(on_step=on_step).resolved(config)
     calls = _CompiledCalls()
     start = time.perf_counter()
@@ -263,22 +308,26 @@ def _singular_reason(problem: PlanningProblem, tree) -> str | None:
     """Where the map folds in the region and time the planner explored, if it does: the
     children that met it failed, which is why nothing was found."""
     horizon = float(np.max(np.asarray(tree.time)[: int(tree.count)])) + float(np.max(np.asarray(problem.segment_times)))
-    t, x, y, det = (float(v) for v in _least_determinant(problem, horizon))
-    if det > 1e-9:
+    t, point, det = _least_determinant(problem, horizon)
+    if float(det) > 1e-9:
         return None
-    return f"singular_map at t = {t:.4g} s, canonical point ({x:.4g}, {y:.4g}): the children that reach it fail"
+    where = ", ".join(f"{float(v):.4g}" for v in point)
+    return f"singular_map at t = {float(t):.4g} s, canonical point ({where}): the children that reach it fail"
 
 
 @eqx.filter_jit
 def _least_determinant(problem, horizon):
-    xmin, ymin, xmax, ymax = problem.workspace.bounds
-    gx, gy = jnp.meshgrid(jnp.linspace(xmin, xmax, 24), jnp.linspace(ymin, ymax, 24))
-    points = jnp.stack([gx.ravel(), gy.ravel()], axis=1)
+    """The least `det J` on a grid over the bounds (24 points an axis in the plane, 10 in 3D)
+    and 97 times up to `horizon`: when the map first folds, and where."""
+    size = problem.workspace.dimension
+    bounds = problem.workspace.bounds
+    axes = [jnp.linspace(bounds[i], bounds[size + i], 24 if size == 2 else 10) for i in range(size)]
+    points = jnp.stack([axis.ravel() for axis in jnp.meshgrid(*axes)], axis=1)
     times = problem.entry_time + jnp.linspace(0.0, 1.0, 97) * (horizon - problem.entry_time)
     dets = jax.vmap(lambda t: jax.vmap(lambda p: determinant(problem.tissue, p, t))(points))(times)
     first = jnp.argmax(jnp.any(dets <= 1e-9, axis=1))  # the first time it folds (0 if never)
     j = jnp.argmin(dets[first])
-    return times[first], points[j, 0], points[j, 1], jnp.min(dets)
+    return times[first], points[j], jnp.min(dets)
 
 
 @eqx.filter_jit

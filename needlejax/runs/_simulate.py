@@ -9,7 +9,6 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .. import spatial
 from .._needle._body import insertion_length
@@ -17,7 +16,7 @@ from .._needle.planar import Trajectory
 from .._results import Endpoint, Status
 from .._rollout import Adaptive, simulate, simulate_endpoint, simulate_path
 from ..scenario import Scenario
-from ._io import RunError, floats, ready, save_result, timed_compile
+from ._io import RunError, floats, frame, ready, save_result, timed_compile
 
 
 def _end_and_length(psi, needle, controls, entry, t0, solver):
@@ -114,8 +113,8 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     result = {
         "status": status,
         "t": t_end,
-        "canonical": _frame(end.canonical, canonical=True) if three else floats(end.canonical),
-        "real": _frame(end.real) if three else floats(end.real),
+        "canonical": frame(end.canonical, canonical=True) if three else floats(end.canonical),
+        "real": frame(end.real) if three else floats(end.real),
         "insertion_length": float(length),
     }
     if grad:
@@ -141,15 +140,3 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
 def _pick(derivatives, key):
     """`key`'s derivatives out of a result's `{part: {key: values}}` or `{key: values}`."""
     return derivatives[key] if key in derivatives else {part: values[key] for part, values in derivatives.items()}
-
-
-def _frame(state, canonical: bool = False) -> dict[str, list[float]]:
-    """A 3D configuration as printed: position, tangent and bevel; a canonical bevel is made
-    unit and perpendicular to the tangent (its other parts are gauge)."""
-    state = np.asarray(state)
-    position, tangent, bevel = state[:3], state[3:6], state[6:9]
-    if canonical:
-        tangent = tangent / np.linalg.norm(tangent)
-        bevel = bevel - (bevel @ tangent) * tangent
-        bevel = bevel / np.linalg.norm(bevel)
-    return {"position": floats(position), "tangent": floats(tangent), "bevel": floats(bevel)}

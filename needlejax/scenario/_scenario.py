@@ -17,7 +17,7 @@ from .._planning.problem import PlannerConfig, PlanningProblem
 from .._rollout import Adaptive, FixedStep, Solver
 from .._tissue import TissueMap
 from ._maps import resolve_map, static_parameters
-from ._schema import _PLANAR_ONLY, _SCHEMA, _SEGMENT_3D, ScenarioError, _is_number, _max_steps
+from ._schema import _SCHEMA, _SEGMENT_3D, ScenarioError, _is_number, _max_steps
 
 
 @dataclass(frozen=True)
@@ -48,20 +48,12 @@ class Scenario:
 
     def require(self, *sections: str) -> None:
         """Raise unless every named section is present (what a command needs)."""
-        if self.dimension == 3 and set(sections) & set(_PLANAR_ONLY):
-            raise self.fail(
-                "entry.z",
-                'a planar scenario for this command: 3D scenarios simulate and optimize in mode "aim" '
-                "(the planner is planar)",
-            )
         for section in sections:
             if section not in self.data:
                 raise self.fail(f"[{section}]", f"this command needs the [{section}] section")
 
     def require_planning(self) -> None:
-        """Raise unless the scenario can be planned: planar, with every section a plan needs."""
-        if self.dimension == 3:
-            raise self.fail("entry.z", "a planar scenario for planning: the planner is planar")
+        """Raise unless the scenario has every section a plan needs."""
         self.require("needle", "tissue", "entry", "workspace", "target")
 
     # --- the differentiable scalars -------------------------------------------------
@@ -168,7 +160,7 @@ class Scenario:
         needle = self.needle(merged)
         if self.dimension == 3:
             return self._problem3(needle, merged, values, set(varying))
-        entry = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
+        entry = self._entry(merged)
         segments = self.data["insertion"]["segments"]
         ctrl = Controls(
             bevel=jnp.asarray([float(s["bevel"]) for s in segments]),
@@ -178,12 +170,20 @@ class Scenario:
         )
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
-    def _problem3(self, needle, merged, values, varying):
+    def _entry(self, merged: Mapping[str, Any]) -> Any:
+        """The canonical entry state of `[entry]`, its scalars taken from `merged`: `(x, y,
+        angle)` in the plane, `spatial.entry_state` of the position, direction and bevel in 3D."""
+        if self.dimension == 2:
+            return jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")])
+
         def vector(key):
             return jnp.stack([jnp.asarray(merged[f"{key}.{i}"], dtype=float) for i in range(3)])
 
         position = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in "xyz"])
-        entry = spatial.entry_state(position, vector("entry.direction"), vector("entry.bevel"))
+        return spatial.entry_state(position, vector("entry.direction"), vector("entry.bevel"))
+
+    def _problem3(self, needle, merged, values, varying):
+        entry = self._entry(merged)
         segs = self.data["insertion"]["segments"]
         count = len(segs)
 
@@ -230,7 +230,7 @@ class Scenario:
         return PlanningProblem(
             tissue=self.tissue_map(values),
             needle=self.needle(merged),
-            entry=jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in ("x", "y", "angle")]),
+            entry=self._entry(merged),
             workspace=self.workspace(),
             entry_time=jnp.asarray(merged["entry.time"], dtype=float),
             segment_times=jnp.stack([jnp.asarray(merged[f"planner.segment_times.{i}"], float) for i in range(times)]),
@@ -254,6 +254,7 @@ class Scenario:
         return PlannerConfig(
             iterations=settings["iterations"], batch=settings["batch"], stop=settings["stop"],
             goal=settings["goal"], steps=settings["steps"], max_steps=_max_steps(settings), capacity=settings["capacity"],
+            rolls=settings["rolls"],
         )  # fmt: skip
 
     def optimize_settings(self) -> dict[str, Any]:

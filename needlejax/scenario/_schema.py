@@ -85,6 +85,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "seed": ("an integer", 0),
         "steps": ("an integer", _default(PlannerConfig, "steps")),
         "capacity": ("an integer", _default(PlannerConfig, "capacity")),
+        "rolls": ("an integer", _default(PlannerConfig, "rolls")),
     },
     "solver": {
         "method": (_choices(SOLVER_METHODS), None),
@@ -128,7 +129,6 @@ _WORKSPACE_3D: dict[str, tuple[str, Any]] = {
 }
 _SEGMENT_2D = ("bevel", "duration")
 _SEGMENT_3D = ("duration", "roll", "spin")
-_PLANAR_ONLY = ("planner",)
 
 
 def _did_you_mean(name: str, known) -> str:

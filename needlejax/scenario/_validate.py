@@ -26,7 +26,6 @@ from ._scenario import Scenario
 from ._schema import (
     _ENTRY_3D,
     _NUMBER,
-    _PLANAR_ONLY,
     _REQUIRED,
     _SCHEMA,
     _SECTIONS,
@@ -173,11 +172,6 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     three = isinstance(data.get("entry"), dict) and "z" in data["entry"]
     if not three and isinstance(data.get("entry"), dict) and {"direction", "bevel"} & set(data["entry"]):
         raise fail("entry.z", "a value (this key is required: direction and bevel make a 3D entry)")
-    if three:
-        for section in _PLANAR_ONLY:
-            if section in data:
-                raise fail(f"[{section}]", "no such section in a 3D scenario (entry.z given): 3D scenarios simulate "
-                           "and optimize in mode \"aim\"; the planner is planar")  # fmt: skip
     spatial = {"entry": _ENTRY_3D, "target": _TARGET_3D, "workspace": _WORKSPACE_3D}
     schemas = {**_SCHEMA, **spatial} if three else _SCHEMA
     for section, schema in schemas.items():
@@ -213,7 +207,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "solver" in data:
         _validate_solver(data["solver"], fail)
     if "planner" in data:
-        _validate_planner(data["planner"], fail)
+        _validate_planner(data["planner"], fail, 3 if three else 2)
     if "workspace" in data:
         (_validate_workspace3 if three else _validate_workspace)(data, fail)
     if "optimize" in data:
@@ -336,7 +330,7 @@ def _validate_solver(table, fail):
             raise fail(f"solver.{key}", "a positive tolerance", table[key])
 
 
-def _validate_planner(table, fail):
+def _validate_planner(table, fail, dimension=2):
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("planner.seed", "an integer in [0, 2^31)", table["seed"])
     if "segment_time" in table and "segment_times" in table:
@@ -355,10 +349,13 @@ def _validate_planner(table, fail):
         raise fail("planner.clearance", "a non-negative distance (cm)", table["clearance"])
     if table["stop"] not in STOP_RULES:
         raise fail("planner.stop", _choices(STOP_RULES), table["stop"])
+    rolls = table.get("rolls")
+    if dimension == 2 and rolls not in (None, 2):
+        raise fail("planner.rolls", "2 or no value in a planar scenario (its children are the bevels ±1)", rolls)
     try:  # the limits PlannerConfig itself puts on its counts (they live in int32 arrays)
         PlannerConfig(
             iterations=table["iterations"], batch=table["batch"], stop=table["stop"], goal=table["goal"],
-            steps=table["steps"], capacity=table.get("capacity"),
+            steps=table["steps"], capacity=table.get("capacity"), rolls=rolls,
         )  # fmt: skip
     except InputError as error:
         key = error.argument.removeprefix("PlannerConfig.")
@@ -369,7 +366,7 @@ def _validate_optimize(table, fail, dimension=2):
     if table["mode"] not in OPTIMIZE_MODES:
         raise fail("optimize.mode", _choices(OPTIMIZE_MODES), table["mode"])
     if dimension == 3 and table["mode"] == "plan":
-        raise fail("optimize.mode", '"aim" in a 3D scenario (the planner is planar)', table["mode"])
+        raise fail("optimize.mode", '"aim" in a 3D scenario (mode "plan" refines planar entries only)', table["mode"])
     other = PLANAR_VALUES if dimension == 3 else SPATIAL_VALUES
     names = [name for name in FREE_VALUES if name not in other]
     free = table["free"]

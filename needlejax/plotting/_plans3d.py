@@ -1,0 +1,227 @@
+"""Figures of a 3D plan (mplot3d, equal aspect, in the style of `plotting.spatial`): the tree
+in canonical space, the plan in both spaces, snapshots in real space and an animation, with
+the obstacles and the target where the tissue has moved them."""
+
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from .. import needle_body
+from ._common import write_gif
+from .spatial import _equal_aspect, _scene, _valid, tip_trace
+
+_body = eqx.filter_jit(needle_body)  # one compilation for every snapshot and frame
+
+
+class _Trace(NamedTuple):
+    """A re-simulated plan as `tip_trace` reads it: times, tip positions in both spaces."""
+
+    t: np.ndarray
+    position: np.ndarray
+    real_position: np.ndarray
+    valid: np.ndarray
+
+
+@eqx.filter_jit
+def _real_positions(psi, position, t):
+    return jax.vmap(psi)(position, t)
+
+
+def _trace(path, psi) -> _Trace:
+    real = _real_positions(psi, path.position, path.t)
+    return _Trace(*(np.asarray(a) for a in (path.t, path.position, real, path.valid)))
+
+
+def _box_edges(bounds, density: int = 12) -> np.ndarray:
+    """The box's twelve edges, `(12, density, 3)` points."""
+    low, high = np.asarray(bounds[:3]), np.asarray(bounds[3:])
+    corners = np.array([[(high if (k >> i) & 1 else low)[i] for i in range(3)] for k in range(8)])
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    s = np.linspace(0.0, 1.0, density)[:, None]
+    return np.stack([corners[a] + s * (corners[b] - corners[a]) for a, b in pairs])
+
+
+def _moved(psi, points: np.ndarray, times) -> np.ndarray:
+    """`psi(p, t)` of every point at every time: `(len(times),) + points.shape`."""
+    flat = jnp.asarray(points.reshape(-1, 3))
+    moved = jax.vmap(lambda t: jax.vmap(lambda p: psi(p, t))(flat))(jnp.asarray(times, dtype=flat.dtype))
+    return np.asarray(moved).reshape((len(times),) + points.shape)
+
+
+def _draw_scene(ax, scene, grids, box=None) -> list:
+    """Wireframes of the target and obstacles (`grids`, one per `scene` item) and the box's
+    edges; returns the artists."""
+    artists, labelled = [], set()
+    for (_, colour, label), grid in zip(scene, grids, strict=True):
+        name = None if label in labelled else label
+        labelled.add(label)
+        artists.append(ax.plot_wireframe(*np.moveaxis(grid, -1, 0), color=colour, linewidth=0.4, alpha=0.6, label=name))
+    if box is not None:
+        for k, edge in enumerate(box):
+            artists += ax.plot(*edge.T, color="0.6", linewidth=0.6, label="bounds" if k == 0 else None)
+    return artists
+
+
+def tree_figure3(plan, problem, edges) -> Figure:
+    """The tree in canonical space, each edge the arc the planner propagated, the plan
+    highlighted, with the box, the obstacles and the target ball.
+
+    Args:
+        plan: the `Plan` from `needlejax.plan` on a 3D problem.
+        problem: its `PlanningProblem`.
+        edges: the tree's edges (`needlejax.edge_paths`).
+
+    Returns:
+        The figure.
+    """
+    tree = plan.tree
+    count = int(tree.count)
+    scene = _scene(problem.workspace)
+    box = _box_edges(np.asarray(problem.workspace.bounds))
+    fig = plt.figure(figsize=(7.5, 7))
+    ax = fig.add_subplot(projection="3d")
+    _draw_scene(ax, scene, [grid for grid, _, _ in scene], box)
+    arcs = np.asarray(edges.position)
+    if count > 1:  # one line, the arcs apart by NaN gaps: thousands of 3D lines take seconds to draw
+        gaps = np.full((count - 1, 1, 3), np.nan)
+        joined = np.concatenate([arcs[1:count], gaps], axis=1).reshape(-1, 3)
+        ax.plot(*joined.T, color="tab:red", linewidth=0.4, alpha=0.5, label="tree")
+    for k, node in enumerate(n for n in np.asarray(plan.nodes)[1:] if n > 0):
+        ax.plot(*arcs[node].T, color="tab:blue", linewidth=2.5, label="plan" if k == 0 else None)
+    entry = np.asarray(tree.canonical[0])
+    ax.scatter(*entry[:3], color="C0", s=30, label="entry", depthshade=False)
+    ax.quiver(*entry[:3], *(3 * entry[3:6] / np.linalg.norm(entry[3:6])), color="r", linewidth=1.2)
+    _equal_aspect(ax, box)
+    status = f"found, reach time {float(plan.reach_time):.4g} s" if bool(plan.found) else "not found"
+    ax.set_title(f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def snapshots_figure3(trajectory, psi, space, times) -> Figure:
+    """The needle body and the workspace in real space at several times, one panel each: the
+    obstacles and the target where the tissue has moved them then.
+
+    Args:
+        trajectory: the plan re-simulated (a `TipPath`), or `None` (the workspace alone).
+        psi: the tissue map.
+        space: the `SpatialWorkspace`.
+        times: the snapshot times, s.
+
+    Returns:
+        The figure.
+    """
+    scene = _scene(space)
+    box = _box_edges(np.asarray(space.bounds))
+    grids = [_moved(psi, grid, times) for grid, _, _ in scene]
+    boxes = _moved(psi, box, times)
+    fig = plt.figure(figsize=(4.2 * len(times), 4.6))
+    for k, at in enumerate(times):
+        ax = fig.add_subplot(1, len(times), k + 1, projection="3d")
+        _draw_scene(ax, scene, [g[k] for g in grids], boxes[k])
+        if trajectory is not None:
+            points, inserted = (np.asarray(a) for a in _body(psi, trajectory, at))
+            body = points[inserted]
+            if len(body):
+                ax.plot(*body.T, color="k", linewidth=2.2, label="needle")
+                ax.scatter(*body[-1], color="C3", s=18, label="tip", depthshade=False)
+        _equal_aspect(ax, boxes)
+        ax.set_title(f"t = {at:.3g} s", fontsize=10)
+        if k == 0:
+            ax.legend(loc="upper left", fontsize=7)
+    fig.suptitle("the plan in real space: obstacles and target where the tissue has moved them")
+    fig.tight_layout()
+    return fig
+
+
+def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
+    """The insertion in real space, frame by frame: the workspace moving with the tissue, the
+    needle body and its tip.
+
+    Args:
+        trajectory: the plan re-simulated (a `TipPath`), or `None` (the workspace alone).
+        psi: the tissue map.
+        space: the `SpatialWorkspace`.
+        t0: the first time, s.
+        end: the last time, s.
+        frames: how many frames, evenly spaced in time.
+
+    Returns:
+        `(figure, update, frames)` for `write_gif`.
+    """
+    times = np.linspace(t0, end, frames)
+    scene = _scene(space)
+    box = _box_edges(np.asarray(space.bounds))
+    grids = [_moved(psi, grid, times) for grid, _, _ in scene]
+    boxes = _moved(psi, box, times)
+    bodies = None
+    if trajectory is not None:
+        bodies = [tuple(np.asarray(a) for a in _body(psi, trajectory, at)) for at in times]
+    fig = plt.figure(figsize=(6.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    _equal_aspect(ax, boxes)
+    (body,) = ax.plot([], [], [], color="k", linewidth=2.2, label="needle")
+    (tip,) = ax.plot([], [], [], "o", color="C3", markersize=5, label="tip")
+    stamp = ax.text2D(0.02, 0.95, "", transform=ax.transAxes)
+    ax.set_title("the plan in real space")
+    drawn: list = []
+
+    def update(k):
+        for artist in drawn:
+            artist.remove()
+        drawn[:] = _draw_scene(ax, scene, [g[k] for g in grids], boxes[k])
+        if bodies is not None:
+            shown = bodies[k][0][bodies[k][1]]
+            body.set_data_3d(*shown.T)
+            tip.set_data_3d(*shown[-1:].T)
+        stamp.set_text(f"t = {times[k]:.2f} s")
+
+    update(0)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig, update, frames
+
+
+def save_plan3(plan, problem, edges, path, directory, *, prefix: str = "", snapshots: int = 4) -> list[Path]:
+    """Write a 3D plan's figures (what `plan --out` writes in 3D): `tree.png`, `plan.png`
+    (the plan's tip trace in both spaces, the workspace drawn where the tissue has moved it
+    at the reach time), `snapshots.png` and `insertion.gif`.
+
+    Args:
+        plan: the `Plan`.
+        problem: its `PlanningProblem`.
+        edges: the tree's edges (`needlejax.edge_paths`).
+        path: the plan re-simulated, a `TipPath` (`simulate_path` of
+            `plan.controls_used(needle)`), or `None` when nothing was found (no `plan.png`;
+            the workspace moves alone).
+        directory: where to write; created if missing.
+        prefix: put before every file name.
+        snapshots: how many snapshot panels, evenly spaced from the entry to the end.
+
+    Returns:
+        The paths written.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    t0 = float(problem.entry_time)
+    end = float(_valid(path, path.t)[-1]) if path is not None else t0 + 12.0
+    figures = {"tree": tree_figure3(plan, problem, edges)}
+    if path is not None:
+        figures["plan"] = tip_trace(_trace(path, problem.tissue), psi=problem.tissue, space=problem.workspace)
+    figures["snapshots"] = snapshots_figure3(path, problem.tissue, problem.workspace, np.linspace(t0, end, snapshots))
+    written = []
+    for name, fig in figures.items():
+        written.append(directory / f"{prefix}{name}.png")
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+    fig, update, frames = animation3(path, problem.tissue, problem.workspace, t0, end)
+    written.append(write_gif(fig, update, frames, directory / f"{prefix}insertion.gif"))
+    plt.close(fig)
+    return written
