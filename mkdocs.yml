@@ -26,6 +26,7 @@ nav:
       - Planning in moving tissue: notebooks/02_planning_in_moving_tissue.ipynb
       - Gradients and entry choice: notebooks/03_gradients_and_entry_choice.ipynb
       - The needle in 3D: notebooks/04_needle_in_3d.ipynb
+      - Planning in 3D: notebooks/05_planning_in_3d.ipynb
   - Gallery: gallery.md
   - Benchmarks: benchmarks.md
   - API reference: api.md

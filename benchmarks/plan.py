@@ -1,7 +1,8 @@
 """Planning: needlejax's jitted RRT against the frozen baselines of `baselines.py` (a serial
 NumPy Algorithm 1 and OMPL's control-based RRT), on the thesis's Chapter 4 scenarios and on
 random workspaces; the cost of one step; many problems in one vmapped call against one by
-one; a budget of a million samples; and the command's `plan_seconds` against the library.
+one; a budget of a million samples; the command's `plan_seconds` against the library; and
+the 3D table of `benchmarks/plan3d.py`.
 
     pip install '.[bench]' && python benchmarks/plan.py
     python benchmarks/plan.py --random 20 --ompl-limit 2 --no-vmap
@@ -371,6 +372,7 @@ def main():
     parser.add_argument("--no-ompl", action="store_true")
     parser.add_argument("--no-vmap", action="store_true", help="skip the vmapped-K measurement")
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per measurement")
+    parser.add_argument("--no-3d", action="store_true", help="skip the 3D table (benchmarks/plan3d.py)")
     args = parser.parse_args()
     if not args.no_ompl:
         from ompl import util as ou
@@ -434,6 +436,10 @@ def main():
                     f"{low:.0f}x / {middle:.0f}x / {high:.0f}x; at least 50x on {sum(x >= 50 for x in ratios)}/"
                     f"{len(fast)} (target: all); the three lowest: {worst}"
                 )
+    if not args.no_3d:
+        import plan3d
+
+        plan3d.main(["--repeat", str(args.repeat), "--random", str(min(args.random, 20))])
     os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit
 
 

@@ -17,7 +17,9 @@ from ._optimization import objective_figure as objective_figure
 from ._optimization import save_optimization as save_optimization
 from ._plans import save_plan as save_plan
 from ._plans import tree_figure as tree_figure
+from ._plans3d import plan_figure3 as plan_figure3
 from ._plans3d import save_plan3 as save_plan3
+from ._plans3d import snapshots_figure3 as snapshots_figure3
 from ._plans3d import tree_figure3 as tree_figure3
 from ._scene import Scene as Scene
 from ._scene import insertion_animation as insertion_animation

@@ -105,6 +105,21 @@ def tree_figure3(plan, problem, edges) -> Figure:
     return fig
 
 
+def plan_figure3(path, psi, space) -> Figure:
+    """A plan's tip trace in canonical and real space side by side (`spatial.tip_trace`), the
+    target and obstacles drawn in real space where the tissue has moved them at the end.
+
+    Args:
+        path: the plan re-simulated, a `TipPath` (`simulate_path`).
+        psi: the tissue map.
+        space: the `SpatialWorkspace`.
+
+    Returns:
+        The figure.
+    """
+    return tip_trace(_trace(path, psi), psi=psi, space=space)
+
+
 def snapshots_figure3(trajectory, psi, space, times) -> Figure:
     """The needle body and the workspace in real space at several times, one panel each: the
     obstacles and the target where the tissue has moved them then.
@@ -214,7 +229,7 @@ def save_plan3(plan, problem, edges, path, directory, *, prefix: str = "", snaps
     end = float(_valid(path, path.t)[-1]) if path is not None else t0 + 12.0
     figures = {"tree": tree_figure3(plan, problem, edges)}
     if path is not None:
-        figures["plan"] = tip_trace(_trace(path, problem.tissue), psi=problem.tissue, space=problem.workspace)
+        figures["plan"] = plan_figure3(path, problem.tissue, problem.workspace)
     figures["snapshots"] = snapshots_figure3(path, problem.tissue, problem.workspace, np.linspace(t0, end, snapshots))
     written = []
     for name, fig in figures.items():
