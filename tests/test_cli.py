@@ -488,11 +488,10 @@ def _sphere_and_capsule_gaps(points, workspace):
 
 
 @pytest.mark.slow
-def test_plan_in_3d_as_a_subprocess_and_simulate_replays_the_plan(tmp_path):
+def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     path = ROOT / "scenarios" / "plan3d_lung.toml"
-    result = run_subprocess("plan", path, "--json", "--out", tmp_path / "out")
+    result, output = run_json("plan", path, "--out", tmp_path / "out")
     assert result.returncode == 0, result.stderr
-    output = json.loads(result.stdout)
     assert output["status"] == "found" and output["verified"] is True and output["stop"] == "budget"
     assert {"stop", "closest", "plan_seconds", "compile_seconds", "iterations", "nodes", "clearance"} <= set(output)
     assert "controls" not in output and set(output["final"]) == {"canonical", "real"}
@@ -528,9 +527,10 @@ def test_plan_in_3d_as_a_subprocess_and_simulate_replays_the_plan(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_blocked_3d_plan_is_not_found_with_its_closest_distance():
-    result, output = run_json("plan", ROOT / "scenarios" / "plan3d_blocked.toml")
+def test_a_blocked_3d_plan_is_not_found_with_its_closest_distance_as_a_subprocess():
+    result = run_subprocess("plan", ROOT / "scenarios" / "plan3d_blocked.toml", "--json")
     assert result.returncode == 0, result.stderr
+    output = json.loads(result.stdout)
     assert output["status"] == "not_found" and output["segments"] == [] and output["final"] is None
     assert output["stop"] in ("budget", "exhausted") and output["closest"] > 3.0  # the wall is at x = 0
 

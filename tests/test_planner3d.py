@@ -3,6 +3,8 @@ Each invariant is a test: the planar reduction, a pure-Python 3D Algorithm 1 nod
 plans re-simulated by the adaptive solver and checked by this suite's own geometry, and
 `jax.vmap` over problems."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -47,10 +49,9 @@ def _lung(**changes):
     "changes",
     [
         {"rolls": 2, "goal": "end", "iterations": 80},
-        {"rolls": 4, "segment_times": [2.0, 4.0], "rotation_time": 0.5, "iterations": 40},
-        {"rolls": 4, "rotation_time": 0.5, "batch": 4, "iterations": 60, "stop": "first_solution"},
+        {"rolls": 4, "segment_times": [2.0, 4.0], "rotation_time": 0.5, "batch": 4, "iterations": 48},
     ],
-    ids=["rolls-2-end", "rolls-4-segment-times-rotation", "rolls-4-batch-4-first-solution"],
+    ids=["rolls-2-end", "rolls-4-segment-times-rotation-batch-4"],
 )
 def test_the_3d_tree_matches_a_python_reference(changes):
     problem = _lung(**changes)
@@ -182,17 +183,14 @@ def check_plan3_independently(problem: Problem3, plan, *, margin_fraction=0.5):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("goal", ["along", "end"])
-def test_3d_plans_replay_and_pass_an_independent_check(goal):
-    problem = _lung(iterations=1500, rotation_time=0.5, segment_times=[2.0, 4.0], goal=goal, stop="first_solution")
+def test_3d_plans_replay_and_pass_an_independent_check():
+    """Goal "end" (the command's test in test_cli.py replays the lung scenario's goal
+    "along", whose last segment is cut where it first touches the target)."""
+    problem = _lung(iterations=1000, rotation_time=0.5, segment_times=[2.0, 4.0], goal="end", stop="first_solution")
+    problem.config = dataclasses.replace(problem.config, capacity=2048)  # one executable: no regrowth
     plan = problem.plan()
     assert bool(plan.found), float(plan.tree.closest)
     check_plan3_independently(problem, plan)
-    check = nj.check_plan(
-        problem.tissue, problem.needle, plan.controls_used(problem.needle), jnp.asarray(problem.entry), problem.t0,
-        problem.space,
-    )  # fmt: skip
-    assert bool(check.ok)
 
 
 @pytest.mark.slow

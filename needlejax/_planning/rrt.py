@@ -5,9 +5,9 @@ The planner sees only the pieces of `problem.py` (`Pieces`), each an argument of
 the library's as its default: `propagate`, `valid`, `goal`, `sample`; of the needle, only its
 motion model and its control set (`AbstractNeedle.sides`, `side_control`, `continues`); of
 the workspace, only what `Workspace` and `SpatialWorkspace` both answer. So one loop plans
-in the plane and in 3D. `docs/model.md` ("The planner")
-fixes every choice made here: the sample budget, what "expanded" means, goal nodes as
-leaves, the batched frontier, the stop reasons and ties.
+in the plane and in 3D. `docs/model.md` ("The planner") fixes every choice made here: the
+sample budget, what "expanded" means, goal nodes as leaves, the batched frontier, the stop
+reasons and ties; `docs/model3d.md` ("Planning in 3D") what changes in 3D.
 
 What makes a step cheap on XLA's CPU runtime, where every kernel launch costs about as much
 as the arithmetic of a small one (`docs/planner.md`, "Speed"): the nodes and the frontier
@@ -315,13 +315,8 @@ def _advance(
     resolved `pieces`. `aligned` (static) promises that `state.drawn` is a multiple of
     `CHUNK·batch`, as it is from the start; a loop resumed after growing its arrays may be
     anywhere. `lockstep` (static): the loop is to be vmapped in lockstep."""
-    propagate, valid, goal_test, on_step, sample = (
-        pieces.propagate,
-        pieces.valid,
-        pieces.goal,
-        pieces.on_step,
-        pieces.sample,
-    )
+    propagate, valid, goal_test = pieces.propagate, pieces.valid, pieces.goal
+    on_step, sample = pieces.on_step, pieces.sample
     cuts = truncates(goal_test)
     psi, needle = problem.tissue, problem.needle
     dtype = state.nodes.dtype
