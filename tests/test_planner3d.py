@@ -1,9 +1,6 @@
 """The planner in 3D (docs/model3d.md, "Planning in 3D"): the 2D planner's loop with 3D pieces.
 Each invariant is a test: the planar reduction, a pure-Python 3D Algorithm 1 node for node,
-plans re-simulated by the adaptive solver and checked by this suite's own geometry, and
-`jax.vmap` over problems."""
-
-import dataclasses
+and `jax.vmap` over problems (plans re-simulated and checked by NumPy: tests/test_cli.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -150,52 +147,15 @@ def test_a_planar_3d_problem_grows_the_2d_tree(steps, tolerance):
     np.testing.assert_allclose(np.asarray(tree3.time[:count])[order], np.asarray(tree2.time[:count]), rtol=1e-14)
 
 
-# --- plans you can trust ----------------------------------------------------------------------------
-
-
-@jax.jit
-def _accurate(psi, needle, controls, entry, t0):
-    return nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.Adaptive(saves=64))
-
-
-def check_plan3_independently(problem: Problem3, plan, *, margin_fraction=0.5):
-    """The plan's controls re-simulated by the adaptive solver: inside the box, at least
-    `clearance/2` from every obstacle by this suite's own distances, ending in the target
-    ball at the reported reach time."""
-    controls = plan.controls_used(problem.needle)
-    count = int(plan.count)
-    pause = np.asarray(plan.pause[:count])
-    sides = np.asarray(plan.controls[:count, 0])
-    rows = [(float(s), float(d)) for s, d in np.asarray(plan.controls[:count])]
-    assert not np.any(pause) or float(problem.needle.rotation_time) > 0
-    for i in np.flatnonzero(pause):  # a pause before the roll it pays for
-        assert i + 1 < count and not pause[i + 1]
-        assert rows[i][1] == pytest.approx(float(problem.needle.rotation_time) * abs(sides[i + 1]) / np.pi)
-    assert all(s != 0 for s, p in zip(sides[1:], pause[1:]) if not p)  # a roll of 0 merged
-    path = _accurate(problem.tissue, problem.needle, controls, jnp.asarray(problem.entry), problem.t0)
-    assert int(path.status) == 0
-    points = np.asarray(path.canonical)[:, :3]
-    assert problem.in_bounds(points)
-    assert problem.clearance_of(points) >= margin_fraction * problem.clearance
-    assert problem.in_target(points[-1])
-    assert float(path.t[-1]) == pytest.approx(float(plan.reach_time), abs=1e-6)
-    assert float(plan.reach_time) == pytest.approx(problem.t0 + sum(d for _, d in rows), abs=1e-12)
-
-
-@pytest.mark.slow
-def test_3d_plans_replay_and_pass_an_independent_check():
-    """Goal "end" (the command's test in test_cli.py replays the lung scenario's goal
-    "along", whose last segment is cut where it first touches the target)."""
-    problem = _lung(iterations=1000, rotation_time=0.5, segment_times=[2.0, 4.0], goal="end", stop="first_solution")
-    problem.config = dataclasses.replace(problem.config, capacity=2048)  # one executable: no regrowth
-    plan = problem.plan()
-    assert bool(plan.found), float(plan.tree.closest)
-    check_plan3_independently(problem, plan)
+# --- many problems in one call ----------------------------------------------------------------------
+# Every plan re-simulated and checked independently: tests/test_cli.py replays the shipped
+# lung plan with `simulate` and checks it by NumPy.
 
 
 @pytest.mark.slow
 def test_vmap_over_seeds_and_entry_times_equals_one_by_one():
-    problem = _lung(iterations=60, rotation_time=0.5)
+    # The second reference case's settings: its compiled planner serves the single calls.
+    problem = _lung(rolls=4, segment_times=[2.0, 4.0], rotation_time=0.5, batch=4, iterations=48)
     seeds, times = jnp.array([0, 1, 2]), jnp.array([0.0, 1.0, 2.5])
     config = problem.config
 
