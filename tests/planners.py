@@ -109,7 +109,6 @@ def reference_tree(problem, samples):
             "expanded": False, "goal": target.contains(Point(problem.entry[:2])),
         }
     ]  # fmt: skip
-    n, batch, drawn = problem.config.iterations, problem.config.batch, 0
 
     def child(parent, bevel, duration, steps):
         pause = rotation if parent["bevel"] != 0 and bevel != parent["bevel"] else 0.0
@@ -132,21 +131,31 @@ def reference_tree(problem, samples):
             "goal": inside[cut],
         }  # fmt: skip
 
+    return grow_reference(problem, samples, nodes, (1.0, -1.0), child, size=2)
+
+
+def grow_reference(problem, samples, nodes, sides, child, *, size):
+    """Algorithm 1's frontier, one sample at a time, over `nodes` (the root first): each
+    sample picks its nearest node by the first `size` coordinates of `q` among those neither
+    expanded nor goals (a pick an earlier sample of the batch took is spent), and each pick
+    adds `child(parent, side, duration, steps)` for every side and segment time, in that
+    order, where it is not `None`. Returns `(nodes, drawn, stop)`."""
+    n, batch, drawn = problem.config.iterations, problem.config.batch, 0
     while drawn < n:
         expandable = [i for i, node in enumerate(nodes) if not node["expanded"] and not node["goal"]]
         if not expandable:
             return nodes, drawn, "exhausted"
         picks = []
         for sample in samples[drawn : drawn + batch]:
-            pick = min((float(np.sum((sample - nodes[i]["q"][:2]) ** 2)), i) for i in expandable)[1]
+            pick = min((float(np.sum((sample - nodes[i]["q"][:size]) ** 2)), i) for i in expandable)[1]
             picks.append(None if pick in picks else pick)
         children = []
         for pick in picks:
             if pick is None:
                 continue
-            for bevel in (1.0, -1.0):
+            for side in sides:
                 for duration, steps in zip(problem.segment_times, problem.steps):
-                    made = child(nodes[pick], bevel, duration, steps)
+                    made = child(nodes[pick], side, duration, steps)
                     if made is not None:
                         children.append({**made, "parent": pick})
             nodes[pick]["expanded"] = True

@@ -9,6 +9,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from planners import grow_reference
 
 import needlejax as nj
 from needlejax._planning import problem as planning
@@ -134,7 +135,8 @@ def reference_tree3(problem: Problem3, samples):
     """The 3D Algorithm 1 of docs/model3d.md, one node at a time, with the geometry of this
     module: children (φ_k, d) in the order φ₀ d₁ … d_m, φ₁ d₁ … d_m, …; a pause of
     `rotation_time·|φ|/π` before each rolled child (the root's too); goal "along" or "end";
-    the batched frontier; nearest by the canonical position."""
+    the batched frontier (`planners.grow_reference`, the planar reference's); nearest by
+    the canonical position."""
     along, rotation = problem.config.goal == "along", float(problem.needle.rotation_time)
     length = max(problem.steps)
     phis = rolls_of(problem.config.rolls)
@@ -143,7 +145,6 @@ def reference_tree3(problem: Problem3, samples):
         {"q": root, "t": problem.t0, "parent": -1, "side": 0.0, "pause": 0.0, "expanded": False,
          "goal": problem.in_target(root[:3])}
     ]  # fmt: skip
-    n, batch, drawn = problem.config.iterations, problem.config.batch, 0
 
     def child(parent, phi, duration, steps):
         pause = rotation * abs(phi) / math.pi
@@ -160,26 +161,4 @@ def reference_tree3(problem: Problem3, samples):
         return {"q": states[cut], "t": float(times[cut]), "side": phi, "pause": pause, "expanded": False,
                 "goal": inside[cut]}  # fmt: skip
 
-    while drawn < n:
-        expandable = [i for i, node in enumerate(nodes) if not node["expanded"] and not node["goal"]]
-        if not expandable:
-            return nodes, drawn, "exhausted"
-        picks = []
-        for sample in samples[drawn : drawn + batch]:
-            pick = min((float(np.sum((sample - nodes[i]["q"][:3]) ** 2)), i) for i in expandable)[1]
-            picks.append(None if pick in picks else pick)
-        children = []
-        for pick in picks:
-            if pick is None:
-                continue
-            for phi in phis:
-                for duration, steps in zip(problem.segment_times, problem.steps):
-                    made = child(nodes[pick], phi, duration, steps)
-                    if made is not None:
-                        children.append({**made, "parent": pick})
-            nodes[pick]["expanded"] = True
-        nodes.extend(children)
-        drawn = min(drawn + batch, n)
-        if problem.config.stop == "first_solution" and any(c["goal"] for c in children):
-            return nodes, drawn, "first_solution"
-    return nodes, drawn, "budget"
+    return grow_reference(problem, samples, nodes, phis, child, size=3)

@@ -355,6 +355,25 @@ def test_optimize_aims_an_insertion():
     assert [b for b, _ in output["controls"]] == [1, -1] and -1.0 <= output["entry"]["angle"] <= 1.0
 
 
+def _replay_scenario(data, entry, segments, tmp_path):
+    """A 3D scenario of `data`'s needle and tissue with `entry` (its `[entry]` keys) and
+    `segments` (a result's, in `[insertion]` form) in `[insertion]`, solved adaptively to
+    1e-10: what a user pastes to replay a result with `simulate`."""
+    rows = ", ".join("{ " + ", ".join(f"{k} = {v!r}" for k, v in segment.items()) + " }" for segment in segments)
+    text = "\n".join(
+        [
+            "[needle]", *(f"{k} = {v!r}" for k, v in data["needle"].items()),
+            "[tissue]", *(f"{k} = {v!r}" for k, v in data["tissue"].items()),
+            "[entry]", *(f"{k} = {entry[k]!r}" for k in ("x", "y", "z", "direction", "bevel", "time") if k in entry),
+            "[insertion]", f"segments = [{rows}]",
+            "[solver]", 'method = "adaptive"', "rtol = 1e-10", "atol = 1e-10",
+        ]
+    ).replace("'", '"')  # fmt: skip
+    replay = tmp_path / "replay.toml"
+    replay.write_text(text + "\n")
+    return replay
+
+
 @pytest.mark.slow
 def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
     path = ROOT / "scenarios" / "optimize_aim3d.toml"
@@ -367,20 +386,7 @@ def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
     # The answer in [insertion] form: simulate, with the file's rotation_time, replays it.
     scenario = load(path)
     entry = output["entry"]
-    segments = ", ".join(
-        f"{{ roll = {s['roll']!r}, spin = {s['spin']!r}, duration = {s['duration']!r} }}" for s in output["segments"]
-    )
-    text = "\n".join(
-        [
-            "[needle]", *(f"{k} = {v!r}" for k, v in scenario.data["needle"].items()),
-            "[tissue]", *(f"{k} = {v!r}" for k, v in scenario.data["tissue"].items()),
-            "[entry]", *(f"{k} = {entry[k]!r}" for k in ("x", "y", "z", "direction", "bevel", "time")),
-            "[insertion]", f"segments = [{segments}]",
-            "[solver]", 'method = "adaptive"', "rtol = 1e-10", "atol = 1e-10",
-        ]
-    ).replace("'", '"')  # fmt: skip
-    replay = tmp_path / "replay.toml"
-    replay.write_text(text + "\n")
+    replay = _replay_scenario(scenario.data, entry, output["segments"], tmp_path)
     result, simulated = run_json("simulate", replay)
     assert result.returncode == 0, result.stderr
     centre = np.asarray(scenario.data["target"]["center"])
@@ -501,18 +507,7 @@ def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     # The plan's segments pasted into [insertion]: simulate (adaptive, the file's rotation_time) replays it.
     scenario = load(path)
     data = scenario.data
-    segments = ", ".join(f"{{ roll = {s['roll']!r}, duration = {s['duration']!r} }}" for s in output["segments"])
-    text = "\n".join(
-        [
-            "[needle]", *(f"{k} = {v!r}" for k, v in data["needle"].items()),
-            "[tissue]", *(f"{k} = {v!r}" for k, v in data["tissue"].items()),
-            "[entry]", *(f"{k} = {v!r}" for k, v in data["entry"].items()),
-            "[insertion]", f"segments = [{segments}]",
-            "[solver]", 'method = "adaptive"', "rtol = 1e-10", "atol = 1e-10",
-        ]
-    ).replace("'", '"')  # fmt: skip
-    replay = tmp_path / "replay.toml"
-    replay.write_text(text + "\n")
+    replay = _replay_scenario(data, data["entry"], output["segments"], tmp_path)
     result, simulated = run_json("simulate", replay)
     assert result.returncode == 0, result.stderr
     assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-6)
