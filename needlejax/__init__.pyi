@@ -77,6 +77,8 @@ from ._planning.rrt import Tree as Tree
 from ._planning.rrt import plan as plan
 from ._planning.workspaces import RandomWorkspace as RandomWorkspace
 from ._planning.workspaces import random_workspace as random_workspace
+from ._planning.workspaces3d import RandomSpatialWorkspace as RandomSpatialWorkspace
+from ._planning.workspaces3d import random_spatial_workspace as random_spatial_workspace
 from ._results import Endpoint as Endpoint
 from ._results import Status as Status
 from ._results import TipPath as TipPath

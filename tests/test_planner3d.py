@@ -178,3 +178,20 @@ def test_a_workspace_of_the_wrong_dimension_is_refused_at_trace_time():
     planar = nj.workspace([-10.0, -6.0, 8.0, 6.0], [], nj.rectangle([3.0, 1.5], [0.5, 0.5]))
     with pytest.raises(ValueError, match="3-dimensional.*Workspace"):
         nj.plan(problem.problem(workspace=planar), config=problem.config)
+
+
+@pytest.mark.slow
+def test_a_random_3d_workspace_has_a_feasible_witness():
+    w = nj.random_spatial_workspace(3)
+    assert w == nj.random_spatial_workspace(3)  # seeded
+    assert len(w.spheres) + len(w.capsules) >= 6
+    entry = nj.spatial.entry_state(jnp.asarray(w.position), jnp.asarray(w.direction), jnp.asarray(w.bevel))
+    controls = nj.spatial.controls([(roll, 0.0, duration) for roll, duration in w.witness])
+    psi = nj.Breathing(amplitude=1.5, omega=np.pi / 2, width=10.0)
+    path = jax.jit(lambda c: nj.simulate_path(psi, nj.spatial.Needle(0.0468, 1.0), c, entry, solver=nj.FixedStep(64)))(
+        controls
+    )
+    problem = Problem3(w.bounds, w.spheres, w.capsules, w.target, iterations=1)  # this suite's geometry
+    points = np.asarray(path.position)
+    assert problem.in_bounds(points) and problem.in_target(points[-1])
+    assert problem.clearance_of(points) > 0.4  # the workspace keeps 0.5 cm from its own witness (8 steps a segment)
