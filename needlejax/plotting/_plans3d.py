@@ -151,7 +151,8 @@ def snapshots_figure3(trajectory, psi, space, times) -> Figure:
         ax.set_title(f"t = {at:.3g} s", fontsize=10)
         if k == 0:
             ax.legend(loc="upper left", fontsize=7)
-    fig.suptitle("the plan in real space: obstacles and target where the tissue has moved them")
+    what = "the plan" if trajectory is not None else "no plan found: the workspace"
+    fig.suptitle(f"{what} in real space, obstacles and target where the tissue has moved them")
     fig.tight_layout()
     return fig
 
@@ -185,7 +186,7 @@ def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
     (body,) = ax.plot([], [], [], color="k", linewidth=2.2, label="needle")
     (tip,) = ax.plot([], [], [], "o", color="C3", markersize=5, label="tip")
     stamp = ax.text2D(0.02, 0.95, "", transform=ax.transAxes)
-    ax.set_title("the plan in real space")
+    ax.set_title("the plan in real space" if trajectory is not None else "no plan found: the workspace in real space")
     drawn: list = []
 
     def update(k):
