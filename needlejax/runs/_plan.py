@@ -81,17 +81,18 @@ class PlanSummary(NamedTuple):
         )  # fmt: skip
 
 
-def plan_json(summary: PlanSummary) -> dict:
+def plan_json(summary: PlanSummary, dimension: int = 2) -> dict:
     """`plan --json`'s fields of one plan (docs/cli.md), before `verify` fills in the real
     end (`final_real`, or `final.real` in 3D).
 
-    A 3D plan (a 9-number canonical state) gives `segments` in `[insertion]` form (`roll`,
+    A 3D plan gives `segments` in `[insertion]` form (`roll`,
     `duration`; no pause rows: `simulate` puts them back from `needle.rotation_time`) in
     place of `controls`, and `final` with its `canonical` frame in place of
     `final_canonical`/`final_real`.
 
     Args:
         summary: one plan's `PlanSummary` (no leading axis).
+        dimension: the problem's (`workspace.dimension`): 2 or 3.
 
     Returns:
         The fields, as JSON-ready Python values.
@@ -100,7 +101,7 @@ def plan_json(summary: PlanSummary) -> dict:
     count = int(summary.count)
     rows, pause = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
     result = {"status": "found" if found else "not_found", "stop": Stop(int(summary.stop)).name}
-    if np.shape(summary.final_canonical)[-1] == 9:
+    if dimension == 3:
         result["segments"] = [
             {"roll": float(roll), "duration": float(duration)}
             for (roll, duration), paused in zip(rows, pause, strict=True)
@@ -178,12 +179,12 @@ class PlanRun:
             from .. import plotting  # on first use: plotting imports matplotlib
 
             if self.problem.workspace.dimension == 3:
-                return plotting.save_plan3(self.plan, self.problem, self.edges(), self.trajectory(), folder)
+                return plotting.save_plan3(self.plan, self.problem, self.edges(), self.resimulated(), folder)
             return plotting.save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
 
         return save_result(directory, draw, "plan.json", self.result)
 
-    def trajectory(self) -> TipPath | None:
+    def resimulated(self) -> TipPath | None:
         """The plan re-simulated (`simulate_path`, `FIGURE_SOLVER`): the 3D figures' needle
         body and traces; `None` when nothing was found.
 
@@ -293,7 +294,7 @@ def plan_scenario(
     plan_seconds = time.perf_counter() - start - (calls.compile_seconds - compiling)
     compile_seconds = warm_up + calls.compile_seconds - compiling
     summary = PlanSummary.of(planned)
-    result = plan_json(summary)
+    result = plan_json(summary, problem.workspace.dimension)
     result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
     check = None
     if bool(planned.found):

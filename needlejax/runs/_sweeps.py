@@ -426,7 +426,7 @@ def plan_sweep_scenario(
     best = None
     for _, row, summary in candidates:
         values = {key: column[0] for key, column in grid.rows(row, row + 1).items()}
-        candidate = plan_json(summary)
+        candidate = plan_json(summary, scenario.dimension)
         verify(scenario.planning_problem(values), summary, candidate)
         if candidate["verified"]:
             best = {**candidate, "values": {key: value.item() for key, value in values.items()}}
