@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import needle_body
-from ._common import write_gif
+from ._common import save_figures, write_gif
 from .spatial import _equal_aspect, _scene, _valid, tip_trace
 
 _body = eqx.filter_jit(needle_body)  # one compilation for every snapshot and frame
@@ -52,6 +52,14 @@ def _moved(psi, points: np.ndarray, times) -> np.ndarray:
     flat = jnp.asarray(points.reshape(-1, 3))
     moved = jax.vmap(lambda t: jax.vmap(lambda p: psi(p, t))(flat))(jnp.asarray(times, dtype=flat.dtype))
     return np.asarray(moved).reshape((len(times),) + points.shape)
+
+
+def _moving_scene(psi, space, times):
+    """The workspace's target and obstacles (`spatial._scene`), and their wireframes and the
+    box's edges in real space at each time: `(scene, grids, boxes)`."""
+    scene = _scene(space)
+    grids = [_moved(psi, grid, times) for grid, _, _ in scene]
+    return scene, grids, _moved(psi, _box_edges(np.asarray(space.bounds)), times)
 
 
 def _draw_scene(ax, scene, grids, box=None) -> list:
@@ -133,10 +141,7 @@ def snapshots_figure3(trajectory, psi, space, times) -> Figure:
     Returns:
         The figure.
     """
-    scene = _scene(space)
-    box = _box_edges(np.asarray(space.bounds))
-    grids = [_moved(psi, grid, times) for grid, _, _ in scene]
-    boxes = _moved(psi, box, times)
+    scene, grids, boxes = _moving_scene(psi, space, times)
     fig = plt.figure(figsize=(4.2 * len(times), 4.6))
     for k, at in enumerate(times):
         ax = fig.add_subplot(1, len(times), k + 1, projection="3d")
@@ -173,10 +178,7 @@ def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
         `(figure, update, frames)` for `write_gif`.
     """
     times = np.linspace(t0, end, frames)
-    scene = _scene(space)
-    box = _box_edges(np.asarray(space.bounds))
-    grids = [_moved(psi, grid, times) for grid, _, _ in scene]
-    boxes = _moved(psi, box, times)
+    scene, grids, boxes = _moving_scene(psi, space, times)
     bodies = None
     if trajectory is not None:
         bodies = [tuple(np.asarray(a) for a in _body(psi, trajectory, at)) for at in times]
@@ -225,18 +227,13 @@ def save_plan3(plan, problem, edges, path, directory, *, prefix: str = "", snaps
         The paths written.
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     t0 = float(problem.entry_time)
     end = float(_valid(path, path.t)[-1]) if path is not None else t0 + 12.0
     figures = {"tree": tree_figure3(plan, problem, edges)}
     if path is not None:
         figures["plan"] = plan_figure3(path, problem.tissue, problem.workspace)
     figures["snapshots"] = snapshots_figure3(path, problem.tissue, problem.workspace, np.linspace(t0, end, snapshots))
-    written = []
-    for name, fig in figures.items():
-        written.append(directory / f"{prefix}{name}.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+    written = save_figures(figures, directory, prefix=prefix)
     fig, update, frames = animation3(path, problem.tissue, problem.workspace, t0, end)
     written.append(write_gif(fig, update, frames, directory / f"{prefix}insertion.gif"))
     plt.close(fig)
