@@ -35,7 +35,7 @@ from ._rollout import FixedStep, Solver, simulate_path
 
 FREE_VALUES = (
     "entry.angle", "entry.time", "entry.along", "insertion.durations", "entry.direction", "entry.roll",
-    "insertion.rolls",
+    "insertion.rolls", "insertion.duties",
 )  # fmt: skip
 """The names `Freedom` accepts (the scenario's `[optimize].free`)."""
 PLANAR_VALUES = ("entry.angle",)
@@ -87,6 +87,17 @@ def _free_duration(controls: Any) -> Bool[Array, " S"]:
     return controls.inserting & (controls.duration > 0)
 
 
+def _free_duty(controls: Any) -> Bool[Array, " S"]:
+    # A spinning 3D segment cannot also be duty-cycled (docs/model3d.md).
+    spinning = controls.spin != 0 if hasattr(controls, "spin") else False
+    return _free_duration(controls) & ~spinning
+
+
+def _duties(controls: Any) -> Float[Array, " S"]:
+    """Each segment's duty cycle (zeros for controls without one)."""
+    return jnp.zeros_like(controls.duration) if controls.duty is None else controls.duty
+
+
 def _first_inserting(controls: Any) -> Bool[Array, " S"]:
     """The first inserting segment (`entry.roll`'s); pauses before it do not count."""
     inserting = _free_duration(controls)
@@ -130,7 +141,9 @@ class Freedom(eqx.Module):
               direction `normalize(t + w)`), its bevel turned along by the smallest
               rotation;
             - `"entry.roll"`: the roll of the first inserting 3D segment (rad, unbounded);
-            - `"insertion.rolls"`: the rolls of the other inserting 3D segments.
+            - `"insertion.rolls"`: the rolls of the other inserting 3D segments;
+            - `"insertion.duties"`: every inserting segment's duty cycle, in [0, 1] (the
+              curvature `κ·(1 − duty)`; a spinning 3D segment keeps none): any needle.
 
         angle_range: `(lo, hi)` of the entry angle, rad.
         time_range: `(lo, hi)` of the entry time, s.
@@ -196,7 +209,7 @@ class Freedom(eqx.Module):
             if moved and shape != expected:
                 raise ValueError(
                     f"Freedom: {', '.join(moved)} move {what}, shape {expected}, but base.entry has shape {shape}; "
-                    "entry.time, entry.along and insertion.durations apply to any needle"
+                    "entry.time, entry.along, insertion.durations and insertion.duties apply to any needle"
                 )
         if "entry.along" in self.names:
             size = 2 if shape == (3,) else 3
@@ -235,6 +248,9 @@ class Freedom(eqx.Module):
             )
         if "entry.roll" in z or "insertion.rolls" in z:
             controls = self._rolled(z, controls, needle)
+        if "insertion.duties" in z:
+            duty = jnp.where(_free_duty(controls), jax.nn.sigmoid(z["insertion.duties"]), _duties(controls))
+            controls = controls._replace(duty=duty)
         return Insertion(entry, jnp.asarray(entry_time, base.entry.dtype), controls)
 
     def _planar_entry(self, z, entry):
@@ -306,6 +322,8 @@ class Freedom(eqx.Module):
                 z[name] = jnp.sum(jnp.where(_first_inserting(base.controls), base.controls.roll, 0.0))
             elif name == "insertion.rolls":
                 z[name] = base.controls.roll
+            elif name == "insertion.duties":
+                z[name] = _from_range(_duties(base.controls), jnp.array([0.0, 1.0]))
             else:
                 z[name] = _from_positive(base.controls.duration)
         return z
@@ -313,7 +331,7 @@ class Freedom(eqx.Module):
     def draw(self, key: Array, base: Insertion, count: int) -> dict[str, Array]:
         """`count` starting points: the first is `base` itself, the others uniform over the
         ranges (durations: `base`'s scaled by a factor in [e^-½, e^½]; rolls uniform in
-        [-π, π); directions spread over the cone).
+        [-π, π); duties uniform in (0, 1); directions spread over the cone).
 
         Args:
             key: a JAX PRNG key.
@@ -334,6 +352,8 @@ class Freedom(eqx.Module):
                 drawn = jax.random.uniform(keys[name], (count, *value.shape), minval=-math.pi, maxval=math.pi)
             elif name == "entry.direction":
                 drawn = jax.random.normal(keys[name], (count, 2))
+            elif name == "insertion.duties":  # each uniform in (0, 1)
+                drawn = jax.random.logistic(keys[name], (count, *value.shape))
             else:
                 drawn = jax.random.logistic(keys[name], (count,))  # sigmoid(z) uniform in (0, 1)
             z[name] = drawn.at[0].set(value)

@@ -29,7 +29,7 @@ class Problem:
 
     def __init__(
         self, bounds, obstacles, target, entry, t0=0.0, iterations=400, segment_times=(4.0,), clearance=0.05,
-        goal_bias=0.1, seed=0, stop="budget", batch=1, goal="end", rotation_time=0.0,
+        goal_bias=0.1, seed=0, stop="budget", batch=1, goal="end", rotation_time=0.0, duties=(0.0,),
     ):  # fmt: skip
         self.bounds, self.obstacles, self.target = (
             list(bounds),
@@ -42,7 +42,7 @@ class Problem:
         steps = planning.PlannerConfig().steps
         self.steps = [math.ceil(steps * d / min(self.segment_times) - 1e-9) for d in self.segment_times]
         self.config = planning.PlannerConfig(
-            iterations=iterations, batch=batch, stop=stop, goal=goal,
+            iterations=iterations, batch=batch, stop=stop, goal=goal, duties=tuple(duties),
             max_steps=max(self.steps) if len(self.steps) > 1 else None,
         )  # fmt: skip
         self.needle = nj.Needle(0.0468, 1.0, rotation_time=rotation_time)
@@ -88,16 +88,27 @@ def from_random(seed, **changes):
 
 
 @functools.partial(jax.jit, static_argnames=("steps",))
-def _propagate(q, t, s, duration, count, *, steps):
-    return nj.propagate(PSI, NEEDLE, nj.Controls(s, duration), q, t, steps=steps, count=count)
+def _propagate(q, t, s, duration, duty, count, *, steps):
+    return nj.propagate(PSI, NEEDLE, nj.Controls(s, duration, duty), q, t, steps=steps, count=count)
+
+
+def side_duties(sides, duties):
+    """Every (side, duty) pair of an expansion, side then duty, written out: a duty of 1 is
+    straight whatever the side, so only the first side takes it."""
+    pairs = []
+    for k, side in enumerate(sides):
+        for duty in duties:
+            if duty < 1 or k == 0:
+                pairs.append((side, duty))
+    return pairs
 
 
 def reference_tree(problem, samples):
     """Algorithm 1 and the settings beyond it, as docs/model.md states them, one node at a
-    time, feasibility and the target by shapely: goal "end" or "along", every (bevel,
-    duration) child in the order (+1, d1 … dk), (−1, d1 … dk), each duration in
-    ceil(steps·d/min d) steps, a rotation pause where the bevel changes, the batched
-    frontier."""
+    time, feasibility and the target by shapely: goal "end" or "along", every (bevel, duty,
+    duration) child in the order (+1, u1, d1 … dk), (+1, u2, d1 … dk), …, (−1, …) (a duty of
+    1 on +1 alone), each duration in ceil(steps·d/min d) steps, a rotation pause where the
+    bevel changes (none before a straight child), the batched frontier."""
     obstacles = [Polygon(o) for o in problem.obstacles]
     target = Polygon(problem.target)
     xmin, ymin, xmax, ymax = problem.bounds
@@ -105,14 +116,16 @@ def reference_tree(problem, samples):
     length = max(problem.steps)
     nodes = [
         {
-            "q": problem.entry, "t": problem.t0, "parent": -1, "bevel": 0.0, "pause": 0.0,
+            "q": problem.entry, "t": problem.t0, "parent": -1, "bevel": 0.0, "pause": 0.0, "duty": 0.0,
             "expanded": False, "goal": target.contains(Point(problem.entry[:2])),
         }
     ]  # fmt: skip
 
-    def child(parent, bevel, duration, steps):
-        pause = rotation if parent["bevel"] != 0 and bevel != parent["bevel"] else 0.0
-        path = _propagate(jnp.asarray(parent["q"]), parent["t"] + pause, bevel, duration, steps, steps=length)
+    def child(parent, side, duration, steps):
+        bevel, duty = side
+        turns = parent["bevel"] != 0 and bevel != parent["bevel"] and duty < 1
+        pause = rotation if turns else 0.0
+        path = _propagate(jnp.asarray(parent["q"]), parent["t"] + pause, bevel, duration, duty, steps, steps=length)
         points, times = np.asarray(path.canonical)[: steps + 1], np.asarray(path.t)[: steps + 1]
         inside = [target.contains(Point(p[:2])) for p in points]
         cut = inside.index(True) if along and any(inside) else steps
@@ -127,11 +140,11 @@ def reference_tree(problem, samples):
         if not (int(path.status) == 0 and in_bounds and clear):
             return None
         return {
-            "q": points[cut], "t": float(times[cut]), "bevel": bevel, "pause": pause, "expanded": False,
-            "goal": inside[cut],
+            "q": points[cut], "t": float(times[cut]), "bevel": bevel, "pause": pause, "duty": duty,
+            "expanded": False, "goal": inside[cut],
         }  # fmt: skip
 
-    return grow_reference(problem, samples, nodes, (1.0, -1.0), child, size=2)
+    return grow_reference(problem, samples, nodes, side_duties((1.0, -1.0), problem.config.duties), child, size=2)
 
 
 def grow_reference(problem, samples, nodes, sides, child, *, size):
@@ -170,8 +183,8 @@ MAX_SEGMENTS = 32  # plans are padded with zero-length segments: one compilation
 
 
 @jax.jit
-def _accurate_path(bevel, duration, entry, t0):
-    return nj.simulate_path(PSI, NEEDLE, nj.Controls(bevel, duration), entry, t0, solver=nj.Adaptive(saves=40))
+def _accurate_path(bevel, duration, duty, entry, t0):
+    return nj.simulate_path(PSI, NEEDLE, nj.Controls(bevel, duration, duty), entry, t0, solver=nj.Adaptive(saves=40))
 
 
 _body = jax.jit(lambda path, t: nj.needle_body(PSI, path, t))
@@ -183,10 +196,13 @@ def check_plan_independently(problem, plan):
     path stays in the bounds and off every obstacle, and ends in the target at reach_time.
     In real space, the needle body at any time stays off the obstacles moved by ψ_t."""
     segments = plan.segments()
+    duties = [float(u) for u in np.asarray(plan.duty)[: len(segments)]]
     reach_time = float(plan.reach_time)
     assert reach_time == pytest.approx(problem.t0 + sum(d for _, d in segments))
     assert len(segments) == int(plan.count) and all(b in (1, -1, 0) for b, _ in segments)
-    assert all(a != b for (a, _), (b, _) in zip(segments, segments[1:]))  # equal bevels merged
+    assert set(duties) <= {0.0, *problem.config.duties}
+    sides = [(b, u) for (b, _), u in zip(segments, duties)]
+    assert all(a != b for a, b in zip(sides, sides[1:]))  # equal bevels and duties merged
     rotation = float(problem.needle.rotation_time)
     for before, (bevel, duration), after in zip(segments, segments[1:], segments[2:]):
         if bevel == 0:  # a pause: rotation_time long, between two different bevels
@@ -197,7 +213,8 @@ def check_plan_independently(problem, plan):
     padding = MAX_SEGMENTS - len(segments)
     bevel = jnp.asarray([b for b, _ in segments] + [1.0] * padding)
     duration = jnp.asarray([d for _, d in segments] + [0.0] * padding)
-    path = _accurate_path(bevel, duration, jnp.asarray(problem.entry), problem.t0)
+    duty = jnp.asarray(duties + [0.0] * padding)
+    path = _accurate_path(bevel, duration, duty, jnp.asarray(problem.entry), problem.t0)
     assert path.status == nj.Status.ok and bool(path.valid.all())
     paused = np.asarray(path.control.bevel) == 0
     starts = np.flatnonzero(paused & ~np.roll(paused, 1))

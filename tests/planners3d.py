@@ -9,7 +9,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from planners import grow_reference
+from planners import grow_reference, side_duties
 
 import needlejax as nj
 from needlejax._planning import problem as planning
@@ -59,6 +59,7 @@ class Problem3:
         self, bounds, spheres=(), capsules=(), target=None, position=(-8.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0),
         bevel=(0.0, 0.0, 1.0), t0=0.0, iterations=100, segment_times=(2.0,), clearance=0.05, goal_bias=0.1,
         seed=0, stop="budget", batch=1, goal="along", rotation_time=0.0, rolls=4, steps=4, tissue=PSI3,
+        duties=(0.0,),
     ):  # fmt: skip
         self.bounds = [float(v) for v in bounds]
         self.spheres = [{"center": list(map(float, s["center"])), "radius": float(s["radius"])} for s in spheres]
@@ -77,7 +78,7 @@ class Problem3:
         self.segment_times = [float(d) for d in np.atleast_1d(segment_times)]
         self.steps = [math.ceil(steps * d / min(self.segment_times) - 1e-9) for d in self.segment_times]
         self.config = planning.PlannerConfig(
-            iterations=iterations, batch=batch, stop=stop, goal=goal, steps=steps, rolls=rolls,
+            iterations=iterations, batch=batch, stop=stop, goal=goal, steps=steps, rolls=rolls, duties=tuple(duties),
             max_steps=max(self.steps) if len(self.steps) > 1 else None,
         )  # fmt: skip
         self.needle = nj.spatial.Needle(0.0468, 1.0, rotation_time=rotation_time)
@@ -126,15 +127,16 @@ def rolls_of(count: int) -> list[float]:
 
 
 @functools.partial(jax.jit, static_argnames=("steps",))
-def _propagate(psi, needle, q, t, roll, duration, count, *, steps):
-    control = nj.spatial.Controls(roll, jnp.zeros_like(roll), duration, jnp.ones_like(roll))
+def _propagate(psi, needle, q, t, roll, duration, duty, count, *, steps):
+    control = nj.spatial.Controls(roll, jnp.zeros_like(roll), duration, jnp.ones_like(roll), duty)
     return nj.propagate(psi, needle, control, q, t, steps=steps, count=count)
 
 
 def reference_tree3(problem: Problem3, samples):
     """The 3D Algorithm 1 of docs/model3d.md, one node at a time, with the geometry of this
-    module: children (φ_k, d) in the order φ₀ d₁ … d_m, φ₁ d₁ … d_m, …; a pause of
-    `rotation_time·|φ|/π` before each rolled child (the root's too); goal "along" or "end";
+    module: children (φ_k, u, d) in the order φ₀ u₁ d₁ … d_m, φ₀ u₂ d₁ …, φ₁ …, … (a duty
+    u = 1 on φ₀ alone); a pause of `rotation_time·|φ|/π` before each rolled child (the
+    root's too); goal "along" or "end";
     the batched frontier (`planners.grow_reference`, the planar reference's); nearest by
     the canonical position."""
     along, rotation = problem.config.goal == "along", float(problem.needle.rotation_time)
@@ -142,15 +144,16 @@ def reference_tree3(problem: Problem3, samples):
     phis = rolls_of(problem.config.rolls)
     root = np.asarray(problem.entry)
     nodes = [
-        {"q": root, "t": problem.t0, "parent": -1, "side": 0.0, "pause": 0.0, "expanded": False,
+        {"q": root, "t": problem.t0, "parent": -1, "side": 0.0, "pause": 0.0, "duty": 0.0, "expanded": False,
          "goal": problem.in_target(root[:3])}
     ]  # fmt: skip
 
-    def child(parent, phi, duration, steps):
+    def child(parent, side, duration, steps):
+        phi, duty = side
         pause = rotation * abs(phi) / math.pi
         path = _propagate(
             problem.tissue, problem.needle, jnp.asarray(parent["q"]), parent["t"] + pause, jnp.asarray(phi),
-            jnp.asarray(duration), steps, steps=length,
+            jnp.asarray(duration), jnp.asarray(duty), steps, steps=length,
         )  # fmt: skip
         states, times = np.asarray(path.canonical)[: steps + 1], np.asarray(path.t)[: steps + 1]
         inside = [problem.in_target(p[:3]) for p in states]
@@ -158,7 +161,7 @@ def reference_tree3(problem: Problem3, samples):
         prefix = states[: cut + 1, :3]
         if int(path.status) != 0 or not problem.in_bounds(prefix) or problem.clearance_of(prefix) < problem.clearance:
             return None
-        return {"q": states[cut], "t": float(times[cut]), "side": phi, "pause": pause, "expanded": False,
-                "goal": inside[cut]}  # fmt: skip
+        return {"q": states[cut], "t": float(times[cut]), "side": phi, "pause": pause, "duty": duty,
+                "expanded": False, "goal": inside[cut]}  # fmt: skip
 
-    return grow_reference(problem, samples, nodes, phis, child, size=3)
+    return grow_reference(problem, samples, nodes, side_duties(phis, problem.config.duties), child, size=3)

@@ -212,6 +212,7 @@ def test_singular_map_exits_2_with_time_and_place(tmp_path):
         (["--set", "insertion.segments.3.duration=1"], "insertion.segments.3"),
         (["--grad", "needle.colour"], "needle.colour"),
         (["--sweep", "entry.angle=0:1"], "--sweep"),
+        (["--set", "insertion.segments.0.duty=2.0"], "insertion.segments.0.duty"),
     ],
 )
 def test_bad_flags_exit_2(args, key):
@@ -256,6 +257,8 @@ def test_plan_not_found_is_a_result():
         (["--set", "planner.segment_times=[]"], "planner.segment_times"),
         (["--set", "planner.segment_times=[2.0, -1.0]"], "planner.segment_times"),
         (["--set", "needle.rotation_time=-1.0"], "needle.rotation_time"),
+        (["--set", "planner.duties=[0.5, 0.5]"], "planner.duties"),
+        (["--set", 'planner.duties=["straight"]'], "planner.duties"),
     ],
 )
 def test_plan_bad_input_exits_2(args, key):
@@ -406,6 +409,43 @@ def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
 
 
 @pytest.mark.slow
+def test_optimize_plans_in_3d_from_other_entry_directions(tmp_path):
+    """From the file's direction the vessel blocks every plan; among 32 directions within 45°
+    some plan, and the refined one replays with `simulate` to the nodule's centre, clear."""
+    path = ROOT / "scenarios" / "optimize_plan3d.toml"
+    _, fixed = run_json("plan", path)
+    assert fixed["status"] == "not_found"
+    result, output = run_json("optimize", path, "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["mode"] == "plan" and output["verified"] is True
+    assert output["refined"] is True and output["target_distance"] < 1e-6
+    assert output["candidates"] == 32 and 1 <= output["candidates_found"] < 32
+    assert set(output["entry"]) == {"x", "y", "z", "direction", "bevel", "time"} and "controls" not in output
+    direction = np.asarray(output["entry"]["direction"])
+    assert 0.1 < math.acos(direction[0] / np.linalg.norm(direction)) <= math.pi / 4 + 1e-9  # turned, within the cone
+    assert all(set(s) == {"roll", "spin", "duty", "duration"} for s in output["segments"])
+    written = {p.name for p in (tmp_path / "out").iterdir()}
+    assert {"objective.png", "tree.png", "tip_trace.png", "insertion.gif", "optimize.json"} <= written
+    scenario = load(path)
+    data = scenario.data
+    replay = _replay_scenario(data, output["entry"], output["segments"], tmp_path)
+    result, simulated = run_json("simulate", replay)
+    assert result.returncode == 0, result.stderr
+    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-9)
+    assert np.linalg.norm(np.asarray(simulated["canonical"]["position"]) - data["target"]["center"]) < 1e-5
+    psi, needle, controls, entry, t0 = load(replay).problem()
+    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
+    bounds = np.asarray(data["workspace"]["bounds"])
+    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
+    gap = _sphere_and_capsule_gaps(points, data["workspace"]).min()
+    assert gap > 0 and abs(gap - output["clearance"]) < 1e-3
+    # Kept within 3° of the blocked direction, no candidate plans: the not-found keys of `plan`.
+    _, output = run_json("optimize", path, "--set", "optimize.direction_cone=0.05")
+    assert output["status"] == "not_found" and output["candidates_found"] == 0 and "reason" in output
+    assert output["segments"] == [] and output["final"] is None and output["reach_time"] is None
+
+
+@pytest.mark.slow
 def test_an_unreachable_centre_is_not_found_with_the_closest_distance():
     # Behind the entry, with the angle kept within 1 rad of the x axis: no arc gets there.
     args = ["--set", "optimize.starts=4", "--set", "target.center=[-10.0, 0.0]", "--set", "optimize.learning_rate=0.1"]
@@ -426,7 +466,7 @@ def test_an_unreachable_centre_is_not_found_with_the_closest_distance():
     [
         (["--set", 'optimize.optimizer="newton"'], "optimize.optimizer"),
         (["--set", "optimize.direction_cone=2.0"], "optimize.direction_cone"),
-        (["--set", 'optimize.mode="plan"'], "optimize.mode"),
+        (["--set", 'optimize.mode="search"'], "optimize.mode"),
         (["--set", 'optimize.free=["entry.angle"]'], "optimize.free.0"),
         (["--set", 'optimize.free=["entry.along"]'], "optimize.entry_edge"),
         (["--set", "optimize.entry_edge=[[0.0, 0.0], [1.0, 0.0]]"], "optimize.entry_edge"),
@@ -501,7 +541,7 @@ def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     assert output["status"] == "found" and output["verified"] is True and output["stop"] == "budget"
     assert {"stop", "closest", "plan_seconds", "compile_seconds", "iterations", "nodes", "clearance"} <= set(output)
     assert "controls" not in output and set(output["final"]) == {"canonical", "real"}
-    assert all(set(s) == {"roll", "duration"} and -math.pi < s["roll"] <= math.pi for s in output["segments"])
+    assert all(set(s) == {"roll", "duty", "duration"} and -math.pi < s["roll"] <= math.pi for s in output["segments"])
     written = {p.name for p in (tmp_path / "out").iterdir()}
     assert written == {"plan.json", "tree.png", "plan.png", "snapshots.png", "insertion.gif"}
     # The plan's segments pasted into [insertion]: simulate (adaptive, the file's rotation_time) replays it.
@@ -514,6 +554,33 @@ def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     end = np.asarray(simulated["canonical"]["position"])
     assert np.linalg.norm(end - np.asarray(data["target"]["center"])) <= data["target"]["radius"]
     np.testing.assert_allclose(end, output["final"]["canonical"]["position"], atol=1e-3)  # the planner's RK4
+    psi, needle, controls, entry, t0 = load(replay).problem()
+    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
+    bounds = np.asarray(data["workspace"]["bounds"])
+    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
+    assert _sphere_and_capsule_gaps(points, data["workspace"]).min() >= data["planner"].get("clearance", 0.05) / 2
+
+
+@pytest.mark.slow
+def test_duty_cycling_threads_a_window_no_full_curvature_plan_can(tmp_path):
+    """`plan3d_duty.toml`: at the full curvature alone the window stops every child; with
+    straight children the plan threads it, and `simulate` replays it, checked by NumPy."""
+    path = ROOT / "scenarios" / "plan3d_duty.toml"
+    _, fixed = run_json("plan", path, "--set", "planner.duties=[0.0]")
+    assert fixed["status"] == "not_found" and fixed["closest"] > 5.0
+    result, output = run_json("plan", path, "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stderr
+    assert output["status"] == "found" and output["verified"] is True
+    duties = [s["duty"] for s in output["segments"]]
+    assert 1.0 in duties and 0.0 in duties  # straight through the window, then a turn onto the nodule
+    assert {"tree.png", "plan.png", "snapshots.png", "insertion.gif"} <= {p.name for p in (tmp_path / "out").iterdir()}
+    data = load(path).data
+    replay = _replay_scenario(data, data["entry"], output["segments"], tmp_path)
+    result, simulated = run_json("simulate", replay)
+    assert result.returncode == 0, result.stderr
+    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-6)
+    end = np.asarray(simulated["canonical"]["position"])
+    assert np.linalg.norm(end - np.asarray(data["target"]["center"])) <= data["target"]["radius"]
     psi, needle, controls, entry, t0 = load(replay).problem()
     points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
     bounds = np.asarray(data["workspace"]["bounds"])
@@ -538,6 +605,13 @@ def test_a_blocked_3d_plan_is_not_found_with_its_closest_distance_as_a_subproces
         (["--set", "target.center=[4.0, 1.5, 7.8]"], "target"),  # pokes out of the box
         (["--set", "workspace.spheres=[{ center = [-8.0, 0.0, 0.5], radius = 1.0 }]"], "entry"),
         (["--set", "planner.rolls=0"], "planner.rolls"),
+        (["--set", "planner.duties=[0.0, 1.5]"], "planner.duties"),
+        (["--set", "planner.duties=[]"], "planner.duties"),
+        (["--set", "insertion.segments.0.duty=-0.1"], "insertion.segments.0.duty"),
+        (
+            ["--set", "insertion.segments.0.spin=0.5", "--set", "insertion.segments.0.duty=0.5"],
+            "insertion.segments.0.duty",
+        ),
     ],
 )
 def test_plan_bad_3d_input_exits_2(args, key):

@@ -32,7 +32,19 @@ def imported(folder: str) -> set[str]:
     return (
         names
         - set(sys.stdlib_module_names)
-        - {"needlejax", "maps", "thesis", "baselines", "command", "planners", "planners3d", "plan", "plan3d", "rollout"}
+        - {
+            "needlejax",
+            "maps",
+            "thesis",
+            "baselines",
+            "command",
+            "planners",
+            "planners3d",
+            "plan",
+            "plan3d",
+            "duty",
+            "rollout",
+        }
     )  # ours
 
 

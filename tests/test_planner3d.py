@@ -47,8 +47,9 @@ def _lung(**changes):
     [
         {"rolls": 2, "goal": "end", "iterations": 80},
         {"rolls": 4, "segment_times": [2.0, 4.0], "rotation_time": 0.5, "batch": 4, "iterations": 48},
+        {"rolls": 2, "duties": [0.0, 0.5, 1.0], "rotation_time": 0.5, "iterations": 40},
     ],
-    ids=["rolls-2-end", "rolls-4-segment-times-rotation-batch-4"],
+    ids=["rolls-2-end", "rolls-4-segment-times-rotation-batch-4", "rolls-2-duties-rotation"],
 )
 def test_the_3d_tree_matches_a_python_reference(changes):
     problem = _lung(**changes)
@@ -61,6 +62,7 @@ def test_the_3d_tree_matches_a_python_reference(changes):
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
     np.testing.assert_allclose(np.asarray(tree.bevel[:count]), [node["side"] for node in nodes], atol=1e-15)
     np.testing.assert_allclose(np.asarray(tree.pause[:count]), [node["pause"] for node in nodes], atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(tree.duty[:count]), [node["duty"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.expanded[:count]), [node["expanded"] for node in nodes])
     np.testing.assert_allclose(np.asarray(tree.canonical[:count]), [n["q"] for n in nodes], rtol=1e-12, atol=1e-12)
@@ -171,6 +173,20 @@ def test_vmap_over_seeds_and_entry_times_equals_one_by_one():
         np.testing.assert_array_equal(np.asarray(many.tree.parent[i, :count]), np.asarray(one.tree.parent[:count]))
         np.testing.assert_allclose(np.asarray(many.tree.canonical[i, :count]), np.asarray(one.tree.canonical[:count]))
         assert bool(many.found[i]) == bool(one.found)
+
+
+@pytest.mark.slow
+def test_capacity_grows_in_3d_and_continues_to_the_same_tree(monkeypatch):
+    """Started at 128 rows, the lung tree outgrows them: the loop continues in twice the room
+    and ends with the tree a planner of fixed, full capacity grows, node for node."""
+    problem = _lung(rolls=4, segment_times=[2.0, 4.0], rotation_time=0.5, batch=4, iterations=48)
+    fixed = problem.plan()  # 4 rolls × 2 times × 48 + 1 rows: never grows (the vmap test's planner)
+    monkeypatch.setattr(planning, "INITIAL_CAPACITY", 128)
+    grown = problem.plan()
+    assert grown.tree.time.shape[0] == fixed.tree.time.shape[0] and int(grown.tree.count) > 128
+    for name, a, b in zip(grown.tree._fields, grown.tree, fixed.tree):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert bool(grown.found) == bool(fixed.found)
 
 
 def test_a_workspace_of_the_wrong_dimension_is_refused_at_trace_time():

@@ -37,10 +37,11 @@ from needlejax._planning import rrt
         ("plan_single_obstacle", {"iterations": 60, "segment_times": [2.0, 4.0, 8.0], "batch": 8, "goal": "along"}),
         ("plan_single_obstacle", {"iterations": 200, "rotation_time": 2.0}),
         ("plan_narrow_passage_found", {"iterations": 200, "rotation_time": 2.0, "batch": 8, "goal": "along"}),
+        ("plan_single_obstacle", {"iterations": 100, "rotation_time": 2.0, "duties": [0.0, 0.5, 1.0], "goal": "along"}),
     ],
     ids=[
         "exhausted", "budget", "first-solution", "batch-8", "along", "along-batch-8", "segment-times",
-        "segment-times-batch-8-along", "rotation", "rotation-batch-8-along",
+        "segment-times-batch-8-along", "rotation", "rotation-batch-8-along", "duties-rotation-along",
     ],
 )  # fmt: skip
 def test_tree_matches_python_reference(name, changes):
@@ -54,6 +55,7 @@ def test_tree_matches_python_reference(name, changes):
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.bevel[:count]), [node["bevel"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.pause[:count]), [node["pause"] for node in nodes])
+    np.testing.assert_array_equal(np.asarray(tree.duty[:count]), [node["duty"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.expanded[:count]), [node["expanded"] for node in nodes])
     np.testing.assert_allclose(

@@ -29,6 +29,7 @@ def test_defaults_and_parameters():
         "needle.curvature": 0.0468, "needle.speed": 1.0,
         "tissue.amplitude": 0.2, "tissue.omega": 0.5,
         "insertion.segments.0.duration": 5.0, "insertion.segments.1.duration": 2.0,
+        "insertion.segments.0.duty": 0.0, "insertion.segments.1.duty": 0.0,
     }  # fmt: skip
     assert isinstance(scenario.solver(), nj.Adaptive) and isinstance(scenario.solver(batch=True), nj.FixedStep)
 

@@ -93,3 +93,24 @@ def test_a_plan_sweep_saves_its_rows_and_figure(tmp_path):
     saved = np.load(tmp_path / "plan_sweep.npz")
     np.testing.assert_array_equal(saved["entry.time"], [0, 2, 4, 6])
     np.testing.assert_array_equal(saved["found"], swept.found)
+
+
+@pytest.mark.slow
+def test_a_3d_plan_sweep_is_each_row_planned_alone():
+    """The lung scenario over two entry times and two breath amplitudes: each row's outcome
+    and reach time are its own plan's, and the best is in 3D `[insertion]` form."""
+    lung = scenario.load(ROOT / "scenarios" / "plan3d_lung.toml", ["planner.iterations=48"])
+    swept = runs.plan_sweep_scenario(lung, ["entry.time=0:2:2", "tissue.amplitude=1.0:1.5:2"])
+    assert swept.result["n"] == 4 and swept.found.any()
+    for row in range(4):
+        values = [f"entry.time={float(swept.columns['entry.time'][row])!r}"]
+        values.append(f"tissue.amplitude={float(swept.columns['tissue.amplitude'][row])!r}")
+        alone = runs.plan_scenario(
+            scenario.load(ROOT / "scenarios" / "plan3d_lung.toml", ["planner.iterations=48", *values])
+        )
+        assert bool(swept.found[row]) == (alone.result["status"] == "found"), row
+        if alone.result["status"] == "found":
+            assert swept.reach_time[row] == pytest.approx(alone.result["reach_time"], abs=1e-9), row
+    best = swept.result["best"]
+    assert best["verified"] and all(set(s) == {"roll", "duty", "duration"} for s in best["segments"])
+    assert set(best["final"]) == {"canonical", "real"} and "controls" not in best

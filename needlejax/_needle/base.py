@@ -174,19 +174,20 @@ class AbstractNeedle(eqx.Module):
             raise InputError("PlannerConfig.rolls", f"2 or None for the {type(self).__name__} (bevels ±1)", rolls)
         return np.array([1.0, -1.0])
 
-    def side_control(self, side: Any, duration: Any) -> Any:
+    def side_control(self, side: Any, duration: Any, duty: Any = None) -> Any:
         """The control that inserts for `duration` s on `side`, with no spin: a planner's
         child; with `duration = 0`, the control before a child, for its `rotation_pause`.
-        By default `Controls(bevel=side, duration)`.
+        By default `Controls(bevel=side, duration, duty)`.
 
         Args:
             side: a value of `sides` (arrays broadcast).
             duration: s.
+            duty: the duty cycle in [0, 1], or `None` (none: the full curvature).
 
         Returns:
             The model's control.
         """
-        return Controls(side, duration)
+        return Controls(side, duration, duty)
 
     def continues(self, previous: Any, side: Any) -> Any:
         """Whether a segment on `side` after a run on `previous` only lengthens that run, so
@@ -201,19 +202,20 @@ class AbstractNeedle(eqx.Module):
         """
         return side == previous
 
-    def plan_controls(self, side: Any, duration: Any, pause: Any) -> Any:
+    def plan_controls(self, side: Any, duration: Any, pause: Any, duty: Any = None) -> Any:
         """A plan's rows as the model's controls, ready to roll out: by default
-        `Controls(bevel, duration)` with bevel 0 (a pause) on the pause rows.
+        `Controls(bevel, duration, duty)` with bevel 0 (a pause) on the pause rows.
 
         Args:
             side: per row.
             duration: s, per row.
             pause: booleans, per row: the rows that are bevel-rotation pauses.
+            duty: per row, or `None` (no duty cycling).
 
         Returns:
             The model's controls.
         """
-        return Controls(jnp.where(pause, 0.0, side), duration)
+        return Controls(jnp.where(pause, 0.0, side), duration, duty)
 
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
         """Everything derived from a saved rollout (`simulate`'s result).
@@ -242,6 +244,24 @@ def check_needle(needle: AbstractNeedle) -> None:
     finite(f"{name}.curvature", needle.curvature)
     finite(f"{name}.speed", needle.speed, positive=True)
     finite(f"{name}.rotation_time", needle.rotation_time, nonnegative=True)
+
+
+def check_duty(duty: Any, where: str) -> None:
+    """Refuse a concrete duty outside [0, 1] or not finite (`None` passes: no duty cycling).
+
+    Args:
+        duty: the fraction of each segment spent spinning, or `None`.
+        where: the field, for the message.
+
+    Raises:
+        InputError: naming it.
+    """
+    if duty is None:
+        return
+    finite(where, duty)
+    known = concrete(duty)
+    if known is not None and not np.all((known >= 0) & (known <= 1)):
+        raise InputError(where, "duties in [0, 1] (0: the full curvature, 1: straight)", known)
 
 
 def check_durations(duration: Any, where: str) -> None:

@@ -25,29 +25,37 @@ from .._errors import InputError, concrete
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
 from ._body import _length, _piece_starts
-from ._controls import Controls
-from .base import AbstractNeedle, check_durations, check_needle
+from ._controls import Controls, curvature_scale
+from .base import AbstractNeedle, check_durations, check_duty, check_needle
 
 
-def controls(segments: Sequence[tuple[float, float]]) -> Controls:
-    """`Controls` from a sequence of `(bevel, duration)` pairs.
+def controls(segments: Sequence[tuple[float, float] | tuple[float, float, float]]) -> Controls:
+    """`Controls` from a sequence of `(bevel, duration)` pairs, or `(bevel, duration, duty)`
+    triples (duty cycled: the curvature `κ·(1 − duty)`).
 
     Args:
-        segments: `(bevel, duration s)` pairs.
+        segments: `(bevel, duration s)` pairs or `(bevel, duration s, duty)` triples, all
+            of one kind.
 
     Returns:
-        The stacked `Controls`.
+        The stacked `Controls` (its `duty` `None` for pairs).
     """
-    bevel, duration = zip(*segments, strict=True)
-    return Controls(jnp.asarray(bevel, dtype=float), jnp.stack([jnp.asarray(d) for d in duration]))
+    sizes = {len(segment) for segment in segments}
+    if not sizes <= {2, 3} or len(sizes) != 1:
+        raise InputError(
+            "controls: segments", "all (bevel, duration) pairs or all (bevel, duration, duty) triples", sorted(sizes)
+        )
+    columns = list(zip(*segments, strict=True))
+    duty = jnp.stack([jnp.asarray(u, dtype=float) for u in columns[2]]) if len(columns) == 3 else None
+    return Controls(jnp.asarray(columns[0], dtype=float), jnp.stack([jnp.asarray(d) for d in columns[1]]), duty)
 
 
 class Needle(AbstractNeedle):
     """The planar bevel-tip needle of the thesis, and how it is driven.
 
-    State `(x_c, y_c, θ_c)` (cm, cm, rad); control `Controls(bevel, duration)` with bevel
-    `s = +1` (counter-clockwise), `−1`, or `0`: a pause, the needle not inserted (speed 0)
-    while time, and the tissue, go on.
+    State `(x_c, y_c, θ_c)` (cm, cm, rad); control `Controls(bevel, duration, duty)` with
+    bevel `s = +1` (counter-clockwise), `−1`, or `0`: a pause, the needle not inserted
+    (speed 0) while time, and the tissue, go on; a duty `u` makes the curvature `κ·(1 − u)`.
 
     Args:
         curvature: `κ`, 1/cm: curvature of the arc the tip follows relative to the tissue.
@@ -83,12 +91,14 @@ class Needle(AbstractNeedle):
                 f"{where}: controls", "the planar needle's Controls(bevel, duration)", type(controls).__name__
             )
         check_durations(controls.duration, f"{where}: controls.duration")
+        check_duty(controls.duty, f"{where}: controls.duty")
         bevel = concrete(controls.bevel)
         if bevel is not None and not np.all(np.isin(bevel, (-1.0, 0.0, 1.0))):
             raise InputError(f"{where}: controls.bevel", "bevels of -1, 0 (a pause) or +1", bevel)
 
     def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
-        rate, det = canonical_rate_and_determinant(psi, self, control.bevel, q, t)
+        # Duty cycling scales the curvature: thetadot's κ·v·s term with s·(1 − duty).
+        rate, det = canonical_rate_and_determinant(psi, self, control.bevel * curvature_scale(control), q, t)
         # Bevel 0 is a pause (thesis 5.2): not inserted, the tip holds its canonical state.
         return rate * jnp.abs(control.bevel), det
 

@@ -27,13 +27,15 @@ from .._errors import InputError, concrete, finite
 from .._results import Endpoint, TipPath
 from .._tissue import components, jacobian_columns
 from ._body import _length, _piece_starts
-from .base import AbstractNeedle, check_durations, check_needle
+from ._controls import curvature_scale
+from .base import AbstractNeedle, check_durations, check_duty, check_needle
 
 
 class Controls(NamedTuple):
     """Piecewise-constant controls of the 3D needle: segment `i` turns the bevel by `roll[i]`
     at its start, then inserts for `duration[i]` seconds spinning at `spin[i]`; `insert = 0`
-    makes it a pause (the needle at rest in the tissue, the tissue moving on)."""
+    makes it a pause (the needle at rest in the tissue, the tissue moving on); `duty[i]`
+    duty-cycles it (the curvature `κ·(1 − duty)`, the fast-spin limit)."""
 
     roll: Float[Array, " segments"]
     """`φ`, rad: the instant turn of the bevel about the tangent at the segment's start."""
@@ -43,6 +45,10 @@ class Controls(NamedTuple):
     """Seconds per segment (0 runs nothing)."""
     insert: Float[Array, " segments"]
     """1 while inserting, 0 during a pause."""
+    duty: Float[Array, " segments"] | None = None
+    """The fraction of each segment spent spinning fast, in [0, 1]: the tip follows an arc
+    of curvature `κ·(1 − duty)` (`docs/model3d.md`, "Duty cycling"); `None` is 0
+    throughout. A segment cannot both spin (`spin ≠ 0`) and be duty-cycled."""
 
     @property
     def inserting(self) -> Bool[Array, " segments"]:
@@ -50,17 +56,27 @@ class Controls(NamedTuple):
         return self.insert != 0
 
 
-def controls(segments: Sequence[tuple[ArrayLike, ArrayLike, ArrayLike]]) -> Controls:
-    """`Controls` from `(roll, spin, duration)` triples, all inserting.
+def controls(segments: Sequence[tuple[ArrayLike, ...]]) -> Controls:
+    """`Controls` from `(roll, spin, duration)` triples, or `(roll, spin, duration, duty)`
+    quadruples (duty cycled), all inserting.
 
     Args:
-        segments: `(roll rad, spin rad/s, duration s)` per segment.
+        segments: `(roll rad, spin rad/s, duration s)` or `(roll, spin, duration, duty)` per
+            segment, all of one kind.
 
     Returns:
-        The stacked `Controls`.
+        The stacked `Controls` (its `duty` `None` for triples).
     """
-    roll, spin, duration = (jnp.stack([jnp.asarray(v, dtype=float) for v in column]) for column in zip(*segments))
-    return Controls(roll, spin, duration, jnp.ones_like(duration))
+    sizes = {len(segment) for segment in segments}
+    if not sizes <= {3, 4} or len(sizes) != 1:
+        raise InputError(
+            "spatial.controls: segments",
+            "all (roll, spin, duration) triples or all (roll, spin, duration, duty)",
+            sorted(sizes),
+        )
+    columns = [jnp.stack([jnp.asarray(v, dtype=float) for v in column]) for column in zip(*segments)]
+    duty = columns[3] if len(columns) == 4 else None
+    return Controls(*columns[:3], jnp.ones_like(columns[2]), duty)
 
 
 def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> State:
@@ -148,7 +164,7 @@ class Needle(AbstractNeedle):
     """The bevel-tip needle in 3D (`docs/model3d.md`).
 
     State `(p_c, t_c, b_c)` (cm; unit; gauge), control `Controls(roll, spin, duration,
-    insert)`. A roll costs a pause of `rotation_time·|φ|/π` seconds when `rotation_time > 0`:
+    insert, duty)`. A roll costs a pause of `rotation_time·|φ|/π` seconds when `rotation_time > 0`:
     `with_pauses` puts those pauses into a control sequence.
 
     Args:
@@ -183,7 +199,7 @@ class Needle(AbstractNeedle):
         if not isinstance(controls, Controls):
             raise InputError(
                 f"{where}: controls",
-                "the spatial needle's Controls(roll, spin, duration, insert)",
+                "the spatial needle's Controls(roll, spin, duration, insert, duty)",
                 type(controls).__name__,
             )
         check_durations(controls.duration, f"{where}: controls.duration")
@@ -192,6 +208,16 @@ class Needle(AbstractNeedle):
         insert = concrete(controls.insert)
         if insert is not None and not np.all(np.isin(insert, (0.0, 1.0))):
             raise InputError(f"{where}: controls.insert", "0 (a pause) or 1 (inserting)", insert)
+        check_duty(controls.duty, f"{where}: controls.duty")
+        spin = concrete(controls.spin)
+        duty = None if controls.duty is None else concrete(controls.duty)
+        if spin is not None and duty is not None and np.any((spin != 0) & (duty > 0)):
+            segment = int(np.flatnonzero((spin != 0) & (duty > 0))[0])
+            raise InputError(
+                f"{where}: controls.duty",
+                "no duty on a spinning segment (spin ≠ 0): one or the other",
+                f"segment {segment}",
+            )
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
         # The state as nine scalars, and the map evaluated at a fresh stack of the position's
@@ -213,7 +239,7 @@ class Needle(AbstractNeedle):
         columns, bend_t, bend_b = jax.lax.optimization_barrier((_columns(psi, p, t), second(t_c), second(b_c)))
         inverse, det = _inverse(columns)
         length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
-        kv = self.curvature * self.speed
+        kv = self.curvature * self.speed * curvature_scale(control)  # duty cycling: κ·(1 − duty)
         step = self.speed / length
         a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, bend_t))))
         tdot = _sub(a, _scale(_dot(tangent, a), tangent))  # keeps |t_c| = 1
@@ -259,16 +285,16 @@ class Needle(AbstractNeedle):
         turns = 2 * np.arange(rolls) / rolls  # in half turns: k = rolls/2 is exactly 1
         return np.pi * np.where(turns > 1, turns - 2, turns)
 
-    def side_control(self, side: Any, duration: Any) -> Controls:
+    def side_control(self, side: Any, duration: Any, duty: Any = None) -> Controls:
         side = jnp.asarray(side)
-        return Controls(side, jnp.zeros_like(side), duration, jnp.ones_like(side))
+        return Controls(side, jnp.zeros_like(side), duration, jnp.ones_like(side), duty)
 
     def continues(self, previous: Any, side: Any) -> Any:
         return side == 0  # no roll: the same bevel, inserting on
 
-    def plan_controls(self, side: Any, duration: Any, pause: Any) -> Controls:
+    def plan_controls(self, side: Any, duration: Any, pause: Any, duty: Any = None) -> Controls:
         side = jnp.where(pause, 0.0, side)
-        return Controls(side, jnp.zeros_like(side), duration, jnp.where(pause, 0.0, 1.0).astype(side.dtype))
+        return Controls(side, jnp.zeros_like(side), duration, jnp.where(pause, 0.0, 1.0).astype(side.dtype), duty)
 
     def rotation_pause(self, previous: Any, control: Any) -> Scalar:
         """`rotation_time·|roll|/π`: a roll takes time in proportion to its angle, whatever
@@ -321,6 +347,7 @@ class Needle(AbstractNeedle):
         pauses = Controls(
             jnp.zeros_like(controls.roll), jnp.zeros_like(controls.spin),
             self.rotation_pause(None, controls), jnp.zeros_like(controls.insert),
+            None if controls.duty is None else jnp.zeros_like(controls.duty),
         )  # fmt: skip
         order = [row for i in range(count) for row in ([("pause", i)] if where[i] else []) + [("move", i)]]
         rows = jnp.asarray([i + (0 if kind == "pause" else count) for kind, i in order])

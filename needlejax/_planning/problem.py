@@ -84,6 +84,10 @@ class PlannerConfig:
         rolls: children per expansion, one a side (`AbstractNeedle.sides`): the 3D needle
             rolls its bevel by `2πk/rolls` (default 4); the planar needle's two bevels are
             `rolls = 2` (its default). Each side takes every segment time.
+        duties: the duty cycles the children take (`docs/model3d.md`, "Duty cycling"): each
+            side takes every duty, each duty every segment time; a duty of 1 (straight) is
+            one child a segment time, on the first side, with no rotation pause. The
+            default `(0.0,)` is the full curvature alone: the planner without duty cycling.
 
     Raises:
         ValueError: for an unknown `stop` or `goal`, or a non-positive count.
@@ -98,6 +102,7 @@ class PlannerConfig:
     capacity: int | None = None
     candidates: int = 16
     rolls: int | None = None
+    duties: tuple[float, ...] = (0.0,)
 
     def __post_init__(self):
         if self.stop not in STOP_RULES:
@@ -117,6 +122,18 @@ class PlannerConfig:
             positive_integer("PlannerConfig.capacity", self.capacity, maximum=2**30)
         if self.rolls is not None:
             positive_integer("PlannerConfig.rolls", self.rolls, maximum=64)
+        duties = tuple(self.duties) if isinstance(self.duties, list | tuple) else self.duties
+        if (
+            not isinstance(duties, tuple) or not duties or len(set(duties)) != len(duties)
+            or not all(isinstance(u, (int, float)) and not isinstance(u, bool) and 0 <= u <= 1 for u in duties)
+        ):  # fmt: skip
+            raise InputError("PlannerConfig.duties", "a non-empty list of distinct duty cycles in [0, 1]", duties)
+        object.__setattr__(self, "duties", tuple(float(u) for u in duties))
+
+    @property
+    def duty_cycled(self) -> bool:
+        """Whether any child is duty-cycled (`duties` other than the default `(0.0,)`)."""
+        return self.duties != (0.0,)
 
     def nodes(self, durations: int = 1, sides: int = 2) -> int:
         """The largest node capacity.
@@ -589,7 +606,7 @@ def expansion(problem: PlanningProblem, config: PlannerConfig) -> tuple[int, int
     Returns:
         Two Python ints.
     """
-    return problem.segment_times.shape[0], problem.needle.sides(config.rolls).shape[0]
+    return problem.segment_times.shape[0], len(_side_duties(problem.needle.sides(config.rolls), config.duties))
 
 
 class Children(NamedTuple):
@@ -597,27 +614,44 @@ class Children(NamedTuple):
 
     side: Float[Array, " M"]
     """Each child's side (`AbstractNeedle.sides`: planar, the bevel; 3D, the roll, rad)."""
+    duty: Float[Array, " M"]
+    """Each child's duty cycle (`PlannerConfig.duties`; 1: straight, no rotation pause)."""
     control: Any
     """Each child's control (`AbstractNeedle.side_control`), leaves of shape `(M,)`."""
     segment: Int[Array, " M"]
     """Which of the problem's segment times each child takes."""
 
 
-def children(needle: AbstractNeedle, segment_times: Float[Array, " D"], rolls: int | None = None) -> Children:
-    """The children every expansion rolls out: each side of `needle.sides(rolls)` with every
-    segment time, side by side (planar: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`; 3D: `(φ₀,
-    d₁ … d_D)`, `(φ₁, d₁ … d_D)`, …).
+def _side_duties(sides: np.ndarray, duties: tuple[float, ...]) -> list[tuple[float, float]]:
+    """The `(side, duty)` pairs of an expansion, side then duty: a duty of 1 is straight
+    whatever the side, so it is on the first side alone."""
+    return [(side, duty) for k, side in enumerate(sides) for duty in duties if duty < 1 or k == 0]
+
+
+def children(
+    needle: AbstractNeedle,
+    segment_times: Float[Array, " D"],
+    rolls: int | None = None,
+    duties: tuple[float, ...] = (0.0,),
+) -> Children:
+    """The children every expansion rolls out: every (side, duty, segment time) triple, in
+    that nesting order (planar, one duty: `(+1, d₁ … d_D)` then `(−1, d₁ … d_D)`; 3D: `(φ₀,
+    d₁ … d_D)`, `(φ₁, d₁ … d_D)`, …). A duty of 1 takes the first side alone.
 
     Args:
         needle: the motion model (its sides and their controls).
         segment_times: the durations, s.
         rolls: `PlannerConfig.rolls`.
+        duties: `PlannerConfig.duties`; with the default `(0.0,)` the controls carry no
+            duty (the planner without duty cycling, exactly).
 
     Returns:
-        The `Children`, `len(sides)·D` of them.
+        The `Children`, `len(side, duty pairs)·D` of them.
     """
-    sides = needle.sides(rolls)
+    pairs = np.asarray(_side_duties(needle.sides(rolls), duties), dtype=float)
     durations = segment_times.shape[0]
-    side = jnp.repeat(jnp.asarray(sides, segment_times.dtype), durations)
-    segment = jnp.tile(jnp.arange(durations, dtype=jnp.int32), sides.shape[0])
-    return Children(side, needle.side_control(side, jnp.tile(segment_times, sides.shape[0])), segment)
+    side, duty = (jnp.repeat(jnp.asarray(column, segment_times.dtype), durations) for column in pairs.T)
+    segment = jnp.tile(jnp.arange(durations, dtype=jnp.int32), pairs.shape[0])
+    duration = jnp.tile(segment_times, pairs.shape[0])
+    control = needle.side_control(side, duration, None if duties == (0.0,) else duty)
+    return Children(side, duty, control, segment)

@@ -38,7 +38,8 @@ def edge_paths(
     Args:
         tree: a grown `Tree`.
         problem: its `PlanningProblem`.
-        config: the planner's settings the tree was grown with (`steps`, `max_steps`).
+        config: the planner's settings the tree was grown with (`steps`, `max_steps`,
+            `duties`).
         propagate: the planner's propagator (`planning.Propagator`).
 
     Returns:
@@ -68,7 +69,7 @@ def _replayed_edges(tree: Tree, problem: PlanningProblem, config: PlannerConfig,
     return jax.vmap(replay)(
         tree.canonical[parent],
         start,
-        problem.needle.side_control(tree.bevel, duration),
+        problem.needle.side_control(tree.bevel, duration, tree.duty if config.duty_cycled else None),
         counts[tree.segment],
         jnp.where(child, tree.cut, 0),
     )

@@ -77,6 +77,8 @@ class Tree(NamedTuple):
     plane, its roll φ (rad) in 3D (`AbstractNeedle.sides`)."""
     pause: Float[Array, " C"]
     """The bevel-rotation pause (s) before that segment (`AbstractNeedle.rotation_pause`)."""
+    duty: Float[Array, " C"]
+    """The duty cycle of that segment (`PlannerConfig.duties`; 0 for the root)."""
     segment: Int[Array, " C"]
     """Which of the problem's `segment_times` that segment took (0 for the root)."""
     cut: Int[Array, " C"]
@@ -118,6 +120,8 @@ class Plan(NamedTuple):
     """Rows of `controls` in use."""
     pause: Bool[Array, " 2C"]
     """Which rows of `controls` are bevel-rotation pauses."""
+    duty: Float[Array, " 2C"]
+    """Each row's duty cycle (0 on the pause rows); segments merge only at equal duty."""
     reach_time: Float[Array, ""]
     """When the tip reaches the target, s (absolute), NaN when not found."""
     final_canonical: Float[Array, " n"]
@@ -129,7 +133,7 @@ class Plan(NamedTuple):
 
     def segments(self) -> list[tuple[int, float]]:
         """The plan's `(bevel, duration s)` pairs as Python numbers (one unbatched planar
-        plan; a pause is bevel 0).
+        plan; a pause is bevel 0; each row's duty cycle is `duty`).
 
         Returns:
             `count` pairs; empty when nothing was found.
@@ -148,10 +152,10 @@ class Plan(NamedTuple):
             Controls of length `count`, pauses included.
         """
         count = int(self.count)
-        rows = self.controls[:count]
+        rows, duty = self.controls[:count], self.duty[:count]
         if needle is None:
-            return Controls(rows[:, 0], rows[:, 1])
-        return needle.plan_controls(rows[:, 0], rows[:, 1], self.pause[:count])
+            return Controls(rows[:, 0], rows[:, 1], duty)
+        return needle.plan_controls(rows[:, 0], rows[:, 1], self.pause[:count], duty)
 
 
 class _Columns(NamedTuple):
@@ -167,6 +171,7 @@ class _Columns(NamedTuple):
     goal: int
     segment: int
     cut: int
+    duty: int
     reach: slice
     """The frontier: the canonical position of a node a sample may pick (neither expanded
     nor a goal), +inf for every other row."""
@@ -175,7 +180,7 @@ class _Columns(NamedTuple):
     @classmethod
     def of(cls, n: int, d: int) -> "_Columns":
         base = n + d
-        return cls(slice(0, n), slice(n, base), *range(base, base + 8), slice(base + 8, base + 8 + d), base + 8 + d)
+        return cls(slice(0, n), slice(n, base), *range(base, base + 9), slice(base + 9, base + 9 + d), base + 9 + d)
 
 
 def _running_count(flags: Bool[Array, " m"]) -> Int[Array, " m"]:
@@ -278,7 +283,7 @@ def _begin(problem: PlanningProblem, config: PlannerConfig, capacity: int) -> _G
         [
             entry,
             root_position,
-            jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal, 0.0, 0.0]).astype(dtype),
+            jnp.stack([problem.entry_time, -1.0, 0.0, 0.0, 0.0, root_goal, 0.0, 0.0, 0.0]).astype(dtype),
             jnp.where(root_goal, jnp.inf, root_position),
         ]
     )
@@ -323,7 +328,7 @@ def _advance(
     n, batch = config.iterations, config.batch
     segment_times = problem.segment_times.astype(dtype)
     durations = segment_times.shape[0]
-    options = children(needle, segment_times, config.rolls)
+    options = children(needle, segment_times, config.rolls, config.duties)
     width = options.side.shape[0]  # children per expansion
     length = path_steps(config, durations)
     # Per child, as `options`: its step count (a Python int for one segment time, as the
@@ -336,10 +341,11 @@ def _advance(
         """The children of node rows: their ends, pauses, whether each is valid, whether it
         hits, and the point each is made from."""
 
-        def one(q, t, previous, control, count):
-            # Turning the bevel takes a pause: the tip holds its state, the tissue moves on.
+        def one(q, t, previous, control, duty, count):
+            # Turning the bevel takes a pause: the tip holds its state, the tissue moves on. A
+            # straight (duty 1) child turns nothing.
             before = needle.side_control(previous, jnp.zeros_like(previous))
-            pause = needle.rotation_pause(before, control).astype(dtype)
+            pause = jnp.where(duty < 1, needle.rotation_pause(before, control), 0.0).astype(dtype)
             path = propagate(psi, needle, control, q, t + pause, steps=length, count=count if durations > 1 else length)
             hit, first = goal_test(path, problem)
             cut = jnp.where(hit, first, path.t.shape[0] - 1)
@@ -348,13 +354,14 @@ def _advance(
             end = jnp.concatenate([path.canonical[cut], path.position[cut], path.t[cut][None]])
             return end, pause, valid(path, problem), hit, cut
 
-        every = jax.vmap(one, in_axes=(None, None, None, 0, 0))  # children of one node
-        return jax.vmap(every, in_axes=(0, 0, 0, None, None))(
-            rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options.control, counts
+        every = jax.vmap(one, in_axes=(None, None, None, 0, 0, 0))  # children of one node
+        return jax.vmap(every, in_axes=(0, 0, 0, None, None, None))(
+            rows[:, columns.state], rows[:, columns.time], rows[:, columns.bevel], options.control, options.duty, counts
         )
 
     m = batch * width  # the most nodes one step adds
     bevel = jnp.tile(options.side, batch)
+    child_duty = jnp.tile(options.duty, batch)
     child_segment = jnp.tile(options.segment, batch).astype(dtype)
 
     def free_rows():
@@ -389,7 +396,7 @@ def _advance(
         reach = jnp.where(hit[:, None], jnp.inf, child_end[:, columns.position])
         flags = [
             jnp.repeat(pick, width).astype(dtype), bevel, pause, jnp.zeros_like(bevel), hit.astype(dtype),
-            child_segment, cut.reshape(-1).astype(dtype),
+            child_segment, cut.reshape(-1).astype(dtype), child_duty,
         ]  # fmt: skip
         new = jnp.concatenate([child_end, jnp.stack(flags, axis=1), reach], axis=1)
         match = grown[None, :] & (order[None, :] - 1 == jnp.arange(m)[:, None])  # row r: the r-th new node
@@ -501,6 +508,7 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
         parent=nodes[:, columns.parent].astype(jnp.int32),
         bevel=nodes[:, columns.bevel],
         pause=nodes[:, columns.pause],
+        duty=nodes[:, columns.duty],
         segment=nodes[:, columns.segment].astype(jnp.int32),
         cut=nodes[:, columns.cut].astype(jnp.int32),
         expanded=nodes[:, columns.expanded] > 0,
@@ -736,15 +744,16 @@ def _extract(tree: Tree, needle: Any) -> Plan:
 
     def merge(carry):
         # Edge i leads from ordered[i - 1] to ordered[i]. A segment that does not continue
-        # the run before starts one: its rotation pause a row (0, pause, 1) first, then the
-        # run's own row (side, duration, 0), rewritten as the run grows (duration = its last
-        # node's time - its start - the pause).
+        # the run before (another side, or another duty) starts one: its rotation pause a
+        # row (0, pause, 1, 0) first, then the run's own row (side, duration, 0, duty),
+        # rewritten as the run grows (duration = its last node's time - its start - the pause).
         i, controls, rows, run_row, start, pause, side = carry
         node, before = ordered[i], ordered[i - 1]
-        fresh = (i == 1) | ~needle.continues(side, tree.bevel[node])
+        duty = tree.duty[node]
+        fresh = (i == 1) | ~needle.continues(side, tree.bevel[node]) | (duty != controls[run_row, 3])
         paused = fresh & (tree.pause[node] > 0)
         zero = jnp.zeros((), dtype)
-        pause_row = jnp.where(paused, jnp.stack([zero, tree.pause[node], jnp.ones((), dtype)]), controls[rows])
+        pause_row = jnp.where(paused, jnp.stack([zero, tree.pause[node], jnp.ones((), dtype), zero]), controls[rows])
         controls = jax.lax.dynamic_update_index_in_dim(controls, pause_row, rows, 0)
         rows = rows + paused
         run_row = jnp.where(fresh, rows, run_row)
@@ -752,7 +761,7 @@ def _extract(tree: Tree, needle: Any) -> Plan:
         start = jnp.where(fresh, tree.time[before], start)
         pause = jnp.where(fresh, tree.pause[node], pause)
         side = jnp.where(fresh, tree.bevel[node], side)  # the run's: a 3D run rolls at its start only
-        row = jnp.stack([side, tree.time[node] - start - pause, zero])
+        row = jnp.stack([side, tree.time[node] - start - pause, zero, duty])
         controls = jax.lax.dynamic_update_index_in_dim(controls, row, run_row, 0)
         return i + 1, controls, rows, run_row, start, pause, side
 
@@ -760,7 +769,7 @@ def _extract(tree: Tree, needle: Any) -> Plan:
     _, controls, count, *_ = jax.lax.while_loop(
         lambda carry: carry[0] < depth,
         merge,
-        (jnp.int32(1), jnp.zeros((2 * capacity, 3), dtype), jnp.int32(0), jnp.int32(0), zero, zero, zero),
+        (jnp.int32(1), jnp.zeros((2 * capacity, 4), dtype), jnp.int32(0), jnp.int32(0), zero, zero, zero),
     )
     found = tree.best >= 0
     goal = jnp.maximum(tree.best, 0)
@@ -769,6 +778,7 @@ def _extract(tree: Tree, needle: Any) -> Plan:
         controls=controls[:, :2],
         count=count,
         pause=controls[:, 2] > 0,
+        duty=controls[:, 3],
         reach_time=jnp.where(found, tree.time[goal], jnp.nan),
         final_canonical=jnp.where(found, tree.canonical[goal], jnp.nan),
         nodes=ordered.astype(jnp.int32),

@@ -1,11 +1,64 @@
-"""What every figure family shares: writing figures and animations to files, and the pauses
-of a trajectory (planar bevel 0, spatial `insert = 0`: `Controls.inserting` says which)."""
+"""What every figure family shares: writing figures and animations to files, the pauses
+of a trajectory (planar bevel 0, spatial `insert = 0`: `Controls.inserting` says which),
+and the line style of a duty-cycled segment."""
 
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+
+def duty_style(duty: float) -> str:
+    """The line style of a segment of duty cycle `duty`: solid at the full curvature, dashed
+    when duty-cycled, dotted when straight (duty 1).
+
+    Args:
+        duty: in [0, 1].
+
+    Returns:
+        A matplotlib line style.
+    """
+    return "-" if duty <= 0 else (":" if duty >= 1 else "--")
+
+
+def duty_runs(control, count: int) -> list[tuple[int, int, float]]:
+    """The runs of a saved trace whose segments share a duty cycle: `(first, last, duty)`,
+    point indices inclusive, each run from the point its first segment starts at.
+
+    Args:
+        control: the trace's per-point control (`TipPath.control`: each point's is the
+            segment's that led to it), with an optional `duty`.
+        count: points in the trace.
+
+    Returns:
+        The runs, in order; one run of duty 0 without a duty.
+    """
+    if getattr(control, "duty", None) is None or count < 2:
+        return [(0, count - 1, 0.0)]
+    duty = np.asarray(control.duty)[:count]
+    runs, first = [], 0
+    for i in range(2, count):
+        if duty[i] != duty[i - 1]:
+            runs.append((first, i - 1, float(duty[i - 1])))
+            first = i - 1
+    return runs + [(first, count - 1, float(duty[count - 1]))]
+
+
+def duty_legend(duties, **line) -> list:
+    """Legend handles for the duty cycles other than 0 in `duties` (one per line style).
+
+    Args:
+        duties: the duty cycles drawn.
+        **line: the handles' other line properties (colour, width).
+
+    Returns:
+        Matplotlib `Line2D` handles.
+    """
+    styles = {duty_style(u): u for u in duties if u > 0}
+    names = {"--": "duty-cycled", ":": "straight (duty 1)"}
+    return [Line2D([], [], linestyle=s, label=names[s], **line) for s in sorted(styles, reverse=True)]
 
 
 def pauses(trajectory) -> list[tuple[float, float]]:

@@ -9,7 +9,9 @@ from matplotlib.figure import Figure
 
 from .. import Workspace
 from .._geometry import FAR
+from . import spatial
 from ._plans import tree_figure
+from ._plans3d import tree_figure3
 from ._scene import pause_intervals, save_motion
 
 
@@ -79,8 +81,9 @@ def landscape_figure(landscape: dict, chosen: dict) -> Figure:
 
 def save_optimization(run, path, edges, directory) -> list[Path]:
     """Write `objective.png`, `landscape.png`, and the returned insertion's `snapshots.png`
-    and `insertion.gif` (mode `"plan"`: also the chosen candidate's `tree.png`). A 3D aim
-    writes `objective.png` and the 3D rollout's figures (`spatial.save_simulation`) instead.
+    and `insertion.gif` (mode `"plan"`: also the chosen candidate's `tree.png`). A 3D
+    scenario writes `objective.png`, the tree (mode `"plan"`) and the 3D rollout's figures
+    (`spatial.save_simulation`) instead.
 
     Args:
         run: an `OptimizeRun`.
@@ -100,15 +103,14 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
         plt.close(fig)
         written.append(directory / "objective.png")
     if run.plan is not None:
-        fig = tree_figure(run.plan, run.problem, edges)
+        draw_tree = tree_figure3 if run.scenario.dimension == 3 else tree_figure
+        fig = draw_tree(run.plan, run.problem, edges)
         fig.savefig(directory / "tree.png", dpi=110)
         plt.close(fig)
         written.append(directory / "tree.png")
     if run.insertion is None:
         return written
     if run.scenario.dimension == 3:  # the 3D rollout's own figures; the landscape is the planar angle's
-        from . import spatial
-
         psi, needle = run.scenario.tissue_map(), run.scenario.needle()
         trajectory = needle.trajectory(psi, path)
         return written + spatial.save_simulation(trajectory, psi, needle, directory, space=run.space)

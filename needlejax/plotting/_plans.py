@@ -8,6 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .._geometry import FAR
+from ._common import duty_legend, duty_style
 from ._scene import pause_intervals, save_motion
 
 
@@ -50,13 +51,19 @@ def tree_figure(plan, problem, edges) -> Figure:
     count = int(tree.count)
     fig, ax = plt.subplots(figsize=(7, 7))
     _draw_workspace(ax, problem.workspace)
+    duty = np.asarray(tree.duty)
     if count > 1:
         arcs = np.asarray(edges.position)
-        for arc in arcs[1:count]:
-            ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6)
+        for node, arc in enumerate(arcs[1:count], start=1):
+            style = duty_style(duty[node])
+            ax.plot(arc[:, 0], arc[:, 1], color="tab:red", linewidth=0.5, alpha=0.6, linestyle=style)
         for node in np.asarray(plan.nodes)[1:]:
             if node > 0:
-                ax.plot(arcs[node][:, 0], arcs[node][:, 1], color="tab:blue", linewidth=2.5)
+                style = duty_style(duty[node])
+                ax.plot(arcs[node][:, 0], arcs[node][:, 1], color="tab:blue", linewidth=2.5, linestyle=style)
+        handles = duty_legend(duty[1:count], color="0.3")
+        if handles:  # duty-cycled edges are dashed, straight ones dotted
+            ax.legend(handles=handles, loc="best", fontsize=8)
     x, y, angle = np.asarray(tree.canonical[0])[:3]
     ax.plot(x, y, "bo")
     ax.plot([x, x + 3 * np.cos(angle)], [y, y + 3 * np.sin(angle)], "r--", linewidth=1.5)

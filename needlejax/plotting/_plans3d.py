@@ -3,7 +3,7 @@ in canonical space, the plan in both spaces, snapshots in real space and an anim
 the obstacles and the target where the tissue has moved them."""
 
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -13,19 +13,21 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import needle_body
-from ._common import save_figures, write_gif
+from ._common import duty_legend, duty_style, save_figures, write_gif
 from .spatial import _equal_aspect, _scene, _valid, tip_trace
 
 _body = eqx.filter_jit(needle_body)  # one compilation for every snapshot and frame
 
 
 class _Trace(NamedTuple):
-    """A re-simulated plan as `tip_trace` reads it: times, tip positions in both spaces."""
+    """A re-simulated plan as `tip_trace` reads it: times, tip positions in both spaces,
+    and each point's control (its duty cycle draws the line style)."""
 
     t: np.ndarray
     position: np.ndarray
     real_position: np.ndarray
     valid: np.ndarray
+    control: Any
 
 
 @eqx.filter_jit
@@ -35,7 +37,7 @@ def _real_positions(psi, position, t):
 
 def _trace(path, psi) -> _Trace:
     real = _real_positions(psi, path.position, path.t)
-    return _Trace(*(np.asarray(a) for a in (path.t, path.position, real, path.valid)))
+    return _Trace(*(np.asarray(a) for a in (path.t, path.position, real, path.valid)), path.control)
 
 
 def _box_edges(bounds, density: int = 12) -> np.ndarray:
@@ -96,19 +98,28 @@ def tree_figure3(plan, problem, edges) -> Figure:
     ax = fig.add_subplot(projection="3d")
     _draw_scene(ax, scene, [grid for grid, _, _ in scene], box)
     arcs = np.asarray(edges.position)
-    if count > 1:  # one line, the arcs apart by NaN gaps: thousands of 3D lines take seconds to draw
-        gaps = np.full((count - 1, 1, 3), np.nan)
-        joined = np.concatenate([arcs[1:count], gaps], axis=1).reshape(-1, 3)
-        ax.plot(*joined.T, color="tab:red", linewidth=0.4, alpha=0.5, label="tree")
-    for k, node in enumerate(n for n in np.asarray(plan.nodes)[1:] if n > 0):
-        ax.plot(*arcs[node].T, color="tab:blue", linewidth=2.5, label="plan" if k == 0 else None)
+    duty = np.asarray(tree.duty)
+    styles = np.array([duty_style(u) for u in duty[:count]])
+    for style in dict.fromkeys(styles[1:]):  # one line a style, the arcs apart by NaN gaps:
+        # thousands of 3D lines take seconds to draw
+        picked = arcs[1:count][styles[1:] == style]
+        gaps = np.full((picked.shape[0], 1, 3), np.nan)
+        joined = np.concatenate([picked, gaps], axis=1).reshape(-1, 3)
+        label = "tree" if style == "-" or "-" not in styles[1:] else None
+        ax.plot(*joined.T, color="tab:red", linewidth=0.4, alpha=0.5, linestyle=style, label=label)
+    path_nodes = [n for n in np.asarray(plan.nodes)[1:] if n > 0]
+    named = next((n for n in path_nodes if styles[n] == "-"), path_nodes[0] if path_nodes else None)
+    for node in path_nodes:  # a solid arc names the plan
+        label = "plan" if node == named else None
+        ax.plot(*arcs[node].T, color="tab:blue", linewidth=2.5, linestyle=styles[node], label=label)
     entry = np.asarray(tree.canonical[0])
     ax.scatter(*entry[:3], color="C0", s=30, label="entry", depthshade=False)
     ax.quiver(*entry[:3], *(3 * entry[3:6] / np.linalg.norm(entry[3:6])), color="r", linewidth=1.2)
     _equal_aspect(ax, box)
     status = f"found, reach time {float(plan.reach_time):.4g} s" if bool(plan.found) else "not found"
     ax.set_title(f"RRT in canonical space: {count} nodes, {int(tree.drawn)} samples; {status}", fontsize=10)
-    ax.legend(loc="upper left", fontsize=8)
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=handles + duty_legend(duty[1:count], color="0.3"), loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 
 from .. import AbstractNeedle, needle_body, spatial
 from .._custom_types import TissueMap
-from ._common import insertion_length_figure, pauses, save_figures, write_gif
+from ._common import duty_legend, duty_runs, duty_style, insertion_length_figure, pauses, save_figures, write_gif
 
 __all__ = [
     "animated", "body_figure", "curvature_figure", "insertion_length_figure", "lattice", "pauses", "save_simulation",
@@ -101,7 +101,12 @@ def tip_trace(trajectory: Trajectory, *, psi: TissueMap | None = None, space=Non
     ):
         ax = fig.add_subplot(1, 2, column + 1, projection="3d")
         xyz = _valid(trajectory, points)
-        ax.plot(*xyz.T, color="C0", linewidth=1.6, label="tip trace")
+        runs = duty_runs(trajectory.control, len(xyz))
+        named = next((k for k, run in enumerate(runs) if run[2] == 0), 0)  # a solid run names the trace
+        for k, (first, last, duty) in enumerate(runs):
+            # Duty-cycled segments dashed, straight ones dotted (`duty_style`).
+            label = "tip trace" if k == named else None
+            ax.plot(*xyz[first : last + 1].T, color="C0", linewidth=1.6, linestyle=duty_style(duty), label=label)
         ax.scatter(*xyz[0], color="C2", s=30, label="entry", depthshade=False)
         ax.scatter(*xyz[-1], color="C3", s=30, label="end", depthshade=False)
         grids, labelled = [], set()
@@ -115,7 +120,8 @@ def tip_trace(trajectory: Trajectory, *, psi: TissueMap | None = None, space=Non
             grids.append(grid)
         _equal_aspect(ax, xyz, *grids)
         ax.set_title(title)
-        ax.legend(loc="upper left", fontsize=8)
+        handles, _ = ax.get_legend_handles_labels()
+        ax.legend(handles=handles + duty_legend([u for *_, u in runs], color="C0"), loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -49,8 +49,11 @@ from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
 OPTIMIZE_SOLVER = FixedStep(64)
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
-ENTRY_VALUES = ("entry.angle", "entry.time", "entry.along")
+ENTRY_VALUES = ("entry.angle", "entry.direction", "entry.time", "entry.along")
 """The free values that move the entry (the candidates of mode `"plan"`)."""
+ROLL_VALUES = ("entry.roll", "insertion.rolls")
+"""The free values that turn a 3D plan's rolls: mode `"plan"` refines them, the planner's
+rolls their start."""
 
 
 @dataclasses.dataclass
@@ -216,15 +219,23 @@ def _rows(controls: Controls) -> list[list[float]]:
     return [[int(b), float(d)] for b, d in zip(bevel, duration, strict=True) if d > 0]
 
 
+def _duties(controls) -> np.ndarray:
+    """Each row's duty cycle (zeros for controls without one)."""
+    return np.zeros(np.shape(controls.duration)) if controls.duty is None else np.asarray(controls.duty)
+
+
 def _segments(controls: spatial.Controls) -> list[dict[str, float]]:
     """3D controls in `[insertion]` form: the inserting segments, rolls wrapped to (-π, π];
     the pauses before rolls are the needle's `rotation_time`'s, which `simulate` adds back."""
-    rows = zip(
-        *(np.asarray(a) for a in (controls.roll, controls.spin, controls.duration, controls.insert)), strict=True
-    )
+    columns = (controls.roll, controls.spin, controls.duration, controls.insert, _duties(controls))
     return [
-        {"roll": float(math.pi - (math.pi - r) % (2 * math.pi)), "spin": float(w), "duration": float(d)}
-        for r, w, d, inserting in rows
+        {
+            "roll": float(math.pi - (math.pi - r) % (2 * math.pi)),
+            "spin": float(w),
+            "duty": float(u),
+            "duration": float(d),
+        }
+        for r, w, d, inserting, u in zip(*(np.asarray(a) for a in columns), strict=True)
         if inserting and d > 0
     ]
 
@@ -276,6 +287,9 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     else:
         result["entry"] = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
         result |= {"controls": _rows(insertion.controls), "reach_time": reach}
+        duty = _duties(insertion.controls)[np.asarray(insertion.controls.duration) > 0]
+        if np.any(duty != 0):  # as `plan`'s: one duty per controls row
+            result["duties"] = [float(u) for u in duty]
         result |= {"final_canonical": floats(final), "final_real": floats(real)}
     result["entry"]["time"] = float(insertion.entry_time)
     return result | {
@@ -364,10 +378,24 @@ def _why_not(finite, checks) -> str:
     return "; ".join(misses) or "no start is feasible, clear and in the target at once"
 
 
+def _candidate_insertions(needle, plans, entries, times) -> Insertion:
+    """Every candidate's plan as an `Insertion`, its rows the needle's controls
+    (`AbstractNeedle.plan_controls`) padded with zero-length rows to a multiple of
+    `VERIFY_BUCKET` (on the host: one verification compiles for them all)."""
+    counts = np.asarray(plans.count)
+    size = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
+    rows, pause, duty = (np.array(a[:, :size]) for a in (plans.controls, plans.pause, plans.duty))
+    unused = np.arange(size)[None, :] >= counts[:, None]
+    rows[unused], pause[unused], duty[unused] = 0.0, False, 0.0
+    controls = jax.vmap(needle.plan_controls)(*(jnp.asarray(a) for a in (rows[..., 0], rows[..., 1], pause, duty)))
+    return Insertion(entries, times, controls)
+
+
 def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     scenario.require_planning()
     problem, config = scenario.planning_problem(), scenario.planner_config()
     psi, needle, space = problem.tissue, problem.needle, problem.workspace
+    size = space.dimension
     # Twice the planner's clearance: the refined path, whose penalty lets it graze that
     # margin, still keeps the clearance itself.
     objective = Objective(
@@ -375,13 +403,14 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     )
     entry_names = [name for name in settings["free"] if name in ENTRY_VALUES]
     count = settings["starts"]
-    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), Controls(jnp.zeros(1), jnp.zeros(1)))
+    one = needle.plan_controls(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool))
+    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), one)
     if entry_names:
         draws = _freedom(settings, entry_names)
         z = draws.draw(jax.random.key(settings["seed"]), origin, count)
         candidates = jax.vmap(lambda z: draws.apply(z, origin))(z)
         entries, times = candidates.entry, candidates.entry_time
-    else:  # only the durations are free: the candidates differ by their samples alone
+    else:  # only the durations (or rolls) are free: the candidates differ by their samples alone
         entries, times = jnp.tile(problem.entry, (count, 1)), jnp.full(count, origin.entry_time)
     # Candidate 0 is the file's own entry and seed: it plans what `needlejax plan` plans.
     keys = jax.vmap(lambda i: jax.random.fold_in(problem.key, i))(jnp.arange(count))
@@ -392,15 +421,13 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     phase("plan")
     start = time.perf_counter()
     plans = ready(executable(problem, entries, times, keys, config))
-    found, counts = np.asarray(plans.found), np.asarray(plans.count)
-    rows = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
-    padded = np.array(plans.controls[:, :rows])
-    padded[np.arange(rows)[None, :] >= counts[:, None]] = 0.0
-    insertions = Insertion(entries, times, Controls(jnp.asarray(padded[..., 0]), jnp.asarray(padded[..., 1])))
+    found = np.asarray(plans.found)
+    insertions = _candidate_insertions(needle, plans, entries, times)
     phase("verify")
     checks = _verify(psi, needle, insertions, space)
     ok = found & np.asarray(checks.ok)
-    refine = _freedom(settings, [*entry_names, "insertion.durations"])
+    turns = [name for name in settings["free"] if name in (*ROLL_VALUES, "insertion.duties")]
+    refine = _freedom(settings, [*entry_names, *turns, "insertion.durations"])
     if not ok.any():
         best = int(np.argmin(np.asarray(plans.tree.closest)))
         insertion, check = _take(insertions, best), _take(checks, best)
@@ -408,8 +435,10 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
             scenario, insertion, check, space, objective, "plan", count, 0, np.zeros(0),
             (compile_seconds, time.perf_counter() - start),
         )  # fmt: skip
-        empty = ("reach_time", "final_canonical", "final_real", "target_distance", "clearance")
-        result |= {"controls": []} | dict.fromkeys(empty)
+        # Nothing to report but the entry: `plan`'s not-found keys (docs/cli.md).
+        ends = ("final",) if size == 3 else ("final_canonical", "final_real")
+        result |= {"segments" if size == 3 else "controls": []}
+        result |= dict.fromkeys(("reach_time", *ends, "target_distance", "clearance"))
         result["reason"] = (
             f"none of the {count} candidate entries gave a verified plan "
             f"(planned: {int(found.sum())}; the closest tree came {float(np.min(np.asarray(plans.tree.closest))):.3g} cm)"
@@ -426,7 +455,7 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
 
     def distance(check):
-        return float(np.linalg.norm(np.asarray(check.final_canonical)[:2] - np.asarray(objective.center)))
+        return float(np.linalg.norm(np.asarray(check.final_canonical)[:size] - np.asarray(objective.center)))
 
     # Refined means verified, nearer the centre, and as clear as the planner asks (or as
     # the unrefined plan was, if that was less).

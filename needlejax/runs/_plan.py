@@ -41,9 +41,10 @@ def _padded(summary: "PlanSummary", needle: AbstractNeedle) -> Any:
     compilations)."""
     count = int(summary.count)
     size = max(VERIFY_BUCKET, -(-count // VERIFY_BUCKET) * VERIFY_BUCKET)
-    rows, pause = np.zeros((size, 2)), np.zeros(size, bool)
+    rows, pause, duty = np.zeros((size, 2)), np.zeros(size, bool), np.zeros(size)
     rows[:count], pause[:count] = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
-    return needle.plan_controls(jnp.asarray(rows[:, 0]), jnp.asarray(rows[:, 1]), jnp.asarray(pause))
+    duty[:count] = np.asarray(summary.duty)[:count]
+    return needle.plan_controls(*(jnp.asarray(a) for a in (rows[:, 0], rows[:, 1], pause, duty)))
 
 
 class PlanSummary(NamedTuple):
@@ -60,6 +61,8 @@ class PlanSummary(NamedTuple):
     """Rows of `controls` in use."""
     pause: Bool[Array, " 2C"]
     """Which rows are bevel-rotation pauses (`Plan.pause`)."""
+    duty: Float[Array, " 2C"]
+    """Each row's duty cycle (`Plan.duty`)."""
     reach_time: Float[Array, ""]
     """When the tip reaches the target, s (NaN when not found)."""
     final_canonical: Float[Array, " n"]
@@ -76,7 +79,7 @@ class PlanSummary(NamedTuple):
         """The summary of a `Plan` (traced or not)."""
         tree = planned.tree
         return cls(
-            planned.found, tree.stop, planned.controls, planned.count, planned.pause, planned.reach_time,
+            planned.found, tree.stop, planned.controls, planned.count, planned.pause, planned.duty, planned.reach_time,
             planned.final_canonical, tree.drawn, tree.count, tree.closest,
         )  # fmt: skip
 
@@ -85,10 +88,10 @@ def plan_json(summary: PlanSummary, dimension: int = 2) -> dict:
     """`plan --json`'s fields of one plan (docs/cli.md), before `verify` fills in the real
     end (`final_real`, or `final.real` in 3D).
 
-    A 3D plan gives `segments` in `[insertion]` form (`roll`,
-    `duration`; no pause rows: `simulate` puts them back from `needle.rotation_time`) in
-    place of `controls`, and `final` with its `canonical` frame in place of
-    `final_canonical`/`final_real`.
+    A 3D plan gives `segments` in `[insertion]` form (`roll`, `duty`, `duration`; no pause
+    rows: `simulate` puts them back from `needle.rotation_time`) in place of `controls`, and
+    `final` with its `canonical` frame in place of `final_canonical`/`final_real`. A planar
+    plan with any duty cycle other than 0 adds `duties`, one per `controls` row.
 
     Args:
         summary: one plan's `PlanSummary` (no leading axis).
@@ -100,15 +103,18 @@ def plan_json(summary: PlanSummary, dimension: int = 2) -> dict:
     found = bool(summary.found)
     count = int(summary.count)
     rows, pause = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
+    duty = np.asarray(summary.duty)[:count]
     result = {"status": "found" if found else "not_found", "stop": Stop(int(summary.stop)).name}
     if dimension == 3:
         result["segments"] = [
-            {"roll": float(roll), "duration": float(duration)}
-            for (roll, duration), paused in zip(rows, pause, strict=True)
+            {"roll": float(roll), "duty": float(u), "duration": float(duration)}
+            for (roll, duration), paused, u in zip(rows, pause, duty, strict=True)
             if not paused
         ]
     else:
         result["controls"] = [[int(bevel), float(duration)] for bevel, duration in rows]
+        if np.any(duty != 0):
+            result["duties"] = [float(u) for u in duty]
     result |= {
         "reach_time": float(summary.reach_time) if found else None,
         "iterations": int(summary.drawn),

@@ -17,7 +17,7 @@ from .._planning.problem import PlannerConfig, PlanningProblem
 from .._rollout import Adaptive, FixedStep, Solver
 from .._tissue import TissueMap
 from ._maps import resolve_map, static_parameters
-from ._schema import _SCHEMA, _SEGMENT_3D, ScenarioError, _is_number, _max_steps
+from ._schema import _SCHEMA, _SEGMENT_3D, _SPATIAL, ScenarioError, _is_number, _max_steps
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,8 @@ class Scenario:
 
     def parameters(self) -> dict[str, float]:
         """Every scalar a rollout depends on smoothly, by dotted path: entry.x/y/angle/time,
-        needle.curvature/speed, numeric tissue parameters, insertion.segments.N.duration.
+        needle.curvature/speed, numeric tissue parameters, insertion.segments.N.duration and
+        .duty (3D also .roll and .spin).
         These are what `--grad` and `--sweep` may name."""
         values: dict[str, float] = {}
         for section in ("entry", "needle"):
@@ -74,9 +75,9 @@ class Scenario:
         for key, value in tissue.items():
             if key != "map" and key not in static and _is_number(value):
                 values[f"tissue.{key}"] = float(value)
-        keys = _SEGMENT_3D if self.dimension == 3 else ("duration",)
+        keys = _SEGMENT_3D if self.dimension == 3 else ("duration", "duty")
         for index, segment in enumerate(self.data.get("insertion", {}).get("segments", [])):
-            values.update({f"insertion.segments.{index}.{key}": float(segment[key]) for key in keys})
+            values.update({f"insertion.segments.{index}.{key}": float(segment.get(key, 0.0)) for key in keys})
         return values
 
     def planning_parameters(self) -> dict[str, float]:
@@ -162,12 +163,13 @@ class Scenario:
             return self._problem3(needle, merged, values, set(varying))
         entry = self._entry(merged)
         segments = self.data["insertion"]["segments"]
-        ctrl = Controls(
-            bevel=jnp.asarray([float(s["bevel"]) for s in segments]),
-            duration=jnp.stack(
-                [jnp.asarray(merged[f"insertion.segments.{i}.duration"], dtype=float) for i in range(len(segments))]
-            ),
-        )
+
+        def column(key):
+            return jnp.stack(
+                [jnp.asarray(merged[f"insertion.segments.{i}.{key}"], dtype=float) for i in range(len(segments))]
+            )
+
+        ctrl = Controls(jnp.asarray([float(s["bevel"]) for s in segments]), column("duration"), column("duty"))
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
     def _entry(self, merged: Mapping[str, Any]) -> Any:
@@ -191,7 +193,7 @@ class Scenario:
             return jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.{key}"], dtype=float) for i in range(count)])
 
         duration = column("duration")
-        ctrl = spatial.Controls(column("roll"), column("spin"), duration, jnp.ones_like(duration))
+        ctrl = spatial.Controls(column("roll"), column("spin"), duration, jnp.ones_like(duration), column("duty"))
         if self.data["needle"]["rotation_time"] > 0:
             # A pause where a segment rolls, or may (its roll is given as a value: swept, traced).
             rolls = [s["roll"] != 0 or f"insertion.segments.{i}.roll" in varying for i, s in enumerate(segs)]
@@ -254,12 +256,15 @@ class Scenario:
         return PlannerConfig(
             iterations=settings["iterations"], batch=settings["batch"], stop=settings["stop"],
             goal=settings["goal"], steps=settings["steps"], max_steps=_max_steps(settings), capacity=settings["capacity"],
-            rolls=settings["rolls"],
+            rolls=settings["rolls"], duties=tuple(settings["duties"]),
         )  # fmt: skip
 
     def optimize_settings(self) -> dict[str, Any]:
-        """Every `[optimize]` key, defaults filled in (the section may be absent)."""
-        defaults = {key: copy.deepcopy(default) for key, (_, default) in _SCHEMA["optimize"].items()}
+        """Every `[optimize]` key, defaults filled in (the section may be absent). A 3D
+        scenario's `free` defaults to `["entry.direction"]`, a planar one's to
+        `["entry.angle"]`."""
+        schema = (_SPATIAL if self.dimension == 3 else _SCHEMA)["optimize"]
+        defaults = {key: copy.deepcopy(default) for key, (_, default) in schema.items()}
         return defaults | self.data.get("optimize", {})
 
     def target_center(self) -> list[float]:

@@ -86,6 +86,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "steps": ("an integer", _default(PlannerConfig, "steps")),
         "capacity": ("an integer", _default(PlannerConfig, "capacity")),
         "rolls": ("an integer", _default(PlannerConfig, "rolls")),
+        "duties": ("a list of duty cycles in [0, 1]", list(_default(PlannerConfig, "duties"))),
     },
     "solver": {
         "method": (_choices(SOLVER_METHODS), None),
@@ -127,8 +128,13 @@ _WORKSPACE_3D: dict[str, tuple[str, Any]] = {
     "spheres": ("a list of {center, radius} tables", []),
     "capsules": ("a list of {a, b, radius} tables", []),
 }
-_SEGMENT_2D = ("bevel", "duration")
-_SEGMENT_3D = ("duration", "roll", "spin")
+_OPTIMIZE_3D: dict[str, tuple[str, Any]] = _SCHEMA["optimize"] | {
+    "free": ("a non-empty list of free values", ["entry.direction"]),
+}
+_SPATIAL = {"entry": _ENTRY_3D, "target": _TARGET_3D, "workspace": _WORKSPACE_3D, "optimize": _OPTIMIZE_3D}
+"""The sections whose keys differ in a 3D scenario."""
+_SEGMENT_2D = ("bevel", "duration", "duty")
+_SEGMENT_3D = ("duration", "roll", "spin", "duty")
 
 
 def _did_you_mean(name: str, known) -> str:

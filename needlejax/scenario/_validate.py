@@ -24,14 +24,13 @@ from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
 from ._maps import map_parameters, resolve_map
 from ._scenario import Scenario
 from ._schema import (
-    _ENTRY_3D,
     _NUMBER,
     _REQUIRED,
     _SCHEMA,
     _SECTIONS,
     _SEGMENT_2D,
     _SEGMENT_3D,
-    _TARGET_3D,
+    _SPATIAL,
     _WORKSPACE_3D,
     OPTIMIZE_MODES,
     OPTIMIZERS,
@@ -172,8 +171,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     three = isinstance(data.get("entry"), dict) and "z" in data["entry"]
     if not three and isinstance(data.get("entry"), dict) and {"direction", "bevel"} & set(data["entry"]):
         raise fail("entry.z", "a value (this key is required: direction and bevel make a 3D entry)")
-    spatial = {"entry": _ENTRY_3D, "target": _TARGET_3D, "workspace": _WORKSPACE_3D}
-    schemas = {**_SCHEMA, **spatial} if three else _SCHEMA
+    schemas = _SCHEMA | _SPATIAL if three else _SCHEMA
     for section, schema in schemas.items():
         if section not in data:
             continue
@@ -287,7 +285,7 @@ def _check_map(factory, parameters, name, fail, dimension):
 
 
 def _validate_segments(segments, fail, three=False):
-    keys, shape = (_SEGMENT_3D, "{duration, roll, spin}") if three else (_SEGMENT_2D, "{bevel, duration}")
+    keys, shape = (_SEGMENT_3D, "{duration, roll, spin, duty}") if three else (_SEGMENT_2D, "{bevel, duration, duty}")
     if not isinstance(segments, list) or not segments:
         raise fail("insertion.segments", f"a non-empty list of {shape} tables", segments)
     for index, segment in enumerate(segments):
@@ -301,7 +299,7 @@ def _validate_segments(segments, fail, three=False):
                 raise fail(f"{key}.bevel", "no bevel = ±1 in a 3D segment: turn the bevel with roll (rad), spin "
                            "(rad/s)")  # fmt: skip
             if not three and name in _SEGMENT_3D:
-                raise fail(f"{key}.{name}", "a key of a planar segment (bevel, duration); roll and spin belong to "
+                raise fail(f"{key}.{name}", "a key of a planar segment (bevel, duration, duty); roll and spin belong to "
                            "3D scenarios, whose entry has z")  # fmt: skip
             raise fail(f"{key}.{name}", f"a known key of a segment ({', '.join(keys)})" + _did_you_mean(name, keys))
         if three:
@@ -312,6 +310,12 @@ def _validate_segments(segments, fail, three=False):
                                segment[name])  # fmt: skip
         elif "bevel" not in segment or segment["bevel"] not in (1, -1, 0) or isinstance(segment["bevel"], bool):
             raise fail(f"{key}.bevel", "1, -1, or 0 (a pause)", segment.get("bevel"))
+        duty = segment.get("duty", 0.0)
+        if not _is_number(duty) or not 0 <= duty <= 1:
+            raise fail(f"{key}.duty", "a duty cycle in [0, 1] (0: the full curvature, 1: straight)", duty)
+        if three and duty > 0 and segment["spin"] != 0:
+            raise fail(f"{key}.duty", "no duty on a spinning segment (spin ≠ 0): duty cycling is the fast-spin limit",
+                       duty)  # fmt: skip
         duration = segment.get("duration")
         if not _is_number(duration):
             raise fail(f"{key}.duration", "a number of seconds", duration)
@@ -352,10 +356,13 @@ def _validate_planner(table, fail, dimension=2):
     rolls = table.get("rolls")
     if dimension == 2 and rolls not in (None, 2):
         raise fail("planner.rolls", "2 or no value in a planar scenario (its children are the bevels ±1)", rolls)
+    duties = table["duties"]
+    if not isinstance(duties, list) or not all(_is_number(u) for u in duties):
+        raise fail("planner.duties", "a non-empty list of distinct duty cycles in [0, 1]", duties)
     try:  # the limits PlannerConfig itself puts on its counts (they live in int32 arrays)
         PlannerConfig(
             iterations=table["iterations"], batch=table["batch"], stop=table["stop"], goal=table["goal"],
-            steps=table["steps"], capacity=table.get("capacity"), rolls=rolls,
+            steps=table["steps"], capacity=table.get("capacity"), rolls=rolls, duties=tuple(duties),
         )  # fmt: skip
     except InputError as error:
         key = error.argument.removeprefix("PlannerConfig.")
@@ -365,8 +372,6 @@ def _validate_planner(table, fail, dimension=2):
 def _validate_optimize(table, fail, dimension=2):
     if table["mode"] not in OPTIMIZE_MODES:
         raise fail("optimize.mode", _choices(OPTIMIZE_MODES), table["mode"])
-    if dimension == 3 and table["mode"] == "plan":
-        raise fail("optimize.mode", '"aim" in a 3D scenario (mode "plan" refines planar entries only)', table["mode"])
     other = PLANAR_VALUES if dimension == 3 else SPATIAL_VALUES
     names = [name for name in FREE_VALUES if name not in other]
     free = table["free"]
