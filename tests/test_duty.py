@@ -125,3 +125,16 @@ def test_a_planar_duty_cycled_plan_is_checked_independently_and_lists_its_duties
     assert len(result["duties"]) == len(result["controls"]) and 1.0 in result["duties"]
     # Without duty cycling the JSON has no duties (docs/cli.md).
     assert "duties" not in runs.plan_scenario(scenario.load(path)).result
+
+
+@pytest.mark.slow
+def test_the_optimiser_chooses_a_duty_from_the_circle_through_the_target():
+    """Identity tissue, one segment from the origin along +x: the circle through (10, 1)
+    tangent there has radius 50.5 cm, so with κ = 0.05 the duty is 1 − 1/(50.5·0.05)."""
+    base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0, 0.3)]))
+    freedom = nj.Freedom(("insertion.duties", "insertion.durations"))
+    result = nj.aim(nj.Identity(), nj.Needle(0.05, 1.0), base, jnp.array([10.0, 1.0]), freedom, starts=4)
+    best = result.take(result.best())
+    radius = (10.0**2 + 1.0**2) / 2.0
+    assert float(best.insertion.controls.duty[0]) == pytest.approx(1 - 1 / (radius * 0.05), abs=1e-6)
+    assert float(best.insertion.controls.duration[0]) == pytest.approx(radius * math.asin(10.0 / radius), abs=1e-5)
