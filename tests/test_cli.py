@@ -377,6 +377,34 @@ def _replay_scenario(data, entry, segments, tmp_path):
     return replay
 
 
+def _replay_and_check(data, entry, segments, reach_time, tmp_path, *, tolerance):
+    """Replay `segments` from `entry` with `simulate` (adaptive, 1e-10), as a user pastes
+    them, and check the replay by NumPy: it ends at `reach_time`, and every point of a dense
+    re-simulation (RK4, 1,024 steps a segment) is inside the box. Returns the replay's
+    canonical end and those points."""
+    replay = _replay_scenario(data, entry, segments, tmp_path)
+    result, simulated = run_json("simulate", replay)
+    assert result.returncode == 0, result.stderr
+    assert simulated["t"] == pytest.approx(reach_time, abs=tolerance)
+    psi, needle, controls, start, t0 = load(replay).problem()
+    points = np.asarray(nj.simulate_path(psi, needle, controls, start, t0, solver=nj.FixedStep(1024)).position)
+    bounds = np.asarray(data["workspace"]["bounds"])
+    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
+    return np.asarray(simulated["canonical"]["position"]), points
+
+
+def _sphere_and_capsule_gaps(points, workspace):
+    """Each point's distance to the nearest obstacle surface, by NumPy (docs/cli.md's keys)."""
+    gaps = [np.full(len(points), np.inf)]
+    for sphere in workspace.get("spheres", []):
+        gaps.append(np.linalg.norm(points - np.asarray(sphere["center"]), axis=1) - sphere["radius"])
+    for capsule in workspace.get("capsules", []):
+        a, b = np.asarray(capsule["a"]), np.asarray(capsule["b"])
+        s = np.clip((points - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        gaps.append(np.linalg.norm(points - (a + s[:, None] * (b - a)), axis=1) - capsule["radius"])
+    return np.min(gaps, axis=0)
+
+
 @pytest.mark.slow
 def test_optimize_aims_in_3d_and_simulate_replays_the_answer(tmp_path):
     path = ROOT / "scenarios" / "optimize_aim3d.toml"
@@ -426,17 +454,11 @@ def test_optimize_plans_in_3d_from_other_entry_directions(tmp_path):
     assert all(set(s) == {"roll", "spin", "duty", "duration"} for s in output["segments"])
     written = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"objective.png", "tree.png", "tip_trace.png", "insertion.gif", "optimize.json"} <= written
-    scenario = load(path)
-    data = scenario.data
-    replay = _replay_scenario(data, output["entry"], output["segments"], tmp_path)
-    result, simulated = run_json("simulate", replay)
-    assert result.returncode == 0, result.stderr
-    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-9)
-    assert np.linalg.norm(np.asarray(simulated["canonical"]["position"]) - data["target"]["center"]) < 1e-5
-    psi, needle, controls, entry, t0 = load(replay).problem()
-    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
-    bounds = np.asarray(data["workspace"]["bounds"])
-    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
+    data = load(path).data
+    end, points = _replay_and_check(
+        data, output["entry"], output["segments"], output["reach_time"], tmp_path, tolerance=1e-9
+    )
+    assert np.linalg.norm(end - data["target"]["center"]) < 1e-5
     gap = _sphere_and_capsule_gaps(points, data["workspace"]).min()
     assert gap > 0 and abs(gap - output["clearance"]) < 1e-3
     # Kept within 3° of the blocked direction, no candidate plans: the not-found keys of `plan`.
@@ -521,18 +543,6 @@ def test_optimize_bad_input_exits_2(args, key):
 # --- planning in 3D ---------------------------------------------------------------------------
 
 
-def _sphere_and_capsule_gaps(points, workspace):
-    """Each point's distance to the nearest obstacle surface, by NumPy (docs/cli.md's keys)."""
-    gaps = [np.full(len(points), np.inf)]
-    for sphere in workspace.get("spheres", []):
-        gaps.append(np.linalg.norm(points - np.asarray(sphere["center"]), axis=1) - sphere["radius"])
-    for capsule in workspace.get("capsules", []):
-        a, b = np.asarray(capsule["a"]), np.asarray(capsule["b"])
-        s = np.clip((points - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
-        gaps.append(np.linalg.norm(points - (a + s[:, None] * (b - a)), axis=1) - capsule["radius"])
-    return np.min(gaps, axis=0)
-
-
 @pytest.mark.slow
 def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     path = ROOT / "scenarios" / "plan3d_lung.toml"
@@ -545,19 +555,12 @@ def test_plan_in_3d_and_simulate_replays_the_plan(tmp_path):
     written = {p.name for p in (tmp_path / "out").iterdir()}
     assert written == {"plan.json", "tree.png", "plan.png", "snapshots.png", "insertion.gif"}
     # The plan's segments pasted into [insertion]: simulate (adaptive, the file's rotation_time) replays it.
-    scenario = load(path)
-    data = scenario.data
-    replay = _replay_scenario(data, data["entry"], output["segments"], tmp_path)
-    result, simulated = run_json("simulate", replay)
-    assert result.returncode == 0, result.stderr
-    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-6)
-    end = np.asarray(simulated["canonical"]["position"])
+    data = load(path).data
+    end, points = _replay_and_check(
+        data, data["entry"], output["segments"], output["reach_time"], tmp_path, tolerance=1e-6
+    )
     assert np.linalg.norm(end - np.asarray(data["target"]["center"])) <= data["target"]["radius"]
     np.testing.assert_allclose(end, output["final"]["canonical"]["position"], atol=1e-3)  # the planner's RK4
-    psi, needle, controls, entry, t0 = load(replay).problem()
-    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
-    bounds = np.asarray(data["workspace"]["bounds"])
-    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
     assert _sphere_and_capsule_gaps(points, data["workspace"]).min() >= data["planner"].get("clearance", 0.05) / 2
 
 
@@ -575,16 +578,10 @@ def test_duty_cycling_threads_a_window_no_full_curvature_plan_can(tmp_path):
     assert 1.0 in duties and 0.0 in duties  # straight through the window, then a turn onto the nodule
     assert {"tree.png", "plan.png", "snapshots.png", "insertion.gif"} <= {p.name for p in (tmp_path / "out").iterdir()}
     data = load(path).data
-    replay = _replay_scenario(data, data["entry"], output["segments"], tmp_path)
-    result, simulated = run_json("simulate", replay)
-    assert result.returncode == 0, result.stderr
-    assert simulated["t"] == pytest.approx(output["reach_time"], abs=1e-6)
-    end = np.asarray(simulated["canonical"]["position"])
+    end, points = _replay_and_check(
+        data, data["entry"], output["segments"], output["reach_time"], tmp_path, tolerance=1e-6
+    )
     assert np.linalg.norm(end - np.asarray(data["target"]["center"])) <= data["target"]["radius"]
-    psi, needle, controls, entry, t0 = load(replay).problem()
-    points = np.asarray(nj.simulate_path(psi, needle, controls, entry, t0, solver=nj.FixedStep(1024)).position)
-    bounds = np.asarray(data["workspace"]["bounds"])
-    assert np.all(points >= bounds[:3]) and np.all(points <= bounds[3:])
     assert _sphere_and_capsule_gaps(points, data["workspace"]).min() >= data["planner"].get("clearance", 0.05) / 2
 
 
