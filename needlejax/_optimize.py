@@ -28,6 +28,7 @@ from ._custom_types import Scalar, State, TissueMap
 from ._errors import InputError, concrete, finite, fits_in_memory, positive_integer
 from ._geometry import FAR, Polygons
 from ._geometry3d import SpatialObstacles
+from ._needle._controls import duty_of
 from ._needle.base import AbstractNeedle
 from ._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
 from ._results import TipPath
@@ -91,11 +92,6 @@ def _free_duty(controls: Any) -> Bool[Array, " S"]:
     # A spinning 3D segment cannot also be duty-cycled (docs/model3d.md).
     spinning = controls.spin != 0 if hasattr(controls, "spin") else False
     return _free_duration(controls) & ~spinning
-
-
-def _duties(controls: Any) -> Float[Array, " S"]:
-    """Each segment's duty cycle (zeros for controls without one)."""
-    return jnp.zeros_like(controls.duration) if controls.duty is None else controls.duty
 
 
 def _first_inserting(controls: Any) -> Bool[Array, " S"]:
@@ -249,7 +245,7 @@ class Freedom(eqx.Module):
         if "entry.roll" in z or "insertion.rolls" in z:
             controls = self._rolled(z, controls, needle)
         if "insertion.duties" in z:
-            duty = jnp.where(_free_duty(controls), jax.nn.sigmoid(z["insertion.duties"]), _duties(controls))
+            duty = jnp.where(_free_duty(controls), jax.nn.sigmoid(z["insertion.duties"]), duty_of(controls))
             controls = controls._replace(duty=duty)
         return Insertion(entry, jnp.asarray(entry_time, base.entry.dtype), controls)
 
@@ -323,7 +319,7 @@ class Freedom(eqx.Module):
             elif name == "insertion.rolls":
                 z[name] = base.controls.roll
             elif name == "insertion.duties":
-                z[name] = _from_range(_duties(base.controls), jnp.array([0.0, 1.0]))
+                z[name] = _from_range(duty_of(base.controls), jnp.array([0.0, 1.0]))
             else:
                 z[name] = _from_positive(base.controls.duration)
         return z

@@ -3,6 +3,7 @@ defaults build it too (`base.py`), and `planar.py` builds on `base.py`."""
 
 from typing import Any, NamedTuple
 
+import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 
@@ -24,6 +25,18 @@ class Controls(NamedTuple):
     def inserting(self) -> Bool[Array, " segments"]:
         """Whether each segment inserts the needle (bevel ±1, not a pause)."""
         return self.bevel != 0
+
+
+def duty_of(controls: Any) -> Any:
+    """Each segment's duty cycle: `controls.duty`, or zeros for controls without one.
+
+    Args:
+        controls: controls with a `duration` and an optional `duty` field.
+
+    Returns:
+        An array shaped as `controls.duration`.
+    """
+    return jnp.zeros_like(controls.duration) if controls.duty is None else controls.duty
 
 
 def curvature_scale(control: Any) -> Any:

@@ -28,6 +28,7 @@ import numpy as np
 from .._geometry import FAR, Workspace, workspace
 from .._geometry3d import SpatialWorkspace, spatial_workspace
 from .._needle import spatial
+from .._needle._controls import duty_of
 from .._needle.planar import Controls
 from .._optimize import (
     LEAST_SQUARES,
@@ -219,15 +220,10 @@ def _rows(controls: Controls) -> list[list[float]]:
     return [[int(b), float(d)] for b, d in zip(bevel, duration, strict=True) if d > 0]
 
 
-def _duties(controls) -> np.ndarray:
-    """Each row's duty cycle (zeros for controls without one)."""
-    return np.zeros(np.shape(controls.duration)) if controls.duty is None else np.asarray(controls.duty)
-
-
 def _segments(controls: spatial.Controls) -> list[dict[str, float]]:
     """3D controls in `[insertion]` form: the inserting segments, rolls wrapped to (-π, π];
     the pauses before rolls are the needle's `rotation_time`'s, which `simulate` adds back."""
-    columns = (controls.roll, controls.spin, controls.duration, controls.insert, _duties(controls))
+    columns = (controls.roll, controls.spin, controls.duration, controls.insert, duty_of(controls))
     return [
         {
             "roll": float(math.pi - (math.pi - r) % (2 * math.pi)),
@@ -287,7 +283,7 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     else:
         result["entry"] = dict(zip(("x", "y", "angle"), floats(insertion.entry), strict=True))
         result |= {"controls": _rows(insertion.controls), "reach_time": reach}
-        duty = _duties(insertion.controls)[np.asarray(insertion.controls.duration) > 0]
+        duty = np.asarray(duty_of(insertion.controls))[np.asarray(insertion.controls.duration) > 0]
         if np.any(duty != 0):  # as `plan`'s: one duty per controls row
             result["duties"] = [float(u) for u in duty]
         result |= {"final_canonical": floats(final), "final_real": floats(real)}
