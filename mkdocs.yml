@@ -21,6 +21,7 @@ nav:
   - The command line: cli.md
   - The planner: planner.md
   - The optimiser: optimizer.md
+  - Under uncertainty: uncertainty.md
   - Notebooks:
       - The model: notebooks/01_model_tour.ipynb
       - Planning in moving tissue: notebooks/02_planning_in_moving_tissue.ipynb

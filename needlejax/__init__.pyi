@@ -103,5 +103,10 @@ from ._tissue import jacobian as jacobian
 from ._tissue import jacobian_derivative as jacobian_derivative
 from ._tissue import jacobian_rate as jacobian_rate
 from ._tissue import jet as jet
+from ._uncertainty import Draws as Draws
+from ._uncertainty import Noise as Noise
+from ._uncertainty import draw_noise as draw_noise
+from ._uncertainty import perturb as perturb
+from ._uncertainty import wilson_interval as wilson_interval
 
 __version__: str

@@ -1,0 +1,233 @@
+"""Insertions under uncertainty, the first layer (`docs/uncertainty.md`): the noise model as
+a pytree of standard deviations, its standard-normal draws as a pure function of a key,
+one sample's perturbed insertion, and the Wilson interval of an estimated probability.
+
+    noise = nj.Noise(curvature_sd=0.05, angle_sd=0.02, tissue_sd={"amplitude": 0.1})
+    draws = nj.draw_noise(jax.random.key(0), 10_000, segments=2, dimension=2, tissue=("amplitude",))
+    sample = jax.tree.map(lambda leaf: leaf[7], draws)          # the draws of sample 7
+    psi7, needle7, controls7, entry7, t7 = nj.perturb(noise, sample, psi, needle, controls, entry, t0)
+
+The same draws serve every candidate insertion (common random numbers): draw `j` of a
+per-segment noise belongs to the `j`-th inserting segment, pauses taking none.
+"""
+
+import zlib
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._custom_types import ScalarLike, State, TissueMap
+from ._errors import InputError, concrete, finite
+from ._needle.base import AbstractNeedle
+
+WILSON_Z = 1.959963984540054
+"""The standard normal's 97.5 % quantile: a 95 % interval."""
+
+_SOURCES = ("curvature", "angle", "direction", "entry", "time", "duration", "roll")
+"""The draws' sources, each from its own key (`fold_in(key, index)`), so that adding one
+changes none of the others."""
+
+
+class Noise(eqx.Module):
+    """The noise model: standard deviations, all 0 by default (`docs/uncertainty.md`).
+
+    Args:
+        curvature_sd: relative: `κ ← κ·(1 + curvature_sd·z)`, one `z` for the insertion.
+        angle_sd: rad: the planar entry angle `θ ← θ + angle_sd·z`.
+        direction_sd: the 3D entry direction `d ← normalize(d + direction_sd·(z₁e₁ + z₂e₂))`,
+            `e₁` along the bevel's part normal to `d`, `e₂ = d × e₁`.
+        entry_sd: cm: every coordinate of the entry point, one `z` each.
+        time_sd: s: the entry time (the tissue's phase at entry).
+        duration_sd: relative: each inserting segment's duration `d ← d·max(0, 1 + sd·z)`.
+        roll_sd: rad: each 3D segment's roll `φ ← φ + roll_sd·z`, where the nominal roll is
+            not 0.
+        tissue_sd: relative, per named numeric field of the map: `a ← a·(1 + sd·z)`.
+    """
+
+    curvature_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """Relative."""
+    angle_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """rad (planar)."""
+    direction_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """The direction's offset normal to it (3D)."""
+    entry_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """cm, per coordinate."""
+    time_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """s."""
+    duration_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """Relative, per inserting segment."""
+    roll_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    """rad, per rolled segment (3D)."""
+    tissue_sd: dict[str, Array] = eqx.field(default_factory=dict)
+    """Relative, per named numeric field of the map."""
+
+    def __check_init__(self):
+        for name in (*(f"{source}_sd" for source in _SOURCES), *(f"tissue_sd.{k}" for k in self.tissue_sd)):
+            value = getattr(self, name) if "." not in name else self.tissue_sd[name.split(".", 1)[1]]
+            finite(f"Noise.{name}", value, nonnegative=True)
+            if jnp.shape(value) != ():
+                raise InputError(f"Noise.{name}", "one standard deviation (a scalar)", f"shape {jnp.shape(value)}")
+
+
+class Draws(NamedTuple):
+    """Standard normals of the noise sources, for a leading axis of samples (or one sample,
+    without it)."""
+
+    curvature: Float[Array, " N"]
+    """For `curvature_sd`: one a sample."""
+    angle: Float[Array, " N"]
+    """For `angle_sd` (planar)."""
+    direction: Float[Array, "N 2"]
+    """For `direction_sd` (3D): the offset's two coordinates."""
+    entry: Float[Array, "N d"]
+    """For `entry_sd`: one per coordinate of the entry point."""
+    time: Float[Array, " N"]
+    """For `time_sd`."""
+    duration: Float[Array, "N S"]
+    """For `duration_sd`: one per inserting segment, in order (pauses take none)."""
+    roll: Float[Array, "N S"]
+    """For `roll_sd` (3D): one per inserting segment, in order."""
+    tissue: dict[str, Float[Array, " N"]]
+    """For `tissue_sd`: one per named map field."""
+
+
+def draw_noise(key: Array, samples: int, *, segments: int, dimension: int, tissue: tuple[str, ...] = ()) -> Draws:
+    """The standard normals of `samples` samples: a pure function of `key`, each source from
+    a key of its own, so the same key gives the same draws for every insertion.
+
+    Args:
+        key: a JAX PRNG key.
+        samples: how many samples.
+        segments: the most inserting segments any insertion evaluated on these draws has.
+        dimension: the entry point's, 2 or 3.
+        tissue: the map fields `Noise.tissue_sd` names.
+
+    Returns:
+        The `Draws`, each leaf with a leading axis of `samples`.
+
+    Raises:
+        InputError: for a count below 1 or a dimension other than 2 or 3.
+    """
+    for name, value in (("samples", samples), ("segments", segments)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InputError(f"draw_noise: {name}", "a positive integer", value)
+    if dimension not in (2, 3):
+        raise InputError("draw_noise: dimension", "2 or 3", dimension)
+    shapes = {"curvature": (), "angle": (), "direction": (2,), "entry": (dimension,), "time": ()}
+    shapes |= {"duration": (segments,), "roll": (segments,)}
+    normals = {
+        name: jax.random.normal(jax.random.fold_in(key, i), (samples, *shapes[name])) for i, name in enumerate(_SOURCES)
+    }
+    # The map's fields by name, each from a key of its own (a field's draws do not depend on
+    # which other fields are named).
+    tissue_key = jax.random.fold_in(key, len(_SOURCES))
+    named = {name: jax.random.normal(jax.random.fold_in(tissue_key, _name_index(name)), (samples,)) for name in tissue}
+    return Draws(**normals, tissue=named)
+
+
+def _name_index(name: str) -> int:
+    """A stable integer of a field name (not Python's `hash`, which is salted per process)."""
+    return zlib.crc32(name.encode()) % (2**31 - 1)
+
+
+def _unit(v):
+    return v / jnp.linalg.norm(v)
+
+
+def _inserting_index(controls: Any) -> Any:
+    """Each segment's index among the inserting ones (pauses and padding: that of the next)."""
+    inserting = controls.inserting & (controls.duration > 0)
+    return jnp.cumsum(inserting) - 1, inserting
+
+
+def perturb(
+    noise: Noise,
+    draws: Draws,
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
+    entry_time: ScalarLike,
+) -> tuple[TissueMap, AbstractNeedle, Any, State, Array]:
+    """One sample's insertion: the nominal one moved by `noise` times that sample's `draws`
+    (no leading axis). With every standard deviation 0 it is the nominal insertion exactly.
+
+    Args:
+        noise: the standard deviations.
+        draws: one sample's standard normals (`draw_noise`, one row).
+        psi: the tissue map; a named `tissue_sd` field must be one of its numeric fields.
+        needle: the needle (its `curvature` is perturbed).
+        controls: the control sequence (planar or spatial).
+        entry: the canonical entry state (planar `(x, y, θ)` or 3D `(p, t, b)`).
+        entry_time: s.
+
+    Returns:
+        `(psi, needle, controls, entry, entry_time)` of the sample.
+
+    Raises:
+        InputError: for a `tissue_sd` name the map has no numeric field of, more inserting
+            segments than draws, or a noise of the other dimension (`angle_sd` in 3D,
+            `direction_sd` or `roll_sd` in 2D, given as a concrete value other than 0).
+    """
+    planar = jnp.shape(entry) == (3,)
+    for name, wrong in (("angle_sd", not planar), ("direction_sd", planar), ("roll_sd", planar)):
+        value = concrete(getattr(noise, name))
+        if wrong and value is not None and value != 0:
+            kind = "a 3D" if name != "angle_sd" else "a planar"
+            raise InputError(f"Noise.{name}", f"0 for this entry ({name} perturbs {kind} insertion)", value)
+    for name in noise.tissue_sd:
+        field = getattr(psi, name, None)
+        if field is None or not isinstance(field, jax.Array | float | int) or isinstance(field, bool):
+            raise InputError(f"Noise.tissue_sd.{name}", f"a numeric field of the map {type(psi).__name__}", name)
+    needle = eqx.tree_at(lambda n: n.curvature, needle, needle.curvature * (1 + noise.curvature_sd * draws.curvature))
+    for name, sd in noise.tissue_sd.items():
+        psi = eqx.tree_at(
+            lambda m, name=name: getattr(m, name), psi, getattr(psi, name) * (1 + sd * draws.tissue[name])
+        )
+    size = 2 if planar else 3
+    position = entry[:size] + noise.entry_sd * draws.entry
+    if planar:
+        entry = jnp.concatenate([position, entry[2:] + noise.angle_sd * draws.angle])
+    else:
+        direction, bevel = entry[3:6], entry[6:9]
+        e1 = _unit(bevel - jnp.dot(bevel, direction) * direction)
+        e2 = jnp.cross(direction, e1)
+        turned = _unit(direction + noise.direction_sd * (draws.direction[0] * e1 + draws.direction[1] * e2))
+        # Without noise the direction as given, not renormalised (1 ulp away).
+        entry = jnp.concatenate([position, jnp.where(noise.direction_sd > 0, turned, direction), bevel])
+    index, inserting = _inserting_index(controls)
+    count = draws.duration.shape[-1]
+    known = concrete(jnp.sum(inserting))
+    if known is not None and known > count:
+        raise InputError("perturb: draws", f"draws for every inserting segment ({int(known)})", f"{count}")
+    picked = jnp.clip(index, 0, count - 1)
+    factor = jnp.maximum(0.0, 1 + noise.duration_sd * draws.duration[picked])
+    controls = controls._replace(duration=jnp.where(inserting, controls.duration * factor, controls.duration))
+    if hasattr(controls, "roll"):
+        rolled = inserting & (controls.roll != 0)
+        controls = controls._replace(
+            roll=jnp.where(rolled, controls.roll + noise.roll_sd * draws.roll[picked], controls.roll)
+        )
+    return psi, needle, controls, entry, jnp.asarray(entry_time) + noise.time_sd * draws.time
+
+
+def wilson_interval(successes: ScalarLike, samples: ScalarLike, z: float = WILSON_Z) -> tuple[Array, Array]:
+    """The Wilson score interval of a binomial proportion (95 % by default).
+
+    Args:
+        successes: `k`, how many samples succeeded.
+        samples: `n ≥ 1`.
+        z: the normal quantile of the interval's level.
+
+    Returns:
+        `(lo, hi)`, both in [0, 1].
+    """
+    n = jnp.asarray(samples, float)
+    p = jnp.asarray(successes, float) / n
+    scale = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / scale
+    half = z * jnp.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / scale
+    return jnp.maximum(centre - half, 0.0), jnp.minimum(centre + half, 1.0)
