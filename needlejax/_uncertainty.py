@@ -26,9 +26,9 @@ from ._needle.base import AbstractNeedle
 WILSON_Z = 1.959963984540054
 """The standard normal's 97.5 % quantile: a 95 % interval."""
 
-_SOURCES = ("curvature", "angle", "direction", "entry", "time", "duration", "roll")
-"""The draws' sources, each from its own key (`fold_in(key, index)`), so that adding one
-changes none of the others."""
+NOISE_SOURCES = ("curvature", "angle", "direction", "entry", "time", "duration", "roll")
+"""The draws' sources (`Noise`'s fields are `{source}_sd`), each drawn from its own key
+(`fold_in(key, index)`), so that adding one changes none of the others."""
 
 
 class Noise(eqx.Module):
@@ -65,7 +65,7 @@ class Noise(eqx.Module):
     """Relative, per named numeric field of the map."""
 
     def __check_init__(self):
-        for name in (*(f"{source}_sd" for source in _SOURCES), *(f"tissue_sd.{k}" for k in self.tissue_sd)):
+        for name in (*(f"{source}_sd" for source in NOISE_SOURCES), *(f"tissue_sd.{k}" for k in self.tissue_sd)):
             value = getattr(self, name) if "." not in name else self.tissue_sd[name.split(".", 1)[1]]
             finite(f"Noise.{name}", value, nonnegative=True)
             if jnp.shape(value) != ():
@@ -119,11 +119,12 @@ def draw_noise(key: Array, samples: int, *, segments: int, dimension: int, tissu
     shapes = {"curvature": (), "angle": (), "direction": (2,), "entry": (dimension,), "time": ()}
     shapes |= {"duration": (segments,), "roll": (segments,)}
     normals = {
-        name: jax.random.normal(jax.random.fold_in(key, i), (samples, *shapes[name])) for i, name in enumerate(_SOURCES)
+        name: jax.random.normal(jax.random.fold_in(key, i), (samples, *shapes[name]))
+        for i, name in enumerate(NOISE_SOURCES)
     }
     # The map's fields by name, each from a key of its own (a field's draws do not depend on
     # which other fields are named).
-    tissue_key = jax.random.fold_in(key, len(_SOURCES))
+    tissue_key = jax.random.fold_in(key, len(NOISE_SOURCES))
     named = {name: jax.random.normal(jax.random.fold_in(tissue_key, _name_index(name)), (samples,)) for name in tissue}
     return Draws(**normals, tissue=named)
 

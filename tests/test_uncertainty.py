@@ -2,6 +2,7 @@
 one sample's perturbation as the table says, and the Wilson interval against scipy's."""
 
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -10,6 +11,9 @@ import pytest
 from scipy.stats import binomtest
 
 import needlejax as nj
+from needlejax import scenario
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("successes, samples", [(0, 10), (3, 10), (10, 10), (512, 1000), (9999, 10000), (1, 1)])
@@ -132,3 +136,35 @@ def test_bad_noise_is_refused_by_name():
         nj.perturb(nj.Noise(), short, psi, needle, controls, entry, t0)
     with pytest.raises(ValueError, match="draw_noise: samples"):
         nj.draw_noise(jax.random.key(0), 0, segments=1, dimension=2)
+
+
+# --- the [uncertainty] section -----------------------------------------------------------------
+
+
+def test_the_uncertainty_section_gives_the_noise_model():
+    path = ROOT / "scenarios" / "periodic_bevel.toml"
+    assert scenario.load(path).uncertainty_settings()["samples"] == 10000
+    assert all(float(leaf) == 0 for leaf in jax.tree.leaves(scenario.load(path).noise()))  # no section: no noise
+    sets = ["uncertainty.curvature_sd=0.05", "uncertainty.angle_sd=0.02", "uncertainty.tissue_sd={ amplitude = 0.1 }"]
+    noise = scenario.load(path, sets).noise()
+    assert float(noise.curvature_sd) == 0.05 and float(noise.angle_sd) == 0.02
+    assert {k: float(v) for k, v in noise.tissue_sd.items()} == {"amplitude": 0.1}
+
+
+@pytest.mark.parametrize(
+    "file, change, key",
+    [
+        ("periodic_bevel", "uncertainty.curvature_sd=-0.1", "uncertainty.curvature_sd"),
+        ("periodic_bevel", "uncertainty.samples=0", "uncertainty.samples"),
+        ("periodic_bevel", "uncertainty.temperature=0.0", "uncertainty.temperature"),
+        ("periodic_bevel", "uncertainty.direction_sd=0.1", "uncertainty.direction_sd"),
+        ("periodic_bevel", "uncertainty.tissue_sd={ stiffness = 0.1 }", "uncertainty.tissue_sd.stiffness"),
+        ("periodic_bevel", "uncertainty.tissue_sd={ amplitude = -0.1 }", "uncertainty.tissue_sd.amplitude"),
+        ("periodic_bevel", "uncertainty.spread=0.1", "uncertainty.spread"),
+        ("identity_circle", "uncertainty.tissue_sd={ amplitude = 0.1 }", "uncertainty.tissue_sd.amplitude"),
+        ("3d_breathing", "uncertainty.angle_sd=0.1", "uncertainty.angle_sd"),
+    ],
+)
+def test_bad_uncertainty_is_refused_naming_the_key(file, change, key):
+    with pytest.raises(scenario.ScenarioError, match=key.replace(".", r"\.")):
+        scenario.load(ROOT / "scenarios" / f"{file}.toml", [change])

@@ -16,6 +16,7 @@ from .._needle.planar import Controls, Needle
 from .._planning.problem import PlannerConfig, PlanningProblem
 from .._rollout import Adaptive, FixedStep, Solver
 from .._tissue import TissueMap
+from .._uncertainty import NOISE_SOURCES, Noise
 from ._maps import resolve_map, static_parameters
 from ._schema import _SCHEMA, _SEGMENT_3D, _SPATIAL, ScenarioError, _is_number, _max_steps
 
@@ -266,6 +267,21 @@ class Scenario:
         schema = (_SPATIAL if self.dimension == 3 else _SCHEMA)["optimize"]
         defaults = {key: copy.deepcopy(default) for key, (_, default) in schema.items()}
         return defaults | self.data.get("optimize", {})
+
+    def uncertainty_settings(self) -> dict[str, Any]:
+        """Every `[uncertainty]` key, defaults filled in (the section may be absent: no noise)."""
+        defaults = {key: copy.deepcopy(default) for key, (_, default) in _SCHEMA["uncertainty"].items()}
+        return defaults | self.data.get("uncertainty", {})
+
+    def noise(self) -> Noise:
+        """The `[uncertainty]` section's standard deviations as a `Noise` (`docs/uncertainty.md`).
+
+        Returns:
+            The noise model; all zero without the section.
+        """
+        settings = self.uncertainty_settings()
+        deviations = {f"{source}_sd": float(settings[f"{source}_sd"]) for source in NOISE_SOURCES}
+        return Noise(**deviations, tissue_sd={k: float(v) for k, v in settings["tissue_sd"].items()})
 
     def target_center(self) -> list[float]:
         """The `[target]`'s centre, cm: `center` (a 3D ball's too), or a polygon's centroid."""

@@ -11,6 +11,7 @@ from .._needle.planar import Needle
 from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._rollout import Adaptive, FixedStep
+from .._uncertainty import NOISE_SOURCES
 
 
 class ScenarioError(ValueError):
@@ -109,9 +110,18 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "direction_cone": (_NUMBER, float(_default(Freedom, "direction_cone"))),
         "seed": ("an integer", 0),
     },
+    "uncertainty": {  # docs/uncertainty.md: standard deviations (default 0) and the sampling
+        **{f"{source}_sd": (_NUMBER, 0.0) for source in NOISE_SOURCES},
+        "tissue_sd": ("a table of relative standard deviations by map parameter", {}),
+        "samples": ("an integer", 10000),
+        "seed": ("an integer", 0),
+        "temperature": (_NUMBER, 0.05),
+    },
 }
 """What each section's keys expect, and their defaults."""
-_SECTIONS = ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize")
+_SECTIONS = (
+    "needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "solver", "optimize", "uncertainty",
+)  # fmt: skip
 
 # A scenario is 3D when [entry] has z (docs/model3d.md): its entry and segments differ.
 _ENTRY_3D: dict[str, tuple[str, Any]] = {

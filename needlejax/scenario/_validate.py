@@ -21,7 +21,8 @@ from .._geometry import check_workspace
 from .._geometry3d import check_spatial_workspace
 from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
-from ._maps import map_parameters, resolve_map
+from .._uncertainty import NOISE_SOURCES
+from ._maps import map_parameters, resolve_map, static_parameters
 from ._scenario import Scenario
 from ._schema import (
     _NUMBER,
@@ -210,6 +211,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         (_validate_workspace3 if three else _validate_workspace)(data, fail)
     if "optimize" in data:
         _validate_optimize(data["optimize"], fail, 3 if three else 2)
+    if "uncertainty" in data:
+        _validate_uncertainty(data, fail, source, 3 if three else 2)
     return Scenario(data=data, source=source)
 
 
@@ -367,6 +370,45 @@ def _validate_planner(table, fail, dimension=2):
     except InputError as error:
         key = error.argument.removeprefix("PlannerConfig.")
         raise fail(f"planner.{key}", error.expected, table.get(key)) from None
+
+
+def _validate_uncertainty(data, fail, source, dimension):
+    table = data["uncertainty"]
+    for key in (f"{source}_sd" for source in NOISE_SOURCES):
+        if table[key] < 0:
+            raise fail(f"uncertainty.{key}", "a non-negative standard deviation", table[key])
+    wrong = ("direction_sd", "roll_sd") if dimension == 2 else ("angle_sd",)
+    for key in wrong:
+        if table[key] != 0:
+            other = "angle_sd (rad) in a planar scenario" if key != "angle_sd" else "direction_sd in a 3D scenario"
+            raise fail(
+                f"uncertainty.{key}",
+                f"0 or no value: it perturbs the other dimension's entry (use {other})",
+                table[key],
+            )
+    if not _is_integer(table["samples"]) or not 1 <= table["samples"] <= 2**31:
+        raise fail("uncertainty.samples", "a positive integer", table["samples"])
+    if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
+        raise fail("uncertainty.seed", "an integer in [0, 2^31)", table["seed"])
+    if table["temperature"] <= 0:
+        raise fail("uncertainty.temperature", "a positive temperature (cm)", table["temperature"])
+    spread = table["tissue_sd"]
+    if not isinstance(spread, dict):
+        raise fail("uncertainty.tissue_sd", "a table {parameter = relative deviation}", spread)
+    tissue = data.get("tissue")
+    if spread and tissue is None:
+        raise fail("uncertainty.tissue_sd", "a [tissue] section whose parameters it names")
+    if tissue is not None:
+        factory = resolve_map(tissue["map"], near=Path(source).parent)
+        numeric = [k for k in map_parameters(factory) if k not in static_parameters(factory)]
+        for key, value in spread.items():
+            if key not in numeric:
+                raise fail(
+                    f"uncertainty.tissue_sd.{key}",
+                    f"a numeric parameter of map {tissue['map']!r} ({', '.join(numeric) or 'none'})",
+                )
+            if not _is_number(value) or value < 0:
+                raise fail(f"uncertainty.tissue_sd.{key}", "a non-negative relative standard deviation", value)
 
 
 def _validate_optimize(table, fail, dimension=2):
