@@ -65,8 +65,9 @@ class Noise(eqx.Module):
     """Relative, per named numeric field of the map."""
 
     def __check_init__(self):
-        for name in (*(f"{source}_sd" for source in NOISE_SOURCES), *(f"tissue_sd.{k}" for k in self.tissue_sd)):
-            value = getattr(self, name) if "." not in name else self.tissue_sd[name.split(".", 1)[1]]
+        named = {f"{source}_sd": getattr(self, f"{source}_sd") for source in NOISE_SOURCES}
+        named |= {f"tissue_sd.{key}": value for key, value in self.tissue_sd.items()}
+        for name, value in named.items():
             finite(f"Noise.{name}", value, nonnegative=True)
             if jnp.shape(value) != ():
                 raise InputError(f"Noise.{name}", "one standard deviation (a scalar)", f"shape {jnp.shape(value)}")
@@ -139,7 +140,8 @@ def _unit(v):
 
 
 def _inserting_index(controls: Any) -> Any:
-    """Each segment's index among the inserting ones (pauses and padding: that of the next)."""
+    """Each segment's index among the inserting ones (read on inserting segments only), and
+    which segments insert."""
     inserting = controls.inserting & (controls.duration > 0)
     return jnp.cumsum(inserting) - 1, inserting
 
@@ -169,10 +171,15 @@ def perturb(
         `(psi, needle, controls, entry, entry_time)` of the sample.
 
     Raises:
-        InputError: for a `tissue_sd` name the map has no numeric field of, more inserting
+        InputError: for an entry that is neither planar nor 3D, a `tissue_sd` name the map
+            has no numeric field of, more inserting
             segments than draws, or a noise of the other dimension (`angle_sd` in 3D,
             `direction_sd` or `roll_sd` in 2D, given as a concrete value other than 0).
     """
+    if jnp.shape(entry) not in ((3,), (9,)):
+        raise InputError(
+            "perturb: entry", "a planar (x, y, θ) or 3D (p, t, b) entry state", f"shape {jnp.shape(entry)}"
+        )
     planar = jnp.shape(entry) == (3,)
     for name, wrong in (("angle_sd", not planar), ("direction_sd", planar), ("roll_sd", planar)):
         value = concrete(getattr(noise, name))

@@ -134,6 +134,8 @@ def test_bad_noise_is_refused_by_name():
     short = _one(nj.draw_noise(jax.random.key(0), 1, segments=1, dimension=2), 0)
     with pytest.raises(ValueError, match="perturb: draws"):
         nj.perturb(nj.Noise(), short, psi, needle, controls, entry, t0)
+    with pytest.raises(ValueError, match="perturb: entry"):
+        nj.perturb(nj.Noise(), draws, psi, needle, controls, jnp.zeros(4), t0)
     with pytest.raises(ValueError, match="draw_noise: samples"):
         nj.draw_noise(jax.random.key(0), 0, segments=1, dimension=2)
 
