@@ -22,6 +22,7 @@ from jaxtyping import Array, Float
 from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, concrete, finite
 from ._needle.base import AbstractNeedle
+from ._optimize import _free_duration, _tangent_basis, _unit
 
 WILSON_Z = 1.959963984540054
 """The standard normal's 97.5 % quantile: a 95 % interval."""
@@ -135,17 +136,6 @@ def _name_index(name: str) -> int:
     return zlib.crc32(name.encode()) % (2**31 - 1)
 
 
-def _unit(v):
-    return v / jnp.linalg.norm(v)
-
-
-def _inserting_index(controls: Any) -> Any:
-    """Each segment's index among the inserting ones (read on inserting segments only), and
-    which segments insert."""
-    inserting = controls.inserting & (controls.duration > 0)
-    return jnp.cumsum(inserting) - 1, inserting
-
-
 def perturb(
     noise: Noise,
     draws: Draws,
@@ -201,12 +191,12 @@ def perturb(
         entry = jnp.concatenate([position, entry[2:] + noise.angle_sd * draws.angle])
     else:
         direction, bevel = entry[3:6], entry[6:9]
-        e1 = _unit(bevel - jnp.dot(bevel, direction) * direction)
-        e2 = jnp.cross(direction, e1)
+        e1, e2 = _tangent_basis(direction, bevel)  # the basis `entry.direction`'s cone uses
         turned = _unit(direction + noise.direction_sd * (draws.direction[0] * e1 + draws.direction[1] * e2))
         # Without noise the direction as given, not renormalised (1 ulp away).
         entry = jnp.concatenate([position, jnp.where(noise.direction_sd > 0, turned, direction), bevel])
-    index, inserting = _inserting_index(controls)
+    inserting = _free_duration(controls)  # the segments that insert (not pauses, not padding)
+    index = jnp.cumsum(inserting) - 1  # each one's place among them
     count = draws.duration.shape[-1]
     known = concrete(jnp.sum(inserting))
     if known is not None and known > count:

@@ -164,12 +164,7 @@ class Scenario:
             return self._problem3(needle, merged, values, set(varying))
         entry = self._entry(merged)
         segments = self.data["insertion"]["segments"]
-
-        def column(key):
-            return jnp.stack(
-                [jnp.asarray(merged[f"insertion.segments.{i}.{key}"], dtype=float) for i in range(len(segments))]
-            )
-
+        column = self._segment_column(merged)
         ctrl = Controls(jnp.asarray([float(s["bevel"]) for s in segments]), column("duration"), column("duty"))
         return self.tissue_map(values), needle, ctrl, entry, merged["entry.time"]
 
@@ -185,14 +180,20 @@ class Scenario:
         position = jnp.stack([jnp.asarray(merged[f"entry.{k}"], dtype=float) for k in "xyz"])
         return spatial.entry_state(position, vector("entry.direction"), vector("entry.bevel"))
 
-    def _problem3(self, needle, merged, values, varying):
-        entry = self._entry(merged)
-        segs = self.data["insertion"]["segments"]
-        count = len(segs)
+    def _segment_column(self, merged: Mapping[str, Any]) -> Any:
+        """`column(key)`: the `[insertion]` segments' `key` (duration, duty, roll, spin) as one
+        array, each value taken from `merged` (traced or not)."""
+        count = len(self.data["insertion"]["segments"])
 
         def column(key):
             return jnp.stack([jnp.asarray(merged[f"insertion.segments.{i}.{key}"], dtype=float) for i in range(count)])
 
+        return column
+
+    def _problem3(self, needle, merged, values, varying):
+        entry = self._entry(merged)
+        segs = self.data["insertion"]["segments"]
+        column = self._segment_column(merged)
         duration = column("duration")
         ctrl = spatial.Controls(column("roll"), column("spin"), duration, jnp.ones_like(duration), column("duty"))
         if self.data["needle"]["rotation_time"] > 0:
@@ -264,14 +265,16 @@ class Scenario:
         """Every `[optimize]` key, defaults filled in (the section may be absent). A 3D
         scenario's `free` defaults to `["entry.direction"]`, a planar one's to
         `["entry.angle"]`."""
-        schema = (_SPATIAL if self.dimension == 3 else _SCHEMA)["optimize"]
-        defaults = {key: copy.deepcopy(default) for key, (_, default) in schema.items()}
-        return defaults | self.data.get("optimize", {})
+        return self._filled("optimize", (_SPATIAL if self.dimension == 3 else _SCHEMA)["optimize"])
 
     def uncertainty_settings(self) -> dict[str, Any]:
         """Every `[uncertainty]` key, defaults filled in (the section may be absent: no noise)."""
-        defaults = {key: copy.deepcopy(default) for key, (_, default) in _SCHEMA["uncertainty"].items()}
-        return defaults | self.data.get("uncertainty", {})
+        return self._filled("uncertainty", _SCHEMA["uncertainty"])
+
+    def _filled(self, section: str, schema: Mapping[str, tuple[str, Any]]) -> dict[str, Any]:
+        """The section's keys over copies of `schema`'s defaults (the section may be absent)."""
+        defaults = {key: copy.deepcopy(default) for key, (_, default) in schema.items()}
+        return defaults | self.data.get(section, {})
 
     def noise(self) -> Noise:
         """The `[uncertainty]` section's standard deviations as a `Noise` (`docs/uncertainty.md`).
