@@ -1,13 +1,17 @@
 # The one list of needlejax's public names: `__init__.py` reads it to load each name on
 # first use, and type checkers and the docs read it as the package's interface.
 from ._errors import InputError as InputError
+from ._geometry import Crossings as Crossings
 from ._geometry import Polygons as Polygons
 from ._geometry import Workspace as Workspace
+from ._geometry import bounds_exit as bounds_exit
 from ._geometry import in_bounds as in_bounds
 from ._geometry import in_target as in_target
 from ._geometry import inside as inside
 from ._geometry import path_clearance as path_clearance
 from ._geometry import path_feasible as path_feasible
+from ._geometry import polygon_centroid as polygon_centroid
+from ._geometry import polygon_crossing as polygon_crossing
 from ._geometry import polygons as polygons
 from ._geometry import real_outline as real_outline
 from ._geometry import rectangle as rectangle
@@ -19,8 +23,10 @@ from ._geometry3d import Capsules as Capsules
 from ._geometry3d import SpatialObstacles as SpatialObstacles
 from ._geometry3d import SpatialWorkspace as SpatialWorkspace
 from ._geometry3d import Spheres as Spheres
+from ._geometry3d import ball_meeting as ball_meeting
 from ._geometry3d import in_ball as in_ball
 from ._geometry3d import obstacle_distance as obstacle_distance
+from ._geometry3d import obstacle_entry as obstacle_entry
 from ._geometry3d import segment_segment_distance as segment_segment_distance
 from ._geometry3d import spatial_path_clearance as spatial_path_clearance
 from ._geometry3d import spatial_path_feasible as spatial_path_feasible
@@ -90,6 +96,12 @@ from ._rollout import propagate as propagate
 from ._rollout import simulate as simulate
 from ._rollout import simulate_endpoint as simulate_endpoint
 from ._rollout import simulate_path as simulate_path
+from ._success import OUTCOMES as OUTCOMES
+from ._success import SampledPaths as SampledPaths
+from ._success import SuccessEstimate as SuccessEstimate
+from ._success import p_success as p_success
+from ._success import path_outcome as path_outcome
+from ._success import polyline_schedule as polyline_schedule
 from ._tissue import AbstractMap as AbstractMap
 from ._tissue import Breathing as Breathing
 from ._tissue import FunctionMap as FunctionMap
@@ -107,6 +119,7 @@ from ._uncertainty import Draws as Draws
 from ._uncertainty import Noise as Noise
 from ._uncertainty import draw_noise as draw_noise
 from ._uncertainty import perturb as perturb
+from ._uncertainty import sample_draws as sample_draws
 from ._uncertainty import wilson_interval as wilson_interval
 
 __version__: str

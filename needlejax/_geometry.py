@@ -18,7 +18,7 @@ from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike, TissueMap
 from ._errors import InputError
-from ._shapes import dimension, require_bounds, require_planar
+from ._shapes import dimension, require_bounds, require_planar, require_point
 
 FAR = 1e6
 """Where padding polygons sit (cm): never inside, never near."""
@@ -78,6 +78,24 @@ def polygons(
         packed[i, : len(outline)] = outline
         packed[i, len(outline) :] = outline[0]
     return Polygons(jnp.asarray(packed))
+
+
+def polygon_centroid(vertices: Float[Array, "V 2"]) -> Point:
+    """The centroid of a closed polygon's area (the shoelace formula: repeated vertices, as
+    padding adds, change nothing).
+
+    Args:
+        vertices: the outline, cm, closed (`vertices[-1] == vertices[0]`) or not.
+
+    Returns:
+        The centroid, cm.
+    """
+    vertices = jnp.asarray(vertices)
+    require_planar("polygon_centroid", "vertices", vertices, "polygons are planar")
+    start, end = vertices, jnp.roll(vertices, -1, axis=0)
+    cross = _cross2(start, end)
+    area = jnp.sum(cross) / 2
+    return jnp.sum((start + end) * cross[:, None], axis=0) / (6 * area)
 
 
 def rectangle(center: Sequence[float], half_size: Sequence[float]) -> list[list[float]]:
@@ -144,6 +162,14 @@ class Workspace(NamedTuple):
         """
         return jnp.min(self.target.vertices[0], axis=0), jnp.max(self.target.vertices[0], axis=0)
 
+    def target_center(self) -> Point:
+        """The target's centroid (its area's centre).
+
+        Returns:
+            The point, cm.
+        """
+        return polygon_centroid(self.target.vertices[0])
+
     def blocks(self, p: Point) -> Bool[Array, ""]:
         """Whether a point lies inside an obstacle (a rejected sample).
 
@@ -177,6 +203,36 @@ class Workspace(NamedTuple):
             The distance, cm (negative inside an obstacle, in 3D).
         """
         return path_clearance(points, self.obstacles)
+
+    def trimmed(self) -> "Workspace":
+        """This workspace without its padding polygons (for a batch that checks every edge at
+        every step; a planner keeps the padding, to share compilations).
+
+        Returns:
+            The `Workspace`.
+        """
+        vertices = np.asarray(self.obstacles.vertices)
+        real = np.all(np.abs(vertices) < FAR, axis=(1, 2))
+        return self._replace(obstacles=Polygons(jnp.asarray(vertices[real])))
+
+    def crossings(self, a: Point, b: Point, *, check_start: bool = True) -> "Crossings":
+        """Where along the chord `a → b` it first leaves the bounds, enters an obstacle and
+        meets the target (`docs/uncertainty.md`, "Success").
+
+        Args:
+            a: the chord's start, cm.
+            b: its end, cm.
+            check_start: whether to test `a` itself (`False` for a polyline's later chords:
+                their start ended the chord before, which found what happens there).
+
+        Returns:
+            The `Crossings`, fractions of the chord.
+        """
+        return Crossings(
+            bounds_exit(a, b, self.bounds, check_start=check_start),
+            polygon_crossing(a, b, self.obstacles, check_start=check_start),
+            polygon_crossing(a, b, self.target, check_start=check_start),
+        )
 
 
 def workspace(
@@ -289,6 +345,11 @@ def dot(u: Float[Array, "... d"], v: Float[Array, "... d"]) -> Float[Array, "...
     for i in range(1, size):
         total = total + u[..., i] * v[..., i]
     return total
+
+
+def _cross2(u, v):
+    """The planar cross product `u × v` (a scalar). Broadcasts."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
 def point_segment_distance(p: Point, a: Point, b: Point):
@@ -582,6 +643,79 @@ def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: Scal
     """
     require_planar("path_feasible", "points", points, "the workspace's obstacles are polygons")
     return jnp.all(in_bounds(points, space.bounds)) & path_clear(points, space.obstacles, clearance)
+
+
+# --- first crossings along a chord ---------------------------------------------------------
+# Where a polyline first does something, as a fraction of the chord it happens on, exactly:
+# what classifying a sampled needle needs (`docs/uncertainty.md`, "Success"), in any dimension
+# for the bounds (and in 3D for spheres, capsules and the target ball, `_geometry3d.py`).
+
+
+class Crossings(NamedTuple):
+    """Where along one chord `a → b` things first happen, as fractions `f ∈ [0, 1]` of it
+    (the point `a + f·(b − a)`), `inf` where they do not: 0 when `a` itself is already out
+    of the bounds, in an obstacle or in the target."""
+
+    bounds: Float[Array, ""]
+    """Where the chord leaves the closed bounds."""
+    obstacle: Float[Array, ""]
+    """Where it enters an obstacle (meets its boundary, from outside)."""
+    target: Float[Array, ""]
+    """Where it meets the target (its boundary or its inside)."""
+
+
+def bounds_exit(a: Point, b: Point, bounds: Float[Array, " 2d"], *, check_start: bool = True) -> Float[Array, ""]:
+    """Where the chord `a → b` first leaves the closed box `bounds`, in any dimension: 0 when
+    `a` is outside it, `inf` when the chord stays inside (a point on the boundary is inside).
+
+    Args:
+        a: the chord's start, cm, shape `(d,)`.
+        b: its end, cm.
+        bounds: the `d` lower limits then the `d` upper, cm.
+        check_start: whether to test `a` (`False`: it is known to be inside).
+
+    Returns:
+        The fraction of the chord, or `inf`.
+    """
+    size = dimension("bounds_exit", "a", a)
+    require_point("bounds_exit", "b", b, size, f"a is a point of {size} coordinates")
+    require_bounds("bounds_exit", "bounds", bounds, size)
+    first = jnp.full(jnp.shape(a)[:-1], jnp.inf, dtype=jnp.result_type(a, b, float))
+    for i in range(size):
+        low, high = bounds[i], bounds[size + i]
+        step = b[..., i] - a[..., i]
+        # Leaving through a face, from inside: the step points out of it, so is not 0.
+        for out, face in ((b[..., i] > high, high), (b[..., i] < low, low)):
+            first = jnp.minimum(first, jnp.where(out, (face - a[..., i]) / jnp.where(out, step, 1.0), jnp.inf))
+    return jnp.where(in_bounds(a, bounds), first, 0.0) if check_start else first
+
+
+def polygon_crossing(a: Point, b: Point, polys: Polygons, *, check_start: bool = True) -> Float[Array, ""]:
+    """Where the chord `a → b` first meets any polygon's boundary: 0 when `a` is inside one,
+    `inf` when it meets none. For an obstacle it is where the chord enters it (it starts
+    outside), for the target where it first touches it (a chord that crosses a corner
+    counts).
+
+    Args:
+        a: the chord's start, cm (planar).
+        b: its end, cm.
+        polys: the polygons (padding edges, of zero length, meet nothing).
+        check_start: whether to test `a` (`False`: it is known to be outside them all).
+
+    Returns:
+        The fraction of the chord, or `inf`.
+    """
+    require_planar("polygon_crossing", "a", a, "polygons are planar")
+    require_planar("polygon_crossing", "b", b, "polygons are planar")
+    # a + f·u = start + g·edge: f and g by Cramer's rule (a parallel edge meets nothing,
+    # but at its ends, which the neighbouring edges meet).
+    u, edge, w = b - a, polys.ends - polys.starts, polys.starts - a
+    denominator = _cross2(u, edge)
+    safe = jnp.where(denominator != 0, denominator, 1.0)
+    f, g = _cross2(w, edge) / safe, _cross2(w, u) / safe
+    meets = (denominator != 0) & (f >= 0) & (f <= 1) & (g >= 0) & (g <= 1)
+    first = jnp.min(jnp.where(meets, f, jnp.inf), initial=jnp.inf)
+    return jnp.where(jnp.any(inside(a, polys)), 0.0, first) if check_start else first
 
 
 # --- real space ------------------------------------------------------------------------

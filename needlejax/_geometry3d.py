@@ -18,7 +18,7 @@ from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike
 from ._errors import InputError
-from ._geometry import FAR, _is_numeric, dot, in_bounds, point_segment_distance
+from ._geometry import FAR, Crossings, _is_numeric, bounds_exit, dot, in_bounds, point_segment_distance
 from ._shapes import require_spatial
 
 BUCKET = 4
@@ -110,6 +110,14 @@ class SpatialWorkspace(NamedTuple):
         """
         return self.target.center - self.target.radius, self.target.center + self.target.radius
 
+    def target_center(self) -> Point:
+        """The target ball's centre.
+
+        Returns:
+            The point, cm.
+        """
+        return self.target.center
+
     def blocks(self, p: Point) -> Bool[Array, ""]:
         """Whether a point lies inside an obstacle (a rejected sample).
 
@@ -143,6 +151,41 @@ class SpatialWorkspace(NamedTuple):
             The distance, cm (negative inside an obstacle, in 3D).
         """
         return spatial_path_clearance(points, self.obstacles)
+
+    def trimmed(self) -> "SpatialWorkspace":
+        """This workspace without its padding obstacles (for a batch that checks every
+        obstacle at every step; a planner keeps the padding, to share compilations).
+
+        Returns:
+            The `SpatialWorkspace`.
+        """
+        spheres, capsules = self.obstacles
+        keep, tubes = np.asarray(spheres.radius) > 0, np.asarray(capsules.radius) > 0
+        return self._replace(
+            obstacles=SpatialObstacles(
+                Spheres(*(jnp.asarray(np.asarray(a)[keep]) for a in spheres)),
+                Capsules(*(jnp.asarray(np.asarray(a)[tubes]) for a in capsules)),
+            )
+        )
+
+    def crossings(self, a: Point, b: Point, *, check_start: bool = True) -> Crossings:
+        """Where along the chord `a → b` it first leaves the bounds, enters an obstacle and
+        meets the target (`docs/uncertainty.md`, "Success").
+
+        Args:
+            a: the chord's start, cm.
+            b: its end, cm.
+            check_start: whether to test `a` itself (`False` for a polyline's later chords:
+                their start ended the chord before, which found what happens there).
+
+        Returns:
+            The `Crossings`, fractions of the chord.
+        """
+        return Crossings(
+            bounds_exit(a, b, self.bounds, check_start=check_start),
+            obstacle_entry(a, b, self.obstacles, check_start=check_start),
+            ball_meeting(a, b, self.target, check_start=check_start),
+        )
 
 
 def _padded(count: int) -> int:
@@ -329,7 +372,8 @@ def obstacle_distance(p: Float[Array, "... 3"], obstacles: SpatialObstacles) -> 
     point = p[..., None, :]
     to_spheres = jnp.sqrt(dot(point - spheres.center, point - spheres.center)) - spheres.radius
     to_capsules = point_segment_distance(point, capsules.a, capsules.b) - capsules.radius
-    return jnp.minimum(jnp.min(to_spheres, axis=-1), jnp.min(to_capsules, axis=-1))
+    nearest = jnp.minimum(jnp.min(to_spheres, axis=-1, initial=jnp.inf), jnp.min(to_capsules, axis=-1, initial=jnp.inf))
+    return nearest
 
 
 def spatial_path_clearance(points: Float[Array, "K 3"], obstacles: SpatialObstacles):
@@ -387,3 +431,78 @@ def in_ball(p: Float[Array, "... 3"], ball: Ball) -> Bool[Array, "..."]:
     _require_spatial("in_ball", "p", p)
     offset = p - ball.center
     return dot(offset, offset) <= ball.radius * ball.radius
+
+
+# --- first crossings along a chord -------------------------------------------------------------
+
+
+def _sphere_roots(a, u, center, radius):
+    """The chord `a + f·u` against spheres: `(uu, disc, f)`, the quadratic's leading
+    coefficient, its discriminant and its smaller root (where a real one exists)."""
+    w = a - center
+    uu, uw = dot(u, u), dot(u, w)
+    disc = uw * uw - uu * (dot(w, w) - radius * radius)
+    f = (-uw - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(uu > 0, uu, 1.0)
+    return uu, disc, f
+
+
+def _first(f, hit):
+    """The least fraction in [0, 1] where `hit`, or `inf` (also of none at all)."""
+    return jnp.min(jnp.where(hit & (f >= 0) & (f <= 1), f, jnp.inf), initial=jnp.inf)
+
+
+def obstacle_entry(a: Point, b: Point, obstacles: SpatialObstacles, *, check_start: bool = True) -> Float[Array, ""]:
+    """Where the chord `a → b` first enters an obstacle (a distance below 0, no clearance):
+    0 when `a` is inside one, `inf` when it enters none. Exact: a sphere's quadratic; a
+    capsule's as the union of its cylinder's side and its two end balls, the first that the
+    chord meets (the cylinder's end discs lie inside the balls).
+
+    Args:
+        a: the chord's start, cm (3D).
+        b: its end, cm.
+        obstacles: the obstacles (padding, of radius 0, is never entered).
+        check_start: whether to test `a` (`False`: it is known to be outside them all).
+
+    Returns:
+        The fraction of the chord, or `inf`.
+    """
+    _require_spatial("obstacle_entry", "a", a)
+    _require_spatial("obstacle_entry", "b", b)
+    u = b - a
+    spheres, capsules = obstacles
+    uu, disc, f = _sphere_roots(a, u, spheres.center, spheres.radius)
+    first = _first(f, (uu > 0) & (disc > 0))
+    for end in (capsules.a, capsules.b):
+        uu, disc, f = _sphere_roots(a, u, end, capsules.radius)
+        first = jnp.minimum(first, _first(f, (uu > 0) & (disc > 0)))
+    # The side: the part of u and of a − start normal to the axis, against the radius.
+    axis, offset = capsules.b - capsules.a, a - capsules.a
+    aa, au, ao = dot(axis, axis), dot(axis, u), dot(axis, offset)
+    qa = aa * dot(u, u) - au * au
+    qb = aa * dot(u, offset) - ao * au
+    qc = aa * dot(offset, offset) - ao * ao - capsules.radius * capsules.radius * aa
+    disc = qb * qb - qa * qc
+    f = (-qb - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(qa > 0, qa, 1.0)
+    along = ao + f * au
+    first = jnp.minimum(first, _first(f, (qa > 0) & (disc > 0) & (along > 0) & (along < aa)))
+    return jnp.where(obstacle_distance(a, obstacles) < 0, 0.0, first) if check_start else first
+
+
+def ball_meeting(a: Point, b: Point, ball: Ball, *, check_start: bool = True) -> Float[Array, ""]:
+    """Where the chord `a → b` first meets the closed target ball: 0 when `a` is in it,
+    `inf` when it never meets it.
+
+    Args:
+        a: the chord's start, cm (3D).
+        b: its end, cm.
+        ball: the target.
+        check_start: whether to test `a` (`False`: it is known to be outside).
+
+    Returns:
+        The fraction of the chord, or `inf`.
+    """
+    _require_spatial("ball_meeting", "a", a)
+    _require_spatial("ball_meeting", "b", b)
+    uu, disc, f = _sphere_roots(a, b - a, ball.center, ball.radius)
+    first = _first(f, (uu > 0) & (disc >= 0))
+    return jnp.where(in_ball(a, ball), 0.0, first) if check_start else first

@@ -28,8 +28,9 @@ WILSON_Z = 1.959963984540054
 """The standard normal's 97.5 % quantile: a 95 % interval."""
 
 NOISE_SOURCES = ("curvature", "angle", "direction", "entry", "time", "duration", "roll")
-"""The draws' sources (`Noise`'s fields are `{source}_sd`), each drawn from its own key
-(`fold_in(key, index)`), so that adding one changes none of the others."""
+"""The draws' sources (`Noise`'s fields are `{source}_sd`). Every sample draws them all, in
+a fixed layout, whichever are used: a standard deviation only scales its draws, so adding
+one changes none of the others."""
 
 
 class Noise(eqx.Module):
@@ -97,8 +98,7 @@ class Draws(NamedTuple):
 
 
 def draw_noise(key: Array, samples: int, *, segments: int, dimension: int, tissue: tuple[str, ...] = ()) -> Draws:
-    """The standard normals of `samples` samples: a pure function of `key`, each source from
-    a key of its own, so the same key gives the same draws for every insertion.
+    """The standard normals of samples `0 … samples − 1`: `sample_draws` of each, stacked.
 
     Args:
         key: a JAX PRNG key.
@@ -113,22 +113,52 @@ def draw_noise(key: Array, samples: int, *, segments: int, dimension: int, tissu
     Raises:
         InputError: for a count below 1 or a dimension other than 2 or 3.
     """
-    for name, value in (("samples", samples), ("segments", segments)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise InputError(f"draw_noise: {name}", "a positive integer", value)
+    _positive("draw_noise: samples", samples)
+    return jax.vmap(lambda i: sample_draws(key, i, segments=segments, dimension=dimension, tissue=tissue))(
+        jnp.arange(samples)
+    )
+
+
+def sample_draws(key: Array, index: Any, *, segments: int, dimension: int, tissue: tuple[str, ...] = ()) -> Draws:
+    """The standard normals of sample `index`: a pure function of `key` and `index`, the
+    same whatever the sample count or the blocks the samples are computed in. Segment `j`'s
+    draws come from a key of their own, so they are the same for every insertion (whatever
+    its segment count), and so are a named map field's (whatever the other names).
+
+    Three draws a sample, in fixed layouts: the entry's and the needle's eight numbers
+    (curvature, angle, direction ×2, entry point ×3, time), two a segment (duration, roll),
+    one a named field.
+
+    Args:
+        key: a JAX PRNG key.
+        index: the sample's number (an integer, may be traced).
+        segments: the most inserting segments any insertion evaluated on these draws has.
+        dimension: the entry point's, 2 or 3.
+        tissue: the map fields `Noise.tissue_sd` names.
+
+    Returns:
+        One sample's `Draws` (no leading axis).
+
+    Raises:
+        InputError: for a segment count below 1 or a dimension other than 2 or 3.
+    """
+    _positive("draw_noise: segments", segments)
     if dimension not in (2, 3):
         raise InputError("draw_noise: dimension", "2 or 3", dimension)
-    shapes = {"curvature": (), "angle": (), "direction": (2,), "entry": (dimension,), "time": ()}
-    shapes |= {"duration": (segments,), "roll": (segments,)}
-    normals = {
-        name: jax.random.normal(jax.random.fold_in(key, i), (samples, *shapes[name]))
-        for i, name in enumerate(NOISE_SOURCES)
-    }
-    # The map's fields by name, each from a key of its own (a field's draws do not depend on
-    # which other fields are named).
-    tissue_key = jax.random.fold_in(key, len(NOISE_SOURCES))
-    named = {name: jax.random.normal(jax.random.fold_in(tissue_key, _name_index(name)), (samples,)) for name in tissue}
-    return Draws(**normals, tissue=named)
+    entry_key, segment_key, tissue_key = (jax.random.fold_in(jax.random.fold_in(key, i), index) for i in range(3))
+    fixed = jax.random.normal(entry_key, (8,))
+    per_segment = jax.vmap(lambda j: jax.random.normal(jax.random.fold_in(segment_key, j), (2,)))(jnp.arange(segments))
+    names = jnp.asarray([_name_index(name) for name in tissue], dtype=jnp.uint32)
+    named = jax.vmap(lambda n: jax.random.normal(jax.random.fold_in(tissue_key, n)))(names)
+    return Draws(
+        curvature=fixed[0], angle=fixed[1], direction=fixed[2:4], entry=fixed[4 : 4 + dimension], time=fixed[7],
+        duration=per_segment[:, 0], roll=per_segment[:, 1], tissue={name: named[i] for i, name in enumerate(tissue)},
+    )  # fmt: skip
+
+
+def _positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError(name, "a positive integer", value)
 
 
 def _name_index(name: str) -> int:

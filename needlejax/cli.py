@@ -77,6 +77,17 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="write the objective history, the landscape, the plan's figures and optimize.json there",
     )
+    robust = commands.add_parser(
+        "robust", parents=[common], help="P(success) of [insertion] under [uncertainty], from sampled needles"
+    )
+    robust.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the fan of sampled needles, the final-distance histogram and robust.json there",
+    )
+    robust.add_argument(
+        "--devices", type=int, metavar="N", help="shard the samples over N devices (on CPU: N host devices)"
+    )
     figures = commands.add_parser(
         "figures", help="write every figure that applies to a scenario, or (--thesis) the thesis's whole set"
     )
@@ -190,6 +201,14 @@ class _Progress:
     def phase(self, name: str, total: int | None = None) -> None:
         if self.progress is not None:
             self.progress.update(self.task, description=name, total=total, completed=0)
+
+    def count(self, name: str):
+        """An `on_progress(done, total)` callback that shows `name` with a bar."""
+
+        def update(done, total):
+            self.progress.update(self.task, description=name, total=total, completed=done)
+
+        return update
 
     def samples(self, drawn, nodes) -> None:
         if self.progress is not None:
@@ -385,6 +404,11 @@ def _run(scenario, args, progress):
     from . import runs
 
     devices = getattr(args, "devices", None)
+    if args.command == "robust":
+        progress.phase("compiling")
+        return runs.robust_scenario(
+            scenario, devices=devices, on_progress=progress.count("sampling needles") if progress.enabled else None
+        )
     if devices is not None and not args.sweep:
         raise runs.RunError("--devices shards a sweep: give --sweep too")
     if args.command == "plan" and args.sweep:

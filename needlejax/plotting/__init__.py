@@ -21,6 +21,9 @@ from ._plans3d import plan_figure3 as plan_figure3
 from ._plans3d import save_plan3 as save_plan3
 from ._plans3d import snapshots_figure3 as snapshots_figure3
 from ._plans3d import tree_figure3 as tree_figure3
+from ._robust import distance_figure as distance_figure
+from ._robust import fan_figure as fan_figure
+from ._robust import save_robust as save_robust
 from ._scene import Scene as Scene
 from ._scene import insertion_animation as insertion_animation
 from ._scene import save_motion as save_motion

@@ -1,5 +1,5 @@
 """What the command line does, as library functions a notebook can call: simulate, sweep,
-plan and optimise a scenario, and draw the thesis's figures, compiled and timed, with exactly the results the command prints.
+plan, optimise and judge (under uncertainty) a scenario, and draw the thesis's figures, compiled and timed, with exactly the results the command prints.
 
     from needlejax import runs, scenario
     run = runs.plan_scenario(scenario.load("scenarios/plan_single_obstacle.toml"))
@@ -11,8 +11,8 @@ Each function compiles once per shape: another scenario of the same sizes reuses
 compilation (and, under the command line, the persistent compilation cache).
 """
 
-from ._batches import Blocked as Blocked
-from ._batches import device_mesh as device_mesh
+from .._batches import Blocked as Blocked
+from .._batches import device_mesh as device_mesh
 from ._figures import THESIS as THESIS
 from ._figures import scenario_figures as scenario_figures
 from ._figures import thesis_figures as thesis_figures
@@ -29,6 +29,9 @@ from ._plan import VERIFY_SOLVER as VERIFY_SOLVER
 from ._plan import PlanRun as PlanRun
 from ._plan import PlanSummary as PlanSummary
 from ._plan import plan_scenario as plan_scenario
+from ._robust import PATHS_DRAWN as PATHS_DRAWN
+from ._robust import RobustRun as RobustRun
+from ._robust import robust_scenario as robust_scenario
 from ._simulate import SimulationRun as SimulationRun
 from ._simulate import simulate_scenario as simulate_scenario
 from ._sweeps import SWEEP_ROWS_PRINTED as SWEEP_ROWS_PRINTED

@@ -1,20 +1,20 @@
-"""What every runner shares: the error a run raises, compiling once and timing it apart,
-writing files atomically, and the JSON the results are made of."""
+"""What every runner shares: the error a run raises, compiling once and timing it apart
+(`_compiled.py`, re-exported), writing files atomically, and the JSON the results are made of."""
 
 import json
 import os
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import equinox as eqx
-import jax
 import numpy as np
 
-from .._interrupts import interrupted
+from .._compiled import compiled as compiled
+from .._compiled import ready as ready
+from .._interrupts import interruptible as interruptible
 
 
 class RunError(ValueError):
@@ -73,89 +73,6 @@ def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]
     start = time.perf_counter()
     compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile)
     return compiled, time.perf_counter() - start
-
-
-def interruptible(function: Callable, *args, **kwargs) -> Any:
-    """`function(*args, **kwargs)` run on a worker thread while this one waits, so that Ctrl-C
-    ends the wait at once. A compilation or a computation in XLA holds the calling thread
-    until it returns, and Python handles a signal only between bytecodes: a plan of millions
-    of samples noticed Ctrl-C seconds late, at its next return to Python. The abandoned work
-    goes on in its thread, and the command ends the process without waiting for it
-    (`cli.command`).
-
-    Args:
-        function: what to run.
-        *args: its arguments.
-        **kwargs: its keyword arguments.
-
-    Returns:
-        What it returns; what it raises is raised here.
-    """
-    done, outcome = threading.Event(), {}
-
-    def work():
-        try:
-            outcome["value"] = function(*args, **kwargs)
-        except BaseException as error:  # handed to the waiting thread
-            outcome["error"] = error
-        finally:
-            done.set()
-
-    threading.Thread(target=work, daemon=True).start()
-    while not done.wait(0.05):
-        if interrupted():
-            raise KeyboardInterrupt
-    if interrupted():
-        raise KeyboardInterrupt
-    if "error" in outcome:
-        raise outcome["error"]
-    return outcome["value"]
-
-
-def ready(value: Any) -> Any:
-    """`jax.block_until_ready(value)`, interruptible by Ctrl-C (`interruptible`).
-
-    Args:
-        value: a pytree of arrays.
-
-    Returns:
-        `value`, computed.
-    """
-    return interruptible(jax.block_until_ready, value)
-
-
-_EXECUTABLES: dict = {}
-
-
-def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
-    """`function` (an `eqx.filter_jit` function) compiled for these arguments' shapes, and the
-    seconds it took; kept, so that a second call with arguments of the same shapes and static
-    values reuses it (0 s), as a jitted call would, while the first is timed apart.
-
-    Args:
-        function: an `eqx.filter_jit`-wrapped function, defined once (its identity is part of
-            the key).
-        *args: its arguments.
-        **kwargs: its keyword arguments.
-
-    Returns:
-        `(executable, compile_seconds)`; call the executable with the same arguments.
-    """
-    dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-    leaves, treedef = jax.tree.flatten(dynamic)
-    key = (function, treedef, tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves), static)
-    try:
-        executable = _EXECUTABLES.get(key)
-    except TypeError:  # a static argument that cannot be hashed: compile every time
-        key, executable = None, None
-    if executable is not None:
-        return executable, 0.0
-    start = time.perf_counter()
-    executable = interruptible(function.lower(*args, **kwargs).compile)
-    seconds = time.perf_counter() - start
-    if key is not None:
-        _EXECUTABLES[key] = executable
-    return executable, seconds
 
 
 def write_atomically(path: Path, write: Callable[[Path], Any]) -> None:

@@ -1,5 +1,5 @@
 """Sweeps: a grid of one scenario's scalars rolled out (`simulate --sweep`) or planned
-(`plan --sweep`) in fixed blocks sharded over devices (`runs/_batches.py`), with the
+(`plan --sweep`) in fixed blocks sharded over devices (`_batches.py`), with the
 results the command prints.
 
     from needlejax import runs, scenario
@@ -26,12 +26,12 @@ from typing import Any
 import jax
 import numpy as np
 
+from .._batches import BLOCK, Blocked, device_mesh, padded_rows
 from .._planning.problem import longest_child_steps
 from .._planning.rrt import plan
 from .._results import Status
 from .._rollout import simulate_endpoint
 from ..scenario import Scenario
-from ._batches import BLOCK, Blocked, device_mesh, padded_rows
 from ._io import RunError, floats, interruptible, ready, save_result, write_atomically
 from ._plan import PlanSummary, plan_json, verify
 

@@ -1,0 +1,65 @@
+"""Compiling once and timing it apart: an executable kept per function, argument shapes,
+shardings and static values, so that the first call's compilation can be reported on its
+own and a second call of the same shapes compiles nothing."""
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+
+from ._interrupts import interruptible
+
+
+def ready(value: Any) -> Any:
+    """`jax.block_until_ready(value)`, interruptible by Ctrl-C (`interruptible`).
+
+    Args:
+        value: a pytree of arrays.
+
+    Returns:
+        `value`, computed.
+    """
+    return interruptible(jax.block_until_ready, value)
+
+
+_EXECUTABLES: dict = {}
+
+
+def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
+    """`function` (an `eqx.filter_jit` function) compiled for these arguments' shapes, and the
+    seconds it took; kept, so that a second call with arguments of the same shapes and static
+    values reuses it (0 s), as a jitted call would, while the first is timed apart.
+
+    Args:
+        function: an `eqx.filter_jit`-wrapped function, defined once (its identity is part of
+            the key).
+        *args: its arguments.
+        **kwargs: its keyword arguments.
+
+    Returns:
+        `(executable, compile_seconds)`; call the executable with the same arguments.
+    """
+    dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+    leaves, treedef = jax.tree.flatten(dynamic)
+    # A sharded argument compiles to another executable than the same shape on one device.
+    shapes = tuple((x.shape, x.dtype, getattr(x, "weak_type", False), _sharding(x)) for x in leaves)
+    key = (function, treedef, shapes, static)
+    try:
+        executable = _EXECUTABLES.get(key)
+    except TypeError:  # a static argument that cannot be hashed: compile every time
+        key, executable = None, None
+    if executable is not None:
+        return executable, 0.0
+    start = time.perf_counter()
+    executable = interruptible(function.lower(*args, **kwargs).compile)
+    seconds = time.perf_counter() - start
+    if key is not None:
+        _EXECUTABLES[key] = executable
+    return executable, seconds
+
+
+def _sharding(x: Any) -> Any:
+    """A committed JAX array's sharding (a NumPy array's is the default device's)."""
+    return x.sharding if isinstance(x, jax.Array) and x.committed else None

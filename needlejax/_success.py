@@ -1,0 +1,429 @@
+"""P(success) of an insertion under uncertainty (`docs/uncertainty.md`): every sampled needle
+rolled out as the polyline of `STEPS_PER_CM` RK4 steps per cm of insertion, and judged by
+the first thing that happens along it, in one jitted `vmap` over the samples, streamed in
+chunks of whole blocks sharded over devices (as the sweeps are, `_batches.py`).
+
+    estimate = nj.p_success(psi, needle, controls, entry, t0, workspace, noise, samples=10_000)
+    estimate.p_success, estimate.ci, estimate.failures
+
+A sample's outcome is a pure function of the seed and its index, so the estimate is the
+same on any number of devices and in chunks of any size.
+"""
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+from jaxtyping import Array, Float, Int
+
+from ._batches import BLOCK, device_mesh, padded_rows
+from ._compiled import compiled, ready
+from ._custom_types import ScalarLike, State, TissueMap
+from ._errors import InputError, concrete, positive_integer
+from ._needle.base import AbstractNeedle
+from ._results import Status
+from ._rollout import RK4, FixedStep, _checked, _fixed_step
+from ._tissue import as_map
+from ._uncertainty import Noise, perturb, sample_draws, wilson_interval
+
+OUTCOMES = ("success", "obstacle", "bounds", "singular_map", "missed")
+"""A sample's outcome, by index: success, or its one failure reason."""
+
+STEPS_PER_CM = 4
+"""RK4 steps per cm of insertion: a chord strays under 1e-3 cm from the arc."""
+
+CHUNK = 64 * BLOCK
+"""Samples per compiled call at most: memory stays bounded however many are drawn."""
+
+GOALS = ("along", "end")
+"""The success criteria: meet the target on the way, or end in it."""
+
+# Kinds of event along a polyline, in the order exact ties go; `_NONE`: nothing happened.
+_SINGULAR, _BOUNDS, _OBSTACLE, _TARGET, _NONE = range(5)
+_OUTCOME_OF_KIND = (OUTCOMES.index("singular_map"), OUTCOMES.index("bounds"), OUTCOMES.index("obstacle"), 0)
+
+
+class SampledPaths(NamedTuple):
+    """The polylines of the first `M` samples (for figures): `K + 1` points each, the points
+    after a singular map repeating where it stopped."""
+
+    t: Float[Array, "M K+1"]
+    """Times, s."""
+    canonical: Float[Array, "M K+1 d"]
+    """Canonical tip positions, cm."""
+    real: Float[Array, "M K+1 d"]
+    """Real tip positions, cm, each through its sample's own map."""
+    outcome: Int[Array, " M"]
+    """Each one's outcome (an index into `OUTCOMES`)."""
+
+
+class SuccessEstimate(NamedTuple):
+    """What `p_success` measured."""
+
+    p_success: float
+    """The fraction of samples that succeeded."""
+    ci: tuple[float, float]
+    """Its Wilson 95 % interval."""
+    samples: int
+    """How many were drawn."""
+    failures: dict[str, int]
+    """How many failed for each reason (`obstacle`, `bounds`, `singular_map`, `missed`)."""
+    outcome: Int[np.ndarray, " N"]
+    """Each sample's outcome, an index into `OUTCOMES`."""
+    final_distance: Float[np.ndarray, " N"]
+    """Each sample's distance from its last point to the target's centre, cm (canonical)."""
+    paths: SampledPaths | None
+    """The first samples' polylines, when asked for."""
+    compile_seconds: float
+    """Compiling, s (0 when this shape was compiled before)."""
+    seconds: float
+    """Estimating, after compiling, s."""
+
+
+class _Problem(NamedTuple):
+    """What every sample shares: the nominal insertion, its judge, the noise and the key."""
+
+    psi: Any
+    needle: Any
+    controls: Any
+    entry: Any
+    t0: Any
+    workspace: Any
+    noise: Any
+    key: Any
+    min_determinant: Any
+    schedule: Any
+
+
+class _Event(NamedTuple):
+    """The first event so far: where (chord index plus the fraction of that chord; `inf`
+    none) and what (`_SINGULAR` … `_NONE`)."""
+
+    position: Any
+    kind: Any
+
+
+def _earlier(event: _Event, position: Any, kind: int) -> _Event:
+    """`event`, or the event `(position, kind)` when it comes first (an exact tie going to
+    the lower kind)."""
+    # (`inf == inf`: nothing happening is no event, whatever its kind.)
+    first = (position < event.position) | ((position == event.position) & (kind < event.kind) & (position < jnp.inf))
+    return _Event(jnp.where(first, position, event.position), jnp.where(first, kind, event.kind))
+
+
+def _chord(event: _Event, workspace: Any, a: Any, b: Any, k: Any, along: bool, check_start: bool) -> _Event:
+    """`event` after chord `k`, from `a` to `b` (a point, when they are one)."""
+    crossings = workspace.crossings(a, b, check_start=check_start)
+    event = _earlier(event, k + crossings.bounds, _BOUNDS)
+    event = _earlier(event, k + crossings.obstacle, _OBSTACLE)
+    return _earlier(event, k + crossings.target, _TARGET) if along else event
+
+
+def _outcome(event: _Event, last: Any, workspace: Any, along: bool) -> Any:
+    """The outcome of a polyline whose first event is `event` and whose last point is `last`."""
+    nothing = OUTCOMES.index("missed")
+    if not along:  # ended in the target, with nothing on the way
+        nothing = jnp.where(workspace.target_contains(last), 0, nothing)
+    return jnp.where(event.kind == _NONE, nothing, jnp.asarray(_OUTCOME_OF_KIND)[jnp.minimum(event.kind, 3)])
+
+
+def _goal(where: str, goal: str) -> bool:
+    if goal not in GOALS:
+        raise InputError(f"{where}: goal", "'along' (meet the target on the way) or 'end' (end in it)", goal)
+    return goal == "along"
+
+
+def _dimension(where: str, workspace: Any, size: int, of: str) -> None:
+    """Refuse a workspace that is not one, or of another dimension than the points."""
+    dimension = getattr(workspace, "dimension", None)
+    if not hasattr(workspace, "crossings") or dimension is None:
+        raise InputError(f"{where}: workspace", "a Workspace or SpatialWorkspace", type(workspace).__name__)
+    if dimension != size:
+        raise InputError(f"{where}: workspace", f"a workspace of {size}D points ({of})", f"a {dimension}D one")
+
+
+def path_outcome(
+    points: Float[Array, "K d"], workspace: Any, *, goal: str = "along", singular: Any = None
+) -> Int[Array, ""]:
+    """The outcome of one polyline, judged as a sampled needle's is (`docs/uncertainty.md`,
+    "Success"): the first event along it decides, an exact tie going to a singular map, then
+    the bounds, an obstacle, the target. No clearance: touching is not a collision.
+
+    Args:
+        points: the canonical tip positions, cm, shape `(K, d)` (`d` the workspace's).
+        workspace: a `Workspace` or `SpatialWorkspace`.
+        goal: `"along"` (success: the polyline meets the target before anything else
+            happens) or `"end"` (its last point is in the target and nothing happened).
+        singular: the index of the point where the map failed (the polyline ends there), or
+            `None`.
+
+    Returns:
+        An index into `OUTCOMES`.
+
+    Raises:
+        InputError: for an unknown goal, or points that are not the workspace's dimension.
+    """
+    along = _goal("path_outcome", goal)
+    points = jnp.asarray(points)
+    if points.ndim != 2 or points.shape[0] < 1:
+        raise InputError("path_outcome: points", "a polyline of shape (K, d)", f"shape {points.shape}")
+    _dimension("path_outcome", workspace, points.shape[1], "the polyline's")
+    dtype = jnp.result_type(points.dtype, float)
+    count = points.shape[0] - 1
+    stop = count if singular is None else jnp.clip(jnp.asarray(singular), 0, count)
+    event = _Event(jnp.asarray(jnp.inf, dtype), jnp.asarray(_NONE))
+    if singular is not None:
+        event = _Event(jnp.asarray(stop, dtype), jnp.asarray(_SINGULAR))
+
+    # The first point (a chord of no length), then the chords from where each one ended.
+    event = _chord(event, workspace, points[0], points[0], jnp.zeros((), dtype), along, check_start=True)
+
+    def chord(event, k):
+        after = _chord(event, workspace, points[k], points[k + 1], k.astype(dtype), along, check_start=False)
+        return jax.tree.map(lambda new, old: jnp.where(k < stop, new, old), after, event), None
+
+    event, _ = jax.lax.scan(chord, event, jnp.arange(count))
+    return _outcome(event, points[stop], workspace, along).astype(jnp.int32)
+
+
+class Schedule(NamedTuple):
+    """The RK4 steps of a sampled needle's polyline, one row per step, padded to a multiple
+    of `SCHEDULE_BUCKET` steps (so that insertions of similar lengths share a compilation):
+    step `k` is step `step[k]` of segment `row[k]`, which takes `count[row[k]]` steps; a
+    padding step has `step ≥ count` and is not taken."""
+
+    row: Int[np.ndarray, " K"]
+    """The segment of each step."""
+    step: Int[np.ndarray, " K"]
+    """Its place in the segment, from 0."""
+    count: Int[np.ndarray, " S"]
+    """Each segment's steps."""
+
+
+SCHEDULE_BUCKET = 16
+"""A schedule's steps are padded to a multiple of this."""
+
+
+def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int = STEPS_PER_CM) -> Schedule:
+    """The RK4 steps of a sampled needle's polyline: `ceil(steps_per_cm · v · d)` for an
+    inserting segment of `d` s, one for a pause or an empty segment (the map is checked at
+    its stages; a roll still happens). From the nominal durations: every sample shares the
+    schedule, and a perturbed segment takes the same steps, each of its own length.
+
+    Args:
+        needle: the needle (its speed `v`, cm/s, known now).
+        controls: the nominal controls (durations known now).
+        steps_per_cm: steps per cm of insertion.
+
+    Returns:
+        The `Schedule`.
+
+    Raises:
+        InputError: for a traced speed or duration.
+    """
+    positive_integer("polyline_schedule: steps_per_cm", steps_per_cm)
+    speed, duration = concrete(needle.speed), concrete(controls.duration)
+    inserting = concrete(controls.inserting)
+    if speed is None or duration is None or inserting is None:
+        raise InputError(
+            "polyline_schedule", "a needle speed and durations known now (they fix the steps)", "traced values"
+        )
+    # Rounded first, so that 4 · 0.1 · 30 = 12.000000000000002 takes 12 steps, not 13.
+    length = np.round(steps_per_cm * float(speed) * np.asarray(duration, float), 9)
+    count = np.where(inserting & (duration > 0), np.maximum(1, np.ceil(length)), 1).astype(np.int32).reshape(-1)
+    row = np.repeat(np.arange(count.size, dtype=np.int32), count)
+    step = np.concatenate([np.arange(c, dtype=np.int32) for c in count])
+    padding = -row.size % SCHEDULE_BUCKET
+    row = np.concatenate([row, np.full(padding, count.size - 1, np.int32)])
+    step = np.concatenate([step, count[-1] + np.arange(padding, dtype=np.int32)])
+    return Schedule(row, step, count)
+
+
+def _walk(problem, index, *, along, segments, tissue, save):
+    """Sample `index`'s polyline, judged on the fly: `(outcome, final distance)`, and with
+    `save` its `(t, canonical, real)` points."""
+    psi, needle, controls, entry, t0, workspace, noise, key, min_determinant, schedule = problem
+    draws = sample_draws(key, index, segments=segments, dimension=workspace.dimension, tissue=tissue)
+    psi, needle, controls, entry, t0 = perturb(noise, draws, psi, needle, controls, entry, t0)
+    dtype = entry.dtype
+    starts = t0 + jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(controls.duration)[:-1]])
+    method = RK4()
+
+    status = jnp.where(needle.determinant(psi, entry, t0) > min_determinant, Status.ok, Status.singular_map)
+    entered = status == Status.ok
+    event = _Event(jnp.where(entered, jnp.inf, 0.0).astype(dtype), jnp.where(entered, _NONE, _SINGULAR))
+    # The entry point itself (a chord of no length); every later chord starts where one ended.
+    start = needle.position(entry)
+    event = _chord(event, workspace, start, start, jnp.zeros((), dtype), along, check_start=True)
+
+    def step(carry, x):
+        parts, s, status, event, segment = carry
+        k, row, i = x
+        running = status == Status.ok
+
+        def begin(parts, _):
+            # A segment's first step: its control, start time and step count, and the roll of
+            # the bevel. An unbatched condition, so only this branch runs; the other steps
+            # read the segment from the carry, not by gathering it again.
+            control = jax.tree.map(lambda leaf: leaf[row], controls)
+            q = jnp.stack(parts)
+            q = jnp.where(running, needle.start_segment(psi, control, q, s), q)
+            return tuple(q), (control, starts[row], schedule.count[row].astype(dtype))
+
+        parts, segment = jax.lax.cond(i == 0, begin, lambda parts, segment: (parts, segment), parts, segment)
+        control, clock, count = segment
+        advance = _fixed_step(needle, psi, control, method, clock, control.duration, count, min_determinant)
+        y, s_next, status_next, moving = advance(parts, s, status, i)
+        a, b = needle.position(jnp.stack(parts)), needle.position(jnp.stack(y))
+        # A step the map spoils stops the polyline at its start: point k (padding is no step).
+        event = _earlier(event, jnp.where(running & (i < count) & ~moving, k, jnp.inf), _SINGULAR)
+        after = _chord(event, workspace, a, b, k, along, check_start=False)
+        event = jax.tree.map(lambda new, old: jnp.where(moving, new, old), after, event)
+        saved = (s_next, b, psi(b, s_next)) if save else None
+        return (y, s_next, status_next, event, segment), saved
+
+    xs = (jnp.arange(schedule.row.shape[0], dtype=dtype), schedule.row, schedule.step.astype(dtype))
+    first = (jax.tree.map(lambda leaf: leaf[0], controls), starts[0], schedule.count[0].astype(dtype))
+    carry = (tuple(entry), jnp.asarray(t0, dtype), status, event, first)
+    (parts, _, _, event, _), saved = jax.lax.scan(step, carry, xs)
+    last = needle.position(jnp.stack(parts))
+    offset = last - workspace.target_center()
+    result = (_outcome(event, last, workspace, along).astype(jnp.int8), jnp.sqrt(jnp.sum(offset * offset)))
+    if not save:
+        return result
+    t, canonical, real = saved
+    points = (
+        jnp.concatenate([t0[None], t]),
+        jnp.concatenate([start[None], canonical]),
+        jnp.concatenate([psi(start, t0)[None], real]),
+    )
+    return result, points
+
+
+@eqx.filter_jit
+def _blocks(problem, indices, **statics):
+    """`_walk` over `(blocks, BLOCK)` sample indices: every device its whole blocks."""
+    return jax.vmap(jax.vmap(lambda i: _walk(problem, i, **statics)))(indices)
+
+
+def p_success(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
+    entry_time: ScalarLike,
+    workspace: Any,
+    noise: Noise,
+    *,
+    goal: str = "along",
+    samples: int = 10_000,
+    seed: int = 0,
+    paths: int = 0,
+    devices: int | None = None,
+    min_determinant: float = 1e-9,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> SuccessEstimate:
+    """The probability that an insertion succeeds under `noise`, from `samples` sampled
+    needles (`docs/uncertainty.md`), in 2D or 3D.
+
+    Each sample perturbs the insertion (`perturb`, draws `sample_draws(key(seed), i)`), rolls
+    it out by RK4 on `polyline_schedule`'s steps, and is judged along the polyline of the
+    step ends in canonical space, exactly as `path_outcome` judges a polyline, while it is
+    rolled out: no path is kept, so memory stays bounded. The samples run in chunks of at
+    most `CHUNK`, whole blocks of `BLOCK` on each device; one compilation serves them all.
+
+    Args:
+        psi: the tissue map.
+        needle: the needle (planar or 3D).
+        controls: the nominal controls.
+        entry: the nominal canonical entry state.
+        entry_time: s.
+        workspace: the bounds, obstacles and target (`Workspace`, `SpatialWorkspace`).
+        noise: the standard deviations.
+        goal: `"along"` or `"end"` (`path_outcome`).
+        samples: how many needles.
+        seed: the draws' seed (`jax.random.key(seed)`).
+        paths: how many of the first samples' polylines to return too.
+        devices: how many devices to shard over (default all).
+        min_determinant: the `det J` at which the map counts as singular.
+        on_progress: called as `on_progress(done, samples)` after each chunk.
+
+    Returns:
+        The `SuccessEstimate`.
+
+    Raises:
+        InputError: for input the rollouts refuse, a workspace of another dimension, an
+            unknown goal, a count that is not a positive integer, or noise `perturb` refuses.
+    """
+    where = "p_success"
+    along = _goal(where, goal)
+    entry = _checked(where, psi, needle, controls, entry, entry_time, FixedStep())
+    _dimension(where, workspace, jax.eval_shape(needle.position, entry).shape[0], "the needle tip's")
+    if not isinstance(noise, Noise):
+        raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)
+    positive_integer(f"{where}: samples", samples, maximum=2**31)
+    if isinstance(paths, bool) or not isinstance(paths, int) or not 0 <= paths <= samples:
+        raise InputError(f"{where}: paths", f"an integer from 0 to samples ({samples})", paths)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise InputError(f"{where}: seed", "an integer", seed)
+    dtype = entry.dtype
+    problem = _Problem(
+        as_map(psi), needle, jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), controls), entry,
+        jnp.asarray(entry_time, dtype), workspace.trimmed(), noise, jax.random.key(seed), jnp.asarray(min_determinant, dtype),
+        jax.tree.map(jnp.asarray, polyline_schedule(needle, controls)),
+    )  # fmt: skip
+    # A draw for every row (more than the inserting segments): a row count, not a plan's
+    # segment count, decides the compilation.
+    statics = dict(along=along, segments=int(jnp.shape(controls.duration)[0]), tissue=tuple(noise.tissue_sd))
+    # Once here, where the noise is known: what `perturb` refuses, it refuses by name.
+    one = sample_draws(
+        problem.key, 0, segments=statics["segments"], dimension=workspace.dimension, tissue=statics["tissue"]
+    )
+    perturb(noise, one, psi, needle, controls, entry, entry_time)
+
+    mesh = device_mesh(devices)
+    sharding = NamedSharding(mesh, P("batch"))
+    unit = BLOCK * mesh.devices.size
+    rows = min(padded_rows(samples, BLOCK, mesh.devices.size), max(unit, CHUNK // unit * unit))
+
+    def indices(start, count):
+        chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last
+        return jax.device_put(chosen.reshape(-1, BLOCK), sharding)
+
+    executable, compile_seconds = compiled(_blocks, problem, indices(0, rows), save=False, **statics)
+    begin = time.perf_counter()
+    outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
+    for start in range(0, samples, rows):
+        count = min(rows, samples - start)
+        chunk_outcome, chunk_distance = ready(executable(problem, indices(start, rows), save=False, **statics))
+        outcome[start : start + count] = np.asarray(chunk_outcome).reshape(-1)[:count]
+        distance[start : start + count] = np.asarray(chunk_distance).reshape(-1)[:count]
+        if on_progress is not None:
+            on_progress(start + count, samples)
+    seconds = time.perf_counter() - begin
+
+    kept = None
+    if paths:
+        # The first samples again, saving their points: the same steps, the same outcomes.
+        chosen = jnp.arange(math.ceil(paths / BLOCK) * BLOCK).reshape(-1, BLOCK) % samples
+        walk, extra = compiled(_blocks, problem, chosen, save=True, **statics)
+        (path_outcome_, _), (t, canonical, real) = ready(walk(problem, chosen, save=True, **statics))
+        compile_seconds += extra
+        points = 1 + int(np.sum(problem.schedule.count))  # the padding steps cut off
+        flat = [np.asarray(a).reshape(-1, *a.shape[2:])[:paths, :points] for a in (t, canonical, real)]
+        flat.append(np.asarray(path_outcome_).reshape(-1)[:paths])
+        kept = SampledPaths(*flat[:3], outcome=flat[3].astype(np.int32))
+    counts = np.bincount(outcome, minlength=len(OUTCOMES))
+    lo, hi = wilson_interval(int(counts[0]), samples)
+    return SuccessEstimate(
+        p_success=float(counts[0] / samples), ci=(float(lo), float(hi)), samples=samples,
+        failures={name: int(counts[i]) for i, name in enumerate(OUTCOMES) if i},
+        outcome=outcome, final_distance=distance, paths=kept, compile_seconds=compile_seconds, seconds=seconds,
+    )  # fmt: skip
