@@ -10,6 +10,8 @@ bug to find.
   pass: one forward-mode tangent (the entry angle), target <= 3x; the reverse-mode gradient
   of the final tip's x (2D) or z (3D) by the entry angle and the map's amplitude together,
   target <= 5x;
+- P(success): `p_success` on the shipped `robust_*.toml` (2D and 3D) against a sweep of as
+  many rollouts with as many RK4 steps (`robust.py`); target <= 2x;
 - the command: `needlejax plan --json`'s `plan_seconds` (a fresh process) against the
   library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms.
 
@@ -31,6 +33,7 @@ import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import plan  # noqa: E402
+import robust  # noqa: E402
 import rollout  # noqa: E402
 
 import needlejax as nj  # noqa: E402
@@ -60,6 +63,12 @@ def planner(rounds: int) -> None:
     ratios, _, _, same = plan.serial_rounds(rounds)
     value = statistics.median(ratios)
     report("planner, single obstacle: serial time / needlejax time", value, ">= 60 (same tree)", value >= 60 and same)
+
+
+def success(n: int, rounds: int) -> None:
+    for name, path in robust.SCENARIOS.items():
+        value = robust.in_process(path, n, rounds)
+        report(f"P(success) {name}, N = {n:,}: p_success / a sweep of as many rollouts", value, "<= 2", value <= 2)
 
 
 def _final_2d(angles, amplitude):
@@ -116,11 +125,13 @@ def main() -> None:
         rollouts([10_000], 3)
         planner(3)
         gradients(10_000, 3)
+        success(10_240, 3)
         command(1, scenarios)
     else:
         rollouts([10_000, 100_000], 5)
         planner(7)
         gradients(10_000, 7)
+        success(10_240, 5)
         command(3, None)
     failed = [name for name, _, _, passes in ROWS if not passes]
     print(f"{len(ROWS) - len(failed)}/{len(ROWS)} pass in {time.perf_counter() - start:.0f} s")

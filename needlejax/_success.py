@@ -194,8 +194,8 @@ def path_outcome(
 
 
 class Schedule(NamedTuple):
-    """The RK4 steps of a sampled needle's polyline, one row per step, padded to a multiple
-    of `SCHEDULE_BUCKET` steps (so that insertions of similar lengths share a compilation):
+    """The RK4 steps of a sampled needle's polyline, one row per step, padded (so that
+    insertions of similar lengths share a compilation):
     step `k` is step `step[k]` of segment `row[k]`, which takes `count[row[k]]` steps; a
     padding step has `step ≥ count` and is not taken."""
 
@@ -207,8 +207,12 @@ class Schedule(NamedTuple):
     """Each segment's steps."""
 
 
-SCHEDULE_BUCKET = 16
-"""A schedule's steps are padded to a multiple of this."""
+def _bucket(steps: int) -> int:
+    """`steps` rounded up to a multiple of 8, or of a sixteenth of its power of two: at most
+    6 % more steps (each padding step costs a whole one), and insertions of similar lengths
+    share a compilation."""
+    unit = max(8, 1 << max(steps.bit_length() - 5, 0))
+    return -(-steps // unit) * unit
 
 
 def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int = STEPS_PER_CM) -> Schedule:
@@ -240,7 +244,7 @@ def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int =
     count = np.where(inserting & (duration > 0), np.maximum(1, np.ceil(length)), 1).astype(np.int32).reshape(-1)
     row = np.repeat(np.arange(count.size, dtype=np.int32), count)
     step = np.concatenate([np.arange(c, dtype=np.int32) for c in count])
-    padding = -row.size % SCHEDULE_BUCKET
+    padding = _bucket(row.size) - row.size
     row = np.concatenate([row, np.full(padding, count.size - 1, np.int32)])
     step = np.concatenate([step, count[-1] + np.arange(padding, dtype=np.int32)])
     return Schedule(row, step, count)
@@ -391,7 +395,9 @@ def p_success(
     mesh = device_mesh(devices)
     sharding = NamedSharding(mesh, P("batch"))
     unit = BLOCK * mesh.devices.size
-    rows = min(padded_rows(samples, BLOCK, mesh.devices.size), max(unit, CHUNK // unit * unit))
+    # As few chunks as CHUNK allows, of equal whole units: the last one is not mostly padding.
+    chunks = -(-samples // max(unit, CHUNK // unit * unit))
+    rows = padded_rows(-(-samples // chunks), BLOCK, mesh.devices.size)
 
     def indices(start, count):
         chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last

@@ -43,6 +43,8 @@ def imported(folder: str) -> set[str]:
             "plan",
             "plan3d",
             "duty",
+            "robust",
+            "scaling",
             "rollout",
         }
     )  # ours

@@ -1,0 +1,122 @@
+"""P(success) at scale (`needlejax robust`), against a plain sweep of as many rollouts, each
+configuration in a fresh process, on the shipped 2D and 3D scenarios:
+
+- samples per second at 10⁴ and 10⁶ samples, against `needlejax simulate --sweep` of the
+  same number of rows (over the entry time) on the fast path, with the same RK4 steps in
+  all (4 per cm of insertion: the sweep's `steps` per segment is the robust schedule's total
+  divided by the segments, rounded up);
+- each run's peak resident memory, and what a million samples cost over ten thousand.
+
+    python benchmarks/robust.py                   # about 6 minutes on two cores
+    python benchmarks/robust.py --largest 1e5     # quicker
+
+Times are the results' `seconds`: the compiled calls, without compiling (from the
+persistent cache after the first run) or starting Python. The robust run does more than
+the sweep in every step: its needles differ in curvature and map amplitude too (the sweep's
+share them), and each step's chord is tested against the bounds, the obstacles and the
+target. Target: robust <= 2x the sweep.
+"""
+
+import argparse
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scaling import command  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = {"2D": ROOT / "scenarios" / "robust_single_obstacle.toml", "3D": ROOT / "scenarios" / "robust_lung.toml"}
+
+
+def steps(path: Path) -> tuple[int, int]:
+    """The robust schedule's steps (without padding) and the scenario's control rows."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import needlejax as nj
+    from needlejax.scenario import load
+
+    _, needle, controls, _, _ = load(path).problem()
+    schedule = nj.polyline_schedule(needle, controls)
+    return int(schedule.count.sum()), len(schedule.count)
+
+
+def in_process(path: Path, n: int, rounds: int) -> float:
+    """The median, over interleaved rounds, of `p_success`'s seconds over a jitted
+    `vmap(simulate_endpoint)` of `n` entry times with as many RK4 steps: the guard's ratio
+    (`check.py`), in this process."""
+    import statistics
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    import needlejax as nj
+    from needlejax.scenario import load
+
+    loaded = load(path)
+    psi, needle, controls, entry, t0 = loaded.problem()
+    total, rows = steps(path)
+    solver = nj.FixedStep(steps=math.ceil(total / rows))
+    sweep = jax.jit(jax.vmap(lambda t: nj.simulate_endpoint(psi, needle, controls, entry, t, solver=solver).real))
+    times = jnp.linspace(0.0, 1.0, n)
+    jax.block_until_ready(sweep(times))
+    arguments = psi, needle, controls, entry, t0, loaded.workspace(), loaded.noise()
+    goal = loaded.planner_settings()["goal"]
+    ratios = []
+    for _ in range(rounds + 1):
+        robust = nj.p_success(*arguments, goal=goal, samples=n).seconds
+        start = time.perf_counter()
+        jax.block_until_ready(sweep(times))
+        ratios.append(robust / (time.perf_counter() - start))
+    return statistics.median(ratios[1:])  # the first round compiles p_success
+
+
+def table(sizes) -> list[tuple[str, int, float]]:
+    print("| case | samples | robust samples/s | sweep rows/s | robust / sweep | robust peak | sweep peak |")
+    print("|---|---|---|---|---|---|---|")
+    ratios = []
+    for name, path in SCENARIOS.items():
+        total, rows = steps(path)
+        per_row = math.ceil(total / rows)
+        peaks = {}
+        for n in sizes:
+            robust, robust_peak = command(["robust", path, "--set", f"uncertainty.samples={n}"])
+            with tempfile.TemporaryDirectory() as out:
+                extra = ["--out", out] if n > 10_000 else []
+                sweep, sweep_peak = command(
+                    ["simulate", path, "--sweep", f"entry.time=0:1:{n}", "--set", 'solver.method="fixed"',
+                     "--set", f"solver.steps={per_row}", *extra]
+                )  # fmt: skip
+            ratio = robust["seconds"] / sweep["seconds"]
+            ratios.append((name, n, ratio))
+            peaks[n] = robust_peak
+            print(
+                f"| {name} ({path.name}; {total} steps a needle, the sweep {rows}×{per_row}) | {n:,} | "
+                f"{n / robust['seconds']:,.0f} | {n / sweep['seconds']:,.0f} | {ratio:.2f}x | "
+                f"{robust_peak:.0f} MB | {sweep_peak:.0f} MB |",
+                flush=True,
+            )
+        if len(peaks) > 1:
+            low, high = min(peaks), max(peaks)
+            print(
+                f"|   {name}: peak memory at {high:,} samples − at {low:,}: {peaks[high] - peaks[low]:.0f} MB | | | | | | |"
+            )
+    return ratios
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--largest", type=float, default=1e6, help="the largest sample count (default 1e6)")
+    args = parser.parse_args()
+    sizes = [n for n in (10_000, 100_000, 1_000_000) if n <= args.largest]
+    ratios = table(sizes)
+    worst = max(ratio for *_, ratio in ratios)
+    print(f"\nworst robust / sweep: {worst:.2f}x (target <= 2x): {'pass' if worst <= 2 else 'FAIL'}")
+
+
+if __name__ == "__main__":
+    main()
