@@ -81,6 +81,15 @@ def test_every_shipped_scenario_plans(path):
     found = CHAPTER_4[path.stem][2]
     assert output["status"] == ("found" if found else "not_found")
     assert ("verified" in output) == found and output.get("verified", True) is True
+    if found:  # without noise, every sampled needle of the printed plan succeeds (docs/uncertainty.md)
+        loaded = load(path)
+        psi, needle, entry = loaded.tissue_map(), loaded.needle(), loaded.planning_problem().entry
+        bevel, duration = np.asarray(output["controls"], float).T
+        estimate = nj.p_success(
+            psi, needle, nj.Controls(bevel, duration), entry, loaded.planning_problem().entry_time,
+            loaded.workspace(), nj.Noise(), goal=loaded.planner_settings()["goal"], samples=4,
+        )  # fmt: skip
+        assert estimate.p_success == 1.0, estimate.failures
 
 
 @pytest.mark.slow

@@ -338,7 +338,8 @@ def test_p_success_refuses_bad_input_by_name():
 
 # --- shipped plans, the command, devices ------------------------------------------------------
 
-FOUND = [p for p in sorted((ROOT / "scenarios").glob("plan*.toml")) if not p.stem.endswith(("blocked", "not_found"))]
+# The planar ones are checked where tests/test_cli.py plans them.
+FOUND = [p for p in sorted((ROOT / "scenarios").glob("plan3d_*.toml")) if not p.stem.endswith("blocked")]
 
 
 @pytest.mark.slow
@@ -377,6 +378,20 @@ def test_robust_needs_a_workspace_and_a_target(tmp_path):
     path.write_text(text.split("[workspace]")[0] + "[planner]" + text.split("[planner]")[1])
     result = run("robust", path, "--json")
     assert result.returncode == 2 and "[workspace]" in json.loads(result.stdout)["error"]
+
+
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ("uncertainty.samples=0", "uncertainty.samples"),
+        ("uncertainty.curvature_sd=-0.1", "uncertainty.curvature_sd"),
+        ("uncertainty.tissue_sd={ stiffness = 0.1 }", "uncertainty.tissue_sd.stiffness"),
+        ("uncertainty.direction_sd=0.1", "uncertainty.direction_sd"),
+    ],
+)
+def test_robust_exits_2_on_bad_uncertainty_naming_the_key(change, key):
+    result = run("robust", ROOT / "scenarios" / "robust_single_obstacle.toml", "--set", change, "--json")
+    assert result.returncode == 2 and key in json.loads(result.stdout)["error"]
 
 
 @pytest.mark.slow
