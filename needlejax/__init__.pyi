@@ -5,6 +5,7 @@ from ._geometry import Crossings as Crossings
 from ._geometry import Polygons as Polygons
 from ._geometry import Workspace as Workspace
 from ._geometry import bounds_exit as bounds_exit
+from ._geometry import bounds_margin as bounds_margin
 from ._geometry import in_bounds as in_bounds
 from ._geometry import in_target as in_target
 from ._geometry import inside as inside
@@ -98,10 +99,13 @@ from ._rollout import simulate_endpoint as simulate_endpoint
 from ._rollout import simulate_path as simulate_path
 from ._success import OUTCOMES as OUTCOMES
 from ._success import SampledPaths as SampledPaths
+from ._success import Schedule as Schedule
 from ._success import SuccessEstimate as SuccessEstimate
 from ._success import p_success as p_success
 from ._success import path_outcome as path_outcome
 from ._success import polyline_schedule as polyline_schedule
+from ._surrogate import smooth_p_success as smooth_p_success
+from ._surrogate import success_margins as success_margins
 from ._tissue import AbstractMap as AbstractMap
 from ._tissue import Breathing as Breathing
 from ._tissue import FunctionMap as FunctionMap

@@ -17,7 +17,7 @@ import shapely
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike, TissueMap
-from ._errors import InputError
+from ._errors import InputError, concrete
 from ._shapes import dimension, require_bounds, require_planar, require_point
 
 FAR = 1e6
@@ -204,14 +204,40 @@ class Workspace(NamedTuple):
         """
         return path_clearance(points, self.obstacles)
 
+    def target_depth(self, p: Point) -> Float[Array, ""]:
+        """How deep a point is in the target: the distance to its boundary, positive inside.
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The depth, cm.
+        """
+        return -signed_distance(p, self.target)
+
+    def point_clearance(self, p: Point) -> Float[Array, ""]:
+        """A point's signed distance to the nearest obstacle, negative inside one (`inf`
+        without obstacles).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The distance, cm.
+        """
+        signed = jnp.where(inside(p, self.obstacles), -1.0, 1.0) * boundary_distance(p, self.obstacles)
+        return jnp.min(signed, initial=jnp.inf)
+
     def trimmed(self) -> "Workspace":
         """This workspace without its padding polygons (for a batch that checks every edge at
         every step; a planner keeps the padding, to share compilations).
 
         Returns:
-            The `Workspace`.
+            The `Workspace` (itself, when traced).
         """
-        vertices = np.asarray(self.obstacles.vertices)
+        vertices = concrete(self.obstacles.vertices)
+        if vertices is None:  # traced (under jit or vmap): as it is
+            return self
         real = np.all(np.abs(vertices) < FAR, axis=(1, 2))
         return self._replace(obstacles=Polygons(jnp.asarray(vertices[real])))
 
@@ -510,6 +536,22 @@ def target_distance(p: Point, target: Polygons):
         The distance, cm.
     """
     return jnp.where(in_target(p, target), 0.0, boundary_distance(p, target)[0])
+
+
+def bounds_margin(p: Point, bounds: Float[Array, " 2d"]) -> Float[Array, " 2d"]:
+    """A point's distance to each face of the box `bounds`, in any dimension: positive
+    inside, negative beyond that face.
+
+    Args:
+        p: a point, cm, shape `(d,)`.
+        bounds: the `d` lower limits then the `d` upper, cm.
+
+    Returns:
+        `p − lower` then `upper − p`, cm.
+    """
+    size = dimension("bounds_margin", "p", p)
+    require_bounds("bounds_margin", "bounds", bounds, size)
+    return jnp.concatenate([p - bounds[:size], bounds[size:] - p])
 
 
 def in_bounds(p: Float[Array, "... d"], bounds: Float[Array, " 2d"]) -> Bool[Array, "..."]:

@@ -17,7 +17,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike
-from ._errors import InputError
+from ._errors import InputError, concrete
 from ._geometry import FAR, Crossings, _is_numeric, bounds_exit, dot, in_bounds, point_segment_distance
 from ._shapes import require_spatial
 
@@ -152,15 +152,43 @@ class SpatialWorkspace(NamedTuple):
         """
         return spatial_path_clearance(points, self.obstacles)
 
+    def target_depth(self, p: Point) -> Float[Array, ""]:
+        """How deep a point is in the target ball: its radius less the distance to its
+        centre, positive inside.
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The depth, cm.
+        """
+        offset = p - self.target.center
+        return self.target.radius - jnp.sqrt(dot(offset, offset))
+
+    def point_clearance(self, p: Point) -> Float[Array, ""]:
+        """A point's signed distance to the nearest obstacle, negative inside one (`inf`
+        without obstacles).
+
+        Args:
+            p: a point, cm.
+
+        Returns:
+            The distance, cm.
+        """
+        return obstacle_distance(p, self.obstacles)
+
     def trimmed(self) -> "SpatialWorkspace":
         """This workspace without its padding obstacles (for a batch that checks every
         obstacle at every step; a planner keeps the padding, to share compilations).
 
         Returns:
-            The `SpatialWorkspace`.
+            The `SpatialWorkspace` (itself, when traced).
         """
         spheres, capsules = self.obstacles
-        keep, tubes = np.asarray(spheres.radius) > 0, np.asarray(capsules.radius) > 0
+        radii, widths = concrete(spheres.radius), concrete(capsules.radius)
+        if radii is None or widths is None:  # traced (under jit or vmap): as it is
+            return self
+        keep, tubes = radii > 0, widths > 0
         return self._replace(
             obstacles=SpatialObstacles(
                 Spheres(*(jnp.asarray(np.asarray(a)[keep]) for a in spheres)),

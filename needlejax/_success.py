@@ -88,7 +88,8 @@ class SuccessEstimate(NamedTuple):
 
 
 class _Problem(NamedTuple):
-    """What every sample shares: the nominal insertion, its judge, the noise and the key."""
+    """What every sample shares: the nominal insertion, its workspace, the noise, the key,
+    and the schedule of steps."""
 
     psi: Any
     needle: Any
@@ -250,9 +251,32 @@ def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int =
     return Schedule(row, step, count)
 
 
-def _walk(problem, index, *, along, segments, tissue, save):
-    """Sample `index`'s polyline, judged on the fly: `(outcome, final distance)`, and with
-    `save` its `(t, canonical, real)` points."""
+class _Events(NamedTuple):
+    """The judge of `p_success`: the first event along the polyline, then its outcome."""
+
+    along: bool
+
+    def start(self, workspace, point, dtype, singular):
+        event = _Event(jnp.where(singular, 0.0, jnp.inf).astype(dtype), jnp.where(singular, _SINGULAR, _NONE))
+        # The entry point itself (a chord of no length); every later chord starts where one ended.
+        return _chord(event, workspace, point, point, jnp.zeros((), dtype), self.along, check_start=True)
+
+    def chord(self, event, workspace, a, b, k, moving, failed):
+        # A step the map spoils stops the polyline at its start: point k.
+        event = _earlier(event, jnp.where(failed, k, jnp.inf), _SINGULAR)
+        after = _chord(event, workspace, a, b, k, self.along, check_start=False)
+        return jax.tree.map(lambda new, old: jnp.where(moving, new, old), after, event)
+
+    def finish(self, event, workspace, last):
+        return _outcome(event, last, workspace, self.along).astype(jnp.int8)
+
+
+def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[str, ...], save: bool = False) -> Any:
+    """Sample `index`'s polyline, judged while it is rolled out by `judge` (whose `start`,
+    `chord` and `finish` see the entry point, each step's chord, and the last point): what
+    `finish` gives and the distance from the last point to the target's centre, and with
+    `save` the `(t, canonical, real)` points. The one rollout `p_success` and its smooth
+    surrogate share."""
     psi, needle, controls, entry, t0, workspace, noise, key, min_determinant, schedule = problem
     draws = sample_draws(key, index, segments=segments, dimension=workspace.dimension, tissue=tissue)
     psi, needle, controls, entry, t0 = perturb(noise, draws, psi, needle, controls, entry, t0)
@@ -261,14 +285,11 @@ def _walk(problem, index, *, along, segments, tissue, save):
     method = RK4()
 
     status = jnp.where(needle.determinant(psi, entry, t0) > min_determinant, Status.ok, Status.singular_map)
-    entered = status == Status.ok
-    event = _Event(jnp.where(entered, jnp.inf, 0.0).astype(dtype), jnp.where(entered, _NONE, _SINGULAR))
-    # The entry point itself (a chord of no length); every later chord starts where one ended.
     start = needle.position(entry)
-    event = _chord(event, workspace, start, start, jnp.zeros((), dtype), along, check_start=True)
+    verdict = judge.start(workspace, start, dtype, status != Status.ok)
 
     def step(carry, x):
-        parts, s, status, event, segment = carry
+        parts, s, status, verdict, segment = carry
         k, row, i = x
         running = status == Status.ok
 
@@ -286,20 +307,18 @@ def _walk(problem, index, *, along, segments, tissue, save):
         advance = _fixed_step(needle, psi, control, method, clock, control.duration, count, min_determinant)
         y, s_next, status_next, moving = advance(parts, s, status, i)
         a, b = needle.position(jnp.stack(parts)), needle.position(jnp.stack(y))
-        # A step the map spoils stops the polyline at its start: point k (padding is no step).
-        event = _earlier(event, jnp.where(running & (i < count) & ~moving, k, jnp.inf), _SINGULAR)
-        after = _chord(event, workspace, a, b, k, along, check_start=False)
-        event = jax.tree.map(lambda new, old: jnp.where(moving, new, old), after, event)
+        failed = running & (i < count) & ~moving  # (a padding step is no step)
+        verdict = judge.chord(verdict, workspace, a, b, k, moving, failed)
         saved = (s_next, b, psi(b, s_next)) if save else None
-        return (y, s_next, status_next, event, segment), saved
+        return (y, s_next, status_next, verdict, segment), saved
 
     xs = (jnp.arange(schedule.row.shape[0], dtype=dtype), schedule.row, schedule.step.astype(dtype))
     first = (jax.tree.map(lambda leaf: leaf[0], controls), starts[0], schedule.count[0].astype(dtype))
-    carry = (tuple(entry), jnp.asarray(t0, dtype), status, event, first)
-    (parts, _, _, event, _), saved = jax.lax.scan(step, carry, xs)
+    carry = (tuple(entry), jnp.asarray(t0, dtype), status, verdict, first)
+    (parts, _, _, verdict, _), saved = jax.lax.scan(step, carry, xs)
     last = needle.position(jnp.stack(parts))
     offset = last - workspace.target_center()
-    result = (_outcome(event, last, workspace, along).astype(jnp.int8), jnp.sqrt(jnp.sum(offset * offset)))
+    result = (judge.finish(verdict, workspace, last), jnp.sqrt(jnp.sum(offset * offset)))
     if not save:
         return result
     t, canonical, real = saved
@@ -312,9 +331,9 @@ def _walk(problem, index, *, along, segments, tissue, save):
 
 
 @eqx.filter_jit
-def _blocks(problem, indices, **statics):
+def _blocks(problem, indices, *, along, **statics):
     """`_walk` over `(blocks, BLOCK)` sample indices: every device its whole blocks."""
-    return jax.vmap(jax.vmap(lambda i: _walk(problem, i, **statics)))(indices)
+    return jax.vmap(jax.vmap(lambda i: _walk(problem, i, _Events(along), **statics)))(indices)
 
 
 def p_success(
