@@ -5,10 +5,13 @@ configuration in a fresh process, on the shipped 2D and 3D scenarios:
   same number of rows (over the entry time) on the fast path, with the same RK4 steps in
   all (4 per cm of insertion: the sweep's `steps` per segment is the robust schedule's total
   divided by the segments, rounded up);
-- each run's peak resident memory, and what a million samples cost over ten thousand.
+- each run's peak resident memory, and what a million samples cost over ten thousand;
+- the smooth surrogate P̃'s gradient against one evaluation of it, in forward mode (one
+  tangent; target <= 3x) and in reverse mode (every free value), in this process.
 
     python benchmarks/robust.py                   # about 6 minutes on two cores
     python benchmarks/robust.py --largest 1e5     # quicker
+    python benchmarks/robust.py --surrogate       # only the surrogate's gradient
 
 Times are the results' `seconds`: the compiled calls, without compiling (from the
 persistent cache after the first run) or starting Python. The robust run does more than
@@ -75,6 +78,61 @@ def in_process(path: Path, n: int, rounds: int) -> float:
     return statistics.median(ratios[1:])  # the first round compiles p_success
 
 
+def surrogate(samples: int, rounds: int) -> list[tuple[str, float]]:
+    """P̃'s gradient against one evaluation, on the shipped scenarios: one forward-mode
+    tangent, and the reverse-mode gradient over every free value (the entry's angle or
+    tilt, its time, each segment's duration), medians of interleaved rounds."""
+    import statistics
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    import needlejax as nj
+    from needlejax.scenario import load
+
+    print(f"\n## The surrogate's gradient ({samples:,} needles, τ = 0.05 cm)\n")
+    print("| case | free values | P̃ ms | forward (1 tangent) / P̃ | reverse (all) / P̃ | reverse per free value / P̃ |")
+    print("|---|---|---|---|---|---|")
+    ratios = []
+    for name, path in SCENARIOS.items():
+        loaded = load(path)
+        psi, needle, controls, entry, t0 = loaded.problem()
+        space, noise, goal = loaded.workspace(), loaded.noise(), loaded.planner_settings()["goal"]
+        schedule = nj.polyline_schedule(needle, controls)
+        turn = 2 if loaded.dimension == 2 else 4  # the angle, or the direction's y (a tilt)
+        free = 2 + int(controls.duration.shape[0])
+
+        def smooth(x, entry=entry, controls=controls, psi=psi, needle=needle, space=space, noise=noise, goal=goal,
+                   schedule=schedule, turn=turn):  # fmt: skip
+            moved = controls._replace(duration=x[2:])
+            return nj.smooth_p_success(psi, needle, moved, entry.at[turn].add(x[0]), x[1], space, noise, goal=goal,
+                                       samples=samples, schedule=schedule)  # fmt: skip
+
+        x = jnp.concatenate([jnp.zeros(1), jnp.asarray(t0, float)[None], controls.duration])
+        tangent = jnp.zeros_like(x).at[0].set(1.0)
+        calls = {
+            "value": jax.jit(smooth),
+            "forward": jax.jit(lambda x, f=smooth, v=tangent: jax.jvp(f, (x,), (v,))[1]),
+            "reverse": jax.jit(jax.grad(smooth)),
+        }
+        for call in calls.values():
+            jax.block_until_ready(call(x))
+        seconds = {key: [] for key in calls}
+        for _ in range(rounds):
+            for key, call in calls.items():
+                start = time.perf_counter()
+                jax.block_until_ready(call(x))
+                seconds[key].append(time.perf_counter() - start)
+        median = {key: statistics.median(values) for key, values in seconds.items()}
+        forward, reverse = median["forward"] / median["value"], median["reverse"] / median["value"]
+        ratios.append((name, forward))
+        print(f"| {name} ({path.name}) | {free} | {median['value'] * 1e3:.0f} | {forward:.2f}x | {reverse:.2f}x | "
+              f"{reverse / free:.2f}x |", flush=True)  # fmt: skip
+    return ratios
+
+
 def table(sizes) -> list[tuple[str, int, float]]:
     print("| case | samples | robust samples/s | sweep rows/s | robust / sweep | robust peak | sweep peak |")
     print("|---|---|---|---|---|---|---|")
@@ -111,11 +169,17 @@ def table(sizes) -> list[tuple[str, int, float]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--largest", type=float, default=1e6, help="the largest sample count (default 1e6)")
+    parser.add_argument("--surrogate", action="store_true", help="only the surrogate's gradient table")
     args = parser.parse_args()
+    if args.surrogate:
+        surrogate(2_000, 5)
+        return
     sizes = [n for n in (10_000, 100_000, 1_000_000) if n <= args.largest]
     ratios = table(sizes)
     worst = max(ratio for *_, ratio in ratios)
     print(f"\nworst robust / sweep: {worst:.2f}x (target <= 2x): {'pass' if worst <= 2 else 'FAIL'}")
+    forward = max(ratio for _, ratio in surrogate(2_000, 5))
+    print(f"\nworst forward tangent / P̃: {forward:.2f}x (target <= 3x): {'pass' if forward <= 3 else 'FAIL'}")
 
 
 if __name__ == "__main__":
