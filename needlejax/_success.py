@@ -336,6 +336,35 @@ def _blocks(problem, indices, *, along, **statics):
     return jax.vmap(jax.vmap(lambda i: _walk(problem, i, _Events(along), **statics)))(indices)
 
 
+def _problem(
+    where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule=None
+) -> _Problem:
+    """What every sample shares, after refusing by name what cannot be sampled (with the
+    noise known, what `perturb` refuses too): `p_success`'s and its surrogate's."""
+    entry = _checked(where, psi, needle, controls, entry, entry_time, FixedStep())
+    _dimension(where, workspace, jax.eval_shape(needle.position, entry).shape[0], "the needle tip's")
+    if not isinstance(noise, Noise):
+        raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise InputError(f"{where}: seed", "an integer", seed)
+    dtype = entry.dtype
+    problem = _Problem(
+        as_map(psi), needle, jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), controls), entry,
+        jnp.asarray(entry_time, dtype), workspace.trimmed(), noise, jax.random.key(seed),
+        jnp.asarray(min_determinant, dtype),
+        jax.tree.map(jnp.asarray, polyline_schedule(needle, controls) if schedule is None else schedule),
+    )  # fmt: skip
+    draws = sample_draws(problem.key, 0, dimension=workspace.dimension, **_sampling(problem))
+    perturb(noise, draws, psi, needle, controls, entry, entry_time)
+    return problem
+
+
+def _sampling(problem: _Problem) -> dict:
+    """The draws' static sizes: one draw a control row (more than the inserting segments: a
+    row count, not a plan's segment count, decides the compilation) and the named fields."""
+    return dict(segments=int(jnp.shape(problem.controls.duration)[0]), tissue=tuple(problem.noise.tissue_sd))
+
+
 def p_success(
     psi: TissueMap,
     needle: AbstractNeedle,
@@ -387,29 +416,12 @@ def p_success(
     """
     where = "p_success"
     along = _goal(where, goal)
-    entry = _checked(where, psi, needle, controls, entry, entry_time, FixedStep())
-    _dimension(where, workspace, jax.eval_shape(needle.position, entry).shape[0], "the needle tip's")
-    if not isinstance(noise, Noise):
-        raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)
     positive_integer(f"{where}: samples", samples, maximum=2**31)
     if isinstance(paths, bool) or not isinstance(paths, int) or not 0 <= paths <= samples:
         raise InputError(f"{where}: paths", f"an integer from 0 to samples ({samples})", paths)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise InputError(f"{where}: seed", "an integer", seed)
-    dtype = entry.dtype
-    problem = _Problem(
-        as_map(psi), needle, jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), controls), entry,
-        jnp.asarray(entry_time, dtype), workspace.trimmed(), noise, jax.random.key(seed), jnp.asarray(min_determinant, dtype),
-        jax.tree.map(jnp.asarray, polyline_schedule(needle, controls)),
-    )  # fmt: skip
-    # A draw for every row (more than the inserting segments): a row count, not a plan's
-    # segment count, decides the compilation.
-    statics = dict(along=along, segments=int(jnp.shape(controls.duration)[0]), tissue=tuple(noise.tissue_sd))
-    # Once here, where the noise is known: what `perturb` refuses, it refuses by name.
-    one = sample_draws(
-        problem.key, 0, segments=statics["segments"], dimension=workspace.dimension, tissue=statics["tissue"]
-    )
-    perturb(noise, one, psi, needle, controls, entry, entry_time)
+    problem = _problem(where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant)
+    statics = dict(along=along, **_sampling(problem))
+    dtype = problem.entry.dtype
 
     mesh = device_mesh(devices)
     sharding = NamedSharding(mesh, P("batch"))

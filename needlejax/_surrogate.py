@@ -22,9 +22,7 @@ from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, concrete, finite, positive_integer
 from ._geometry import bounds_margin
 from ._needle.base import AbstractNeedle
-from ._rollout import FixedStep, _checked
-from ._success import Schedule, _dimension, _goal, _Problem, _walk, polyline_schedule
-from ._tissue import as_map
+from ._success import Schedule, _goal, _problem, _sampling, _walk
 from ._uncertainty import Noise
 
 
@@ -121,29 +119,20 @@ def success_margins(
     """
     where = "success_margins"
     along = _goal(where, goal)
-    entry = _checked(where, psi, needle, controls, entry, entry_time, FixedStep())
-    _dimension(where, workspace, jax.eval_shape(needle.position, entry).shape[0], "the needle tip's")
-    if not isinstance(noise, Noise):
-        raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)
     positive_integer(f"{where}: samples", samples, maximum=2**24)
     finite(f"{where}: temperature", temperature, positive=True)
-    if schedule is None:
-        if concrete(controls.duration) is None or concrete(needle.speed) is None:
-            raise InputError(
-                f"{where}: schedule", "polyline_schedule(needle, nominal controls) with traced durations", None
-            )
-        schedule = polyline_schedule(needle, controls)
-    dtype = entry.dtype
-    problem = _Problem(
-        as_map(psi), needle, jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), controls), entry,
-        jnp.asarray(entry_time, dtype), workspace.trimmed(), noise, jax.random.key(seed),
-        jnp.asarray(min_determinant, dtype), jax.tree.map(jnp.asarray, schedule),
-    )  # fmt: skip
-    judge = _Margins(along, jnp.asarray(temperature, dtype))
-    segments, tissue = int(jnp.shape(controls.duration)[0]), tuple(noise.tissue_sd)
+    if schedule is None and (concrete(controls.duration) is None or concrete(needle.speed) is None):
+        raise InputError(
+            f"{where}: schedule", "polyline_schedule(needle, nominal controls) with traced durations", None
+        )
+    problem = _problem(
+        where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule
+    )
+    judge = _Margins(along, jnp.asarray(temperature, problem.entry.dtype))
+    statics = _sampling(problem)
 
     def margin(index):
-        return _walk(problem, index, judge, segments=segments, tissue=tissue)[0]
+        return _walk(problem, index, judge, **statics)[0]
 
     return jax.vmap(margin)(jnp.arange(samples))
 
