@@ -45,6 +45,7 @@ def imported(folder: str) -> set[str]:
             "duty",
             "robust",
             "scaling",
+            "test_success",
             "rollout",
         }
     )  # ours
