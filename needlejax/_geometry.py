@@ -229,8 +229,9 @@ class Workspace(NamedTuple):
         return jnp.min(signed, initial=jnp.inf)
 
     def trimmed(self) -> "Workspace":
-        """This workspace without its padding polygons (for a batch that checks every edge at
-        every step; a planner keeps the padding, to share compilations).
+        """This workspace without its padding polygons but one, where none is real (for a
+        batch that checks every edge at every step; a planner keeps the padding, to share
+        compilations).
 
         Returns:
             The `Workspace` (itself, when traced).
@@ -239,6 +240,7 @@ class Workspace(NamedTuple):
         if vertices is None:  # traced (under jit or vmap): as it is
             return self
         real = np.all(np.abs(vertices) < FAR, axis=(1, 2))
+        real[0] |= not real.any()  # one padding polygon stays where none is real: no empty arrays
         return self._replace(obstacles=Polygons(jnp.asarray(vertices[real])))
 
     def crossings(self, a: Point, b: Point, *, check_start: bool = True) -> "Crossings":

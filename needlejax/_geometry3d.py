@@ -178,8 +178,9 @@ class SpatialWorkspace(NamedTuple):
         return obstacle_distance(p, self.obstacles)
 
     def trimmed(self) -> "SpatialWorkspace":
-        """This workspace without its padding obstacles (for a batch that checks every
-        obstacle at every step; a planner keeps the padding, to share compilations).
+        """This workspace without its padding obstacles but one of a kind where none is real
+        (for a batch that checks every obstacle at every step; a planner keeps the padding,
+        to share compilations).
 
         Returns:
             The `SpatialWorkspace` (itself, when traced).
@@ -189,6 +190,9 @@ class SpatialWorkspace(NamedTuple):
         if radii is None or widths is None:  # traced (under jit or vmap): as it is
             return self
         keep, tubes = radii > 0, widths > 0
+        # One padding entry stays where none is real: XLA gets no empty arrays.
+        keep[0] |= not keep.any()
+        tubes[0] |= not tubes.any()
         return self._replace(
             obstacles=SpatialObstacles(
                 Spheres(*(jnp.asarray(np.asarray(a)[keep]) for a in spheres)),

@@ -148,11 +148,14 @@ def sample_draws(key: Array, index: Any, *, segments: int, dimension: int, tissu
     entry_key, segment_key, tissue_key = (jax.random.fold_in(jax.random.fold_in(key, i), index) for i in range(3))
     fixed = jax.random.normal(entry_key, (8,))
     per_segment = jax.vmap(lambda j: jax.random.normal(jax.random.fold_in(segment_key, j), (2,)))(jnp.arange(segments))
-    names = jnp.asarray([_name_index(name) for name in tissue], dtype=jnp.uint32)
-    named = jax.vmap(lambda n: jax.random.normal(jax.random.fold_in(tissue_key, n)))(names)
+    named = {}
+    if tissue:  # (no vmap over no names: XLA gets no empty arrays)
+        names = jnp.asarray([_name_index(name) for name in tissue], dtype=jnp.uint32)
+        normals = jax.vmap(lambda n: jax.random.normal(jax.random.fold_in(tissue_key, n)))(names)
+        named = {name: normals[i] for i, name in enumerate(tissue)}
     return Draws(
         curvature=fixed[0], angle=fixed[1], direction=fixed[2:4], entry=fixed[4 : 4 + dimension], time=fixed[7],
-        duration=per_segment[:, 0], roll=per_segment[:, 1], tissue={name: named[i] for i, name in enumerate(tissue)},
+        duration=per_segment[:, 0], roll=per_segment[:, 1], tissue=named,
     )  # fmt: skip
 
 
