@@ -2,8 +2,9 @@
 shardings and static values, so that the first call's compilation can be reported on its
 own and a second call of the same shapes compiles nothing."""
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import equinox as eqx
@@ -63,3 +64,21 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
 def _sharding(x: Any) -> Any:
     """A committed JAX array's sharding (a NumPy array's is the default device's)."""
     return x.sharding if isinstance(x, jax.Array) and x.committed else None
+
+
+@contextlib.contextmanager
+def without_persistent_cache() -> Iterator[None]:
+    """JAX's persistent compilation cache off while inside, then as it was: for executables
+    whose serialisation into that cache crashes XLA (the sampled needles' walk, in a test
+    process that compiled much before it: a segmentation fault inside
+    `executable.serialize()`). They compile every run instead.
+
+    Yields:
+        Nothing.
+    """
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", before)
