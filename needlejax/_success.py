@@ -179,19 +179,17 @@ def path_outcome(
     dtype = jnp.result_type(points.dtype, float)
     count = points.shape[0] - 1
     stop = count if singular is None else jnp.clip(jnp.asarray(singular), 0, count)
-    event = _Event(jnp.asarray(jnp.inf, dtype), jnp.asarray(_NONE))
+    judge = _Events(along)  # the sampled needles' own judge
+    event = judge.start(workspace, points[0], dtype, jnp.asarray(False))
     if singular is not None:
-        event = _Event(jnp.asarray(stop, dtype), jnp.asarray(_SINGULAR))
-
-    # The first point (a chord of no length), then the chords from where each one ended.
-    event = _chord(event, workspace, points[0], points[0], jnp.zeros((), dtype), along, check_start=True)
+        event = _earlier(event, jnp.asarray(stop, dtype), _SINGULAR)
 
     def chord(event, k):
-        after = _chord(event, workspace, points[k], points[k + 1], k.astype(dtype), along, check_start=False)
-        return jax.tree.map(lambda new, old: jnp.where(k < stop, new, old), after, event), None
+        after = judge.chord(event, workspace, points[k], points[k + 1], k.astype(dtype), k < stop, jnp.asarray(False))
+        return after, None
 
     event, _ = jax.lax.scan(chord, event, jnp.arange(count))
-    return _outcome(event, points[stop], workspace, along).astype(jnp.int32)
+    return judge.finish(event, workspace, points[stop]).astype(jnp.int32)
 
 
 class Schedule(NamedTuple):
@@ -288,6 +286,10 @@ def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[
     start = needle.position(entry)
     verdict = judge.start(workspace, start, dtype, status != Status.ok)
 
+    def segment_at(row):
+        """Segment `row`'s control, start time and step count."""
+        return jax.tree.map(lambda leaf: leaf[row], controls), starts[row], schedule.count[row].astype(dtype)
+
     def step(carry, x):
         parts, s, status, verdict, segment = carry
         k, row, i = x
@@ -297,10 +299,10 @@ def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[
             # A segment's first step: its control, start time and step count, and the roll of
             # the bevel. An unbatched condition, so only this branch runs; the other steps
             # read the segment from the carry, not by gathering it again.
-            control = jax.tree.map(lambda leaf: leaf[row], controls)
+            segment = segment_at(row)
             q = jnp.stack(parts)
-            q = jnp.where(running, needle.start_segment(psi, control, q, s), q)
-            return tuple(q), (control, starts[row], schedule.count[row].astype(dtype))
+            q = jnp.where(running, needle.start_segment(psi, segment[0], q, s), q)
+            return tuple(q), segment
 
         parts, segment = jax.lax.cond(i == 0, begin, lambda parts, segment: (parts, segment), parts, segment)
         control, clock, count = segment
@@ -313,8 +315,7 @@ def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[
         return (y, s_next, status_next, verdict, segment), saved
 
     xs = (jnp.arange(schedule.row.shape[0], dtype=dtype), schedule.row, schedule.step.astype(dtype))
-    first = (jax.tree.map(lambda leaf: leaf[0], controls), starts[0], schedule.count[0].astype(dtype))
-    carry = (tuple(entry), jnp.asarray(t0, dtype), status, verdict, first)
+    carry = (tuple(entry), jnp.asarray(t0, dtype), status, verdict, segment_at(0))
     (parts, _, _, verdict, _), saved = jax.lax.scan(step, carry, xs)
     last = needle.position(jnp.stack(parts))
     offset = last - workspace.target_center()

@@ -169,7 +169,6 @@ SX, SY, CURVATURE, ANGLE = 1.2, 0.9, 0.0468, 1.2
 SEGMENTS = ((1.0, 10.0), (-1.0, 12.0))
 NOISE = {"curvature_sd": 0.1, "angle_sd": 0.04, "entry_sd": 0.2, "duration_sd": 0.03, "tissue_sd": {"sx": 0.05}}
 OBSTACLE_BOX = ((2.1, 8.5), (3.9, 9.5))
-CASES_TARGET_OUTLINE = [[2.05, 17.05], [2.95, 17.05], [2.95, 17.95], [2.05, 17.95]]
 CASES = {
     "along": ([-0.8, -1.0, 3.9, 30.0], ((2.05, 17.05), (2.95, 17.95))),
     "end": ([-1.0, -1.0, 5.6, 30.0], ((4.0, 22.5), (5.6, 24.1))),
@@ -240,7 +239,7 @@ def _numpy_outcomes(points, goal, bounds, target):
 def test_p_success_agrees_with_an_independent_monte_carlo(goal):
     bounds, target = CASES[goal]
     n = 4000
-    space = nj.workspace(bounds, [nj.rectangle(*_centre_half(OBSTACLE_BOX))], nj.rectangle(*_centre_half(target)))
+    space = case_space(goal)
     estimate = nj.p_success(
         nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), jnp.array([0.0, 0.0, ANGLE]),
         0.0, space, nj.Noise(**NOISE), goal=goal, samples=n, seed=3,
@@ -255,6 +254,12 @@ def test_p_success_agrees_with_an_independent_monte_carlo(goal):
         assert abs(p - q) <= 4 * max(error, 1 / n), (nj.OUTCOMES[reason], p, q)
     lo, hi = estimate.ci
     assert lo < estimate.p_success < hi
+
+
+def case_space(goal):
+    """The Monte-Carlo case's workspace for `goal` (test_surrogate.py's too)."""
+    bounds, target = CASES[goal]
+    return nj.workspace(bounds, [nj.rectangle(*_centre_half(OBSTACLE_BOX))], nj.rectangle(*_centre_half(target)))
 
 
 def _centre_half(box):
@@ -276,8 +281,7 @@ def test_the_independent_rollout_is_the_library_s_without_noise():
 
 
 def _case(noise, samples=2048, **kwargs):
-    bounds, target = CASES["along"]
-    space = nj.workspace(bounds, [nj.rectangle(*_centre_half(OBSTACLE_BOX))], nj.rectangle(*_centre_half(target)))
+    space = case_space("along")
     return nj.p_success(
         nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), jnp.array([0.0, 0.0, ANGLE]),
         0.0, space, noise, samples=samples, **kwargs,
@@ -304,7 +308,7 @@ def test_samples_are_the_same_in_any_chunks_and_any_count(monkeypatch):
     np.testing.assert_array_equal(fewer.outcome, whole.outcome[:1000])
     # The drawn paths are the first samples, judged the same way.
     np.testing.assert_array_equal(whole.paths.outcome, whole.outcome[:5])
-    target = np.asarray(nj.polygon_centroid(jnp.asarray(CASES_TARGET_OUTLINE)))
+    target = np.asarray(_centre_half(CASES["along"][1])[0])
     np.testing.assert_allclose(np.linalg.norm(whole.paths.canonical[:, -1] - target, axis=1), whole.final_distance[:5])
     draws = nj.draw_noise(jax.random.key(4), 6, segments=3, dimension=2)
     one = nj.sample_draws(jax.random.key(4), 5, segments=2, dimension=2)

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_success import ANGLE, CASES, CURVATURE, NOISE, OBSTACLE_BOX, SEGMENTS, SX, SY, _centre_half
+from test_success import ANGLE, CURVATURE, NOISE, SEGMENTS, SX, SY, case_space
 
 import needlejax as nj
 from needlejax import scenario
@@ -17,9 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _planar(goal):
-    bounds, target = CASES[goal]
-    space = nj.workspace(bounds, [nj.rectangle(*_centre_half(OBSTACLE_BOX))], nj.rectangle(*_centre_half(target)))
-    return nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), space
+    return nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), case_space(goal)
 
 
 @pytest.mark.parametrize("goal", ["along", "end"])

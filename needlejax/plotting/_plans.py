@@ -12,12 +12,17 @@ from ._common import duty_legend, duty_style
 from ._scene import pause_intervals, save_motion
 
 
+def _ring(vertices) -> np.ndarray:
+    """A padded polygon's own vertices (the padding repeats the first)."""
+    vertices = np.asarray(vertices)
+    return vertices[: np.nonzero(np.any(vertices != vertices[0], axis=1))[0].max() + 1]
+
+
 def _draw_workspace(ax, space):
     """Bounds, obstacles and target, in canonical space (the tree's)."""
 
     def outline(vertices):
-        vertices = np.asarray(vertices)
-        ring = vertices[: np.nonzero(np.any(vertices != vertices[0], axis=1))[0].max() + 1]
+        ring = _ring(vertices)
         return np.vstack([ring, ring[:1]])
 
     xmin, ymin, xmax, ymax = np.asarray(space.bounds)

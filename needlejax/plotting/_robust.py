@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from .. import OUTCOMES
 from .._geometry import FAR, real_outline
 from ._common import save_figures
-from ._plans import _draw_workspace
+from ._plans import _draw_workspace, _ring
 from .spatial import _equal_aspect, _scene
 
 COLOURS = {
@@ -42,15 +42,9 @@ def _real_rings_2d(psi, space, t):
     """The bounds, the target and the obstacles as the map puts them at `t`: `(ring, kind)`."""
     xmin, ymin, xmax, ymax = np.asarray(space.bounds)
     rings = [(np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]), "bounds")]
-    target = np.asarray(space.target.vertices[0])
-    rings.append((target[: _used(target)], "target"))
-    rings += [(v[: _used(v)], "obstacle") for v in np.asarray(space.obstacles.vertices) if np.all(np.abs(v) < FAR)]
+    rings.append((_ring(space.target.vertices[0]), "target"))
+    rings += [(_ring(v), "obstacle") for v in np.asarray(space.obstacles.vertices) if np.all(np.abs(v) < FAR)]
     return [(np.asarray(real_outline(psi, jnp.asarray(ring), t, density=16)), kind) for ring, kind in rings]
-
-
-def _used(vertices) -> int:
-    """The vertices before the padding (which repeats the first)."""
-    return int(np.nonzero(np.any(vertices != vertices[0], axis=1))[0].max()) + 1
 
 
 def fan_figure(paths, psi, space, nominal_time: float) -> Figure:
@@ -71,6 +65,7 @@ def fan_figure(paths, psi, space, nominal_time: float) -> Figure:
     canonical, real = np.asarray(paths.canonical), np.asarray(paths.real)
     outcome = np.asarray(paths.outcome)
     dims = canonical.shape[-1]
+    scene = _scene(space) if dims == 3 else []
     fig = plt.figure(figsize=(12, 5.4))
     at = f"nominal map at t = {nominal_time:.3g} s"
     for column, (title, points) in enumerate((("canonical space", canonical), ("real space", real))):
@@ -89,13 +84,13 @@ def fan_figure(paths, psi, space, nominal_time: float) -> Figure:
             ax.set_xlabel("x (cm)")
             ax.set_ylabel("y (cm)")
         else:
-            grids = []
-            for k, (grid, colour, label) in enumerate(_scene(space)):
+            grids, labelled = [], set()
+            for grid, colour, label in scene:
                 if column == 1:
                     flat = jax.vmap(lambda p: psi(p, nominal_time))(jnp.asarray(grid.reshape(-1, 3)))
                     grid = np.asarray(flat).reshape(grid.shape)
-                first = label not in [item[2] for item in _scene(space)[:k]]
-                name = (label if column == 0 else f"{label} ({at})") if first else None
+                name = None if label in labelled else (label if column == 0 else f"{label} ({at})")
+                labelled.add(label)
                 ax.plot_wireframe(*np.moveaxis(grid, -1, 0), color=colour, linewidth=0.4, alpha=0.5, label=name)
                 grids.append(grid)
             _equal_aspect(ax, points.reshape(-1, 3), *grids)
