@@ -79,6 +79,9 @@ from ._planning.replay import PlanCheck as PlanCheck
 from ._planning.replay import check_plan as check_plan
 from ._planning.replay import edge_paths as edge_paths
 from ._planning.replay import plan_path as plan_path
+from ._planning.robust import RobustPlan as RobustPlan
+from ._planning.robust import goal_candidates as goal_candidates
+from ._planning.robust import robust_plan as robust_plan
 from ._planning.rrt import Plan as Plan
 from ._planning.rrt import Tree as Tree
 from ._planning.rrt import plan as plan

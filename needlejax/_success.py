@@ -214,7 +214,9 @@ def _bucket(steps: int) -> int:
     return -(-steps // unit) * unit
 
 
-def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int = STEPS_PER_CM) -> Schedule:
+def polyline_schedule(
+    needle: AbstractNeedle, controls: Any, steps_per_cm: int = STEPS_PER_CM, *, length: int | None = None
+) -> Schedule:
     """The RK4 steps of a sampled needle's polyline: `ceil(steps_per_cm · v · d)` for an
     inserting segment of `d` s, one for a pause or an empty segment (the map is checked at
     its stages; a roll still happens). From the nominal durations: every sample shares the
@@ -224,12 +226,15 @@ def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int =
         needle: the needle (its speed `v`, cm/s, known now).
         controls: the nominal controls (durations known now).
         steps_per_cm: steps per cm of insertion.
+        length: the schedule's rows, padding included (default: the steps rounded up a
+            little, to share compilations); insertions of one row count and one `length`
+            share a compilation (`robust_plan` evaluates its candidates so).
 
     Returns:
         The `Schedule`.
 
     Raises:
-        InputError: for a traced speed or duration.
+        InputError: for a traced speed or duration, or a `length` below the steps.
     """
     positive_integer("polyline_schedule: steps_per_cm", steps_per_cm)
     speed, duration = concrete(needle.speed), concrete(controls.duration)
@@ -239,11 +244,15 @@ def polyline_schedule(needle: AbstractNeedle, controls: Any, steps_per_cm: int =
             "polyline_schedule", "a needle speed and durations known now (they fix the steps)", "traced values"
         )
     # Rounded first, so that 4 · 0.1 · 30 = 12.000000000000002 takes 12 steps, not 13.
-    length = np.round(steps_per_cm * float(speed) * np.asarray(duration, float), 9)
-    count = np.where(inserting & (duration > 0), np.maximum(1, np.ceil(length)), 1).astype(np.int32).reshape(-1)
+    cm = np.round(steps_per_cm * float(speed) * np.asarray(duration, float), 9)
+    count = np.where(inserting & (duration > 0), np.maximum(1, np.ceil(cm)), 1).astype(np.int32).reshape(-1)
     row = np.repeat(np.arange(count.size, dtype=np.int32), count)
     step = np.concatenate([np.arange(c, dtype=np.int32) for c in count])
-    padding = _bucket(row.size) - row.size
+    if length is None:
+        length = _bucket(row.size)
+    elif isinstance(length, bool) or not isinstance(length, int) or length < row.size:
+        raise InputError("polyline_schedule: length", f"an integer of at least the steps ({row.size})", length)
+    padding = length - row.size
     row = np.concatenate([row, np.full(padding, count.size - 1, np.int32)])
     step = np.concatenate([step, count[-1] + np.arange(padding, dtype=np.int32)])
     return Schedule(row, step, count)
@@ -348,6 +357,9 @@ def _problem(
         raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise InputError(f"{where}: seed", "an integer", seed)
+    rows = jnp.shape(controls.duration)[0]
+    if schedule is not None and jnp.shape(schedule.count) != (rows,):
+        raise InputError(f"{where}: schedule", f"a Schedule of the controls' {rows} rows", jnp.shape(schedule.count))
     dtype = entry.dtype
     problem = _Problem(
         as_map(psi), needle, jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), controls), entry,
@@ -381,6 +393,7 @@ def p_success(
     paths: int = 0,
     devices: int | None = None,
     min_determinant: float = 1e-9,
+    schedule: Schedule | None = None,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> SuccessEstimate:
     """The probability that an insertion succeeds under `noise`, from `samples` sampled
@@ -406,6 +419,8 @@ def p_success(
         paths: how many of the first samples' polylines to return too.
         devices: how many devices to shard over (default all).
         min_determinant: the `det J` at which the map counts as singular.
+        schedule: the steps (default `polyline_schedule(needle, controls)`); one of
+            another `length` lets insertions of one row count share a compilation.
         on_progress: called as `on_progress(done, samples)` after each chunk.
 
     Returns:
@@ -420,7 +435,9 @@ def p_success(
     positive_integer(f"{where}: samples", samples, maximum=2**31)
     if isinstance(paths, bool) or not isinstance(paths, int) or not 0 <= paths <= samples:
         raise InputError(f"{where}: paths", f"an integer from 0 to samples ({samples})", paths)
-    problem = _problem(where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant)
+    problem = _problem(
+        where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule
+    )
     statics = dict(along=along, **_sampling(problem))
     dtype = problem.entry.dtype
 

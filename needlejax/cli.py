@@ -419,7 +419,12 @@ def _run(scenario, args, progress):
             scenario,
             on_step=progress.samples if progress.enabled else None,
             on_phase=lambda name: progress.phase(
-                {"compile": "compiling the planner", "plan": "planning", "verify": "verifying the plan"}[name],
+                {
+                    "compile": "compiling the planner",
+                    "plan": "planning",
+                    "verify": "verifying the plan",
+                    "robust": "judging the earliest goal nodes' plans under [uncertainty]",
+                }[name],
                 total=scenario.planner_config().iterations if name == "plan" else None,
             ),
         )

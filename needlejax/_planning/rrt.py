@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._errors import fits_in_memory
+from .._errors import InputError, fits_in_memory
 from .._needle.planar import Controls
 from .._rollout import propagate as propagate_segment
 from .problem import (
@@ -141,21 +141,51 @@ class Plan(NamedTuple):
         rows = np.asarray(self.controls)[: int(self.count)]
         return [(int(bevel), float(duration)) for bevel, duration in rows]
 
-    def controls_used(self, needle: Any = None) -> Any:
+    def controls_used(self, needle: Any = None, *, rows: int | None = None) -> Any:
         """The controls of the rows in use (one unbatched plan), to roll out or verify.
 
         Args:
             needle: the problem's needle (`AbstractNeedle.plan_controls` builds them);
                 default: the planar needle's `Controls(bevel, duration)`.
+            rows: pad with zero-length segments (which change nothing) to this many rows, so
+                that plans of different lengths share a compilation; default `count`.
 
         Returns:
-            Controls of length `count`, pauses included.
+            Controls of length `count` (or `rows`), pauses included.
+
+        Raises:
+            InputError: for `rows` below `count`.
         """
-        count = int(self.count)
-        rows, duty = self.controls[:count], self.duty[:count]
-        if needle is None:
-            return Controls(rows[:, 0], rows[:, 1], duty)
-        return needle.plan_controls(rows[:, 0], rows[:, 1], self.pause[:count], duty)
+        return branch_controls(self, needle, rows=rows)
+
+
+def branch_controls(plan: Any, needle: Any = None, *, rows: int | None = None) -> Any:
+    """`Plan.controls_used` of anything with a plan's `controls`, `count`, `pause` and `duty`
+    (a `Plan`, or the command's summary of one), built on the host.
+
+    Args:
+        plan: one unbatched plan (or its summary).
+        needle: the problem's needle; default: the planar `Controls(bevel, duration)`.
+        rows: pad with zero-length segments to this many rows; default `count`.
+
+    Returns:
+        The controls.
+
+    Raises:
+        InputError: for `rows` below `count`.
+    """
+    count = int(plan.count)
+    size = count if rows is None else rows
+    if isinstance(size, bool) or not isinstance(size, int) or size < count:
+        raise InputError("Plan.controls_used: rows", f"an integer of at least the plan's rows ({count})", rows)
+    table = np.zeros((size, 4))
+    table[:count, :2] = np.asarray(plan.controls)[:count]
+    table[:count, 2], table[:count, 3] = np.asarray(plan.pause)[:count], np.asarray(plan.duty)[:count]
+    dtype = jnp.asarray(plan.controls).dtype
+    side, duration, pause, duty = (jnp.asarray(column, dtype) for column in table.T)
+    if needle is None:
+        return Controls(side, duration, duty)
+    return needle.plan_controls(side, duration, pause > 0, duty)
 
 
 class _Columns(NamedTuple):

@@ -16,7 +16,8 @@ from .._custom_types import ScalarLike, State, TissueMap
 from .._needle.base import AbstractNeedle
 from .._planning.problem import Pieces, PlannerConfig, PlanningProblem, Stop, expansion, with_max_steps
 from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
-from .._planning.rrt import Plan, growing
+from .._planning.robust import RobustPlan, robust_plan
+from .._planning.rrt import Plan, branch_controls, growing
 from .._results import TipPath
 from .._rollout import FixedStep, simulate_path
 from .._tissue import determinant
@@ -36,15 +37,10 @@ them all."""
 
 
 def _padded(summary: "PlanSummary", needle: AbstractNeedle) -> Any:
-    """A plan's rows as the needle's controls (`AbstractNeedle.plan_controls`), padded with
-    zero-length segments to a multiple of `VERIFY_BUCKET` (on the host: no small
-    compilations)."""
-    count = int(summary.count)
-    size = max(VERIFY_BUCKET, -(-count // VERIFY_BUCKET) * VERIFY_BUCKET)
-    rows, pause, duty = np.zeros((size, 2)), np.zeros(size, bool), np.zeros(size)
-    rows[:count], pause[:count] = np.asarray(summary.controls)[:count], np.asarray(summary.pause)[:count]
-    duty[:count] = np.asarray(summary.duty)[:count]
-    return needle.plan_controls(*(jnp.asarray(a) for a in (rows[:, 0], rows[:, 1], pause, duty)))
+    """A plan's rows as the needle's controls, padded with zero-length segments to a
+    multiple of `VERIFY_BUCKET` (no small compilations)."""
+    size = max(VERIFY_BUCKET, -(-int(summary.count) // VERIFY_BUCKET) * VERIFY_BUCKET)
+    return branch_controls(summary, needle, rows=size)
 
 
 class PlanSummary(NamedTuple):
@@ -170,6 +166,9 @@ class PlanRun:
     """The plan re-simulated accurately (`VERIFY_SOLVER`), when one was found."""
     result: dict
     """What `plan --json` prints."""
+    robust: RobustPlan | None = None
+    """The robust choice among the earliest goal nodes (a scenario with `[uncertainty]`
+    whose tree found one); `plan` is its chosen branch."""
 
     def save(self, directory: str | Path) -> list[Path]:
         """Write `tree.png`, `snapshots.png`, `insertion.gif` and `plan.json`, as `--out` does.
@@ -267,11 +266,14 @@ def plan_scenario(
     Args:
         scenario: a loaded scenario.
         on_step: the planner's progress callback, `(samples drawn, nodes)` per step.
-        on_phase: called with `"compile"`, `"plan"` and `"verify"` as each begins.
+        on_phase: called with `"compile"`, `"plan"`, `"robust"` (with `[uncertainty]`) and
+            `"verify"` as each begins.
 
     Returns:
         The `PlanRun`; `result["compile_seconds"]` and `result["plan_seconds"]` time the
-        planner's compilation and its run.
+        planner's compilation and its run. With `[uncertainty]`, the plan is the most
+        probable branch among the earliest goal nodes (`robust_plan`), and `result` adds
+        its `p_success`, `ci` and `candidates_evaluated`.
     """
     phase = on_phase or (lambda name: None)
     problem = scenario.planning_problem()
@@ -299,16 +301,31 @@ def plan_scenario(
     planned = growing(problem, config, pieces, calls)  # each piece waited for by `calls`
     plan_seconds = time.perf_counter() - start - (calls.compile_seconds - compiling)
     compile_seconds = warm_up + calls.compile_seconds - compiling
+    robust = None
+    if "uncertainty" in scenario.data and bool(planned.found):
+        phase("robust")
+        settings = scenario.uncertainty_settings()
+        robust = robust_plan(
+            planned, problem, scenario.noise(), candidates=settings["candidates"], goal=config.goal,
+            samples=settings["samples"], seed=settings["seed"],
+        )  # fmt: skip
+        planned = robust.plan
     summary = PlanSummary.of(planned)
     result = plan_json(summary, problem.workspace.dimension)
     result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
+    if "uncertainty" in scenario.data:  # the robust choice among the earliest goal nodes
+        result |= {
+            "p_success": robust.estimate.p_success if robust else None,
+            "ci": list(robust.estimate.ci) if robust else None,
+            "candidates_evaluated": int(robust.nodes.size) if robust else 0,
+        }
     check = None
     if bool(planned.found):
         phase("verify")
         check = verify(problem, summary, result)
     elif reason := _singular_reason(problem, planned.tree):
         result["reason"] = reason
-    return PlanRun(problem, config, planned, check, result)
+    return PlanRun(problem, config, planned, check, result, robust)
 
 
 def _singular_reason(problem: PlanningProblem, tree) -> str | None:

@@ -1,6 +1,6 @@
 """The scenario format: its sections and keys, what each expects, and its defaults, which are
 those of the classes the keys configure (`PlannerConfig`, `PlanningProblem`, `Adaptive`,
-`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`)."""
+`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`, `robust_plan`)."""
 
 import dataclasses
 import inspect
@@ -10,6 +10,7 @@ from typing import Any
 from .._needle.planar import Needle
 from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
+from .._planning.robust import robust_plan
 from .._rollout import Adaptive, FixedStep
 from .._uncertainty import NOISE_SOURCES
 
@@ -116,6 +117,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "samples": ("an integer", 10000),
         "seed": ("an integer", 0),
         "temperature": (_NUMBER, 0.05),
+        "candidates": ("an integer", _default(robust_plan, "candidates")),
     },
 }
 """What each section's keys expect, and their defaults."""

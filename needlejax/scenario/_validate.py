@@ -390,6 +390,8 @@ def _validate_uncertainty(data, fail, source, dimension):
         raise fail("uncertainty.samples", "a positive integer", table["samples"])
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("uncertainty.seed", "an integer in [0, 2^31)", table["seed"])
+    if not _is_integer(table["candidates"]) or not 1 <= table["candidates"] <= 2**16:
+        raise fail("uncertainty.candidates", "a positive integer (goal nodes to judge)", table["candidates"])
     if table["temperature"] <= 0:
         raise fail("uncertainty.temperature", "a positive temperature (cm)", table["temperature"])
     spread = table["tissue_sd"]
