@@ -92,6 +92,8 @@ from ._planning.workspaces3d import random_spatial_workspace as random_spatial_w
 from ._results import Endpoint as Endpoint
 from ._results import Status as Status
 from ._results import TipPath as TipPath
+from ._robust_entry import RobustInsertion as RobustInsertion
+from ._robust_entry import robust_insertion as robust_insertion
 from ._rollout import RK4 as RK4
 from ._rollout import AbstractFixedMethod as AbstractFixedMethod
 from ._rollout import Adaptive as Adaptive

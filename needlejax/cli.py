@@ -434,6 +434,7 @@ def _run(scenario, args, progress):
         names = {
             "compile": "compiling", "plan": "planning from every candidate entry", "optimize": "optimising every start",
             "verify": "verifying", "refine": "refining the entry and durations",
+            "robust": "raising P(success) under [uncertainty]",
         }  # fmt: skip
         return optimize_scenario(scenario, on_phase=lambda name: progress.phase(names[name]))
     if args.sweep:

@@ -96,8 +96,11 @@ def test_plan_with_uncertainty_returns_the_robust_choice(name, tmp_path):
     assert lo <= output["p_success"] <= hi and output["p_success"] > 0.5
     # Without [uncertainty], the plan's JSON is what it always was.
     plain = tmp_path / f"{name}.toml"
-    plain.write_text(path.read_text().split("[uncertainty]")[0])
-    output = json.loads(run("plan", plain, "--json").stdout)
+    plain.write_text(path.read_text().split("\n[uncertainty]")[0])
+    result = run("plan", plain, "--json")
+    assert result.returncode == 0, result.stderr
+    output = json.loads(result.stdout)
+    assert output["status"] == "found"
     assert not {"p_success", "ci", "candidates_evaluated"} & set(output)
 
 

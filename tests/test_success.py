@@ -175,18 +175,19 @@ CASES = {
 }
 
 
-def _numpy_polylines(rng, n, noise=NOISE):
-    """The canonical step ends of `n` sampled needles, by the closed form in real space."""
+def numpy_polylines(rng, n, noise=NOISE, angle=ANGLE, segments=SEGMENTS):
+    """The canonical step ends of `n` sampled needles, by the closed form in real space, in
+    the Monte-Carlo case's tissue (test_robust_entry.py's too, for other entries)."""
     z = rng.standard_normal((n, 7))
     kappa = CURVATURE * (1 + noise["curvature_sd"] * z[:, 0])
-    theta = ANGLE + noise["angle_sd"] * z[:, 1]
+    theta = angle + noise["angle_sd"] * z[:, 1]
     start = noise["entry_sd"] * z[:, 2:4]
     sx = SX * (1 + noise["tissue_sd"]["sx"] * z[:, 4])
     scale = np.stack([sx, np.full(n, SY)], axis=1)
     position = start * scale
     heading = np.arctan2(SY * np.sin(theta), sx * np.cos(theta))
     points = [position / scale]
-    for j, (bevel, duration) in enumerate(SEGMENTS):
+    for j, (bevel, duration) in enumerate(segments):
         steps = math.ceil(4 * duration)
         d = duration * np.maximum(0.0, 1 + noise["duration_sd"] * z[:, 5 + j])
         turn = bevel * kappa
@@ -214,7 +215,8 @@ def _clip(a, b, low, high):
     return t0, t1
 
 
-def _numpy_outcomes(points, goal, bounds, target):
+def numpy_outcomes(points, goal, bounds, target):
+    """Each polyline's outcome, by Liang–Barsky clipping against the case's boxes."""
     a, b = points[:, :-1], points[:, 1:]
     k = np.arange(a.shape[1])
     _, out = _clip(a, b, bounds[:2], bounds[2:])
@@ -244,7 +246,7 @@ def test_p_success_agrees_with_an_independent_monte_carlo(goal):
         nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), jnp.array([0.0, 0.0, ANGLE]),
         0.0, space, nj.Noise(**NOISE), goal=goal, samples=n, seed=3,
     )  # fmt: skip
-    independent = _numpy_outcomes(_numpy_polylines(np.random.default_rng(7), n), goal, np.asarray(bounds), target)
+    independent = numpy_outcomes(numpy_polylines(np.random.default_rng(7), n), goal, np.asarray(bounds), target)
     fractions = np.bincount(estimate.outcome, minlength=5) / n, np.bincount(independent, minlength=5) / n
     assert fractions[0][SUCCESS] == estimate.p_success
     assert min(fractions[0][OBSTACLE], fractions[0][MISSED]) > 0.1  # a case where several things happen
@@ -273,7 +275,7 @@ def test_the_independent_rollout_is_the_library_s_without_noise():
     args = nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), jnp.array([0.0, 0.0, ANGLE])
     estimate = nj.p_success(*args, 0.0, space, nj.Noise(), samples=1, paths=1)
     quiet = dict.fromkeys(NOISE, 0.0) | {"tissue_sd": {"sx": 0.0}}
-    closed = _numpy_polylines(np.random.default_rng(0), 1, quiet)[0]
+    closed = numpy_polylines(np.random.default_rng(0), 1, quiet)[0]
     np.testing.assert_allclose(estimate.paths.canonical[0], closed, atol=1e-9)
 
 

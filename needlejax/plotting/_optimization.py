@@ -15,24 +15,34 @@ from ._plans3d import tree_figure3
 from ._scene import pause_intervals, save_motion
 
 
-def objective_figure(history) -> Figure:
-    """The objective at each optimiser step of the returned start (log scale).
+def objective_figure(history, *, robust: bool = False) -> Figure:
+    """The objective at each optimiser step of the returned start (log scale), or with
+    `robust` the smooth P(success) P̃ at each step of the robust ascent (linear).
 
     Args:
-        history: the objective per step, cm².
+        history: the objective per step, cm² (with `robust`: P̃, in [0, 1]).
+        robust: whether `history` is the robust ascent's (`objective = "robust"`).
 
     Returns:
         The `Figure`.
     """
     history = np.asarray(history)
     fig, ax = plt.subplots(figsize=(6, 4))
-    positive = np.where(history > 0, history, np.nan)
-    ax.semilogy(np.arange(len(history)), positive, color="tab:blue")
-    ax.set(
-        title="objective of the returned start",
-        xlabel="optimiser step (iterations)",
-        ylabel="distance² to target centre + penalties (cm²)",
-    )
+    if robust:
+        ax.plot(np.arange(len(history)), history, color="tab:green")
+        ax.set(
+            title="robust ascent from the nominal optimum",
+            xlabel="optimiser step",
+            ylabel="P̃, smooth P(success) on the optimised draws",
+        )
+    else:
+        positive = np.where(history > 0, history, np.nan)
+        ax.semilogy(np.arange(len(history)), positive, color="tab:blue")
+        ax.set(
+            title="objective of the returned start",
+            xlabel="optimiser step (iterations)",
+            ylabel="distance² to target centre + penalties (cm²)",
+        )
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     return fig
@@ -98,7 +108,7 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     if len(run.history):
-        fig = objective_figure(run.history)
+        fig = objective_figure(run.history, robust="smooth_p_success" in run.result)
         fig.savefig(directory / "objective.png", dpi=100)
         plt.close(fig)
         written.append(directory / "objective.png")

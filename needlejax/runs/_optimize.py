@@ -43,6 +43,7 @@ from .._planning.problem import PlannerConfig, PlanningProblem
 from .._planning.replay import PlanCheck, check_plan, edge_paths
 from .._planning.rrt import Plan, plan
 from .._results import Status, TipPath
+from .._robust_entry import robust_insertion
 from .._rollout import FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._io import compiled, floats, frame, ready, save_result
@@ -249,8 +250,8 @@ def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | N
     Args:
         scenario: a loaded scenario: `[needle]`, `[tissue]`, `[entry]`, `[target]`, and
             `[workspace]` (mode `"plan"`) or `[insertion]` (mode `"aim"`).
-        on_phase: called with `"compile"`, `"plan"`, `"optimize"`, `"verify"` and
-            `"refine"` as each begins.
+        on_phase: called with `"compile"`, `"plan"`, `"optimize"`, `"verify"`, `"refine"`
+            and `"robust"` (`objective = "robust"`) as each begins.
 
     Returns:
         The `OptimizeRun`; `result["compile_seconds"]` times the compilations, and
@@ -346,17 +347,56 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     # The verified start nearest the centre; with none verified, the lowest loss (reported not_found).
     best = int(np.argmin(np.where(ok, distance, np.inf))) if ok.any() else starts.best()
     insertion, check = _take(starts.insertion, best), _take(checks, best)
-    seconds = (compile_seconds, time.perf_counter() - start)
     iterations = int(starts.iterations[best])
     history = np.asarray(starts.history[best])[:iterations]
+    robust = None
+    if settings["objective"] == "robust":
+        robust, insertion, check = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
+        history = np.asarray(robust.history)
+    seconds = _with_robust((compile_seconds, time.perf_counter() - start), robust)
     result = _result(
         scenario, insertion, check, space, objective, "aim", settings["starts"], int(ok.sum()), history, seconds
     )
     result["iterations"] = iterations
     result["residual"] = float(np.sqrt(starts.value[best]))
+    if robust is not None:
+        result |= _robust_keys(robust)
     if not ok.any():
         result["reason"] = f"{_why_not(np.asarray(starts.finite), checks)}; closest: {result['target_distance']:.3g} cm"
     return OptimizeRun(scenario, insertion, history, freedom, objective, space, result)
+
+
+def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
+    """`objective = "robust"`: from the nominal optimum, the most probable insertion near it
+    (`robust_insertion`), and its accurate re-simulation (`check_plan`)."""
+    phase("robust")
+    uncertainty = scenario.uncertainty_settings()
+    # Goal "end" whatever [planner] says: the insertion optimize returns is pushed to its end,
+    # and verified ending in the target; a path through the target and out is no success.
+    robust = robust_insertion(
+        psi, needle, nominal, freedom, space, scenario.noise(), goal="end",
+        samples=settings["robust_samples"], fresh_samples=uncertainty["samples"], seed=uncertainty["seed"],
+        temperature=uncertainty["temperature"], steps=settings["robust_steps"],
+        optimizer=settings["robust_optimizer"], learning_rate=settings.get("robust_learning_rate"),
+    )  # fmt: skip
+    check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
+    return robust, robust.insertion, check
+
+
+def _with_robust(seconds, robust):
+    """`(compile, run)` seconds with the robust ascent's compilation moved to the first."""
+    if robust is None:
+        return seconds
+    return seconds[0] + robust.compile_seconds, seconds[1] - robust.compile_seconds
+
+
+def _robust_keys(robust) -> dict:
+    """The robust result's p̂ on fresh draws, next to the nominal optimum's on the same."""
+    fresh, nominal = robust.fresh, robust.nominal_fresh
+    return {
+        "p_success": fresh.p_success, "ci": list(fresh.ci), "candidates_evaluated": 2,
+        "nominal_p_success": nominal.p_success, "nominal_ci": list(nominal.ci), "smooth_p_success": float(robust.smooth),
+    }  # fmt: skip
 
 
 def _why_not(finite, checks) -> str:
@@ -459,9 +499,16 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     improved = bool(refined_check.ok) and keeps and distance(refined_check) < distance(chosen_check)
     insertion, check = (refined, refined_check) if improved else (chosen, chosen_check)
     history = np.asarray(descent.history)[: int(descent.iterations)]
+    robust = None
+    if settings["objective"] == "robust":
+        robust, insertion, check = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
+        history = np.asarray(robust.history)
     seconds = (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile)
+    seconds = _with_robust(seconds, robust)
     result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
     result["refined"] = improved
+    if robust is not None:
+        result |= _robust_keys(robust)
     chosen_problem = eqx.tree_at(
         lambda p: (p.entry, p.entry_time, p.key), problem, (entries[best], times[best], keys[best])
     )  # fmt: skip

@@ -1,6 +1,7 @@
 """The scenario format: its sections and keys, what each expects, and its defaults, which are
 those of the classes the keys configure (`PlannerConfig`, `PlanningProblem`, `Adaptive`,
-`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`, `robust_plan`)."""
+`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`, `robust_plan`,
+`robust_insertion`)."""
 
 import dataclasses
 import inspect
@@ -11,6 +12,7 @@ from .._needle.planar import Needle
 from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._planning.robust import robust_plan
+from .._robust_entry import robust_insertion
 from .._rollout import Adaptive, FixedStep
 from .._uncertainty import NOISE_SOURCES
 
@@ -50,9 +52,14 @@ def _choices(values) -> str:
 SOLVER_METHODS = ("adaptive", "fixed")
 """`[solver] method`: `Adaptive` or `FixedStep`."""
 OPTIMIZERS = (*LEAST_SQUARES, "adam", "lbfgs")
+ROBUST_OPTIMIZERS = ("adam", "lbfgs")
+"""`[optimize] robust_optimizer`: gradient optimizers (least squares does not apply to P̃)."""
 """`[optimize] optimizer`: optimistix's `levenberg_marquardt` (the default) or `gauss_newton`
 on the residuals, or optax's `adam` or `lbfgs` on the loss."""
 OPTIMIZE_MODES = ("plan", "aim")
+OBJECTIVES = ("nominal", "robust")
+"""`[optimize] objective`: the nominal optimum alone, or then the most probable insertion
+near it under `[uncertainty]` (`robust_insertion`)."""
 """`[optimize] mode`: plan from candidate entries and refine, or aim an `[insertion]`."""
 
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
@@ -110,6 +117,11 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "learning_rate": (_NUMBER, None),
         "direction_cone": (_NUMBER, float(_default(Freedom, "direction_cone"))),
         "seed": ("an integer", 0),
+        "objective": (_choices(OBJECTIVES), OBJECTIVES[0]),
+        "robust_optimizer": (_choices(ROBUST_OPTIMIZERS), _default(robust_insertion, "optimizer")),
+        "robust_steps": ("an integer", _default(robust_insertion, "steps")),
+        "robust_samples": ("an integer", _default(robust_insertion, "samples")),
+        "robust_learning_rate": (_NUMBER, None),
     },
     "uncertainty": {  # docs/uncertainty.md: standard deviations (default 0) and the sampling
         **{f"{source}_sd": (_NUMBER, 0.0) for source in NOISE_SOURCES},

@@ -33,8 +33,10 @@ from ._schema import (
     _SEGMENT_3D,
     _SPATIAL,
     _WORKSPACE_3D,
+    OBJECTIVES,
     OPTIMIZE_MODES,
     OPTIMIZERS,
+    ROBUST_OPTIMIZERS,
     SOLVER_METHODS,
     ScenarioError,
     _choices,
@@ -211,6 +213,8 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         (_validate_workspace3 if three else _validate_workspace)(data, fail)
     if "optimize" in data:
         _validate_optimize(data["optimize"], fail, 3 if three else 2)
+        if data["optimize"]["objective"] == "robust" and "uncertainty" not in data:
+            raise fail("[uncertainty]", 'optimize.objective = "robust" needs the noise it is robust to')
     if "uncertainty" in data:
         _validate_uncertainty(data, fail, source, 3 if three else 2)
     return Scenario(data=data, source=source)
@@ -453,6 +457,17 @@ def _validate_optimize(table, fail, dimension=2):
         raise fail("optimize.learning_rate", "a positive learning rate", table["learning_rate"])
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("optimize.seed", "an integer in [0, 2^31)", table["seed"])
+    if table["objective"] not in OBJECTIVES:
+        raise fail("optimize.objective", _choices(OBJECTIVES), table["objective"])
+    if table["robust_optimizer"] not in ROBUST_OPTIMIZERS:
+        why = " (least squares does not apply to a probability)" if table["robust_optimizer"] in LEAST_SQUARES else ""
+        raise fail("optimize.robust_optimizer", _choices(ROBUST_OPTIMIZERS) + why, table["robust_optimizer"])
+    for key, most in (("robust_steps", 2**20), ("robust_samples", 2**24)):
+        if not _is_integer(table[key]) or not 1 <= table[key] <= most:
+            raise fail(f"optimize.{key}", "a positive integer", table[key])
+    rate = table.get("robust_learning_rate")
+    if rate is not None and (not _is_number(rate) or rate <= 0):
+        raise fail("optimize.robust_learning_rate", "a positive learning rate", rate)
 
 
 def ignored_optimize_keys(table) -> list[str]:
@@ -465,11 +480,18 @@ def ignored_optimize_keys(table) -> list[str]:
     Returns:
         One message per unused key.
     """
+    messages = []
     name = table.get("optimizer", OPTIMIZERS[0])
     if "learning_rate" in table and name in (*LEAST_SQUARES, "lbfgs"):
         why = "a least-squares solver needs none" if name in LEAST_SQUARES else "its line search chooses the step"
-        return [f"optimize.learning_rate is not used by optimizer {name!r} ({why})"]
-    return []
+        messages.append(f"optimize.learning_rate is not used by optimizer {name!r} ({why})")
+    if table.get("objective", OBJECTIVES[0]) != "robust":
+        messages += [
+            f'optimize.{key} is not used: it configures objective = "robust"'
+            for key in _SCHEMA["optimize"]
+            if key.startswith("robust_") and key in table
+        ]
+    return messages
 
 
 def _validate_workspace3(data, fail):
