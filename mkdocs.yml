@@ -28,6 +28,7 @@ nav:
       - Gradients and entry choice: notebooks/03_gradients_and_entry_choice.ipynb
       - The needle in 3D: notebooks/04_needle_in_3d.ipynb
       - Planning in 3D: notebooks/05_planning_in_3d.ipynb
+      - Under uncertainty: notebooks/06_uncertainty.ipynb
   - Gallery: gallery.md
   - Benchmarks: benchmarks.md
   - API reference: api.md

@@ -7,11 +7,14 @@ configuration in a fresh process, on the shipped 2D and 3D scenarios:
   divided by the segments, rounded up);
 - each run's peak resident memory, and what a million samples cost over ten thousand;
 - the smooth surrogate P̃'s gradient against one evaluation of it, in forward mode (one
-  tangent; target <= 3x) and in reverse mode (every free value), in this process.
+  tangent; target <= 3x) and in reverse mode (every free value), in this process;
+- robust plan selection's cost against the plain plan, warm, in this process; and the wall
+  time of `needlejax optimize` with the nominal and the robust objective.
 
     python benchmarks/robust.py                   # about 6 minutes on two cores
     python benchmarks/robust.py --largest 1e5     # quicker
     python benchmarks/robust.py --surrogate       # only the surrogate's gradient
+    python benchmarks/robust.py --choices         # only robust selection and robust optimize
 
 Times are the results' `seconds`: the compiled calls, without compiling (from the
 persistent cache after the first run) or starting Python. The robust run does more than
@@ -21,6 +24,7 @@ target. Target: robust <= 2x the sweep.
 """
 
 import argparse
+import dataclasses
 import math
 import sys
 import tempfile
@@ -133,6 +137,73 @@ def surrogate(samples: int, rounds: int) -> list[tuple[str, float]]:
     return ratios
 
 
+def selection(samples: int, rounds: int) -> None:
+    """Robust plan selection against the plain plan, warm, in this process: the plan alone,
+    then `robust_plan` over its earliest goal nodes (16, or as many as there are)."""
+    import statistics
+    import time
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import needlejax as nj
+    from needlejax.scenario import load
+
+    print(f"\n## Robust plan selection ({samples:,} needles a candidate, warm, medians of {rounds})\n")
+    print(
+        "| case | plan s | robust selection s | selection / plan | candidates | p̂ earliest | p̂ chosen | first call (compiling) s |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for path in (ROOT / "scenarios" / "robust_narrow_passage.toml", SCENARIOS["3D"]):
+        loaded = load(path)
+        problem, config = loaded.planning_problem(), loaded.planner_config()
+        config = dataclasses.replace(config, capacity=config.capacity or 4096)  # one executable, as the command
+        goal, noise = config.goal, loaded.noise()
+
+        def planned(problem=problem, config=config):
+            return jax.block_until_ready(nj.plan(problem, config=config))
+
+        tree = planned()
+        start = time.perf_counter()
+        choice = nj.robust_plan(tree, problem, noise, goal=goal, samples=samples)
+        first = time.perf_counter() - start
+        plans, choices = [], []
+        for _ in range(rounds):
+            start = time.perf_counter()
+            tree = planned()
+            plans.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            choice = nj.robust_plan(tree, problem, noise, goal=goal, samples=samples)
+            choices.append(time.perf_counter() - start)
+        plan_s, choice_s = statistics.median(plans), statistics.median(choices)
+        print(
+            f"| {loaded.dimension}D ({path.name}) | {plan_s:.3f} | {choice_s:.2f} | {choice_s / plan_s:.0f}x | "
+            f"{choice.nodes.size} | {choice.p_success[0]:.3f} | {choice.estimate.p_success:.3f} | {first:.1f} |",
+            flush=True,
+        )
+
+
+def robust_optimize() -> None:
+    """`needlejax optimize` with `objective = "robust"` on its shipped scenario, a fresh
+    process each: the nominal objective, then the robust one (the ascent's compile apart)."""
+    print("\n## Robust optimize (`scenarios/robust_aim.toml`, a fresh process each)\n")
+    print("| objective | wall s | compile s | run s | p̂ (fresh draws) | nominal p̂ (same draws) |")
+    print("|---|---|---|---|---|---|")
+    import time
+
+    path = ROOT / "scenarios" / "robust_aim.toml"
+    for objective in ("nominal", "robust"):
+        start = time.perf_counter()
+        result, _ = command(["optimize", path, "--set", f'optimize.objective="{objective}"'])
+        wall = time.perf_counter() - start
+        p, nominal = result.get("p_success"), result.get("nominal_p_success")
+        print(
+            f"| {objective} | {wall:.1f} | {result['compile_seconds']:.1f} | {result['seconds']:.1f} | "
+            f"{'-' if p is None else f'{p:.3f}'} | {'-' if nominal is None else f'{nominal:.3f}'} |",
+            flush=True,
+        )
+
+
 def table(sizes) -> list[tuple[str, int, float]]:
     print("| case | samples | robust samples/s | sweep rows/s | robust / sweep | robust peak | sweep peak |")
     print("|---|---|---|---|---|---|---|")
@@ -170,9 +241,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--largest", type=float, default=1e6, help="the largest sample count (default 1e6)")
     parser.add_argument("--surrogate", action="store_true", help="only the surrogate's gradient table")
+    parser.add_argument("--choices", action="store_true", help="only robust selection and robust optimize")
     args = parser.parse_args()
     if args.surrogate:
         surrogate(2_000, 5)
+        return
+    if args.choices:
+        selection(10_000, 3)
+        robust_optimize()
         return
     sizes = [n for n in (10_000, 100_000, 1_000_000) if n <= args.largest]
     ratios = table(sizes)
@@ -180,6 +256,8 @@ def main() -> None:
     print(f"\nworst robust / sweep: {worst:.2f}x (target <= 2x): {'pass' if worst <= 2 else 'FAIL'}")
     forward = max(ratio for _, ratio in surrogate(2_000, 5))
     print(f"\nworst forward tangent / P̃: {forward:.2f}x (target <= 3x): {'pass' if forward <= 3 else 'FAIL'}")
+    selection(10_000, 3)
+    robust_optimize()
 
 
 if __name__ == "__main__":

@@ -242,7 +242,7 @@ def test_the_thesis_table_names_shipped_scenarios_and_figure_kinds():
 
 def test_notebooks_are_committed_without_outputs():
     notebooks = sorted((ROOT / "notebooks").glob("*.ipynb"))
-    assert [p.stem[:2] for p in notebooks] == ["01", "02", "03", "04", "05"]
+    assert [p.stem[:2] for p in notebooks] == ["01", "02", "03", "04", "05", "06"]
     for path in notebooks:
         for cell in json.loads(path.read_text())["cells"]:
             if cell["cell_type"] == "code":
