@@ -21,7 +21,7 @@ from ._compiled import compiled, ready, without_persistent_cache
 from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
-from ._optimize import Freedom, Insertion, descend, named_optimizer
+from ._optimize import Freedom, Insertion, descend, named_optimizer, resolve_mode
 from ._success import SuccessEstimate, p_success, polyline_schedule
 from ._surrogate import smooth_p_success
 from ._uncertainty import Noise
@@ -58,7 +58,7 @@ class RobustInsertion(NamedTuple):
 
 @eqx.filter_jit
 def _ascend(
-    psi, needle, base, freedom, workspace, noise, schedule, temperature, rate, *, goal, samples, seed, name, steps
+    psi, needle, base, freedom, workspace, noise, schedule, temperature, rate, *, goal, samples, seed, name, steps, mode
 ):
     def loss(z):
         insertion = freedom.apply(z, base, needle)
@@ -69,7 +69,7 @@ def _ascend(
 
     # The name static, the rate traced: one compilation serves every learning rate.
     optimizer = named_optimizer(name, rate)
-    descent = descend(loss, freedom.unconstrained(base), optimizer=optimizer, steps=steps)
+    descent = descend(loss, freedom.unconstrained(base), optimizer=optimizer, steps=steps, mode=mode)
     return freedom.apply(descent.z, base, needle), -descent.value, -descent.history, descent.finite
 
 
@@ -89,6 +89,7 @@ def robust_insertion(
     steps: int = ROBUST_STEPS,
     optimizer: str = "adam",
     learning_rate: float | None = None,
+    mode: str = "auto",
 ) -> RobustInsertion:
     """The insertion near `nominal` most likely to succeed under `noise`: gradient ascent on
     P̃ (`smooth_p_success`, `samples` needles of `seed`) over `freedom`'s free values, from
@@ -115,6 +116,10 @@ def robust_insertion(
             squares does not apply to a probability.
         learning_rate: its step size (default `ROBUST_LEARNING_RATE`; none for `"lbfgs"`,
             whose line search chooses it).
+        mode: P̃'s gradient (`value_and_gradient`): `"forward"`, `"reverse"`, or `"auto"`
+            (`gradient_mode`: forward for up to 64 free values). Forward mode's tangents run
+            batched: on `scenarios/robust_aim.toml` (3 free values) 50 steps take 7.5 s
+            forward and 8.3 s reverse, and reverse mode compiles 12 s longer.
 
     Returns:
         The `RobustInsertion`.
@@ -122,6 +127,7 @@ def robust_insertion(
     Raises:
         InputError: for an optimizer that is not a gradient one, counts that are not positive
             integers, or input `p_success` refuses.
+        ValueError: for an unknown mode.
     """
     where = "robust_insertion"
     positive_integer(f"{where}: steps", steps)
@@ -147,7 +153,8 @@ def robust_insertion(
     nominal_fresh = judged(nominal)  # first: it refuses bad input by name, before compiling the ascent
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
-    options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps)
+    resolve_mode(mode, ())  # refuses an unknown mode
+    options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
     with without_persistent_cache():  # as p_success's walk: XLA crashed serialising it
         executable, compile_seconds = compiled(_ascend, *arguments, rate, **options)
     start = time.perf_counter()
