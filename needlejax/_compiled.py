@@ -66,6 +66,10 @@ def _sharding(x: Any) -> Any:
     return x.sharding if isinstance(x, jax.Array) and x.committed else None
 
 
+NEVER_CACHED = 1e12
+"""A least compile time, s, for the persistent cache that no compilation reaches."""
+
+
 @contextlib.contextmanager
 def without_persistent_cache() -> Iterator[None]:
     """JAX's persistent compilation cache off while inside, then as it was: for executables
@@ -76,9 +80,13 @@ def without_persistent_cache() -> Iterator[None]:
     Yields:
         Nothing.
     """
-    before = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
+    # Not `jax_enable_compilation_cache`: JAX decides once per process whether the cache is
+    # used, and ignores that flag after. The least compile time worth caching is read at
+    # every write: above any compilation's, nothing is written (reads go on).
+    key = "jax_persistent_cache_min_compile_time_secs"
+    before = getattr(jax.config, key)
+    jax.config.update(key, NEVER_CACHED)
     try:
         yield
     finally:
-        jax.config.update("jax_enable_compilation_cache", before)
+        jax.config.update(key, before)

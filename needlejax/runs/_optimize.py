@@ -373,11 +373,14 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
     uncertainty = scenario.uncertainty_settings()
     # Goal "end" whatever [planner] says: the insertion optimize returns is pushed to its end,
     # and verified ending in the target; a path through the target and out is no success.
+    given = {
+        name: settings[f"robust_{name}"]
+        for name in ("optimizer", "steps", "samples", "learning_rate")
+        if settings.get(f"robust_{name}") is not None
+    }  # the others: robust_insertion's defaults
     robust = robust_insertion(
-        psi, needle, nominal, freedom, space, scenario.noise(), goal="end",
-        samples=settings["robust_samples"], fresh_samples=uncertainty["samples"], seed=uncertainty["seed"],
-        temperature=uncertainty["temperature"], steps=settings["robust_steps"],
-        optimizer=settings["robust_optimizer"], learning_rate=settings.get("robust_learning_rate"),
+        psi, needle, nominal, freedom, space, scenario.noise(), goal="end", fresh_samples=uncertainty["samples"],
+        seed=uncertainty["seed"], temperature=uncertainty["temperature"], **given,
     )  # fmt: skip
     check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
     return robust, robust.insertion, check

@@ -1,7 +1,7 @@
 """The scenario format: its sections and keys, what each expects, and its defaults, which are
 those of the classes the keys configure (`PlannerConfig`, `PlanningProblem`, `Adaptive`,
-`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`, `robust_plan`,
-`robust_insertion`)."""
+`FixedStep`, `Needle`, `Freedom`, `optimize_insertion`, `robust_plan`; the
+`robust_*` keys of `[optimize]` leave `robust_insertion`'s)."""
 
 import dataclasses
 import inspect
@@ -12,7 +12,6 @@ from .._needle.planar import Needle
 from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._planning.robust import robust_plan
-from .._robust_entry import robust_insertion
 from .._rollout import Adaptive, FixedStep
 from .._uncertainty import NOISE_SOURCES
 
@@ -118,9 +117,11 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "direction_cone": (_NUMBER, float(_default(Freedom, "direction_cone"))),
         "seed": ("an integer", 0),
         "objective": (_choices(OBJECTIVES), OBJECTIVES[0]),
-        "robust_optimizer": (_choices(ROBUST_OPTIMIZERS), _default(robust_insertion, "optimizer")),
-        "robust_steps": ("an integer", _default(robust_insertion, "steps")),
-        "robust_samples": ("an integer", _default(robust_insertion, "samples")),
+        # No defaults filled in (robust_insertion's apply): a key the file gives and the
+        # nominal objective does not use is one the command can warn about.
+        "robust_optimizer": (_choices(ROBUST_OPTIMIZERS), None),
+        "robust_steps": ("an integer", None),
+        "robust_samples": ("an integer", None),
         "robust_learning_rate": (_NUMBER, None),
     },
     "uncertainty": {  # docs/uncertainty.md: standard deviations (default 0) and the sampling

@@ -459,11 +459,12 @@ def _validate_optimize(table, fail, dimension=2):
         raise fail("optimize.seed", "an integer in [0, 2^31)", table["seed"])
     if table["objective"] not in OBJECTIVES:
         raise fail("optimize.objective", _choices(OBJECTIVES), table["objective"])
-    if table["robust_optimizer"] not in ROBUST_OPTIMIZERS:
-        why = " (least squares does not apply to a probability)" if table["robust_optimizer"] in LEAST_SQUARES else ""
-        raise fail("optimize.robust_optimizer", _choices(ROBUST_OPTIMIZERS) + why, table["robust_optimizer"])
+    name = table.get("robust_optimizer", ROBUST_OPTIMIZERS[0])
+    if name not in ROBUST_OPTIMIZERS:
+        why = " (least squares does not apply to a probability)" if name in LEAST_SQUARES else ""
+        raise fail("optimize.robust_optimizer", _choices(ROBUST_OPTIMIZERS) + why, name)
     for key, most in (("robust_steps", 2**20), ("robust_samples", 2**24)):
-        if not _is_integer(table[key]) or not 1 <= table[key] <= most:
+        if key in table and (not _is_integer(table[key]) or not 1 <= table[key] <= most):
             raise fail(f"optimize.{key}", "a positive integer", table[key])
     rate = table.get("robust_learning_rate")
     if rate is not None and (not _is_number(rate) or rate <= 0):
