@@ -66,6 +66,14 @@ def _sharding(x: Any) -> Any:
     return x.sharding if isinstance(x, jax.Array) and x.committed else None
 
 
+def forget_compiled() -> None:
+    """Drop every executable `compiled` keeps, and JAX's own (`jax.clear_caches`): what a
+    long-lived process that compiles thousands of them (a test worker) calls to give their
+    memory back."""
+    _EXECUTABLES.clear()
+    jax.clear_caches()
+
+
 NEVER_CACHED = 1e12
 """A least compile time, s, for the persistent cache that no compilation reaches."""
 

@@ -138,6 +138,7 @@ def robust_insertion(
     if not isinstance(nominal, Insertion):
         raise InputError(f"{where}: nominal", "an Insertion(entry, entry_time, controls)", type(nominal).__name__)
     named_optimizer(optimizer, learning_rate)  # refuses a bad name or rate by name
+    resolve_mode(mode, ())  # refuses an unknown mode
     if learning_rate is None and optimizer != "lbfgs":
         learning_rate = ROBUST_LEARNING_RATE
     rate = None if learning_rate is None else jnp.asarray(learning_rate, nominal.entry.dtype)
@@ -153,7 +154,6 @@ def robust_insertion(
     nominal_fresh = judged(nominal)  # first: it refuses bad input by name, before compiling the ascent
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
-    resolve_mode(mode, ())  # refuses an unknown mode
     options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
     with without_persistent_cache():  # as p_success's walk: XLA crashed serialising it
         executable, compile_seconds = compiled(_ascend, *arguments, rate, **options)

@@ -1,3 +1,4 @@
+import gc
 import os
 import tempfile
 from pathlib import Path
@@ -30,3 +31,29 @@ def pytest_collection_modifyitems(items):
         if str(item.path).endswith(".ipynb"):
             item.add_marker("slow")
     items.sort(key=lambda item: not str(item.path).endswith(LONGEST_FIRST))  # stable: otherwise in order
+
+
+# XLA's CPU runtime maps about three memory regions for each executable alive, and Linux
+# allows a process 65,530 (`vm.max_map_count`): past that an mmap inside XLA fails and the
+# worker dies of a segmentation fault, in a compilation or while serialising one for the
+# persistent cache. A test worker keeps thousands of executables alive (JAX's caches and
+# `needlejax._compiled`'s) and reached 55,000 maps in a full run; so past this many, the
+# executables are dropped (the persistent cache compiles them again quickly).
+MAPS_BEFORE_FORGETTING = 20_000
+
+
+def _maps() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as maps:
+            return maps.read().count(b"\n")
+    except OSError:  # not Linux: no such limit to watch
+        return 0
+
+
+def pytest_runtest_teardown(item):
+    """After a test, drop the compiled executables if the process maps too many regions."""
+    if _maps() > MAPS_BEFORE_FORGETTING:
+        from needlejax._compiled import forget_compiled
+
+        forget_compiled()
+        gc.collect()
