@@ -2,9 +2,8 @@
 shardings and static values, so that the first call's compilation can be reported on its
 own and a second call of the same shapes compiles nothing."""
 
-import contextlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
@@ -72,29 +71,3 @@ def forget_compiled() -> None:
     memory back."""
     _EXECUTABLES.clear()
     jax.clear_caches()
-
-
-NEVER_CACHED = 1e12
-"""A least compile time, s, for the persistent cache that no compilation reaches."""
-
-
-@contextlib.contextmanager
-def without_persistent_cache() -> Iterator[None]:
-    """JAX's persistent compilation cache off while inside, then as it was: for executables
-    whose serialisation into that cache crashes XLA (the sampled needles' walk, in a test
-    process that compiled much before it: a segmentation fault inside
-    `executable.serialize()`). They compile every run instead.
-
-    Yields:
-        Nothing.
-    """
-    # Not `jax_enable_compilation_cache`: JAX decides once per process whether the cache is
-    # used, and ignores that flag after. The least compile time worth caching is read at
-    # every write: above any compilation's, nothing is written (reads go on).
-    key = "jax_persistent_cache_min_compile_time_secs"
-    before = getattr(jax.config, key)
-    jax.config.update(key, NEVER_CACHED)
-    try:
-        yield
-    finally:
-        jax.config.update(key, before)

@@ -17,7 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._compiled import compiled, ready, without_persistent_cache
+from ._compiled import compiled, ready
 from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
@@ -155,8 +155,7 @@ def robust_insertion(
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
     options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
-    with without_persistent_cache():  # as p_success's walk: XLA crashed serialising it
-        executable, compile_seconds = compiled(_ascend, *arguments, rate, **options)
+    executable, compile_seconds = compiled(_ascend, *arguments, rate, **options)
     start = time.perf_counter()
     insertion, smooth, history, ok = ready(executable(*arguments, rate, **options))
     seconds = time.perf_counter() - start

@@ -24,7 +24,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
 from ._batches import BLOCK, device_mesh, padded_rows
-from ._compiled import compiled, ready, without_persistent_cache
+from ._compiled import compiled, ready
 from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, concrete, positive_integer
 from ._needle.base import AbstractNeedle
@@ -452,8 +452,7 @@ def p_success(
         chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last
         return jax.device_put(chosen.reshape(-1, BLOCK), sharding)
 
-    with without_persistent_cache():
-        executable, compile_seconds = compiled(_blocks, problem, indices(0, rows), save=False, **statics)
+    executable, compile_seconds = compiled(_blocks, problem, indices(0, rows), save=False, **statics)
     begin = time.perf_counter()
     outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
     for start in range(0, samples, rows):
@@ -469,8 +468,7 @@ def p_success(
     if paths:
         # The first samples again, saving their points: the same steps, the same outcomes.
         chosen = jnp.arange(math.ceil(paths / BLOCK) * BLOCK).reshape(-1, BLOCK) % samples
-        with without_persistent_cache():
-            walk, extra = compiled(_blocks, problem, chosen, save=True, **statics)
+        walk, extra = compiled(_blocks, problem, chosen, save=True, **statics)
         (path_outcome_, _), (t, canonical, real) = ready(walk(problem, chosen, save=True, **statics))
         compile_seconds += extra
         points = 1 + int(np.sum(problem.schedule.count))  # the padding steps cut off

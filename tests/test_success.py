@@ -418,29 +418,31 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-import jax.numpy as jnp
-import needlejax as nj
-jax.block_until_ready(jax.jit(lambda x: x * 2)(jnp.ones(3)))  # the cache now in use
-space = nj.workspace([-5.0, -5.0, 10.0, 30.0], [], nj.rectangle([8.0, 28.0], [0.5, 0.5]))
-nj.p_success(nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 10.0)]), jnp.zeros(3), 0.0, space,
-             nj.Noise(angle_sd=0.01), samples=100)
-print(jax.config.jax_persistent_cache_min_compile_time_secs)
+from needlejax import runs, scenario
+for name in ("robust_single_obstacle", "robust_lung"):
+    case = scenario.load(os.path.join(sys.argv[2], "scenarios", name + ".toml"))
+    case.data["uncertainty"]["samples"] = 500
+    print(runs.robust_scenario(case, paths=8).result["p_success"])
 print(" ".join(sorted(os.listdir(sys.argv[1]))))
 """
 
 
 @pytest.mark.slow
-def test_the_sampled_needles_walk_stays_out_of_the_persistent_cache(tmp_path):
-    """With JAX's persistent cache in use and caching everything, `p_success` writes its walk
-    (`_blocks`) nowhere, and leaves the setting as it found it."""
+def test_the_sampled_needles_walks_are_written_to_the_persistent_cache(tmp_path):
+    """A fresh process serialises the 2D and the 3D walk (`_blocks`) into JAX's persistent
+    cache, and a second one reads them back: the command compiles them once. (Test workers
+    crashed in that serialisation when they had mapped too much memory: conftest.py.)"""
     import subprocess
     import sys
 
-    result = subprocess.run(
-        [sys.executable, "-c", PERSISTENT_CACHE_PROBE, str(tmp_path)], capture_output=True, text=True, timeout=300
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    setting, files = result.stdout.strip().splitlines()
-    assert float(setting) == 0.0
-    assert "jit_lambda" in files or "jit__lambda" in files  # the cache was written to
-    assert "_blocks" not in files
+    def probe():
+        result = subprocess.run(
+            [sys.executable, "-c", PERSISTENT_CACHE_PROBE, str(tmp_path), str(ROOT)],
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr[-2000:]
+        return result.stdout.strip().splitlines()
+
+    first, second = probe(), probe()
+    assert sum("jit__blocks" in name for name in first[-1].split()) >= 4  # 2D and 3D, with and without paths
+    assert first == second  # the same estimates from the cached executables, and nothing new written
