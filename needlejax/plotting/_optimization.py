@@ -108,7 +108,7 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     if len(run.history):
-        fig = objective_figure(run.history, robust="smooth_p_success" in run.result)
+        fig = objective_figure(run.history, robust=run.robust)
         fig.savefig(directory / "objective.png", dpi=100)
         plt.close(fig)
         written.append(directory / "objective.png")

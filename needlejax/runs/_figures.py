@@ -95,12 +95,8 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     if "optimize" in data:
         run = optimize_scenario(scenario)
         if len(run.history):
-            written.append(
-                _save(
-                    plotting.objective_figure(run.history, robust="smooth_p_success" in run.result),
-                    directory / f"{prefix}objective.png",
-                )
-            )
+            figure = plotting.objective_figure(run.history, robust=run.robust)
+            written.append(_save(figure, directory / f"{prefix}objective.png"))
         if run.insertion is not None:
             fig = plotting.landscape_figure(run.landscape(), run.result["entry"])
             written.append(_save(fig, directory / f"{prefix}landscape.png"))

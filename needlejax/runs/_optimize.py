@@ -67,7 +67,8 @@ class OptimizeRun:
     insertion: Insertion | None
     """The returned insertion (controls padded with zero-length rows), or `None`."""
     history: np.ndarray
-    """The objective at each optimiser step of the returned start, cm²."""
+    """The objective at each optimiser step of the returned start, cm²; with `objective =
+    "robust"`, P̃ at each step of the robust ascent (`robust`)."""
     freedom: Freedom
     """The free values and their ranges."""
     objective: Objective
@@ -82,6 +83,11 @@ class OptimizeRun:
     """Mode `"plan"`: the chosen candidate's planning problem."""
     config: PlannerConfig | None = None
     """Mode `"plan"`: the planner's settings."""
+
+    @property
+    def robust(self) -> bool:
+        """Whether the result is the robust ascent's (`objective = "robust"`)."""
+        return "smooth_p_success" in self.result
 
     def save(self, directory: str | Path) -> list[Path]:
         """Write `objective.png`, `landscape.png`, the chosen insertion's `snapshots.png` and
@@ -351,8 +357,8 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     history = np.asarray(starts.history[best])[:iterations]
     robust = None
     if settings["objective"] == "robust":
-        robust, insertion, check = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
-        history = np.asarray(robust.history)
+        robust, check = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
+        insertion, history = robust.insertion, np.asarray(robust.history)
     seconds = _with_robust((compile_seconds, time.perf_counter() - start), robust)
     result = _result(
         scenario, insertion, check, space, objective, "aim", settings["starts"], int(ok.sum()), history, seconds
@@ -368,7 +374,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
 
 def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
     """`objective = "robust"`: from the nominal optimum, the most probable insertion near it
-    (`robust_insertion`), and its accurate re-simulation (`check_plan`)."""
+    (`robust_insertion`, whose `insertion` it is), and its accurate re-simulation (`check_plan`)."""
     phase("robust")
     uncertainty = scenario.uncertainty_settings()
     # Goal "end" whatever [planner] says: the insertion optimize returns is pushed to its end,
@@ -383,7 +389,7 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
         seed=uncertainty["seed"], temperature=uncertainty["temperature"], **given,
     )  # fmt: skip
     check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
-    return robust, robust.insertion, check
+    return robust, check
 
 
 def _with_robust(seconds, robust):
@@ -504,10 +510,9 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     history = np.asarray(descent.history)[: int(descent.iterations)]
     robust = None
     if settings["objective"] == "robust":
-        robust, insertion, check = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
-        history = np.asarray(robust.history)
-    seconds = (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile)
-    seconds = _with_robust(seconds, robust)
+        robust, check = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
+        insertion, history = robust.insertion, np.asarray(robust.history)
+    seconds = _with_robust((compile_seconds + refine_compile, time.perf_counter() - start - refine_compile), robust)
     result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
     result["refined"] = improved
     if robust is not None:

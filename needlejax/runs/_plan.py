@@ -301,24 +301,25 @@ def plan_scenario(
     planned = growing(problem, config, pieces, calls)  # each piece waited for by `calls`
     plan_seconds = time.perf_counter() - start - (calls.compile_seconds - compiling)
     compile_seconds = warm_up + calls.compile_seconds - compiling
-    robust = None
-    if "uncertainty" in scenario.data and bool(planned.found):
-        phase("robust")
-        settings = scenario.uncertainty_settings()
-        robust = robust_plan(
-            planned, problem, scenario.noise(), candidates=settings["candidates"], goal=config.goal,
-            samples=settings["samples"], seed=settings["seed"],
-        )  # fmt: skip
-        planned = robust.plan
+    robust, chosen = None, {}
+    if "uncertainty" in scenario.data:  # the robust choice among the earliest goal nodes
+        chosen = {"p_success": None, "ci": None, "candidates_evaluated": 0}
+        if bool(planned.found):
+            phase("robust")
+            settings = scenario.uncertainty_settings()
+            robust = robust_plan(
+                planned, problem, scenario.noise(), candidates=settings["candidates"], goal=config.goal,
+                samples=settings["samples"], seed=settings["seed"],
+            )  # fmt: skip
+            planned = robust.plan
+            chosen = {
+                "p_success": robust.estimate.p_success,
+                "ci": list(robust.estimate.ci),
+                "candidates_evaluated": int(robust.nodes.size),
+            }
     summary = PlanSummary.of(planned)
     result = plan_json(summary, problem.workspace.dimension)
-    result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds)
-    if "uncertainty" in scenario.data:  # the robust choice among the earliest goal nodes
-        result |= {
-            "p_success": robust.estimate.p_success if robust else None,
-            "ci": list(robust.estimate.ci) if robust else None,
-            "candidates_evaluated": int(robust.nodes.size) if robust else 0,
-        }
+    result.update(compile_seconds=compile_seconds, plan_seconds=plan_seconds, **chosen)
     check = None
     if bool(planned.found):
         phase("verify")

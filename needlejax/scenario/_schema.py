@@ -51,15 +51,15 @@ def _choices(values) -> str:
 SOLVER_METHODS = ("adaptive", "fixed")
 """`[solver] method`: `Adaptive` or `FixedStep`."""
 OPTIMIZERS = (*LEAST_SQUARES, "adam", "lbfgs")
-ROBUST_OPTIMIZERS = ("adam", "lbfgs")
-"""`[optimize] robust_optimizer`: gradient optimizers (least squares does not apply to P̃)."""
 """`[optimize] optimizer`: optimistix's `levenberg_marquardt` (the default) or `gauss_newton`
 on the residuals, or optax's `adam` or `lbfgs` on the loss."""
+ROBUST_OPTIMIZERS = ("adam", "lbfgs")
+"""`[optimize] robust_optimizer`: gradient optimizers (least squares does not apply to P̃)."""
 OPTIMIZE_MODES = ("plan", "aim")
+"""`[optimize] mode`: plan from candidate entries and refine, or aim an `[insertion]`."""
 OBJECTIVES = ("nominal", "robust")
 """`[optimize] objective`: the nominal optimum alone, or then the most probable insertion
 near it under `[uncertainty]` (`robust_insertion`)."""
-"""`[optimize] mode`: plan from candidate entries and refine, or aim an `[insertion]`."""
 
 # section -> key -> (expected kind, default); _REQUIRED marks keys without a default.
 _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
