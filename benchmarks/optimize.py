@@ -227,24 +227,29 @@ def aiming(starts: int = 16) -> None:
 
 def command_times(names=("optimize_aim", "optimize_aim3d")) -> None:
     """`needlejax optimize` on the shipped aiming scenarios, wall time in a fresh process:
-    cold (an empty compilation cache) and warm (the cache filled by the cold run)."""
+    cold (an empty cache), warm (the cache filled by the cold run), and warm with JAX's
+    persistent cache alone (`NEEDLEJAX_EXECUTABLE_CACHE=0`: each process traces again; its
+    own first run fills JAX's cache for it), the baseline, in the same run."""
     print(
-        "\nneedlejax optimize, a fresh process: wall s (cold, an empty compilation cache / warm), and what it reports"
+        "\nneedlejax optimize, a fresh process: wall s (cold, an empty cache / warm / warm, JAX's cache alone),"
+        " and what the warm run reports"
     )
     for name in names:
         with tempfile.TemporaryDirectory() as cache:
-            env = {**os.environ, "NEEDLEJAX_CACHE_DIR": cache}
-            walls, result = [], {}
-            for _ in range(2):
+            walls, results = [], []
+            for ours in ("1", "1", "0", "0"):
+                env = {**os.environ, "NEEDLEJAX_CACHE_DIR": cache, "NEEDLEJAX_EXECUTABLE_CACHE": ours}
                 start = time.perf_counter()
                 command = [sys.executable, "-m", "needlejax", "optimize", str(ROOT / "scenarios" / f"{name}.toml")]
                 done = subprocess.run([*command, "--json"], capture_output=True, text=True, env=env, check=True)
                 walls.append(time.perf_counter() - start)
-                result = json.loads(done.stdout)
+                results.append(json.loads(done.stdout))
+            result, alone = results[1], results[3]
             print(
-                f"{name + '.toml':<22} cold {walls[0]:6.2f}  warm {walls[1]:6.2f}  status {result['status']}, "
-                f"{result['iterations']} iterations, {result['target_distance']:.1e} cm; warm compile_seconds "
-                f"{result['compile_seconds']:.2f}, seconds {result['seconds']:.2f}"
+                f"{name + '.toml':<22} cold {walls[0]:6.2f}  warm {walls[1]:6.2f}  JAX's alone {walls[3]:6.2f}"
+                f" ({walls[3] / walls[1]:.2f}×)  status {result['status']}, {result['iterations']} iterations,"
+                f" {result['target_distance']:.1e} cm; compile_seconds {result['compile_seconds']:.2f}"
+                f" (JAX's alone {alone['compile_seconds']:.2f}), seconds {result['seconds']:.2f}"
             )
 
 

@@ -9,6 +9,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
+from ._executables import load_or_compile
 from ._interrupts import interruptible
 
 
@@ -53,11 +54,18 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     if executable is not None:
         return executable, 0.0
     start = time.perf_counter()
-    executable = interruptible(function.lower(*args, **kwargs).compile)
+    # From the disk when the command keeps executables there (`_executables`), else compiled.
+    executable = load_or_compile(function, args, kwargs, _compile)
+    if executable is None:
+        executable = interruptible(function.lower(*args, **kwargs).compile)
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable
     return executable, seconds
+
+
+def _compile(lowered: jax.stages.Lowered, options: dict) -> jax.stages.Compiled:
+    return interruptible(lowered.compile, options)
 
 
 def _sharding(x: Any) -> Any:

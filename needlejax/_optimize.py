@@ -611,6 +611,13 @@ TOLERANCE = 1e-10
 the residuals (cm) change by less than `TOLERANCE·(1 + |value|)` (optimistix's Cauchy test)."""
 
 
+REACHED = 1e-12
+"""The sum of squares (cm², the tip's 1e-6 cm from the target) below which a converged start
+of a batch run `until="first"` has reached a zero of its residuals, and ends the batch."""
+STARTS_AXIS = "starts"
+"""The name of `optimize_insertion`'s vmapped axis of starts."""
+
+
 def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.AbstractGaussNewton:
     """The optimistix solver of a name in `LEAST_SQUARES`.
 
@@ -665,6 +672,7 @@ def least_squares(
     optimizer: str | optx.AbstractGaussNewton = "levenberg_marquardt",
     steps: int,
     mode: str = "forward",
+    stop_with: str | None = None,
 ) -> Descent:
     """Minimise the sum of squares of `residuals` from `z` by a Gauss–Newton-type solver, for
     at most `steps` iterations (a `lax.while_loop` that stops at convergence). No learning
@@ -679,6 +687,10 @@ def least_squares(
         steps: the iteration limit (static).
         mode: how the residuals' Jacobian is taken: `"forward"` (one `jvp` a parameter,
             the default) or `"reverse"` (one `vjp` a residual).
+        stop_with: under `jax.vmap(..., axis_name=stop_with)`, the loop of every point
+            on that axis ends once one has converged with a sum of squares of at most
+            `REACHED` (a multi-start that needs one answer, `optimize_insertion(until=
+            "first")`); `None` (default): each point runs to its own convergence.
 
     Returns:
         The `Descent`: the last accepted point, its sum of squares (cm²), the sum at each
@@ -700,19 +712,24 @@ def least_squares(
 
     # optimistix's own loop, keeping the sum of squares at each iteration's accepted point.
     def cond(carry):
-        i, _, _, done, result, _ = carry
-        return (i < steps) & ~done & (result == optx.RESULTS.successful)
+        i, _, _, done, result, _, reached = carry
+        going = (i < steps) & ~done & (result == optx.RESULTS.successful)
+        if stop_with is not None:  # one of the batch on a zero of its residuals: all stop
+            going &= jax.lax.psum(reached.astype(int), stop_with) == 0
+        return going
 
     def body(carry):
-        i, y, dynamic, _, _, history = carry
+        i, y, dynamic, _, _, history, _ = carry
         y, state, _ = solver.step(fn, y, None, options, eqx.combine(dynamic, static), tags)
         done, result = solver.terminate(fn, y, None, options, state, tags)
-        history = history.at[i].set(jnp.sum(state.f_info.residual**2))
-        return i + 1, y, eqx.filter(state, eqx.is_array), done, result, history
+        value = jnp.sum(state.f_info.residual**2)
+        history = history.at[i].set(value)
+        reached = done & (result == optx.RESULTS.successful) & (value <= REACHED)
+        return i + 1, y, eqx.filter(state, eqx.is_array), done, result, history, reached
 
     history = jnp.full(steps, jnp.nan, dtype)
-    carry = (jnp.asarray(0), z, dynamic, jnp.asarray(False), optx.RESULTS.successful, history)
-    iterations, y, dynamic, _, _, history = jax.lax.while_loop(cond, body, carry)
+    carry = (jnp.asarray(0), z, dynamic, jnp.asarray(False), optx.RESULTS.successful, history, jnp.asarray(False))
+    iterations, y, dynamic, _, _, history, _ = jax.lax.while_loop(cond, body, carry)
     value = jnp.sum(eqx.combine(dynamic, static).f_info.residual ** 2)
     ok = jnp.isfinite(value) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(y)]))
     return Descent(y, value, history, ok, iterations)
@@ -819,6 +836,11 @@ def _check_optimizer(optimizer, learning_rate, objective):
     return optimizer, None
 
 
+UNTIL = ("all", "first")
+"""When `optimize_insertion`'s batch of starts ends: each at its own convergence, or all at
+the first start's on a zero of its residuals."""
+
+
 def optimize_insertion(
     psi: TissueMap,
     needle: AbstractNeedle,
@@ -833,6 +855,7 @@ def optimize_insertion(
     learning_rate: float | None = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",
+    until: str = "all",
 ) -> Optimised:
     """Optimise the free values of an insertion from `starts` points (`Freedom.draw`) in one
     vmapped call, compiled inside: a second call with the same settings and new values of
@@ -862,18 +885,26 @@ def optimize_insertion(
             given the adjoint the mode needs (`Adaptive.for_mode`).
         mode: the derivatives' mode (`value_and_gradient`; a least-squares solver's
             Jacobian: `"auto"` is forward mode).
+        until: `"all"` (default): each start runs to its own convergence (or `steps`);
+            `"first"`: a least-squares batch ends once one start has converged onto a zero
+            of its residuals (`REACHED`), the others where they are (aiming, which needs
+            one answer: the batch then takes the steps of its fastest start that hits).
 
     Returns:
         The `Optimised` starts.
 
     Raises:
         InputError: for a bad count, optimizer or rate, a learning rate with a
-            least-squares solver or an optax object, or a least-squares solver with an
-            objective that has no residuals.
+            least-squares solver or an optax object, a least-squares solver with an
+            objective that has no residuals, or `until="first"` with a gradient optimizer.
     """
     positive_integer("optimize_insertion: starts", starts, maximum=2**20)
     positive_integer("optimize_insertion: steps", steps, maximum=2**20)
     optimizer, learning_rate = _check_optimizer(optimizer, learning_rate, objective)
+    if until not in UNTIL:
+        raise InputError("optimize_insertion: until", f"one of {', '.join(map(repr, UNTIL))}", until)
+    if until == "first" and not _is_least_squares(optimizer):
+        raise InputError("optimize_insertion: until", "'all' for a gradient optimizer (it has no convergence)", until)
     # Each start keeps its history and, while differentiated, a few copies of its whole path.
     points = jnp.shape(base.controls.duration)[0] * solver.saves + 1
     fits_in_memory(
@@ -884,8 +915,9 @@ def optimize_insertion(
     auto_forward = mode == "auto" and _is_least_squares(optimizer)
     mode = "forward" if auto_forward else resolve_mode(mode, freedom.unconstrained(base))
     return _optimize_insertion(
-        psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode
-    )
+        psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode,
+        until,
+    )  # fmt: skip
 
 
 def descend_insertion(
@@ -901,6 +933,7 @@ def descend_insertion(
     learning_rate: Any = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",
+    stop_with: str | None = None,
 ) -> Descent:
     """One start's descent over the free values from `z`: `least_squares` on
     `objective.residuals` for a least-squares optimizer, else `descend` on `objective`.
@@ -918,6 +951,7 @@ def descend_insertion(
         learning_rate: a named gradient optimizer's step size, or `None`.
         solver: the rollout's solver.
         mode: the derivatives' mode; `"auto"` is forward mode for least squares.
+        stop_with: for least squares, `least_squares`' `stop_with` (a vmap axis name).
 
     Returns:
         The `Descent`.
@@ -929,7 +963,10 @@ def descend_insertion(
 
     if _is_least_squares(optimizer):
         mode = "forward" if mode == "auto" else mode
-        return least_squares(lambda w: objective.residuals(path(w)), z, optimizer=optimizer, steps=steps, mode=mode)
+        # Jitted: the solver traces the residuals three times (for shapes, in its init and in
+        # its step); a nested jit traces the rollout once (3D aim: 1.2 s of 7 s).
+        residuals = jax.jit(lambda w: objective.residuals(path(w)))
+        return least_squares(residuals, z, optimizer=optimizer, steps=steps, mode=mode, stop_with=stop_with)
     transformation = named_optimizer(optimizer, learning_rate) if isinstance(optimizer, str) else optimizer
     return descend(lambda w: objective(path(w)), z, optimizer=transformation, steps=steps, mode=mode)
 
@@ -942,15 +979,16 @@ def _is_least_squares(optimizer) -> bool:
 @eqx.filter_jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _optimize_insertion(
-    psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver, mode
+    psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver, mode, until
 ):
     z0 = freedom.draw(key, base, starts)
+    stop_with = STARTS_AXIS if until == "first" else None
 
     def run(z):
         options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": solver, "mode": mode}
-        return descend_insertion(psi, needle, base, objective, freedom, z, steps=steps, **options)
+        return descend_insertion(psi, needle, base, objective, freedom, z, steps=steps, stop_with=stop_with, **options)
 
-    runs = jax.vmap(run)(z0)
+    runs = jax.vmap(run, axis_name=STARTS_AXIS)(z0)
     insertions = jax.vmap(lambda z: freedom.apply(z, base, needle))(runs.z)
     return Optimised(insertions, runs.value, runs.history, runs.finite, runs.iterations)
 

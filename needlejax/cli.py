@@ -3,8 +3,9 @@
 
 Nothing heavy is imported before the arguments are parsed: `--help` and `--version` answer
 without loading JAX. The command, not the library, turns on float64, the Agg backend and
-JAX's persistent compilation cache (`NEEDLEJAX_COMPILATION_CACHE=0` turns it off,
-`NEEDLEJAX_CACHE_DIR` moves it), with `EQX_ON_ERROR=nan` unless set (a cached executable
+JAX's persistent compilation cache with needlejax's executables beside it
+(`NEEDLEJAX_COMPILATION_CACHE=0` turns both off, `NEEDLEJAX_EXECUTABLE_CACHE=0` the second,
+`NEEDLEJAX_CACHE_DIR` moves them), with `EQX_ON_ERROR=nan` unless set (a cached executable
 may hold no host callback).
 """
 
@@ -163,6 +164,11 @@ def _configure_jax(args=None) -> None:
     if directory is not None:
         jax.config.update("jax_compilation_cache_dir", str(directory))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    from ._executables import use_executable_cache
+
+    # Beside JAX's cache, which still traces each function in each process: ours skips that.
+    ours = os.environ.get("NEEDLEJAX_EXECUTABLE_CACHE", "1").lower() not in ("0", "off", "false", "no")
+    use_executable_cache(directory / "executables" if directory is not None and ours else None)
     if processes is not None:
         # CPU devices of several processes talk through gloo; accelerators use their own.
         try:

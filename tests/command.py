@@ -30,6 +30,7 @@ def run(*args, cwd=None):
     out, err = io.StringIO(), io.StringIO()
     before, cache = os.getcwd(), os.environ.get("NEEDLEJAX_CACHE_DIR")
     os.environ["NEEDLEJAX_CACHE_DIR"] = str(CACHE)  # the folder conftest.py gives JAX
+    os.environ["NEEDLEJAX_EXECUTABLE_CACHE"] = "0"  # (ours: see run_subprocess)
     start = time.perf_counter()
     try:
         if cwd is not None:
@@ -41,6 +42,7 @@ def run(*args, cwd=None):
                 code = exit.code if isinstance(exit.code, int) else (0 if exit.code is None else 2)
     finally:
         os.chdir(before)
+        os.environ.pop("NEEDLEJAX_EXECUTABLE_CACHE")
         if cache is None:
             os.environ.pop("NEEDLEJAX_CACHE_DIR")
         else:
@@ -51,7 +53,12 @@ def run(*args, cwd=None):
 
 
 def run_subprocess(*args, cwd=None, **env_changes):
-    """The command as a subprocess, as a user runs it; `result.wall` is its wall time, s."""
+    """The command as a subprocess, as a user runs it; `result.wall` is its wall time, s.
+
+    Without needlejax's own executable cache unless `NEEDLEJAX_EXECUTABLE_CACHE="1"` is
+    given (tests/test_executables.py): it keys on needlejax's source, so after each edit it
+    compiles each function afresh once, where JAX's cache would have served the unchanged
+    ones; the other tests would pay for that on every edit."""
     # As a user runs it: the command sets up JAX's cache and Equinox's checks itself
     # (conftest.py sets them for the test processes).
     ours = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "EQX_ON_ERROR")
@@ -59,6 +66,7 @@ def run_subprocess(*args, cwd=None, **env_changes):
         **{key: value for key, value in os.environ.items() if key not in ours},
         "PYTHONPATH": str(Path(__file__).parent),  # for "maps:collapsing"
         "NEEDLEJAX_CACHE_DIR": str(CACHE),
+        "NEEDLEJAX_EXECUTABLE_CACHE": "0",
         **env_changes,
     }
     start = time.perf_counter()

@@ -11,6 +11,7 @@ import pytest
 
 import needlejax as nj
 from needlejax._errors import InputError
+from needlejax._optimize import REACHED
 
 CURVATURE = 0.05
 ANGLES = (-1.2, 1.2)
@@ -68,6 +69,27 @@ def test_least_squares_reports_its_iterations_and_stops_at_convergence():
         lambda z: jnp.stack([z[0] - 1.0, 10.0 * (z[1] - z[0] ** 2)]), jnp.zeros(2), steps=100, mode="reverse"
     )
     np.testing.assert_allclose(reverse.history, result.history, rtol=1e-12)
+
+
+def test_until_first_ends_every_start_with_the_first_on_the_target():
+    needle = nj.Needle(CURVATURE, 1.0)
+    base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
+    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=ANGLES)
+    target = jnp.asarray(TARGETS[4])
+    each = nj.aim(nj.Identity(), needle, base, target, freedom, starts=16)
+    first = nj.aim(nj.Identity(), needle, base, target, freedom, starts=16, until="first")
+    own, together = np.asarray(each.iterations), np.asarray(first.iterations)
+    reached = np.asarray(each.value) <= REACHED
+    assert own.min() < own.max() and reached.any()  # the starts converge at their own pace
+    # All stop at the first start's convergence on the target, which is the same start.
+    assert np.all(together == own[reached].min())
+    winner = int(np.argmin(np.where(reached, own, np.iinfo(own.dtype).max)))
+    assert float(first.value[winner]) <= REACHED
+    np.testing.assert_array_equal(np.asarray(first.history[winner]), np.asarray(each.history[winner]))
+    best = first.take(first.best())
+    angle, duration = minor_arc(TARGETS[4])
+    assert abs(float(best.insertion.entry[2]) - angle) < 1e-6
+    assert abs(float(best.insertion.controls.duration[0]) - duration) < 1e-6
 
 
 # --- 3D ----------------------------------------------------------------------------------------
@@ -184,6 +206,10 @@ def test_optimizer_names_and_their_settings_are_checked():
         nj.optimize_insertion(*args, objective, freedom, optimizer="levenberg_marquardt", learning_rate=0.1)
     with pytest.raises(InputError, match="residuals"):
         nj.optimize_insertion(*args, lambda path: jnp.sum(path.position[-1]), freedom, optimizer="gauss_newton")
+    with pytest.raises(InputError, match="until"):
+        nj.optimize_insertion(*args, objective, freedom, until="sometimes")
+    with pytest.raises(InputError, match="until.*gradient optimizer"):
+        nj.optimize_insertion(*args, objective, freedom, optimizer="adam", until="first")
 
 
 def test_an_objective_s_residuals_square_to_its_loss():

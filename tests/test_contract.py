@@ -65,7 +65,7 @@ PLANAR_KEYS = {
     "optimize.angle_range": PAIR + [[1.0, -1.0]], "optimize.time_range": PAIR + [[5.0, 5.0]],
     "optimize.entry_edge": [[[0, 0]], "x", [[0, 0], [0, 0]], [[0, 0], [0, math.nan]]],
     "optimize.starts": INTEGER + [0], "optimize.steps": INTEGER + [0], "optimize.optimizer": CHOICE,
-    "optimize.learning_rate": NUMBER + [0.0], "optimize.seed": INTEGER + [-1],
+    "optimize.learning_rate": NUMBER + [0.0], "optimize.seed": INTEGER + [-1], "optimize.until": CHOICE,
 }  # fmt: skip
 SPATIAL_KEYS = {
     "entry.z": NUMBER,

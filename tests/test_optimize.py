@@ -247,11 +247,21 @@ def test_optimised_entries_succeed_where_the_fixed_entry_fails():
         ("optimize.starts=0", "optimize.starts"),
         ('optimize.optimizer="sgd"', "optimize.optimizer"),
         ('optimize.mode="guess"', "optimize.mode"),
+        ('optimize.until="never"', "optimize.until"),
     ],
 )
 def test_bad_optimize_settings_name_the_key(change, key):
     with pytest.raises(scenario.ScenarioError, match=key.replace(".", r"\.")):
         scenario.load(ROOT / "scenarios" / "optimize_aim.toml", [change])
+
+
+def test_until_first_needs_a_least_squares_optimizer_and_mode_plan_ignores_it():
+    with pytest.raises(scenario.ScenarioError, match=r"optimize\.until: expected 'all' for optimizer 'adam'"):
+        scenario.load(ROOT / "scenarios" / "optimize_aim.toml", ['optimize.optimizer="adam"', 'optimize.until="first"'])
+    assert scenario.ignored_optimize_keys({"mode": "plan", "until": "all"}) == [
+        'optimize.until is not used: it ends mode "aim"\'s batch of starts'
+    ]
+    assert scenario.ignored_optimize_keys({"mode": "aim", "until": "all"}) == []
 
 
 # --- the mode follows the solver ------------------------------------------------------------

@@ -182,6 +182,14 @@ def _optimizer(settings) -> dict:
     return {"optimizer": name, "learning_rate": 0.01 if rate is None else float(rate)}
 
 
+def _until(settings) -> str:
+    """When mode "aim"'s starts end: by default, least squares stops them all at the first on
+    the target (one answer is what the command returns; a 3D aim's solve 6.1 s → 1.7 s)."""
+    if settings.get("until") is not None:
+        return settings["until"]
+    return "first" if settings["optimizer"] in LEAST_SQUARES else "all"
+
+
 def _freedom(settings, names) -> Freedom:
     return Freedom(
         tuple(names), angle_range=settings["angle_range"], time_range=settings["time_range"],
@@ -330,7 +338,8 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
         objective = Objective(center=center, obstacles=space.obstacles, bounds=space.bounds)
     freedom = _freedom(settings, settings["free"])
     key = jax.random.key(settings["seed"])
-    options = {"starts": settings["starts"], "steps": settings["steps"], **_optimizer(settings)}
+    options = {"starts": settings["starts"], "steps": settings["steps"], "until": _until(settings)}
+    options |= _optimizer(settings)
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
     # Each start's insertion has the base's shapes: the verification compiles beside the solver

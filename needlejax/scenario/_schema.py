@@ -9,7 +9,7 @@ import math
 from typing import Any
 
 from .._needle.planar import Needle
-from .._optimize import LEAST_SQUARES, Freedom, optimize_insertion
+from .._optimize import LEAST_SQUARES, UNTIL, Freedom, optimize_insertion
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._planning.robust import robust_plan
 from .._rollout import Adaptive, FixedStep
@@ -114,6 +114,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "steps": ("an integer", _default(optimize_insertion, "steps")),
         "optimizer": (_choices(OPTIMIZERS), OPTIMIZERS[0]),
         "learning_rate": (_NUMBER, None),
+        # None: "first" for a least-squares optimizer, "all" for a gradient one (no convergence).
+        "until": (_choices(UNTIL), None),
         "direction_cone": (_NUMBER, float(_default(Freedom, "direction_cone"))),
         "seed": ("an integer", 0),
         "objective": (_choices(OBJECTIVES), OBJECTIVES[0]),

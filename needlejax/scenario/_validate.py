@@ -19,7 +19,7 @@ import jax
 from .._errors import InputError
 from .._geometry import check_workspace
 from .._geometry3d import check_spatial_workspace
-from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES
+from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES, UNTIL
 from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
 from .._uncertainty import NOISE_SOURCES
 from ._maps import map_parameters, resolve_map, static_parameters
@@ -455,6 +455,11 @@ def _validate_optimize(table, fail, dimension=2):
         raise fail("optimize.optimizer", _choices(OPTIMIZERS), table["optimizer"])
     if "learning_rate" in table and (not _is_number(table["learning_rate"]) or table["learning_rate"] <= 0):
         raise fail("optimize.learning_rate", "a positive learning rate", table["learning_rate"])
+    until = table.get("until")
+    if until is not None and until not in UNTIL:
+        raise fail("optimize.until", _choices(UNTIL), until)
+    if until == "first" and table["optimizer"] not in LEAST_SQUARES:
+        raise fail("optimize.until", f"'all' for optimizer {table['optimizer']!r} (it has no convergence)", until)
     if not _is_integer(table["seed"]) or not 0 <= table["seed"] < 2**31:
         raise fail("optimize.seed", "an integer in [0, 2^31)", table["seed"])
     if table["objective"] not in OBJECTIVES:
@@ -486,6 +491,8 @@ def ignored_optimize_keys(table) -> list[str]:
     if "learning_rate" in table and name in (*LEAST_SQUARES, "lbfgs"):
         why = "a least-squares solver needs none" if name in LEAST_SQUARES else "its line search chooses the step"
         messages.append(f"optimize.learning_rate is not used by optimizer {name!r} ({why})")
+    if "until" in table and table.get("mode", OPTIMIZE_MODES[0]) != "aim":
+        messages.append('optimize.until is not used: it ends mode "aim"\'s batch of starts')
     if table.get("objective", OBJECTIVES[0]) != "robust":
         messages += [
             f'optimize.{key} is not used: it configures objective = "robust"'
