@@ -10,10 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from command import ROOT, run_subprocess
+from command import CACHE, ROOT, run_subprocess
 
 import needlejax as nj
-from needlejax import _executables
+from needlejax import _executables, cli
 from needlejax._compiled import compiled, forget_compiled
 from needlejax._rollout import _endpoint
 
@@ -110,7 +110,15 @@ def test_a_second_process_reads_the_first_ones_executables(tmp_path):
     one, two = json.loads(first.stdout), json.loads(second.stdout)
     assert {k: v for k, v in one.items() if k not in TIMES} == {k: v for k, v in two.items() if k not in TIMES}
     assert one["status"] == "found" and one["target_distance"] < 1e-6
-    # Turned off with JAX's cache: nothing more is written.
-    for off in ({"NEEDLEJAX_COMPILATION_CACHE": "0"}, {"NEEDLEJAX_EXECUTABLE_CACHE": "0"}):
-        result = run_subprocess("optimize", scenario, "--json", NEEDLEJAX_CACHE_DIR=str(tmp_path / "off"), **off)
-        assert result.returncode == 0 and not (tmp_path / "off" / "executables").exists()
+
+
+@pytest.mark.parametrize("switch", ["NEEDLEJAX_EXECUTABLE_CACHE", "NEEDLEJAX_COMPILATION_CACHE"])
+def test_the_command_keeps_executables_beside_jax_s_cache_unless_told_not_to(switch, monkeypatch):
+    monkeypatch.setattr(_executables, "_DIRECTORY", None)  # put back afterwards
+    monkeypatch.setenv("NEEDLEJAX_CACHE_DIR", str(CACHE))  # the tests' own JAX cache
+    monkeypatch.delenv("NEEDLEJAX_EXECUTABLE_CACHE", raising=False)
+    cli._configure_jax()
+    assert _executables._DIRECTORY == CACHE / "executables"
+    monkeypatch.setenv(switch, "0")
+    cli._configure_jax()
+    assert _executables._DIRECTORY is None
