@@ -222,12 +222,17 @@ _CUSTOM_CALLS_READY = False
 
 def _initialize_custom_calls() -> None:
     """Load LAPACK's kernels, which jaxlib binds only as it lowers a call of one (all at
-    once): an executable read from disk is lowered by no one, and would call null pointers.
-    Lowering a QR factorisation (no compiling) binds them."""
+    once): an executable read from disk is lowered by no one, and would call null pointers."""
     global _CUSTOM_CALLS_READY
-    if not _CUSTOM_CALLS_READY:
+    if _CUSTOM_CALLS_READY:
+        return
+    try:
+        from jaxlib import lapack
+
+        lapack.prepare_lapack_call("geqrf_ffi", np.float64)  # what lowering a QR calls
+    except (ImportError, AttributeError):  # another jaxlib: lower one (0.2 s), compiling nothing
         jax.jit(jnp.linalg.qr).lower(np.eye(2))
-        _CUSTOM_CALLS_READY = True
+    _CUSTOM_CALLS_READY = True
 
 
 def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable) -> Any:
