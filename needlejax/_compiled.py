@@ -9,7 +9,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
-from ._executables import load_or_compile
+from ._executables import forget_loaded, load_or_compile
 from ._interrupts import interruptible
 
 
@@ -78,4 +78,5 @@ def forget_compiled() -> None:
     long-lived process that compiles thousands of them (a test worker) calls to give their
     memory back."""
     _EXECUTABLES.clear()
+    forget_loaded()
     jax.clear_caches()

@@ -40,6 +40,7 @@ import numpy as np
 from jax.experimental import serialize_executable
 
 _DIRECTORY: Path | None = None
+_LOADED: dict = {}  # key -> Loaded, this process's
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "optax", "jaxtyping")
 _TRUSTED = ("needlejax", *_LIBRARIES, "numpy", "builtins", "collections", "enum", "functools", "types")
 _SETTINGS_KEY = None
@@ -54,6 +55,12 @@ def use_executable_cache(directory: str | os.PathLike | None) -> None:
     """
     global _DIRECTORY
     _DIRECTORY = None if directory is None else Path(directory)
+    _LOADED.clear()
+
+
+def forget_loaded() -> None:
+    """Drop the executables this process has read or written (`forget_compiled` calls this)."""
+    _LOADED.clear()
 
 
 class _Unstable(Exception):
@@ -255,6 +262,14 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
     key = _key(function, args, kwargs)
     if key is None:
         return None
+    # Kept by key as well: `compiled` cannot keep what has a static value it cannot hash.
+    if key in _LOADED:
+        return _LOADED[key]
+    _LOADED[key] = _load_or_compile(function, args, kwargs, compile, key)
+    return _LOADED[key]
+
+
+def _load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable, key: str) -> "Loaded":
     path = _DIRECTORY / f"{key}.executable"
     if path.exists():
         try:
