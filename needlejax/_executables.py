@@ -228,8 +228,9 @@ _CUSTOM_CALLS_READY = False
 
 
 def _initialize_custom_calls() -> None:
-    """Load LAPACK's kernels, which jaxlib binds only as it lowers a call of one (all at
-    once): an executable read from disk is lowered by no one, and would call null pointers."""
+    """Load LAPACK's kernels (0.1 s, from SciPy), which jaxlib binds only as it lowers a
+    call of one, all at once: an executable read from disk is lowered by no one, and would
+    call null pointers."""
     global _CUSTOM_CALLS_READY
     if _CUSTOM_CALLS_READY:
         return
@@ -273,8 +274,9 @@ def _load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Cal
     path = _DIRECTORY / f"{key}.executable"
     if path.exists():
         try:
-            _initialize_custom_calls()
-            payload, skeleton = pickle.loads(path.read_bytes())
+            payload, skeleton, lapack = pickle.loads(path.read_bytes())
+            if lapack:
+                _initialize_custom_calls()
             count = len(jax.tree.leaves(eqx.filter((args, kwargs), eqx.is_array)))
             in_tree = jax.tree.structure(((0,) * count, {}))
             out_tree = jax.tree.structure([0] * sum(x is _Array for x in jax.tree.leaves(skeleton)))
@@ -294,7 +296,8 @@ def _load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Cal
             return Loaded(executable, skeleton[0])
     try:
         payload, _, _ = serialize_executable.serialize(executable)
-        data = _dumps((payload, skeleton[0]))  # nothing a later process could misread
+        lapack = "lapack" in lowered.as_text()  # binding its kernels costs 0.1 s: only if called
+        data = _dumps((payload, skeleton[0], lapack))  # nothing a later process could misread
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
         partial.write_bytes(data)
