@@ -203,7 +203,8 @@ class _Hits(logging.Handler):
         self.modules: set[str] = set()
 
     def emit(self, record: logging.LogRecord) -> None:
-        if record.msg.startswith("Persistent compilation cache hit") and record.args:
+        message = record.msg
+        if isinstance(message, str) and message.startswith("Persistent compilation cache hit") and record.args:
             self.modules.add(str(record.args[0]))
 
 
@@ -245,7 +246,7 @@ def _initialize_custom_calls() -> None:
 
 def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable) -> Any:
     """`function`'s executable for these arguments: read from the cache when it is on and
-    holds one, else made by `compile(lowered)` and written to it.
+    holds one, else made by `compile` and written to it.
 
     Args:
         function: an `eqx.filter_jit`-wrapped function.
@@ -271,6 +272,7 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
 
 
 def _load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable, key: str) -> "Loaded":
+    """The executable of `key`: read from its file, else compiled afresh and written."""
     path = _DIRECTORY / f"{key}.executable"
     if path.exists():
         try:
