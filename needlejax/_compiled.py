@@ -9,7 +9,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
-from ._executables import forget_loaded, load_or_compile
+from ._executables import executable_key, load_or_compile
 from ._interrupts import interruptible
 
 
@@ -49,14 +49,17 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     key = (function, treedef, shapes, static)
     try:
         executable = _EXECUTABLES.get(key)
-    except TypeError:  # a static argument that cannot be hashed: compile every time
-        key, executable = None, None
+    except TypeError:  # a static argument that cannot be hashed: kept by its disk key, if any
+        key = executable_key(function, args, kwargs)
+        executable = _EXECUTABLES.get(key)
     if executable is not None:
         return executable, 0.0
     start = time.perf_counter()
     # From the disk when the command keeps executables there (`_executables`), else compiled.
-    executable = load_or_compile(function, args, kwargs, _compile)
-    if executable is None:
+    disk = key if isinstance(key, str) else executable_key(function, args, kwargs)
+    if disk is not None:
+        executable = load_or_compile(function, args, kwargs, _compile, disk)
+    else:
         executable = interruptible(function.lower(*args, **kwargs).compile)
     seconds = time.perf_counter() - start
     if key is not None:
@@ -78,5 +81,4 @@ def forget_compiled() -> None:
     long-lived process that compiles thousands of them (a test worker) calls to give their
     memory back."""
     _EXECUTABLES.clear()
-    forget_loaded()
     jax.clear_caches()

@@ -40,7 +40,6 @@ import numpy as np
 from jax.experimental import serialize_executable
 
 _DIRECTORY: Path | None = None
-_LOADED: dict = {}  # key -> Loaded, this process's
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "optax", "jaxtyping")
 _TRUSTED = ("needlejax", *_LIBRARIES, "numpy", "builtins", "collections", "enum", "functools", "types")
 _SETTINGS_KEY = None
@@ -55,12 +54,6 @@ def use_executable_cache(directory: str | os.PathLike | None) -> None:
     """
     global _DIRECTORY
     _DIRECTORY = None if directory is None else Path(directory)
-    _LOADED.clear()
-
-
-def forget_loaded() -> None:
-    """Drop the executables this process has read or written (`forget_compiled` calls this)."""
-    _LOADED.clear()
 
 
 class _Unstable(Exception):
@@ -142,6 +135,21 @@ def _described(x: Any) -> Any:
     return ("array", tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
 
 
+def executable_key(function: Callable, args: tuple, kwargs: dict) -> str | None:
+    """The name of `function`'s executable for these arguments in the cache.
+
+    Args:
+        function: an `eqx.filter_jit`-wrapped function.
+        args: its arguments.
+        kwargs: its keyword arguments.
+
+    Returns:
+        A hex digest; `None` when the cache is off, or some part of the arguments is not
+        stable across processes.
+    """
+    return None if _DIRECTORY is None else _key(function, args, kwargs)
+
+
 def _key(function: Callable, args: tuple, kwargs: dict) -> str | None:
     """The file name of `function`'s executable for these arguments, or `None` when some
     part of them is not stable across processes."""
@@ -164,9 +172,13 @@ class Loaded:
         self.executable, self.skeleton = executable, skeleton
 
     def __call__(self, *args, **kwargs):
-        leaves = jax.tree.leaves(eqx.filter((args, kwargs), eqx.is_array))
-        outputs = iter(self.executable(*leaves))
+        outputs = iter(self.executable(*_arrays(args, kwargs)))
         return jax.tree.map(lambda x: next(outputs) if x is _Array else x, self.skeleton)
+
+
+def _arrays(args: tuple, kwargs: dict) -> list:
+    """The arrays among the arguments, in order: what the flat function takes."""
+    return jax.tree.leaves(eqx.filter((args, kwargs), eqx.is_array))
 
 
 def _flat(function: Callable, args: tuple, kwargs: dict, skeleton: list) -> Callable:
@@ -244,9 +256,9 @@ def _initialize_custom_calls() -> None:
     _CUSTOM_CALLS_READY = True
 
 
-def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable) -> Any:
-    """`function`'s executable for these arguments: read from the cache when it is on and
-    holds one, else made by `compile` and written to it.
+def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable, key: str) -> "Loaded":
+    """`function`'s executable for these arguments: read from the cache when it holds one,
+    else made by `compile` and written to it.
 
     Args:
         function: an `eqx.filter_jit`-wrapped function.
@@ -254,40 +266,24 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
         kwargs: its keyword arguments.
         compile: `compile(lowered, compiler_options)`, how the caller compiles a
             `jax.stages.Lowered` (interruptibly).
+        key: `executable_key(function, args, kwargs)`, not `None`.
 
     Returns:
-        A callable taking the same arguments as `function`; `None` when the cache is off or
-        these arguments have no stable key (the caller then compiles as usual).
+        A callable taking the same arguments as `function`.
     """
-    if _DIRECTORY is None:
-        return None
-    key = _key(function, args, kwargs)
-    if key is None:
-        return None
-    # Kept by key as well: `compiled` cannot keep what has a static value it cannot hash.
-    if key in _LOADED:
-        return _LOADED[key]
-    _LOADED[key] = _load_or_compile(function, args, kwargs, compile, key)
-    return _LOADED[key]
-
-
-def _load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable, key: str) -> "Loaded":
-    """The executable of `key`: read from its file, else compiled afresh and written."""
-    path = _DIRECTORY / f"{key}.executable"
+    path, leaves = _DIRECTORY / f"{key}.executable", _arrays(args, kwargs)
     if path.exists():
         try:
             payload, skeleton, lapack = pickle.loads(path.read_bytes())
             if lapack:
                 _initialize_custom_calls()
-            count = len(jax.tree.leaves(eqx.filter((args, kwargs), eqx.is_array)))
-            in_tree = jax.tree.structure(((0,) * count, {}))
+            in_tree = jax.tree.structure(((0,) * len(leaves), {}))
             out_tree = jax.tree.structure([0] * sum(x is _Array for x in jax.tree.leaves(skeleton)))
             return Loaded(serialize_executable.deserialize_and_load(payload, in_tree, out_tree), skeleton)
         except Exception:  # unreadable, or from another build: compile it again
             pass
     skeleton = []
     flat = _flat(function, args, kwargs, skeleton)
-    leaves = jax.tree.leaves(eqx.filter((args, kwargs), eqx.is_array))
     flat.__name__ = f"needlejax_{key[:32]}"  # the module's name in JAX's log
     module, hits, lowered = f"jit_{flat.__name__}", _hits(), jax.jit(flat).lower(*leaves)
     executable = compile(lowered, _FRESH)

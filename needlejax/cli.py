@@ -102,6 +102,11 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _switched_off(variable: str) -> bool:
+    """Whether an environment variable says `0`, `off`, `false` or `no`."""
+    return os.environ.get(variable, "1").lower() in ("0", "off", "false", "no")
+
+
 def compilation_cache_directory() -> Path | None:
     """Where the command keeps JAX's persistent compilation cache, or `None` when
     `NEEDLEJAX_COMPILATION_CACHE` is `0`/`off`/`false`/`no`.
@@ -109,7 +114,7 @@ def compilation_cache_directory() -> Path | None:
     Returns:
         `$NEEDLEJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/needlejax/jax` (`~/.cache/needlejax/jax`).
     """
-    if os.environ.get("NEEDLEJAX_COMPILATION_CACHE", "1").lower() in ("0", "off", "false", "no"):
+    if _switched_off("NEEDLEJAX_COMPILATION_CACHE"):
         return None
     if os.environ.get("NEEDLEJAX_CACHE_DIR"):
         return Path(os.environ["NEEDLEJAX_CACHE_DIR"])
@@ -167,8 +172,8 @@ def _configure_jax(args=None) -> None:
     from ._executables import use_executable_cache
 
     # Beside JAX's cache, which still traces each function in each process: ours skips that.
-    ours = os.environ.get("NEEDLEJAX_EXECUTABLE_CACHE", "1").lower() not in ("0", "off", "false", "no")
-    use_executable_cache(directory / "executables" if directory is not None and ours else None)
+    ours = directory is not None and not _switched_off("NEEDLEJAX_EXECUTABLE_CACHE")
+    use_executable_cache(directory / "executables" if ours else None)
     if processes is not None:
         # CPU devices of several processes talk through gloo; accelerators use their own.
         try:

@@ -419,10 +419,9 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 from needlejax import runs, scenario
-for name in ("robust_single_obstacle",):
-    case = scenario.load(os.path.join(sys.argv[2], "scenarios", name + ".toml"))
-    case.data["uncertainty"]["samples"] = 500
-    print(runs.robust_scenario(case, paths=0).result["p_success"])
+case = scenario.load(os.path.join(sys.argv[2], "scenarios", "robust_single_obstacle.toml"))
+case.data["uncertainty"]["samples"] = 500
+print(runs.robust_scenario(case, paths=0).result["p_success"])
 print(" ".join(sorted(os.listdir(sys.argv[1]))))
 """
 
