@@ -14,6 +14,7 @@ the difference between points and chords).
 
 from typing import Any, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -129,12 +130,14 @@ def success_margins(
         where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule
     )
     judge = _Margins(along, jnp.asarray(temperature, problem.entry.dtype))
-    statics = _sampling(problem)
+    return _margins(problem, judge, samples, **_sampling(problem))
 
-    def margin(index):
-        return _walk(problem, index, judge, **statics)[0]
 
-    return jax.vmap(margin)(jnp.arange(samples))
+# Checked in Python, then run compiled, as the rollouts are: called eagerly, the vmapped walk
+# dispatched its ~200 operations one by one, 0.5 s a call for 1,000 needles.
+@eqx.filter_jit
+def _margins(problem, judge, samples, **statics):
+    return jax.vmap(lambda index: _walk(problem, index, judge, **statics)[0])(jnp.arange(samples))
 
 
 def smooth_p_success(
