@@ -1,6 +1,7 @@
-"""What writing an insertion's animation costs: `plotting.write_gif` (artists moved, one
-palette) against matplotlib's `PillowWriter` on the same animation, for the thesis-length
-single-obstacle plan (40 s of tissue time, a frame a second, 650 px).
+"""What writing an insertion's animation costs: `plotting.write_gif` (the still parts drawn
+once, the moved artists over them, one palette), the same with every frame drawn in full
+(an `update` that returns nothing), and matplotlib's `PillowWriter`, on the same animation:
+the thesis-length single-obstacle plan (40 s of tissue time, a frame a second, 650 px).
 
     python benchmarks/figures.py
 """
@@ -29,17 +30,19 @@ ROOT = Path(__file__).resolve().parent.parent
 def main() -> None:
     run = runs.plan_scenario(scenario.load(ROOT / "scenarios" / "plan_single_obstacle.toml"))
     problem, reach = run.problem, float(run.plan.reach_time)
-    path = nj.plan_path(run.plan, problem, steps=run.config.steps)
-    ours, pillow = [], []
+    path = nj.plan_path(run.plan, problem, config=run.config)
+    ours, full, pillow = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         for _ in range(3):
-            start = time.perf_counter()
-            fig, update, count = plotting.planar.animated(
-                path, problem.tissue, space=problem.workspace, end=reach, entry=problem.entry
-            )
-            plotting.write_gif(fig, update, count, Path(folder) / "a.gif")
-            plt.close(fig)
-            ours.append(time.perf_counter() - start)
+            for times, returned in ((ours, True), (full, False)):
+                start = time.perf_counter()
+                fig, update, count = plotting.planar.animated(
+                    path, problem.tissue, space=problem.workspace, end=reach, entry=problem.entry
+                )
+                moves = update if returned else (lambda k, update=update: update(k) and None)
+                plotting.write_gif(fig, moves, count, Path(folder) / "a.gif")
+                plt.close(fig)
+                times.append(time.perf_counter() - start)
             start = time.perf_counter()
             fig, update, count = plotting.planar.animated(
                 path, problem.tissue, space=problem.workspace, end=reach, entry=problem.entry
@@ -48,8 +51,9 @@ def main() -> None:
             plt.close(fig)
             pillow.append(time.perf_counter() - start)
     print(f"insertion.gif, plan_single_obstacle ({count} frames, 650 x 650 px), median of 3, the scene included:")
-    print(f"  plotting.write_gif     {statistics.median(ours):.2f} s (target <= 3 s)")
-    print(f"  matplotlib PillowWriter {statistics.median(pillow):.2f} s")
+    print(f"  plotting.write_gif                     {statistics.median(ours):.2f} s (target <= 3 s)")
+    print(f"  plotting.write_gif, each frame in full {statistics.median(full):.2f} s")
+    print(f"  matplotlib PillowWriter                {statistics.median(pillow):.2f} s")
 
 
 if __name__ == "__main__":

@@ -196,6 +196,53 @@ def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
     assert gif.n_frames == count and max(gif.size) >= 600
 
 
+def _frames(path):
+    with Image.open(path) as gif:
+        frames = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            frames.append(np.asarray(gif.convert("RGB")).astype(int))
+        return np.stack(frames)
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_an_animation_drawn_once_shows_the_frames_of_a_full_draw(trajectory, dimension, tmp_path):
+    """`write_gif` draws the still parts once when `update` returns what it moves: each frame
+    must be what drawing the whole figure gives, titles and legends included: up to the
+    palette, the order in which a 3D axes stacks overlapping lines, and what shows through a
+    legend's translucent frame (the still background, not the moving crosses)."""
+    if dimension == 2:
+        psi, path = nj.PeriodicStretch(0.2, 2.0), trajectory
+
+        def build():
+            return plotting.planar.animated(path, psi, step=0.5)
+    else:
+        psi, needle, controls, entry, t0 = scenario.load(ROOT / "scenarios" / "3d_breathing.toml").problem()
+        path = nj.simulate(psi, needle, controls, entry, t0, solver=nj.FixedStep(32))
+
+        def build():
+            return plotting.spatial.animated(path, psi, frames=12)
+
+    fig, update, count = build()
+    assert all(artist.figure is fig for artist in update(1))  # what it moved, for write_gif
+    drawn_once = _frames(plotting.write_gif(fig, update, count, tmp_path / "once.gif"))
+    assert not any(artist.get_animated() for artist in fig.findobj())  # the figure draws as before
+    x0, y0, x1, y1 = fig.axes[0].get_legend().get_window_extent().padded(3).extents
+    plt.close(fig)
+    fig, update, count = build()
+    full = _frames(plotting.write_gif(fig, lambda k: update(k) and None, count, tmp_path / "full.gif"))
+    plt.close(fig)
+    assert drawn_once.shape == full.shape and len(full) == count
+    assert np.any(full[-1] != full[0])  # it moves
+    differs = np.abs(drawn_once - full).sum(axis=-1) > 150  # of 765: past what two palettes differ by
+    height = full.shape[1]
+    legend = np.zeros(full.shape[1:3], bool)
+    legend[int(height - y1) : int(height - y0) + 1, int(x0) : int(x1) + 1] = True
+    # A missing title or tip is hundreds of pixels; the palette moves a few dozen.
+    assert differs[:, ~legend].sum(axis=1).max() < 100, differs[:, ~legend].sum(axis=1)
+    assert differs[:, legend].mean(axis=1).max() < 0.2
+
+
 @pytest.mark.slow
 def test_a_plan_not_found_still_gets_its_figures(tmp_path):
     """No path to draw: the tree, and the tissue and workspace moving for four periods."""

@@ -148,13 +148,18 @@ def save_figures(figures: dict[str, Figure], directory: str | Path, *, prefix: s
 
 
 def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Path:
-    """Write an animation as a GIF with Pillow, fast: every frame drawn once on the figure's
-    own canvas and mapped onto the first frame's palette (matplotlib's `PillowWriter`
-    quantises each frame afresh, which costs more than drawing it).
+    """Write an animation as a GIF with Pillow, fast: each frame drawn on the figure's own
+    canvas and mapped onto the first frame's palette (matplotlib's `PillowWriter` quantises
+    each frame afresh, which costs more than drawing it).
+
+    When `update` returns the artists it moves (as `FuncAnimation`'s `blit=True` asks),
+    the rest of the figure (axes, ticks, labels, panes) is drawn once and each frame draws
+    only those artists and the axes' titles, with the legends' pixels laid over them
+    (`benchmarks/figures.py`).
 
     Args:
         fig: the animated figure.
-        update: `update(k)` moves the artists to frame `k`.
+        update: `update(k)` moves the artists to frame `k`; it may return them.
         frames: how many frames.
         path: the file to write.
         fps: frames per second.
@@ -164,11 +169,38 @@ def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Pa
     """
     from PIL import Image
 
+    # Over the moving artists, as in a full draw: the titles (a title may change) drawn each
+    # frame, the legends' pixels copied (their text is most of a frame's drawing).
+    titles = [t for ax in fig.axes for t in (ax.title, ax._left_title, ax._right_title)]
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    moved = update(0)
+    background = None
+    if moved is not None:
+        for artist in [*moved, *titles, *legends]:
+            artist.set_animated(True)
+        fig.canvas.draw()  # everything that does not move
+        background = fig.canvas.copy_from_bbox(fig.bbox)
+        for legend in legends:
+            fig.draw_artist(legend)
+        legends_drawn = [fig.canvas.copy_from_bbox(legend.get_window_extent().padded(2)) for legend in legends]
     images = []
     for frame in range(frames):
-        update(frame)
-        fig.canvas.draw()
+        moved = update(frame)
+        if background is None:
+            fig.canvas.draw()
+        else:
+            fig.canvas.restore_region(background)
+            for artist in [*sorted(moved, key=lambda a: a.get_zorder()), *titles]:
+                artist.set_animated(True)  # one added this frame
+                if hasattr(artist, "do_3d_projection"):  # what a 3D axes does before drawing
+                    artist.do_3d_projection()
+                fig.draw_artist(artist)
+            for pixels in legends_drawn:
+                fig.canvas.restore_region(pixels)
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+    if background is not None:  # the figure draws as before, every artist in it
+        for artist in [*moved, *titles, *legends]:
+            artist.set_animated(False)
     palette = images[0].quantize(colors=96, method=Image.Quantize.FASTOCTREE)
     frames = [image.quantize(palette=palette, dither=Image.Dither.NONE) for image in images]
     path = Path(path)

@@ -186,7 +186,8 @@ def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
         frames: how many frames, evenly spaced in time.
 
     Returns:
-        `(figure, update, frames)` for `write_gif`.
+        `(figure, update, frames)` for `write_gif`: `update(k)` moves the artists to frame
+        `k` and returns them.
     """
     times = np.linspace(t0, end, frames)
     scene, grids, boxes = _moving_scene(psi, space, times)
@@ -211,6 +212,7 @@ def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
             body.set_data_3d(*shown.T)
             tip.set_data_3d(*shown[-1:].T)
         stamp.set_text(f"t = {times[k]:.2f} s")
+        return [*drawn, body, tip, stamp]
 
     update(0)
     ax.legend(loc="upper right", fontsize=8)

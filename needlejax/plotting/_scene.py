@@ -272,7 +272,7 @@ def animated(path, psi, *, space=None, t0=None, end=None, pauses=(), entry=None,
         step: tissue time between frames, s.
 
     Returns:
-        `(figure, update, frames)`: `update(k)` moves the artists to frame `k`.
+        `(figure, update, frames)`: `update(k)` moves the artists to frame `k` and returns them.
     """
     t0, end = _span(path, t0, end)
     times = np.append(np.arange(t0, end, step), end)

@@ -236,7 +236,8 @@ def animated(path, psi: TissueMap, *, t0=None, end=None, frames: int = 40, latti
         lattice_points: lattice points per axis.
 
     Returns:
-        `(figure, update, frames)` for `write_gif` (or matplotlib's `FuncAnimation`).
+        `(figure, update, frames)` for `write_gif` (or matplotlib's `FuncAnimation`):
+        `update(k)` moves the artists to frame `k` and returns them.
     """
     t = _valid(path, path.t)
     times = np.linspace(t[0] if t0 is None else t0, t[-1] if end is None else end, frames)
@@ -260,6 +261,7 @@ def animated(path, psi: TissueMap, *, t0=None, end=None, frames: int = 40, latti
         body.set_data_3d(*shown.T)
         tip.set_data_3d(*shown[-1:].T)
         stamp.set_text(f"t = {times[k]:.2f} s")
+        return [cloud, body, tip, stamp]
 
     update(0)
     return fig, update, frames
