@@ -7,7 +7,8 @@ and Adam on the same 2D and 3D aims, and `needlejax optimize`'s cold and warm wa
 
     python benchmarks/optimize.py                  # everything (~15 minutes on 2 cores)
     python benchmarks/optimize.py --workspaces 10  # fewer workspaces
-    python benchmarks/optimize.py --aim-only       # the aiming table and the command (~5 minutes)
+    python benchmarks/optimize.py --aim-only       # the aiming table and the command (~7 minutes)
+    python benchmarks/optimize.py --stages         # the command's solve: RK4's stages in a loop or not (~3 minutes)
 """
 
 import argparse
@@ -253,16 +254,73 @@ def command_times(names=("optimize_aim", "optimize_aim3d")) -> None:
             )
 
 
+_STAGE_PROBE = """
+import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import needlejax as nj
+import needlejax.runs._optimize as command
+from needlejax import runs, scenario
+command.OPTIMIZE_SOLVER = nj.FixedStep(64, nj.RK4(loop=sys.argv[2] == "looped"))
+loaded = scenario.load(sys.argv[1])
+times = []
+for _ in range(2):
+    start = time.perf_counter()
+    run = runs.optimize_scenario(loaded)
+    times.append(time.perf_counter() - start)
+print(json.dumps({"first": times[0], "second": times[1], "iterations": run.result["iterations"],
+                  "distance": run.result["target_distance"]}))
+"""
+
+
+def stage_loop(rounds: int = 2, names=("optimize_aim", "optimize_aim3d")) -> None:
+    """The command's solve compiled with RK4's stages written out (`RK4()`) against in a loop
+    (`RK4(loop=True)`, what the command uses): a fresh process each, JAX's persistent cache
+    off, the two interleaved; the first call (tracing, compiling, verifying) and the second."""
+    print("\nthe optimize command's solve, RK4() against RK4(loop=True): first call / second call, s (no cache)")
+    for name in names:
+        path = str(ROOT / "scenarios" / f"{name}.toml")
+        seen = {"unrolled": [], "looped": []}
+        for _ in range(rounds):
+            for variant in seen:
+                env = {**os.environ, "JAX_ENABLE_COMPILATION_CACHE": "false"}
+                done = subprocess.run(
+                    [sys.executable, "-c", _STAGE_PROBE, path, variant],
+                    capture_output=True,
+                    text=True,
+                    env=env,
+                    check=True,
+                )
+                seen[variant].append(json.loads(done.stdout.splitlines()[-1]))
+        for variant, results in seen.items():
+            firsts = ", ".join(f"{r['first']:.1f}" for r in results)
+            seconds = ", ".join(f"{r['second']:.2f}" for r in results)
+            last = results[-1]
+            print(
+                f"  {name + '.toml':<22} {variant:<9} first {firsts}  second {seconds}"
+                f"  ({last['iterations']} iterations, {last['distance']:.1e} cm)"
+            )
+        ratio = statistics.median(r["first"] for r in seen["looped"]) / statistics.median(
+            r["first"] for r in seen["unrolled"]
+        )
+        print(f"  {name + '.toml':<22} first call, looped / unrolled: {ratio:.2f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--count", type=int, default=10_000, help="batch of the fast-path derivative costs")
     parser.add_argument("--starts", type=int, default=1024)
     parser.add_argument("--workspaces", type=int, default=30)
     parser.add_argument("--aim-only", action="store_true", help="only the aiming table and the command's times")
+    parser.add_argument("--stages", action="store_true", help="only RK4's stages written out against in a loop")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, float64")
+    if args.stages:
+        stage_loop()
+        return
     aiming()
     command_times()
+    stage_loop()
     if args.aim_only:
         return
     derivative_costs(args.count)

@@ -60,14 +60,45 @@ class AbstractFixedMethod(eqx.Module):
 
 
 class RK4(AbstractFixedMethod):
-    """The classical fourth-order Runge–Kutta method."""
+    """The classical fourth-order Runge–Kutta method.
+
+    Args:
+        loop: take the four stages in a `lax.scan` over one rate, not written out: the rate
+            is traced and compiled once, not four times. The same method, its sums rounded
+            in another order (not bitwise the unrolled one's), and as fast for small batches;
+            for a program compiled more often than it runs, as the command's optimiser is
+            (a 3D aim's solve compiles in about a fifth less time, `docs/benchmarks.md`).
+    """
+
+    loop: bool = eqx.field(static=True, default=False)
+    """The stages in a loop over one rate."""
 
     def step(self, rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
+        if self.loop:
+            return _looped_rk4(rate, t, y, h)
         k1, d1 = rate(t, y)
         k2, d2 = rate(t + h / 2, y + h / 2 * k1)
         k3, d3 = rate(t + h / 2, y + h / 2 * k2)
         k4, d4 = rate(t + h, y + h * k3)
         return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), jnp.minimum(jnp.minimum(d1, d2), jnp.minimum(d3, d4))
+
+
+def _looped_rk4(rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
+    """RK4 with stages 2-4 in a scan: stage i is the rate at `t + c_i h`, `y + c_i h k_(i-1)`
+    (RK4's tableau has one term a row), weighted by `b_i`."""
+    dtype = jnp.result_type(h)
+    c = jnp.array([0.5, 0.5, 1.0], dtype)
+    b = jnp.array([2.0, 2.0, 1.0], dtype) / 6
+
+    def stage(carry, coefficients):
+        k, total, least = carry
+        c_i, b_i = coefficients
+        k, determinant = rate(t + c_i * h, y + (c_i * h) * k)
+        return (k, total + b_i * k, jnp.minimum(least, determinant)), None
+
+    k1, d1 = rate(t, y)
+    (_, total, least), _ = jax.lax.scan(stage, (k1, k1 / 6, d1), (c, b))
+    return y + h * total, least
 
 
 class _Components(eqx.Module):

@@ -264,6 +264,53 @@ def test_a_fixed_step_method_plugs_in():
     assert float(np.linalg.norm(rk4.canonical[:2] - exact.canonical[:2])) < error(64) / 100
 
 
+@pytest.mark.parametrize("dimension", [2, pytest.param(3, marks=pytest.mark.slow)])
+def test_rk4_with_its_stages_in_a_loop_is_rk4(dimension):
+    """`RK4(loop=True)`: the same rollouts, batched or not, their statuses (a singular map
+    met at a stage included) and both modes' gradients, to rounding."""
+    if dimension == 2:
+        psi, needle = nj.PeriodicStretch(amplitude=0.2, omega=2.0), nj.Needle(curvature=KAPPA, speed=10.0)
+        controls = nj.controls([(1, 2.0), (-1, 2.0)])
+
+        def entry(angle):
+            return jnp.array([0.0, 30.0, 0.0]).at[2].set(angle)
+
+        singular = (collapsing, THESIS, nj.controls([(1, 3.0), (1, 2.0)]), jnp.array([1.0, 0.0, 0.3]))
+    else:
+        psi, needle = nj.Breathing(), nj.spatial.Needle(KAPPA, 1.0)
+        controls = nj.spatial.controls([(0.0, 0.3, 4.0), (1.0, 0.0, 4.0)])
+
+        def entry(angle):
+            direction = jnp.array([jnp.cos(angle), 0.0, jnp.sin(angle)])
+            return nj.spatial.entry_state(jnp.array([-8.0, 1.0, 0.0]), direction, jnp.array([0.0, 1.0, 0.0]))
+
+        singular = None
+    looped, unrolled = nj.FixedStep(32, nj.RK4(loop=True)), nj.FixedStep(32)
+
+    def final(solver, angle, amplitude):
+        moved = eqx.tree_at(lambda m: m.amplitude, psi, amplitude)
+        return nj.simulate_endpoint(moved, needle, controls, entry(angle), solver=solver).real[1]
+
+    angles, amplitude = jnp.linspace(-0.2, 0.2, 5), jnp.asarray(0.2 if dimension == 2 else 1.5)
+    modes = (jax.jacfwd, jax.jacrev) if dimension == 2 else (jax.jacrev,)  # 3D: 10 s a compilation
+    values = {}
+    for name, solver in (("looped", looped), ("unrolled", unrolled)):
+        values[name] = [jax.jit(jax.vmap(lambda a, s=solver: final(s, a, amplitude)))(angles)]
+        for mode in modes:
+            gradient = jax.jit(jax.vmap(mode(lambda a, m, s=solver: final(s, a, m), argnums=(0, 1)), (0, None)))
+            values[name].extend(gradient(angles, amplitude))
+    for a, b in zip(values["looped"], values["unrolled"], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert float(jnp.max(jnp.abs(values["unrolled"][2]))) > 1e-3  # the amplitude matters here
+    path = jax.jit(lambda: nj.simulate_path(psi, needle, controls, entry(0.1), solver=looped))()
+    reference = jax.jit(lambda: nj.simulate_path(psi, needle, controls, entry(0.1), solver=unrolled))()
+    np.testing.assert_allclose(path.canonical, reference.canonical, rtol=1e-12, atol=1e-12)
+    if singular is not None:
+        ends = [jax.jit(lambda s=solver: nj.simulate_endpoint(*singular, solver=s))() for solver in (looped, unrolled)]
+        assert all(nj.Status(int(end.status)) is nj.Status.singular_map for end in ends)
+        assert float(ends[0].t) == float(ends[1].t)
+
+
 # --- dtypes and statuses -----------------------------------------------------------------
 
 

@@ -44,13 +44,14 @@ from .._planning.replay import PlanCheck, check_plan, edge_paths
 from .._planning.rrt import Plan, plan
 from .._results import Status, TipPath
 from .._robust_entry import robust_insertion
-from .._rollout import FixedStep, simulate_path
+from .._rollout import RK4, FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._io import compiled, floats, frame, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
-OPTIMIZE_SOLVER = FixedStep(64)
-"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path)."""
+OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
+"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
+stages in a loop: the command compiles its solve more often than the solve runs."""
 ENTRY_VALUES = ("entry.angle", "entry.direction", "entry.time", "entry.along")
 """The free values that move the entry (the candidates of mode `"plan"`)."""
 ROLL_VALUES = ("entry.roll", "insertion.rolls")
