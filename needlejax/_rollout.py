@@ -86,7 +86,8 @@ class RK4(AbstractFixedMethod):
 def _looped_rk4(rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
     """RK4 with stages 2-4 in a scan: stage i is the rate at `t + c_i h`, `y + c_i h k_(i-1)`
     (RK4's tableau has one term a row), weighted by `b_i`."""
-    dtype = jnp.result_type(h)
+    k1, d1 = rate(t, y)
+    dtype = jnp.result_type(*jax.tree.leaves(k1))  # the carry keeps the rates' dtype
     c = jnp.array([0.5, 0.5, 1.0], dtype)
     b = jnp.array([2.0, 2.0, 1.0], dtype) / 6
 
@@ -96,7 +97,6 @@ def _looped_rk4(rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[Sta
         k, determinant = rate(t + c_i * h, y + (c_i * h) * k)
         return (k, total + b_i * k, jnp.minimum(least, determinant)), None
 
-    k1, d1 = rate(t, y)
     (_, total, least), _ = jax.lax.scan(stage, (k1, k1 / 6, d1), (c, b))
     return y + h * total, least
 
