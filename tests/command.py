@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import unittest.mock
 from pathlib import Path
 
 from needlejax.cli import main
@@ -28,25 +29,22 @@ def run(*args, cwd=None):
     would be: `result.returncode`, `stdout`, `stderr`, and `wall`, its wall time, s. It
     shares the test process's JAX (64-bit, the tests' compilation cache)."""
     out, err = io.StringIO(), io.StringIO()
-    before, cache = os.getcwd(), os.environ.get("NEEDLEJAX_CACHE_DIR")
-    os.environ["NEEDLEJAX_CACHE_DIR"] = str(CACHE)  # the folder conftest.py gives JAX
-    os.environ["NEEDLEJAX_EXECUTABLE_CACHE"] = "0"  # (ours: see run_subprocess)
+    before = os.getcwd()
+    # The folder conftest.py gives JAX, and not our executable cache (see run_subprocess);
+    # the environment is restored afterwards, whatever it held.
+    settings = {"NEEDLEJAX_CACHE_DIR": str(CACHE), "NEEDLEJAX_EXECUTABLE_CACHE": "0"}
     start = time.perf_counter()
-    try:
-        if cwd is not None:
-            os.chdir(cwd)
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main([str(a) for a in args])
-            except SystemExit as exit:  # argparse's refusals and --help
-                code = exit.code if isinstance(exit.code, int) else (0 if exit.code is None else 2)
-    finally:
-        os.chdir(before)
-        os.environ.pop("NEEDLEJAX_EXECUTABLE_CACHE")
-        if cache is None:
-            os.environ.pop("NEEDLEJAX_CACHE_DIR")
-        else:
-            os.environ["NEEDLEJAX_CACHE_DIR"] = cache
+    with unittest.mock.patch.dict(os.environ, settings):
+        try:
+            if cwd is not None:
+                os.chdir(cwd)
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = main([str(a) for a in args])
+                except SystemExit as exit:  # argparse's refusals and --help
+                    code = exit.code if isinstance(exit.code, int) else (0 if exit.code is None else 2)
+        finally:
+            os.chdir(before)
     result = subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
     result.wall = time.perf_counter() - start
     return result
