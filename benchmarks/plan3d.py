@@ -48,32 +48,44 @@ def _lung():
     return scenario.planning_problem(), scenario.planner_config()
 
 
-def steps(repeat: int) -> None:
+def steps(repeat: int) -> dict[int, float]:
     """µs per step: the planar single-obstacle plan against the lung case with one segment
-    time (2 children an expansion at rolls = 2, as the planar planner's), goal "end"."""
+    time (2 children an expansion at rolls = 2, as the planar planner's), goal "end". The
+    rows are timed in interleaved rounds (the machine's speed drifts): each ratio is the
+    median over rounds of that round's 3D time over its 2D time. Returns them by rolls."""
     flat = load(ROOT / "scenarios" / "plan_single_obstacle.toml")
     planar = flat.planning_problem()
     planar_config = dataclasses.replace(flat.planner_config(), goal="end")
     lung, config = _lung()
     lung = dataclasses.replace(lung, segment_times=jnp.array([2.0]))
-    print("\none step (µs per sample drawn), goal = end, batch 1, 4 RK4 steps a segment, float64, median of runs:")
-    rows = [("2D plan_single_obstacle", planar, planar_config)]
+    print(
+        "\none step (µs per sample drawn), goal = end, batch 1, 4 RK4 steps a segment, float64, "
+        f"median of {repeat} interleaved rounds:"
+    )
+    rows = {"2D plan_single_obstacle": (planar, planar_config)}
     for rolls in (2, 4):
-        rows.append(
-            (f"3D lung, rolls = {rolls}", lung, dataclasses.replace(config, goal="end", rolls=rolls, iterations=400))
-        )
-    per_step = {}
-    for name, problem, cfg in rows:
-        seconds, plan = _timed(problem, cfg, repeat)
-        per_step[name] = seconds / int(plan.tree.drawn) * 1e6
+        rows[f"3D lung, rolls = {rolls}"] = (lung, dataclasses.replace(config, goal="end", rolls=rolls, iterations=400))
+    plans = {name: jax.block_until_ready(nj.plan(problem, config=cfg)) for name, (problem, cfg) in rows.items()}
+    per_step = {name: [] for name in rows}
+    for _ in range(repeat):
+        for name, (problem, cfg) in rows.items():
+            start = time.perf_counter()
+            jax.block_until_ready(nj.plan(problem, config=cfg))
+            per_step[name].append((time.perf_counter() - start) / int(plans[name].tree.drawn) * 1e6)
+    for name, times in per_step.items():
+        tree = plans[name].tree
         print(
-            f"  {name:<26} {per_step[name]:8.1f} µs/step ({int(plan.tree.drawn)} samples, {int(plan.tree.count)} nodes)"
+            f"  {name:<26} {statistics.median(times):8.1f} µs/step ({int(tree.drawn)} samples, {int(tree.count)} nodes)"
         )
     base = per_step["2D plan_single_obstacle"]
+    ratios = {}
     for rolls in (2, 4):
-        ratio = per_step[f"3D lung, rolls = {rolls}"] / base
+        ratios[rolls] = statistics.median(
+            a / b for a, b in zip(per_step[f"3D lung, rolls = {rolls}"], base, strict=True)
+        )
         target = " (target <= 3x)" if rolls == 2 else ""
-        print(f"  3D rolls = {rolls} / 2D: {ratio:.1f}x{target}")
+        print(f"  3D rolls = {rolls} / 2D: {ratios[rolls]:.1f}x{target}")
+    return ratios
 
 
 def lung_times(seeds: int, repeat: int) -> None:
@@ -144,7 +156,7 @@ def main(argv=None):
     parser.add_argument("--random-iterations", type=int, default=2000)
     args = parser.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 3D planning")
-    steps(max(args.repeat, 7))
+    steps(max(args.repeat, 15))
     lung_times(args.seeds, args.repeat)
     if args.random:
         random_rate(args.random, args.random_iterations)
