@@ -392,11 +392,47 @@ def point_segment_distance(p: Point, a: Point, b: Point):
     Returns:
         The distance, cm.
     """
-    ab, ap = b - a, p - a
-    length2 = dot(ab, ab)
-    s = jnp.clip(dot(ap, ab) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    offset = p - (a + s[..., None] * ab)
-    return jnp.sqrt(dot(offset, offset))
+    p, a, b = coordinates(p, a, b)
+    ab, ap = _minus(b, a), _minus(p, a)
+    length2 = _dot(ab, ab)
+    s = jnp.clip(_dot(ap, ab) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    offset = tuple(p_i - (a_i + s * ab_i) for p_i, a_i, ab_i in zip(p, a, ab, strict=True))
+    return jnp.sqrt(_dot(offset, offset))
+
+
+def coordinates(*points: Float[Array, "... d"]) -> tuple[tuple[Array, ...], ...]:
+    """Each array of points as the tuple of its coordinates (the last axis split off), for
+    arithmetic that broadcasts coordinate by coordinate. Broadcasting `(..., d)` arrays would
+    hold `d`-wide intermediates that a planner step writes out; over a few chords and
+    obstacles they pass 512 bytes, where XLA's CPU runtime stops running a program's kernels
+    in one sequence and schedules them as a graph, several times slower for such small
+    kernels (`docs/planner.md`, "Speed").
+
+    Args:
+        points: arrays of points of one dimension `d` (their other axes broadcast).
+
+    Returns:
+        One tuple of `d` arrays per argument.
+
+    Raises:
+        ValueError: when the last axes differ.
+    """
+    sizes = {dimension("coordinates", "points", x) for x in points}
+    if len(sizes) != 1:
+        raise ValueError(f"coordinates: points of different dimensions, shapes {[jnp.shape(x) for x in points]}")
+    (size,) = sizes
+    return tuple(tuple(x[..., i] for i in range(size)) for x in points)
+
+
+def _minus(u, v):
+    return tuple(a - b for a, b in zip(u, v, strict=True))
+
+
+def _dot(u, v):
+    total = u[0] * v[0]
+    for a, b in zip(u[1:], v[1:], strict=True):
+        total = total + a * b
+    return total
 
 
 def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:

@@ -18,7 +18,18 @@ from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Point, ScalarLike
 from ._errors import InputError, concrete
-from ._geometry import FAR, Crossings, _is_numeric, bounds_exit, dot, in_bounds, point_segment_distance
+from ._geometry import (
+    FAR,
+    Crossings,
+    _dot,
+    _is_numeric,
+    _minus,
+    bounds_exit,
+    coordinates,
+    dot,
+    in_bounds,
+    point_segment_distance,
+)
 from ._shapes import require_spatial
 
 BUCKET = 4
@@ -365,9 +376,10 @@ def segment_segment_distance(p0: Point, p1: Point, q0: Point, q1: Point):
     Returns:
         The distance, cm.
     """
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, f = dot(d1, d1), dot(d2, d2), dot(d2, r)
-    c, b = dot(d1, r), dot(d1, d2)
+    p0, p1, q0, q1 = coordinates(p0, p1, q0, q1)  # (see `coordinates`: no d-wide intermediates)
+    d1, d2, r = _minus(p1, p0), _minus(q1, q0), _minus(p0, q0)
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
     tiny = 1e-300
     first_point, second_point = a <= tiny, e <= tiny
     # Parallel within 1e-6 rad (sin² ≤ 1e-12): every s is as good, up to that angle times
@@ -381,8 +393,10 @@ def segment_segment_distance(p0: Point, p1: Point, q0: Point, q1: Point):
     t_clamped = jnp.clip(t, 0.0, 1.0)
     redo = ((t_clamped != t) | second_point) & ~first_point
     s = jnp.where(redo, jnp.clip((b * t_clamped - c) / jnp.where(first_point, 1.0, a), 0.0, 1.0), s)
-    offset = (p0 + s[..., None] * d1) - (q0 + t_clamped[..., None] * d2)
-    return jnp.sqrt(dot(offset, offset))
+    offset = tuple(
+        (p_i + s * d1_i) - (q_i + t_clamped * d2_i) for p_i, d1_i, q_i, d2_i in zip(p0, d1, q0, d2, strict=True)
+    )
+    return jnp.sqrt(_dot(offset, offset))
 
 
 def _require_spatial(function: str, name: str, value) -> None:

@@ -294,7 +294,7 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
         if isinstance(y, _Components):
             k, det = _rate_by_parts(needle, tissue, control, y.parts, s)
             return _Components(k), det
-        return needle.rate(psi, control, y, s)
+        return needle.propagation_rate(psi, control, y, s)
 
     def advance(y, s, status, i):
         # `y`: a tuple of components (the batch rollouts) or one array (`propagate`, whose
@@ -610,12 +610,13 @@ def propagate(
 
     def step(carry, i):
         # The carry is one array (time, state, status): each loop-carried value is a copy, a
-        # kernel of its own, every step on XLA's CPU runtime. One saved row a step (time,
-        # state, flag): one write per step, not three.
+        # kernel of its own, every step on XLA's CPU runtime. The rows are saved column by
+        # column (time, each state component, flag): one (steps, children, n + 2) array
+        # passes 512 bytes at three 3D steps for two children, and XLA's CPU runtime then
+        # schedules the kernels around the loop as a graph, several times slower for kernels
+        # this small (`docs/planner.md`, "Speed").
         y, s, status, moving = advance(carry[1 : n + 1], carry[0], carry[n + 1].astype(jnp.int32), i)
-        return jnp.concatenate([s[None], y, status.astype(dtype)[None]]), jnp.concatenate(
-            [s[None], y, moving.astype(dtype)[None]]
-        )
+        return jnp.concatenate([s[None], y, status.astype(dtype)[None]]), (s, *components(y), moving.astype(dtype))
 
     # One segment of few steps for a handful of children: an (n,) carry is cheaper here
     # than the component carry of the batch rollouts (fewer kernels a step).
@@ -625,12 +626,24 @@ def propagate(
         step, jnp.concatenate([t[None], start, status.astype(dtype)[None]]), jnp.arange(steps, dtype=dtype)
     )
     end, t_end, status = last[1 : n + 1], last[0], last[n + 1].astype(jnp.int32)
-    ts, ys, moving = saved[:, 0], saved[:, 1:-1], saved[:, -1] > 0
+    ts, moving = saved[0], saved[-1] > 0
     status = jnp.where(
         (status == Status.ok) & (needle.determinant(psi, end, t_end) <= min_determinant), Status.singular_map, status
     ).astype(jnp.int32)
     valid = jnp.concatenate([jnp.ones(1, bool), moving])
-    times = jnp.where(valid, jnp.concatenate([t[None], ts]), t_end)
-    canonical = jnp.where(valid[:, None], jnp.concatenate([q[None], ys]), end)
+
+    def column(first, rest, last):
+        return jnp.where(valid, jnp.concatenate([first[None], rest]), last)
+
+    times = column(t, ts, t_end)
+    # The columns laid side by side by selects, which fuse into whatever reads a row: a stack
+    # of nine is a kernel of its own, its (children, steps + 1, 9) buffer past 512 bytes. The
+    # positions, which the feasibility tests read point by point, are an array of their own.
+    columns = [column(a, b, c) for a, b, c in zip(components(q), saved[1:-1], components(end), strict=True)]
+    which = jnp.arange(n)
+    canonical = columns[-1][:, None]
+    for k in range(n - 2, -1, -1):
+        canonical = jnp.where(which == k, columns[k][:, None], canonical)
     points = jax.tree.map(lambda c: jnp.full(steps + 1, c), control)
-    return TipPath(times, canonical, jax.vmap(needle.position)(canonical), points, valid, status)
+    position = jax.lax.optimization_barrier(jax.vmap(needle.position)(canonical))
+    return TipPath(times, canonical, position, points, valid, status)

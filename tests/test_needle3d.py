@@ -353,3 +353,44 @@ def test_reverse_mode_equals_forward_mode():
     for r, f in zip(reverse, forward, strict=True):
         np.testing.assert_allclose(r, f, rtol=1e-12, atol=1e-14)
     assert abs(float(reverse[1])) > 1e-3
+
+
+@pytest.mark.parametrize(
+    "psi",
+    [nj.Breathing(1.5, 1.3, 8.0), TwistedBulge(), Rigid(), lambda p, t: p + 0.2 * jnp.sin(p[::-1] + t)],
+    ids=["breathing", "twisted_bulge", "rigid", "function"],
+)
+def test_the_propagation_rate_is_the_rate(psi):
+    """`propagation_rate` (the planner's layout: one nested derivative, one stacked grid) gives
+    `rate`'s numbers, spin and duty included, alone and vmapped over states."""
+    rng = np.random.default_rng(3)
+    states = []
+    for _ in range(5):
+        tangent = _unit(rng.normal(size=3))
+        bevel = _unit(np.cross(tangent, rng.normal(size=3)))
+        states.append(np.concatenate([rng.normal(size=3) * 2, tangent, bevel]))
+    states = jnp.asarray(np.array(states))
+    for spin, duty in ((0.0, None), (0.4, None), (0.0, 0.3)):
+        control = nj.spatial.Controls(
+            jnp.asarray(0.0),
+            jnp.asarray(spin),
+            jnp.asarray(2.0),
+            jnp.asarray(1.0),
+            None if duty is None else jnp.asarray(duty),
+        )
+        for t in (0.0, 0.7):
+            rate = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.rate(psi, c, q, t)))(states)
+            fused = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.propagation_rate(psi, c, q, t)))(states)
+            np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(rate[0]), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(rate[1]), rtol=1e-12, atol=1e-14)
+            one = NEEDLE.propagation_rate(psi, control, states[0], t)[0]
+            np.testing.assert_allclose(np.asarray(one), np.asarray(rate[0][0]), rtol=1e-12, atol=1e-12)
+
+
+def test_the_planar_needle_propagates_with_its_rate():
+    """The planar model's `propagation_rate` is its `rate` (the base class's default)."""
+    needle, psi = nj.Needle(KAPPA, SPEED), nj.PeriodicStretch(0.2, 0.5)
+    control = nj.Controls(jnp.asarray(-1.0), jnp.asarray(2.0))
+    q = jnp.array([1.0, 2.0, 0.4])
+    for a, b in zip(needle.propagation_rate(psi, control, q, 0.3), needle.rate(psi, control, q, 0.3), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -83,6 +83,22 @@ class AbstractNeedle(eqx.Module):
             `(dq/dt, det J)`: the rollouts stop where `det J` falls to their threshold.
         """
 
+    def propagation_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
+        """`rate` as `propagate` (the planner's propagator) takes it: a handful of states at
+        a time, where each kernel's launch costs more than its arithmetic. The same numbers;
+        a model may lay them out for that case (the 3D needle does). Defaults to `rate`.
+
+        Args:
+            psi: the tissue map.
+            control: one segment's control (scalar leaves).
+            q: canonical state.
+            t: time, s.
+
+        Returns:
+            `(dq/dt, det J)`, as `rate`.
+        """
+        return self.rate(psi, control, q, t)
+
     @abc.abstractmethod
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """The real configuration of a canonical state.

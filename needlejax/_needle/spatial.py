@@ -156,7 +156,33 @@ def _frame(columns, tangent, bevel):
     return length, t_r, width, _scale(1 / width, jb)
 
 
-def _state(*vectors):
+def _jet(psi, p, t, t_c, b_c):
+    """`J`'s columns and `D²psi[t_c, t_c]`, `D²psi[t_c, b_c]`, as `_columns` and the rate's
+    `second` give them, from one nested forward derivative vmapped over the five directions:
+    the map's value is computed once. Separate derivatives each compute it again, and XLA does
+    not merge the copies inside a loop's body (five exponentials a stage for `Breathing`). A
+    3D planner step runs 1.4x faster so, and 1.3x faster than with one `jax.linearize`
+    applied to the five directions (`benchmarks/plan3d.py`)."""
+    directions = jnp.concatenate([jnp.eye(3, dtype=p.dtype), jnp.stack([t_c, b_c], axis=1)], axis=1)
+
+    def along(direction):  # (J direction, D²psi[t_c, direction])
+        def first(r):
+            return jax.jvp(lambda r_: psi(r_, t), (r,), (direction,))[1]
+
+        return jax.jvp(first, (p,), (t_c,))
+
+    first, second = jax.vmap(along, in_axes=1, out_axes=1)(directions)
+    return tuple(components(first[:, k]) for k in range(3)), components(second[:, 3]), components(second[:, 4])
+
+
+def _state(*vectors, grid=False):
+    """The vectors' components, one flat array. `grid`: stacked as a (vectors, 3) grid first.
+    XLA-CPU fuses a stack of at most eight operands with what computes them, into one kernel
+    that recomputes the shared work for every component: for a few states, one kernel in
+    place of nine (a 3D planner step 1.5x faster, `benchmarks/plan3d.py`); for 10⁴ states,
+    the recomputing costs 3x."""
+    if grid:
+        return jnp.stack([jnp.stack(vector) for vector in vectors]).reshape(-1)
     return jnp.stack([x for vector in vectors for x in vector])
 
 
@@ -220,6 +246,24 @@ class Needle(AbstractNeedle):
             )
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
+        return self._rate(psi, control, q, t, grid=False)
+
+    def propagation_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
+        """`rate`, its nine components computed in one kernel (`_state`): the planner's few
+        children a step.
+
+        Args:
+            psi: the tissue map.
+            control: one segment's `Controls`.
+            q: canonical state `(p_c, t_c, b_c)`.
+            t: time, s.
+
+        Returns:
+            `(dq/dt, det J)`.
+        """
+        return self._rate(psi, control, q, t, grid=True)
+
+    def _rate(self, psi, control, q, t, *, grid):
         # The state as nine scalars, and the map evaluated at a fresh stack of the position's
         # coordinates each time: reverse mode then sums cotangents scalar by scalar, where
         # slices of one (9,) state summed padded (9,)- and (3,)-vectors in kernels that read
@@ -234,11 +278,20 @@ class Needle(AbstractNeedle):
 
             return components(jax.jvp(first, (jnp.stack(p),), (t_c,))[1])
 
+        if grid:
+            derivatives = _jet(psi, jnp.stack(p), t, t_c, b_c)
+        else:
+            derivatives = (_columns(psi, p, t), second(t_c), second(b_c))
         # Materialised once: XLA-CPU would otherwise copy the map's derivatives (an exp, a sin)
         # into every consumer's fusion, 2x the time (benchmarks/rollout.py, 3D table).
-        columns, bend_t, bend_b = jax.lax.optimization_barrier((_columns(psi, p, t), second(t_c), second(b_c)))
+        columns, bend_t, bend_b = jax.lax.optimization_barrier(derivatives)
         inverse, det = _inverse(columns)
-        length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
+        if grid:  # the frame's eight numbers in one kernel, not six (87 kernels an RK4 step, not 95)
+            frame = jax.tree.leaves(_frame(columns, tangent, bevel))
+            packed = components(jax.lax.optimization_barrier(jnp.stack(frame)))
+            length, t_r, width, n_r = packed[0], packed[1:4], packed[4], packed[5:8]
+        else:
+            length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
         kv = self.curvature * self.speed * curvature_scale(control)  # duty cycling: κ·(1 − duty)
         step = self.speed / length
         a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, bend_t))))
@@ -249,7 +302,7 @@ class Needle(AbstractNeedle):
         # as one array: its nine components share the frame and J⁻¹, which XLA-CPU otherwise
         # recomputes in each component's fusion when a fixed-step method reads them one by one
         # (2.3x the hand-fused kernel's time at N = 10⁵, against 1.2x; benchmarks/rollout.py).
-        return jax.lax.optimization_barrier(_state(_scale(step, tangent), tdot, bdot) * control.insert), det
+        return jax.lax.optimization_barrier(_state(_scale(step, tangent), tdot, bdot, grid=grid) * control.insert), det
 
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction.
