@@ -6,6 +6,8 @@ bug to find.
   `rollout.py`, 2D (periodic stretch) and 3D (`Breathing`); target <= 1.1x and <= 1.5x;
 - the planner: the single-obstacle plan against the frozen serial implementation of
   `baselines.py`, interleaved rounds; target >= 60x;
+- the 3D planner: one step of the lung case at rolls = 2 against one planar step
+  (`plan3d.py`), interleaved rounds; target <= 3x;
 - gradients, 2D (periodic stretch) and 3D (`Breathing`), at N = 10⁴, against a forward
   pass: one forward-mode tangent (the entry angle), target <= 3x; the reverse-mode gradient
   of the final tip's x (2D) or z (3D) by the entry angle and the map's amplitude together,
@@ -20,6 +22,8 @@ bug to find.
 """
 
 import argparse
+import contextlib
+import io
 import statistics
 import sys
 import time
@@ -33,6 +37,7 @@ import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import plan  # noqa: E402
+import plan3d  # noqa: E402
 import robust  # noqa: E402
 import rollout  # noqa: E402
 
@@ -63,6 +68,12 @@ def planner(rounds: int) -> None:
     ratios, _, _, same = plan.serial_rounds(rounds)
     value = statistics.median(ratios)
     report("planner, single obstacle: serial time / needlejax time", value, ">= 60 (same tree)", value >= 60 and same)
+
+
+def planner3d(rounds: int) -> None:
+    with contextlib.redirect_stdout(io.StringIO()):  # its own table: the ratio alone here
+        ratios = plan3d.steps(rounds)
+    report("planner 3D, one step at rolls = 2: 3D lung / 2D single obstacle", ratios[2], "<= 3", ratios[2] <= 3)
 
 
 def success(n: int, rounds: int) -> None:
@@ -124,12 +135,14 @@ def main() -> None:
         ]
         rollouts([10_000], 3)
         planner(3)
+        planner3d(9)
         gradients(10_000, 3)
         success(10_240, 3)
         command(1, scenarios)
     else:
         rollouts([10_000, 100_000], 5)
         planner(7)
+        planner3d(21)
         gradients(10_000, 7)
         success(10_240, 5)
         command(3, None)

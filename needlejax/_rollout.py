@@ -581,7 +581,8 @@ def propagate(
 ) -> TipPath:
     """One segment of the motion model from canonical `q` at time `t`: OMPL's state
     propagator, built from the rollout as `ODESolver::getStatePropagator` is from an ODE.
-    It equals `simulate_path` with `FixedStep(steps, method)` on this one segment.
+    It equals `simulate_path` with `FixedStep(steps, method)` on this one segment, to rounding:
+    it evaluates the model's `propagation_rate`, laid out for a few states at a time.
 
     Args:
         psi: the tissue map.
