@@ -369,10 +369,7 @@ def dot(u: Float[Array, "... d"], v: Float[Array, "... d"]) -> Float[Array, "...
     size = dimension("dot", "u", u)
     if dimension("dot", "v", v) != size:
         raise ValueError(f"dot: u has shape {jnp.shape(u)} and v {jnp.shape(v)}: their last axes differ")
-    total = u[..., 0] * v[..., 0]
-    for i in range(1, size):
-        total = total + u[..., i] * v[..., i]
-    return total
+    return _dot(*coordinates(u, v))
 
 
 def _cross2(u, v):
