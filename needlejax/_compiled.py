@@ -2,6 +2,9 @@
 shardings and static values, so that the first call's compilation can be reported on its
 own and a second call of the same shapes compiles nothing."""
 
+import contextlib
+import gc
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -57,14 +60,43 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     start = time.perf_counter()
     # From the disk when the command keeps executables there (`_executables`), else compiled.
     disk = key if isinstance(key, str) else executable_key(function, args, kwargs)
-    if disk is not None:
-        executable = load_or_compile(function, args, kwargs, _compile, disk)
-    else:
-        executable = interruptible(function.lower(*args, **kwargs).compile)
+    with _COLLECTOR.paused():
+        if disk is not None:
+            executable = load_or_compile(function, args, kwargs, _compile, disk)
+        else:
+            executable = interruptible(function.lower(*args, **kwargs).compile)
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable
     return executable, seconds
+
+
+class _Collector:
+    """Python's cyclic garbage collector, off while any thread's `compiled` runs and back on
+    (if it was) when the last ends. A trace makes millions of short-lived objects, which
+    their reference counts free; the collector's passes over them were a fifth of a 3D
+    aim's 3.5 s trace (`docs/benchmarks.md`)."""
+
+    def __init__(self):
+        self.lock, self.running, self.was_enabled = threading.Lock(), 0, False
+
+    @contextlib.contextmanager
+    def paused(self):
+        with self.lock:
+            if self.running == 0:
+                self.was_enabled = gc.isenabled()
+                gc.disable()
+            self.running += 1
+        try:
+            yield
+        finally:
+            with self.lock:
+                self.running -= 1
+                if self.running == 0 and self.was_enabled:
+                    gc.enable()
+
+
+_COLLECTOR = _Collector()
 
 
 def _compile(lowered: jax.stages.Lowered, options: dict) -> jax.stages.Compiled:

@@ -20,6 +20,7 @@ import equinox as eqx
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
+import numpy as np
 import optax
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
@@ -787,8 +788,8 @@ class Optimised(NamedTuple):
         Returns:
             Its index.
         """
-        value = jnp.where(self.finite & jnp.isfinite(self.value), self.value, jnp.inf)
-        return int(jnp.argmin(value))
+        finite, value = np.asarray(self.finite), np.asarray(self.value)  # on the host: no program to compile
+        return int(np.argmin(np.where(finite & np.isfinite(value), value, np.inf)))
 
     def take(self, index: int) -> "Optimised":
         """One start, its leading axis dropped.

@@ -67,7 +67,8 @@ class RK4(AbstractFixedMethod):
             is traced and compiled once, not four times. The same method, its sums rounded
             in another order (not bitwise the unrolled one's), and as fast for small batches;
             for a program compiled more often than it runs, as the command's optimiser is
-            (a 3D aim's solve compiles in about a fifth less time, `docs/benchmarks.md`).
+            (a 3D aim's first call, tracing and compiling, takes a third less time,
+            `docs/benchmarks.md`).
     """
 
     loop: bool = eqx.field(static=True, default=False)
@@ -84,12 +85,14 @@ class RK4(AbstractFixedMethod):
 
 
 def _looped_rk4(rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[State, Any]:
-    """RK4 with stages 2-4 in a scan: stage i is the rate at `t + c_i h`, `y + c_i h k_(i-1)`
-    (RK4's tableau has one term a row), weighted by `b_i`."""
-    k1, d1 = rate(t, y)
-    dtype = jnp.result_type(*jax.tree.leaves(k1))  # the carry keeps the rates' dtype
-    c = jnp.array([0.5, 0.5, 1.0], dtype)
-    b = jnp.array([2.0, 2.0, 1.0], dtype) / 6
+    """RK4 with its four stages in a scan over one rate: stage i is the rate at `t + c_i h`,
+    `y + c_i h k_(i-1)` (RK4's tableau has one term a row; `c_1 = 0`, `k_0 = 0`), weighted
+    by `b_i`. The program holds the rate once: a first stage outside the loop was a second
+    copy (the 3D aim's solve compiled in 6.1-6.6 s with one copy, 8.1-9.2 s with two)."""
+    k, determinant = jax.eval_shape(rate, t, y)  # the carry takes the rates' shapes and dtypes
+    dtype = jnp.result_type(*(leaf.dtype for leaf in jax.tree.leaves(k)))
+    c = jnp.array([0.0, 0.5, 0.5, 1.0], dtype)
+    b = jnp.array([1.0, 2.0, 2.0, 1.0], dtype) / 6
 
     def stage(carry, coefficients):
         k, total, least = carry
@@ -97,7 +100,9 @@ def _looped_rk4(rate: Rate, t: ScalarLike, y: State, h: ScalarLike) -> tuple[Sta
         k, determinant = rate(t + c_i * h, y + (c_i * h) * k)
         return (k, total + b_i * k, jnp.minimum(least, determinant)), None
 
-    (_, total, least), _ = jax.lax.scan(stage, (k1, k1 / 6, d1), (c, b))
+    zero = jax.tree.map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), k)
+    least = jnp.full(determinant.shape, jnp.inf, determinant.dtype)
+    (_, total, least), _ = jax.lax.scan(stage, (zero, zero, least), (c, b))
     return y + h * total, least
 
 

@@ -10,6 +10,7 @@ may hold no host callback).
 """
 
 import argparse
+import gc
 import importlib.metadata
 import json
 import os
@@ -262,6 +263,9 @@ def command() -> None:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)
+    # The interpreter's last collection walks the million objects JAX and the traces leave:
+    # 0.3 s of a warm 3 s command. Frozen, they are not walked (the process ends anyway).
+    gc.freeze()
     sys.exit(status)
 
 

@@ -1,6 +1,8 @@
 """Compile once, by design: the public rollouts and the optimiser are jitted inside, so a
 second call with new values of the same shapes traces nothing (`eqx.debug` counts traces)."""
 
+import gc
+
 import equinox as eqx
 import jax.numpy as jnp
 import optax
@@ -126,3 +128,49 @@ def test_the_command_grows_a_tree_without_compiling_again(monkeypatch):
     assert jnp.array_equal(
         run.plan.tree.canonical[: int(run.plan.tree.count)], library.tree.canonical[: int(library.tree.count)]
     )
+
+
+@eqx.filter_jit
+def _collector_state(x):
+    _SEEN.append(gc.isenabled())  # Python, at trace time
+    return x + 1
+
+
+_SEEN: list[bool] = []
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_compiling_pauses_the_garbage_collector_and_restores_it(enabled):
+    """`compiled` traces with Python's cyclic collector off, and leaves it as it found it,
+    also when two threads compile at once and end in either order."""
+    import threading
+
+    from needlejax._compiled import _COLLECTOR, compiled, forget_compiled
+
+    forget_compiled()
+    (gc.enable if enabled else gc.disable)()
+    try:
+        _SEEN.clear()
+        compiled(_collector_state, jnp.zeros(3))
+        assert _SEEN == [False] and gc.isenabled() is enabled
+        for order in ((0, 1), (1, 0)):
+            entered, done = [threading.Event() for _ in range(2)], [threading.Event() for _ in range(2)]
+
+            def hold(entered, done):
+                with _COLLECTOR.paused():
+                    entered.set()
+                    done.wait()
+
+            threads = [threading.Thread(target=hold, args=pair) for pair in zip(entered, done, strict=True)]
+            for thread, event in zip(threads, entered, strict=True):
+                thread.start()
+                event.wait()
+            assert not gc.isenabled()
+            done[order[0]].set()
+            threads[order[0]].join()
+            assert not gc.isenabled()  # the other still compiles
+            done[order[1]].set()
+            threads[order[1]].join()
+            assert gc.isenabled() is enabled
+    finally:
+        gc.enable()

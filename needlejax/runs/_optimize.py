@@ -284,7 +284,7 @@ def optimize_scenario(scenario: Scenario, *, on_phase: Callable[[str], None] | N
 def _result(scenario, insertion, check, space, objective, mode, starts, found, history, seconds):
     psi, needle = scenario.tissue_map(), scenario.needle()
     final = np.asarray(check.final_canonical)
-    reach = float(insertion.entry_time) + float(jnp.sum(insertion.controls.duration))
+    reach = float(insertion.entry_time) + float(np.sum(insertion.controls.duration))
     table = scenario.data.get("workspace", {})
     has_obstacles = any(table.get(key) for key in ("obstacles", "spheres", "capsules"))
     size = scenario.dimension
@@ -345,7 +345,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     arguments = (psi, needle, base, objective, freedom)
     # Each start's insertion has the base's shapes: the verification compiles beside the solver
     # (XLA compiles each on one core), 2 s of a cold 2D aim's 12.
-    shaped = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (settings["starts"], *jnp.shape(leaf))), base)
+    shaped = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (settings["starts"], *np.shape(leaf))), base)
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:
         verifying = pool.submit(compiled, _verify, psi, needle, shaped, space)
@@ -357,6 +357,9 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
     phase("verify")
     checks = verified(psi, needle, starts.insertion, space)
+    # On the host from here: an eager JAX operation compiles, or reads, a program of its own
+    # (0.9 s of a cold 2D aim went to indexing and comparing the results).
+    starts, checks = jax.device_get((starts, checks))
     ok = np.asarray(checks.ok) & np.asarray(starts.finite)
     size = scenario.dimension
     distance = np.linalg.norm(np.asarray(checks.final_canonical)[:, :size] - np.asarray(center), axis=1)
