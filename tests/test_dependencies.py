@@ -2,6 +2,7 @@
 imported by something: the package, its tests or its benchmarks."""
 
 import ast
+import re
 import sys
 import tomllib
 from pathlib import Path
@@ -19,6 +20,8 @@ USED_WITHOUT_IMPORT = {
     "mkdocstrings-python",
     "mkdocs-jupyter",
 }
+# JAX's own dependencies, declared only to keep a release out (pyproject.toml says why)
+CONSTRAINED = {"ml_dtypes"}
 
 
 def imported(folder: str) -> set[str]:
@@ -54,7 +57,7 @@ def imported(folder: str) -> set[str]:
 def declared(requirements: list[str]) -> set[str]:
     names = set()
     for requirement in requirements:
-        name = requirement.split(">")[0].split("=")[0].split("<")[0].split("[")[0].strip()
+        name = re.split(r"[<>=!~\[;\s]", requirement, maxsplit=1)[0]
         names.add(MODULE.get(name, name))
     return names
 
@@ -65,7 +68,7 @@ def test_dependencies_are_the_imports():
     extras = {name: declared(reqs) for name, reqs in project["optional-dependencies"].items()}
     package = imported("needlejax")
     assert package <= core, f"imported by needlejax but not declared: {package - core}"
-    assert core <= package, f"declared but not imported by needlejax: {core - package}"
+    assert core - CONSTRAINED <= package, f"declared but not imported by needlejax: {core - CONSTRAINED - package}"
     tests = imported("tests")
     assert tests <= core | extras["test"], tests - core - extras["test"]
     assert extras["test"] - {MODULE.get(n, n) for n in USED_WITHOUT_IMPORT} <= tests
