@@ -9,6 +9,7 @@ and Adam on the same 2D and 3D aims, and `needlejax optimize`'s cold and warm wa
     python benchmarks/optimize.py --workspaces 10  # fewer workspaces
     python benchmarks/optimize.py --aim-only       # the aiming table and the command (~7 minutes)
     python benchmarks/optimize.py --stages         # the command's solve: RK4's stages in a loop or not (~3 minutes)
+    python benchmarks/optimize.py --command        # the command's cold and warm wall time (~3 minutes)
 """
 
 import argparse
@@ -226,30 +227,33 @@ def aiming(starts: int = 16) -> None:
             print(f"{case:<36} {name:<20} {int(hits.sum()):>2}/{starts:<2} {shown:>10} {first:>7.2f} {again:>7.2f}")
 
 
-def command_times(names=("optimize_aim", "optimize_aim3d")) -> None:
+def command_times(names=("optimize_aim", "optimize_aim3d"), warm_runs: int = 3) -> None:
     """`needlejax optimize` on the shipped aiming scenarios, wall time in a fresh process:
-    cold (an empty cache), warm (the cache filled by the cold run), and warm with JAX's
-    persistent cache alone (`NEEDLEJAX_EXECUTABLE_CACHE=0`: each process traces again; its
-    own first run fills JAX's cache for it), the baseline, in the same run."""
+    cold (an empty cache), warm (the cache filled by the cold run; the median of
+    `warm_runs`, whose spread the machine's noise sets), and warm with JAX's persistent
+    cache alone (`NEEDLEJAX_EXECUTABLE_CACHE=0`: each process traces again; its own first
+    run fills JAX's cache for it), the baseline, in the same run."""
     print(
-        "\nneedlejax optimize, a fresh process: wall s (cold, an empty cache / warm / warm, JAX's cache alone),"
-        " and what the warm run reports"
+        "\nneedlejax optimize, a fresh process: wall s (cold, an empty cache / warm, median and range"
+        f" of {warm_runs} / warm, JAX's cache alone), and what the warm run reports"
     )
     for name in names:
         with tempfile.TemporaryDirectory() as cache:
             walls, results = [], []
-            for ours in ("1", "1", "0", "0"):
+            for ours in ("1",) * (1 + warm_runs) + ("0", "0"):
                 env = {**os.environ, "NEEDLEJAX_CACHE_DIR": cache, "NEEDLEJAX_EXECUTABLE_CACHE": ours}
                 start = time.perf_counter()
                 command = [sys.executable, "-m", "needlejax", "optimize", str(ROOT / "scenarios" / f"{name}.toml")]
                 done = subprocess.run([*command, "--json"], capture_output=True, text=True, env=env, check=True)
                 walls.append(time.perf_counter() - start)
                 results.append(json.loads(done.stdout))
-            result, alone = results[1], results[3]
+            warm = walls[1 : 1 + warm_runs]
+            result, alone = results[1], results[-1]
             print(
-                f"{name + '.toml':<22} cold {walls[0]:6.2f}  warm {walls[1]:6.2f}  JAX's alone {walls[3]:6.2f}"
-                f" ({walls[3] / walls[1]:.2f}×)  status {result['status']}, {result['iterations']} iterations,"
-                f" {result['target_distance']:.1e} cm; compile_seconds {result['compile_seconds']:.2f}"
+                f"{name + '.toml':<22} cold {walls[0]:6.2f}  warm {statistics.median(warm):6.2f}"
+                f" ({min(warm):.2f}-{max(warm):.2f})  JAX's alone {walls[-1]:6.2f}"
+                f" ({walls[-1] / statistics.median(warm):.2f}×)  status {result['status']}, {result['iterations']}"
+                f" iterations, {result['target_distance']:.1e} cm; compile_seconds {result['compile_seconds']:.2f}"
                 f" (JAX's alone {alone['compile_seconds']:.2f}), seconds {result['seconds']:.2f}"
             )
 
@@ -313,10 +317,14 @@ def main() -> None:
     parser.add_argument("--workspaces", type=int, default=30)
     parser.add_argument("--aim-only", action="store_true", help="only the aiming table and the command's times")
     parser.add_argument("--stages", action="store_true", help="only RK4's stages written out against in a loop")
+    parser.add_argument("--command", action="store_true", help="only the command's cold and warm wall time")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, float64")
     if args.stages:
         stage_loop()
+        return
+    if args.command:
+        command_times()
         return
     aiming()
     command_times()
