@@ -7,12 +7,13 @@ import gc
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 import equinox as eqx
 import jax
 
-from ._executables import executable_key, load_or_compile
+from ._executables import executable_key, load_or_compile, stored
 from ._interrupts import interruptible
 
 
@@ -45,7 +46,42 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     Returns:
         `(executable, compile_seconds)`; call the executable with the same arguments.
     """
-    dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+    return _compiled(function, args, kwargs, None)
+
+
+def compiled_aside(function: Callable, *args, **kwargs) -> Future:
+    """`compiled` in a thread of its own, returning once `function` is traced: its XLA
+    compilation, which leaves Python free, then runs beside what the caller traces next. Two
+    traces at once share Python's lock and each takes about twice as long (a cold 3D aim's
+    solve: 8.2-8.4 s against 4.2-5.4 s).
+
+    Args:
+        function: as for `compiled`.
+        *args: its arguments.
+        **kwargs: its keyword arguments.
+
+    Returns:
+        A future of `compiled`'s `(executable, compile_seconds)`.
+    """
+    future, traced = Future(), threading.Event()
+
+    def run():
+        try:
+            future.set_result(_compiled(function, args, kwargs, traced))
+        except BaseException as error:  # the caller's `result()` raises it
+            future.set_exception(error)
+        finally:
+            traced.set()  # also when read from the disk, or failed: nothing was traced
+
+    threading.Thread(target=run, name=f"compiling {getattr(function, '__name__', 'a function')}", daemon=True).start()
+    traced.wait()
+    return future
+
+
+def _compiled(function, args, kwargs, traced: threading.Event | None):
+    """`compiled`; `traced` is set once the function is lowered, before XLA compiles it."""
+    # The keywords as sorted pairs: a dict, even an empty one, cannot be hashed into the key.
+    dynamic, static = eqx.partition((args, tuple(sorted(kwargs.items()))), eqx.is_array)
     leaves, treedef = jax.tree.flatten(dynamic)
     # A sharded argument compiles to another executable than the same shape on one device.
     shapes = tuple((x.shape, x.dtype, getattr(x, "weak_type", False), _sharding(x)) for x in leaves)
@@ -57,14 +93,22 @@ def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
         executable = _EXECUTABLES.get(key)
     if executable is not None:
         return executable, 0.0
+
+    def compile(lowered: jax.stages.Lowered, options: dict | None = None) -> jax.stages.Compiled:
+        if traced is not None:
+            traced.set()
+        return interruptible(lowered.compile, options)
+
     start = time.perf_counter()
     # From the disk when the command keeps executables there (`_executables`), else compiled.
     disk = key if isinstance(key, str) else executable_key(function, args, kwargs)
+    if traced is not None and disk is not None and stored(disk):
+        traced.set()  # read, not traced: nothing to keep the caller waiting for
     with _COLLECTOR.paused():
         if disk is not None:
-            executable = load_or_compile(function, args, kwargs, _compile, disk)
+            executable = load_or_compile(function, args, kwargs, compile, disk)
         else:
-            executable = interruptible(function.lower(*args, **kwargs).compile)
+            executable = compile(function.lower(*args, **kwargs))
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable
@@ -97,10 +141,6 @@ class _Collector:
 
 
 _COLLECTOR = _Collector()
-
-
-def _compile(lowered: jax.stages.Lowered, options: dict) -> jax.stages.Compiled:
-    return interruptible(lowered.compile, options)
 
 
 def _sharding(x: Any) -> Any:

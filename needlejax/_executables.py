@@ -256,6 +256,18 @@ def _initialize_custom_calls() -> None:
     _CUSTOM_CALLS_READY = True
 
 
+def stored(key: str) -> bool:
+    """Whether the cache holds an executable under `key` (`executable_key`).
+
+    Args:
+        key: an executable's key.
+
+    Returns:
+        Whether its file exists (it may still prove unreadable).
+    """
+    return _DIRECTORY is not None and (_DIRECTORY / f"{key}.executable").exists()
+
+
 def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Callable, key: str) -> "Loaded":
     """`function`'s executable for these arguments: read from the cache when it holds one,
     else made by `compile` and written to it.
@@ -272,7 +284,7 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
         A callable taking the same arguments as `function`.
     """
     path, leaves = _DIRECTORY / f"{key}.executable", _arrays(args, kwargs)
-    if path.exists():
+    if stored(key):
         try:
             payload, skeleton, lapack = pickle.loads(path.read_bytes())
             if lapack:

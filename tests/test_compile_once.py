@@ -174,3 +174,17 @@ def test_compiling_pauses_the_garbage_collector_and_restores_it(enabled):
             assert gc.isenabled() is enabled
     finally:
         gc.enable()
+
+
+def test_compiling_aside_gives_what_compiled_gives_and_its_errors():
+    """`compiled_aside` compiles in a thread of its own: its future holds the executable
+    `compiled` then returns at once from its store, and an error comes out of `result()`."""
+    from needlejax._compiled import compiled, compiled_aside, forget_compiled
+
+    forget_compiled()
+    executable, seconds = compiled_aside(_collector_state, jnp.ones(3)).result()
+    assert seconds > 0 and jnp.array_equal(executable(jnp.ones(3)), jnp.full(3, 2.0))
+    assert compiled(_collector_state, jnp.zeros(3)) == (executable, 0.0)  # the same shapes
+    failing = compiled_aside(_collector_state, "not an array")
+    with pytest.raises(TypeError):
+        failing.result()

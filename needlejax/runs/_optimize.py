@@ -17,7 +17,6 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -25,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compiled import compiled_aside
 from .._geometry import FAR, Workspace, workspace
 from .._geometry3d import SpatialWorkspace, spatial_workspace
 from .._needle import spatial
@@ -343,14 +343,14 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     options |= _optimizer(settings)
     phase("compile")
     arguments = (psi, needle, base, objective, freedom)
-    # Each start's insertion has the base's shapes: the verification compiles beside the solver
-    # (XLA compiles each on one core), 2 s of a cold 2D aim's 12.
+    # Each start's insertion has the base's shapes. The verification is traced first, then
+    # compiles while the solver is traced and compiled (XLA compiles each on one core): 2 s of
+    # a cold 2D aim's 12. Traced at once, the two would share Python's lock.
     shaped = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (settings["starts"], *np.shape(leaf))), base)
     start = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        verifying = pool.submit(compiled, _verify, psi, needle, shaped, space)
-        executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
-        verified = verifying.result()[0]
+    verifying = compiled_aside(_verify, psi, needle, shaped, space)
+    executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
+    verified = verifying.result()[0]
     compile_seconds = time.perf_counter() - start
     phase("optimize")
     start = time.perf_counter()
