@@ -94,7 +94,7 @@ def _compiled(function, args, kwargs, traced: threading.Event | None):
     if executable is not None:
         return executable, 0.0
 
-    def compile(lowered: jax.stages.Lowered, options: dict | None = None) -> jax.stages.Compiled:
+    def compile_lowered(lowered: jax.stages.Lowered, options: dict | None = None) -> jax.stages.Compiled:
         if traced is not None:
             traced.set()
         return interruptible(lowered.compile, options)
@@ -106,9 +106,9 @@ def _compiled(function, args, kwargs, traced: threading.Event | None):
         traced.set()  # read, not traced: nothing to keep the caller waiting for
     with _COLLECTOR.paused():
         if disk is not None:
-            executable = load_or_compile(function, args, kwargs, compile, disk)
+            executable = load_or_compile(function, args, kwargs, compile_lowered, disk)
         else:
-            executable = compile(function.lower(*args, **kwargs))
+            executable = compile_lowered(function.lower(*args, **kwargs))
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable
