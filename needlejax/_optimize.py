@@ -635,8 +635,15 @@ def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.Abstra
     if name not in LEAST_SQUARES:
         raise InputError("optimizer", f"one of {', '.join(map(repr, LEAST_SQUARES))}", name)
     finite("tolerance", tolerance, positive=True)
-    solver = optx.LevenbergMarquardt if name == "levenberg_marquardt" else optx.GaussNewton
-    return solver(rtol=tolerance, atol=tolerance)
+    if name == "gauss_newton":
+        return optx.GaussNewton(rtol=tolerance, atol=tolerance)
+    # optimistix's trust region lowers the damping only after a step that achieves 99 % of
+    # the reduction the linear model predicts. Short of that, it stays, and the 3D aim's
+    # solve converged linearly (its sum of squares 5-10x smaller an iteration). Lowered 8x
+    # after a step that achieves half, its first start converges in 8 iterations, not 14,
+    # and the aims of tests/test_aim.py in 7-8, not 8-14 (docs/optimizer.md).
+    solver = optx.LevenbergMarquardt(rtol=tolerance, atol=tolerance)
+    return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=0.5, high_constant=8.0))
 
 
 def _with_jacobian(residuals: Callable[[PyTree], Array], mode: str) -> Callable[[PyTree], Array]:

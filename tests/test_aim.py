@@ -7,11 +7,12 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 import pytest
 
 import needlejax as nj
 from needlejax._errors import InputError
-from needlejax._optimize import REACHED
+from needlejax._optimize import REACHED, TOLERANCE
 
 CURVATURE = 0.05
 ANGLES = (-1.2, 1.2)
@@ -56,6 +57,26 @@ def test_closed_form_aims_in_2d_are_hit_to_a_micrometre_on_the_defaults(optimize
             solver=nj.Adaptive(rtol=1e-11, atol=1e-11),
         )  # fmt: skip
         assert float(jnp.linalg.norm(end.canonical[:2] - jnp.asarray(target))) < 1e-6, target
+
+
+def test_levenberg_marquardt_s_damping_falls_faster_than_optimistix_s_default():
+    # The named solver lowers its damping after any step that achieves half the predicted
+    # reduction (optimistix's own: 99 %), and reaches each target in fewer iterations.
+    needle = nj.Needle(CURVATURE, 1.0)
+    base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
+    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=ANGLES)
+    default = optx.LevenbergMarquardt(rtol=TOLERANCE, atol=TOLERANCE)
+    counts = []
+    for target in TARGETS:
+        ours, theirs = (
+            nj.aim(nj.Identity(), needle, base, jnp.asarray(target), freedom, starts=16, until="first", **options)
+            for options in ({}, {"optimizer": default})
+        )
+        for result in (ours, theirs):
+            assert float(result.take(result.best()).value) <= REACHED, target
+        counts.append((int(ours.iterations[0]), int(theirs.iterations[0])))
+    assert all(mine <= theirs for mine, theirs in counts), counts
+    assert sum(mine for mine, _ in counts) < sum(theirs for _, theirs in counts) - len(TARGETS), counts
 
 
 def test_least_squares_reports_its_iterations_and_stops_at_convergence():
