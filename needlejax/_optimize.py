@@ -21,19 +21,20 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
-import optax
-import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 
 from ._custom_types import Scalar, State, TissueMap
 from ._errors import InputError, concrete, finite, fits_in_memory, positive_integer
 from ._geometry import FAR, Polygons
 from ._geometry3d import SpatialObstacles
+from ._lazy import lazy
 from ._needle._controls import duty_of
 from ._needle.base import AbstractNeedle
 from ._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
 from ._results import TipPath
 from ._rollout import FixedStep, Solver, simulate_path
+
+optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimiser is made or traced
 
 FREE_VALUES = (
     "entry.angle", "entry.time", "entry.along", "insertion.durations", "entry.direction", "entry.roll",
@@ -559,7 +560,7 @@ def descend(
     loss: Callable[[PyTree], Scalar],
     z: PyTree,
     *,
-    optimizer: optax.GradientTransformation,
+    optimizer: "optax.GradientTransformation",
     steps: int,
     mode: str = "auto",
 ) -> Descent:
@@ -619,7 +620,7 @@ STARTS_AXIS = "starts"
 """The name of `optimize_insertion`'s vmapped axis of starts."""
 
 
-def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> optx.AbstractGaussNewton:
+def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> "optx.AbstractGaussNewton":
     """The optimistix solver of a name in `LEAST_SQUARES`.
 
     Args:
@@ -677,7 +678,7 @@ def least_squares(
     residuals: Callable[[PyTree], Array],
     z: PyTree,
     *,
-    optimizer: str | optx.AbstractGaussNewton = "levenberg_marquardt",
+    optimizer: "str | optx.AbstractGaussNewton" = "levenberg_marquardt",
     steps: int,
     mode: str = "forward",
     stop_with: str | None = None,
@@ -749,7 +750,7 @@ OPTIMIZERS = (*LEAST_SQUARES, *GRADIENT_OPTIMIZERS)
 """Every optimizer `optimize_insertion` takes by name."""
 
 
-def named_optimizer(name: str, learning_rate: Any = None) -> optax.GradientTransformation:
+def named_optimizer(name: str, learning_rate: Any = None) -> "optax.GradientTransformation":
     """The optax transformation of a name in `GRADIENT_OPTIMIZERS` and a learning rate.
 
     Args:
@@ -822,8 +823,6 @@ def _check_optimizer(optimizer, learning_rate, objective):
             )  # fmt: skip
         if learning_rate is not None:
             raise InputError("optimize_insertion: learning_rate", "none for a least-squares optimizer", learning_rate)
-        if isinstance(optimizer, str):
-            least_squares_solver(optimizer)
         return optimizer, None
     if isinstance(optimizer, str):
         if optimizer not in OPTIMIZERS:
@@ -859,7 +858,7 @@ def optimize_insertion(
     key: Any = None,
     starts: int = 64,
     steps: int = 200,
-    optimizer: str | optax.GradientTransformation | optx.AbstractGaussNewton | None = None,
+    optimizer: "str | optax.GradientTransformation | optx.AbstractGaussNewton | None" = None,
     learning_rate: float | None = None,
     solver: Solver = FixedStep(64),
     mode: str = "auto",

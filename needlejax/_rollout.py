@@ -15,21 +15,23 @@ real configuration and its tip position are the model's. Write one trajectory, b
 """
 
 import abc
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from ._custom_types import ScalarLike, State, TissueMap
 from ._errors import InputError, finite, positive_integer
+from ._lazy import lazy
 from ._needle.base import AbstractNeedle
 from ._results import Endpoint, Status, TipPath
 from ._tissue import as_map, components
+
+diffrax, optx = lazy("diffrax"), lazy("optimistix")  # used as a rollout is traced
 
 # --- fixed-step methods ---------------------------------------------------------------------
 
@@ -156,8 +158,8 @@ class Adaptive(eqx.Module):
         atol: absolute tolerance (cm, rad).
         saves: points kept per segment, evenly spaced in time.
         max_steps: steps allowed per segment; more ends with `Status.max_steps`.
-        adjoint: diffrax's adjoint: `diffrax.ForwardMode()` for `jax.jacfwd`/`jax.jvp`, the
-            default for `jax.grad`/`jax.jacrev`.
+        adjoint: diffrax's adjoint: `diffrax.ForwardMode()` for `jax.jacfwd`/`jax.jvp`;
+            `None` (default): `diffrax.RecursiveCheckpointAdjoint()`, for `jax.grad`/`jax.jacrev`.
     """
 
     rtol: float = 1e-10
@@ -168,8 +170,10 @@ class Adaptive(eqx.Module):
     """Points kept per segment."""
     max_steps: int = eqx.field(static=True, default=65536)
     """Steps allowed per segment."""
-    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
-    """How reverse- or forward-mode derivatives pass through the solve."""
+    adjoint: "diffrax.AbstractAdjoint | None" = None
+    """How reverse- or forward-mode derivatives pass through the solve (`None`: diffrax's
+    `RecursiveCheckpointAdjoint()`, named when the solve is traced, so that making an
+    `Adaptive` imports no diffrax)."""
 
     def __check_init__(self):
         finite("Adaptive.rtol", self.rtol, positive=True)
@@ -180,8 +184,8 @@ class Adaptive(eqx.Module):
     def for_mode(self, mode: str) -> "Adaptive":
         """This solver with the adjoint that a mode of differentiation needs:
         `diffrax.ForwardMode()` for `"forward"` (`jax.jvp`, `jax.jacfwd`); for `"reverse"`
-        (`jax.grad`, `jax.jacrev`) the adjoint as it is, or the default
-        `RecursiveCheckpointAdjoint()` in place of `ForwardMode()`, which has no reverse mode.
+        (`jax.grad`, `jax.jacrev`) the adjoint as it is, or the default (`None`:
+        `RecursiveCheckpointAdjoint()`) in place of `ForwardMode()`, which has no reverse mode.
 
         Args:
             mode: `"forward"` or `"reverse"`.
@@ -189,10 +193,10 @@ class Adaptive(eqx.Module):
         Returns:
             The `Adaptive` solver.
         """
-        forward = isinstance(self.adjoint, diffrax.ForwardMode)
+        forward = self.adjoint is not None and isinstance(self.adjoint, diffrax.ForwardMode)
         if _mode(mode) == "forward":
-            return self if forward else eqx.tree_at(lambda s: s.adjoint, self, diffrax.ForwardMode())
-        return eqx.tree_at(lambda s: s.adjoint, self, diffrax.RecursiveCheckpointAdjoint()) if forward else self
+            return self if forward else dataclasses.replace(self, adjoint=diffrax.ForwardMode())
+        return dataclasses.replace(self, adjoint=None) if forward else self
 
 
 class FixedStep(eqx.Module):
@@ -370,7 +374,8 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
             saveat=diffrax.SaveAt(ts=ts, t1=True) if save else diffrax.SaveAt(t1=True),
             stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
             event=diffrax.Event(margin, optx.Newton(rtol=solver.rtol, atol=solver.atol), direction=False),
-            max_steps=solver.max_steps, throw=False, adjoint=solver.adjoint,
+            max_steps=solver.max_steps, throw=False,
+            adjoint=diffrax.RecursiveCheckpointAdjoint() if solver.adjoint is None else solver.adjoint,
         )  # fmt: skip
         # After an event diffrax writes the final (t1) save in the next slot, then inf.
         last = jnp.sum(jnp.isfinite(sol.ts)) - 1

@@ -32,6 +32,8 @@ def imported(folder: str) -> set[str]:
                 names.update(alias.name.split(".")[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names.add(node.module.split(".")[0])
+            elif _lazily_imported(node):  # needlejax._lazy.lazy("diffrax"): imported where used
+                names.add(node.args[0].value.split(".")[0])
     return (
         names
         - set(sys.stdlib_module_names)
@@ -52,6 +54,13 @@ def imported(folder: str) -> set[str]:
             "rollout",
         }
     )  # ours
+
+
+def _lazily_imported(node: ast.AST) -> bool:
+    return (
+        isinstance(node, ast.Call) and getattr(node.func, "id", None) == "lazy" and len(node.args) == 1
+        and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
+    )  # fmt: skip
 
 
 def declared(requirements: list[str]) -> set[str]:

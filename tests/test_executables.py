@@ -104,8 +104,14 @@ def test_a_second_process_reads_the_first_ones_executables(tmp_path):
     assert first.returncode == 0, first.stderr
     written = {path: path.stat().st_mtime_ns for path in (cache / "executables").glob("*.executable")}
     assert len(written) == 2  # the solver and the verification
-    second = run_subprocess("optimize", scenario, "--json", **ours)
+    # PYTHONPROFILEIMPORTTIME: every module the process imports is named on stderr.
+    second = run_subprocess("optimize", scenario, "--json", PYTHONPROFILEIMPORTTIME="1", **ours)
     assert second.returncode == 0, second.stderr
+    # Reading executables traces nothing, so nothing needs the solvers' libraries (0.45 s).
+    imported = {
+        line.rsplit("|", 1)[-1].strip() for line in second.stderr.splitlines() if line.startswith("import time")
+    }
+    assert "equinox" in imported and not {"diffrax", "optimistix", "optax", "lineax"} & imported
     assert {path: path.stat().st_mtime_ns for path in (cache / "executables").glob("*.executable")} == written
     one, two = json.loads(first.stdout), json.loads(second.stdout)
     assert {k: v for k, v in one.items() if k not in TIMES} == {k: v for k, v in two.items() if k not in TIMES}

@@ -323,7 +323,8 @@ def test_forward_mode_through_the_default_adjoint_names_the_fix():
 def test_for_mode_swaps_only_what_the_mode_needs():
     forward = nj.Adaptive().for_mode("forward")
     assert isinstance(forward.adjoint, diffrax.ForwardMode)
-    assert isinstance(forward.for_mode("reverse").adjoint, diffrax.RecursiveCheckpointAdjoint)
+    # Back to the default, None: diffrax's RecursiveCheckpointAdjoint, named as the solve is traced.
+    assert forward.for_mode("reverse").adjoint is None and forward.for_mode("reverse") == nj.Adaptive()
     custom = nj.Adaptive(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=8))
     assert custom.for_mode("reverse") is custom
     assert nj.FixedStep().for_mode("forward") == nj.FixedStep()

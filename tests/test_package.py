@@ -280,6 +280,21 @@ def test_importing_the_package_and_the_command_loads_no_jax():
     assert result.stdout.strip() == "[]"
 
 
+def test_the_solvers_libraries_load_where_first_used():
+    # A warm command reads its executables and traces nothing (tests/test_executables.py):
+    # importing every module, or making an Adaptive solver, needs no diffrax, optimistix or optax.
+    code = (
+        f"import importlib, sys; [importlib.import_module(m) for m in {MODULES!r}]\n"
+        "import needlejax as nj; solver = nj.Adaptive()\n"
+        "libraries = ('diffrax', 'optimistix', 'optax', 'lineax')\n"
+        "print(sorted(m for m in libraries if m in sys.modules))\n"
+        "print(type(solver.for_mode('forward').adjoint).__name__, solver.for_mode('forward').for_mode('reverse').adjoint)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:2] == ["[]", "ForwardMode None"]
+
+
 def test_the_package_reexports_the_api_and_a_version():
     public = [name for name in dir(nj) if not name.startswith("_")]
     for name in (

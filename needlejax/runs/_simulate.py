@@ -5,7 +5,6 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -120,9 +119,7 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     if grad:
         # Forward mode: a few named scalars in, six or nine numbers out; it compiles in about
         # half the time of reverse mode through the solver's loop.
-        forward = solver
-        if isinstance(solver, Adaptive):
-            forward = dataclasses.replace(solver, adjoint=diffrax.ForwardMode())
+        forward = solver.for_mode("forward") if isinstance(solver, Adaptive) else solver
 
         def ends(selected):
             psi, needle, controls, entry, t0 = scenario.problem({**base, **selected}, varying=grad)
