@@ -8,7 +8,7 @@ and Adam on the same 2D and 3D aims, and `needlejax optimize`'s cold and warm wa
     python benchmarks/optimize.py                  # everything (~15 minutes on 2 cores)
     python benchmarks/optimize.py --workspaces 10  # fewer workspaces
     python benchmarks/optimize.py --aim-only       # the aiming table and the command (~7 minutes)
-    python benchmarks/optimize.py --stages         # the command's solve: RK4's stages in a loop or not (~3 minutes)
+    python benchmarks/optimize.py --stages         # the command's solve: RK4's stages in a loop or not, stacked or not (~8 minutes)
     python benchmarks/optimize.py --command        # the command's cold and warm wall time (~3 minutes)
 """
 
@@ -265,8 +265,10 @@ jax.config.update("jax_enable_x64", True)
 import needlejax as nj
 import needlejax.runs._optimize as command
 from needlejax import runs, scenario
-command.OPTIMIZE_SOLVER = nj.FixedStep(64, nj.RK4(loop=sys.argv[2] == "looped"))
-loaded = scenario.load(sys.argv[1])
+loop, stacked, starts = sys.argv[2] != "unrolled", sys.argv[2].endswith("stacked"), int(sys.argv[3])
+command.OPTIMIZE_SOLVER = nj.FixedStep(64, nj.RK4(loop=loop))
+command.STACKED_STARTS = starts if stacked else 0
+loaded = scenario.load(sys.argv[1], [f"optimize.starts={starts}"])
 times = []
 for _ in range(2):
     start = time.perf_counter()
@@ -275,39 +277,49 @@ for _ in range(2):
 print(json.dumps({"first": times[0], "second": times[1], "iterations": run.result["iterations"],
                   "distance": run.result["target_distance"]}))
 """
+VARIANTS = ("unrolled", "looped", "looped, stacked")
+"""The solve's rollouts: `RK4()`, `RK4(loop=True)`, and that on a stacked state
+(`FixedStep(stacked=True)`), each on the verification's solver's layout as the command has it."""
 
 
-def stage_loop(rounds: int = 2, names=("optimize_aim", "optimize_aim3d")) -> None:
-    """The command's solve compiled with RK4's stages written out (`RK4()`) against in a loop
-    (`RK4(loop=True)`, what the command uses): a fresh process each, JAX's persistent cache
-    off, the two interleaved; the first call (tracing, compiling, verifying) and the second."""
-    print("\nthe optimize command's solve, RK4() against RK4(loop=True): first call / second call, s (no cache)")
-    for name in names:
+def stage_loop(rounds: int = 2, cases=(("optimize_aim", 16), ("optimize_aim3d", 16), ("optimize_aim3d", 64))) -> None:
+    """The command's solve compiled with RK4's stages written out (`RK4()`), in a loop
+    (`RK4(loop=True)`), and in a loop on a stacked state (what the command uses for up to
+    `STACKED_STARTS` starts): a fresh process each, JAX's persistent cache off, the three
+    interleaved; the first call (tracing, compiling, verifying) and the second (the solve)."""
+    print("\nthe optimize command's solve by its rollouts' layout: first call / second call, s (no cache)")
+    for name, starts in cases:
         path = str(ROOT / "scenarios" / f"{name}.toml")
-        seen = {"unrolled": [], "looped": []}
+        seen = {variant: [] for variant in VARIANTS}
         for _ in range(rounds):
             for variant in seen:
                 env = {**os.environ, "JAX_ENABLE_COMPILATION_CACHE": "false"}
                 done = subprocess.run(
-                    [sys.executable, "-c", _STAGE_PROBE, path, variant],
+                    [sys.executable, "-c", _STAGE_PROBE, path, variant, str(starts)],
                     capture_output=True,
                     text=True,
                     env=env,
                     check=True,
                 )
                 seen[variant].append(json.loads(done.stdout.splitlines()[-1]))
+        case = f"{name}.toml, {starts} starts"
         for variant, results in seen.items():
             firsts = ", ".join(f"{r['first']:.1f}" for r in results)
             seconds = ", ".join(f"{r['second']:.2f}" for r in results)
             last = results[-1]
             print(
-                f"  {name + '.toml':<22} {variant:<9} first {firsts}  second {seconds}"
+                f"  {case:<30} {variant:<16} first {firsts}  second {seconds}"
                 f"  ({last['iterations']} iterations, {last['distance']:.1e} cm)"
             )
-        ratio = statistics.median(r["first"] for r in seen["looped"]) / statistics.median(
-            r["first"] for r in seen["unrolled"]
+
+        def median(variant, call, seen=seen):
+            return statistics.median(r[call] for r in seen[variant])
+
+        print(
+            f"  {case:<30} first call, looped / unrolled {median('looped', 'first') / median('unrolled', 'first'):.2f}x,"
+            f" stacked / looped {median('looped, stacked', 'first') / median('looped', 'first'):.2f}x;"
+            f" second call, stacked / looped {median('looped, stacked', 'second') / median('looped', 'second'):.2f}x"
         )
-        print(f"  {name + '.toml':<22} first call, looped / unrolled: {ratio:.2f}x")
 
 
 def main() -> None:
@@ -316,7 +328,11 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=1024)
     parser.add_argument("--workspaces", type=int, default=30)
     parser.add_argument("--aim-only", action="store_true", help="only the aiming table and the command's times")
-    parser.add_argument("--stages", action="store_true", help="only RK4's stages written out against in a loop")
+    parser.add_argument(
+        "--stages",
+        action="store_true",
+        help="only the solve's layouts: RK4's stages in a loop or not, the state stacked or not",
+    )
     parser.add_argument("--command", action="store_true", help="only the command's cold and warm wall time")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, float64")

@@ -210,12 +210,19 @@ class FixedStep(eqx.Module):
     Args:
         steps: steps per segment.
         method: the fixed-step method (`RK4()`).
+        stacked: carry the state as one array and take the model's `propagation_rate`,
+            laid out for a few states at a time (as `propagate` does), not component by
+            component (the default, the fast layout for thousands). For a few dozen states,
+            as the command's optimiser has, its program is a third smaller, compiles 1 s
+            faster in 3D and runs as fast or faster (`docs/benchmarks.md`).
     """
 
     steps: int = eqx.field(static=True, default=64)
     """Steps per segment."""
     method: AbstractFixedMethod = RK4()
     """The method of each step."""
+    stacked: bool = eqx.field(static=True, default=False)
+    """The state as one array, for a few states at a time."""
 
     def __check_init__(self):
         positive_integer("FixedStep.steps", self.steps, maximum=2**24)
@@ -307,7 +314,7 @@ def _fixed_step(needle, psi, control, method, t, duration, count, min_determinan
 
     def advance(y, s, status, i):
         # `y`: a tuple of components (the batch rollouts) or one array (`propagate`, whose
-        # handful of children per planner step runs faster so).
+        # handful of children per planner step runs faster so, and `FixedStep(stacked=True)`).
         by_component = isinstance(y, tuple)
         if by_component:
             y_next, least = method.step(rate, t + i * h, _Components(y), h)
@@ -396,8 +403,8 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
 
         # The state is carried component by component: under vmap each is one array over
         # the batch, which XLA-CPU fuses like a hand-written kernel (an (N, n) carry runs
-        # ~1.3x slower, benchmarks/rollout.py).
-        carry = (tuple(q), t, status)
+        # ~1.3x slower, benchmarks/rollout.py). Stacked, for a few states: fewer kernels.
+        carry = (q if solver.stacked else tuple(q), t, status)
         (parts, t, status), saved = jax.lax.scan(step, carry, jnp.arange(solver.steps, dtype=dtype))
         q = jnp.stack(parts)
         status = jnp.where((status == Status.ok) & (margin(t, q) <= 0), Status.singular_map, status)

@@ -264,10 +264,19 @@ def test_a_fixed_step_method_plugs_in():
     assert float(np.linalg.norm(rk4.canonical[:2] - exact.canonical[:2])) < error(64) / 100
 
 
+LAYOUTS = {
+    "loop": nj.FixedStep(32, nj.RK4(loop=True)),
+    "stacked": nj.FixedStep(32, stacked=True),
+    "loop, stacked": nj.FixedStep(32, nj.RK4(loop=True), stacked=True),  # the command's optimiser
+}
+
+
+@pytest.mark.parametrize("variant", ["loop", pytest.param("stacked", marks=pytest.mark.slow), "loop, stacked"])
 @pytest.mark.parametrize("dimension", [2, pytest.param(3, marks=pytest.mark.slow)])
-def test_rk4_with_its_stages_in_a_loop_is_rk4(dimension):
-    """`RK4(loop=True)`: the same rollouts, batched or not, their statuses (a singular map
-    met at a stage included) and both modes' gradients, to rounding."""
+def test_rk4_in_a_loop_or_on_a_stacked_state_is_rk4(dimension, variant):
+    """`RK4(loop=True)` and `FixedStep(stacked=True)`: the same rollouts, batched or not,
+    their statuses (a singular map met at a stage included) and both modes' gradients, to
+    rounding."""
     if dimension == 2:
         psi, needle = nj.PeriodicStretch(amplitude=0.2, omega=2.0), nj.Needle(curvature=KAPPA, speed=10.0)
         controls = nj.controls([(1, 2.0), (-1, 2.0)])
@@ -285,14 +294,15 @@ def test_rk4_with_its_stages_in_a_loop_is_rk4(dimension):
             return nj.spatial.entry_state(jnp.array([-8.0, 1.0, 0.0]), direction, jnp.array([0.0, 1.0, 0.0]))
 
         singular = None
-    looped, unrolled = nj.FixedStep(32, nj.RK4(loop=True)), nj.FixedStep(32)
+    looped, unrolled = LAYOUTS[variant], nj.FixedStep(32)
 
     def final(solver, angle, amplitude):
         moved = eqx.tree_at(lambda m: m.amplitude, psi, amplitude)
         return nj.simulate_endpoint(moved, needle, controls, entry(angle), solver=solver).real[1]
 
     angles, amplitude = jnp.linspace(-0.2, 0.2, 5), jnp.asarray(0.2 if dimension == 2 else 1.5)
-    modes = (jax.jacfwd, jax.jacrev) if dimension == 2 else (jax.jacrev,)  # 3D: 10 s a compilation
+    # 3D: 10 s a compilation; the stacked layout is for forward mode (the optimiser's Jacobian)
+    modes = (jax.jacfwd, jax.jacrev) if dimension == 2 else (jax.jacfwd if "stacked" in variant else jax.jacrev,)
     values = {}
     for name, solver in (("looped", looped), ("unrolled", unrolled)):
         values[name] = [jax.jit(jax.vmap(lambda a, s=solver: final(s, a, amplitude)))(angles)]

@@ -50,6 +50,27 @@ from ._io import compiled, floats, frame, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
 OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
+"""The optimiser's rollouts: RK4, its stages in a loop (a program compiled more often than it
+runs), 64 steps a segment."""
+STACKED_STARTS = 16
+"""Up to this many starts the optimiser carries each state stacked (`FixedStep(stacked=True)`).
+For 16 starts of the 3D aim, its program is a third smaller: it compiles about 1 s faster,
+is read 0.15 s faster and runs as fast. For 64 starts its solve runs 1.6x slower
+(`docs/benchmarks.md`)."""
+
+
+def optimize_solver(starts: int) -> FixedStep:
+    """`OPTIMIZE_SOLVER` for a batch of `starts`, stacked for a few (`STACKED_STARTS`).
+
+    Args:
+        starts: how many starts the optimiser runs at once.
+
+    Returns:
+        The fixed-step solver.
+    """
+    return dataclasses.replace(OPTIMIZE_SOLVER, stacked=starts <= STACKED_STARTS)
+
+
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
 stages in a loop: the command compiles its solve more often than the solve runs."""
 ENTRY_VALUES = ("entry.angle", "entry.direction", "entry.time", "entry.along")
@@ -220,7 +241,7 @@ def _plan_candidates(problem, entries, times, keys, config):
 @eqx.filter_jit
 def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_rate):
     # By least squares, the penalties' residuals keep the path clear and inside.
-    options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": OPTIMIZE_SOLVER}
+    options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": optimize_solver(1)}
     descent = descend_insertion(
         psi, needle, base, objective, freedom, freedom.unconstrained(base), steps=steps, **options
     )
@@ -349,12 +370,13 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     shaped = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (settings["starts"], *np.shape(leaf))), base)
     start = time.perf_counter()
     verifying = compiled_aside(_verify, psi, needle, shaped, space)
-    executable, _ = compiled(_optimize, *arguments, key=key, solver=OPTIMIZE_SOLVER, **options)
+    solver = optimize_solver(settings["starts"])
+    executable, _ = compiled(_optimize, *arguments, key=key, solver=solver, **options)
     verified = verifying.result()[0]
     compile_seconds = time.perf_counter() - start
     phase("optimize")
     start = time.perf_counter()
-    starts = ready(executable(*arguments, key=key, solver=OPTIMIZE_SOLVER, **options))
+    starts = ready(executable(*arguments, key=key, solver=solver, **options))
     phase("verify")
     checks = verified(psi, needle, starts.insertion, space)
     # On the host from here: an eager JAX operation compiles, or reads, a program of its own

@@ -24,10 +24,10 @@ from .._tissue import determinant
 from ..scenario import Scenario
 from ._io import compiled, floats, frame, ready, save_result
 
-VERIFY_SOLVER = FixedStep(1024)
+VERIFY_SOLVER = FixedStep(1024, stacked=True)
 """The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
 of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
-the error)."""
+the error). Its state stacked: it re-simulates a few plans or starts at a time."""
 FIGURE_SOLVER = FixedStep(256)
 """The re-simulation the 3D figures draw: RK4, 256 steps a segment (it compiles in a
 fraction of the adaptive solver's time, and a figure cannot tell them apart)."""
