@@ -642,7 +642,7 @@ def least_squares_solver(name: str, tolerance: float = TOLERANCE) -> "optx.Abstr
     # the reduction the linear model predicts. Short of that, it stays, and the 3D aim's
     # solve converged linearly (its sum of squares 5-10x smaller an iteration). Lowered 8x
     # after a step that achieves half, its first start converges in 8 iterations, not 14,
-    # and the aims of tests/test_aim.py in 7-8, not 8-14 (docs/optimizer.md).
+    # and the seven 2D aims of tests/test_aim.py in 8 each, not 9-14 (docs/optimizer.md).
     solver = optx.LevenbergMarquardt(rtol=tolerance, atol=tolerance)
     return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=0.5, high_constant=8.0))
 

@@ -212,9 +212,10 @@ class FixedStep(eqx.Module):
         method: the fixed-step method (`RK4()`).
         stacked: carry the state as one array and take the model's `propagation_rate`,
             laid out for a few states at a time (as `propagate` does), not component by
-            component (the default, the fast layout for thousands). For a few dozen states,
-            as the command's optimiser has, its program is a third smaller, compiles 1 s
-            faster in 3D and runs as fast or faster (`docs/benchmarks.md`).
+            component (the default, the fast layout for thousands). For the command's
+            optimiser, 16 starts, the 3D aim's program is a third smaller, compiles about
+            1 s faster and runs as fast; at 64 starts the solve runs 1.4-1.6x slower
+            (`docs/benchmarks.md`).
     """
 
     steps: int = eqx.field(static=True, default=64)

@@ -50,12 +50,12 @@ from ._io import compiled, floats, frame, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
 OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
-"""The optimiser's rollouts: RK4, its stages in a loop (a program compiled more often than it
-runs), 64 steps a segment."""
+"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
+stages in a loop: the command compiles its solve more often than the solve runs."""
 STACKED_STARTS = 16
 """Up to this many starts the optimiser carries each state stacked (`FixedStep(stacked=True)`).
 For 16 starts of the 3D aim, its program is a third smaller: it compiles about 1 s faster,
-is read 0.15 s faster and runs as fast. For 64 starts its solve runs 1.6x slower
+is read 0.15 s faster and runs as fast. For 64 starts its solve runs 1.4-1.6x slower
 (`docs/benchmarks.md`)."""
 
 
@@ -71,8 +71,6 @@ def optimize_solver(starts: int) -> FixedStep:
     return dataclasses.replace(OPTIMIZE_SOLVER, stacked=starts <= STACKED_STARTS)
 
 
-"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
-stages in a loop: the command compiles its solve more often than the solve runs."""
 ENTRY_VALUES = ("entry.angle", "entry.direction", "entry.time", "entry.along")
 """The free values that move the entry (the candidates of mode `"plan"`)."""
 ROLL_VALUES = ("entry.roll", "insertion.rolls")
