@@ -26,6 +26,13 @@ def _module_name(path: Path) -> str:
 MODULES = sorted(_module_name(path) for path in PACKAGE.rglob("*.py") if path.stem != "__main__")
 
 
+def _fresh_python(code: str, timeout: float) -> str:
+    """What `code` prints in a new interpreter, which must exit cleanly."""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
 def test_import_changes_no_global_configuration():
     code = (
         "import jax, matplotlib; x64, backend = jax.config.jax_enable_x64, matplotlib.get_backend()\n"
@@ -33,9 +40,7 @@ def test_import_changes_no_global_configuration():
         "assert (jax.config.jax_enable_x64, matplotlib.get_backend()) == (x64, backend)\n"
         "print(x64)"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "False"
+    assert _fresh_python(code, timeout=300).strip() == "False"
 
 
 def _public(module):
@@ -275,9 +280,7 @@ def test_the_layer_check_catches_an_upward_import(tmp_path, monkeypatch):
 
 def test_importing_the_package_and_the_command_loads_no_jax():
     code = "import sys, needlejax, needlejax.cli; print(sorted(m for m in ('jax', 'numpy', 'equinox') if m in sys.modules))"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "[]"
+    assert _fresh_python(code, timeout=120).strip() == "[]"
 
 
 def test_the_solvers_libraries_load_where_first_used():
@@ -290,9 +293,7 @@ def test_the_solvers_libraries_load_where_first_used():
         "print(sorted(m for m in libraries if m in sys.modules))\n"
         "print(type(solver.for_mode('forward').adjoint).__name__, solver.for_mode('forward').for_mode('reverse').adjoint)"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.split("\n")[:2] == ["[]", "ForwardMode None"]
+    assert _fresh_python(code, timeout=300).split("\n")[:2] == ["[]", "ForwardMode None"]
 
 
 def test_the_package_reexports_the_api_and_a_version():
