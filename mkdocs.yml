@@ -22,6 +22,7 @@ nav:
   - The planner: planner.md
   - The optimiser: optimizer.md
   - Under uncertainty: uncertainty.md
+  - Extending needlejax: extending.md
   - Notebooks:
       - The model: notebooks/01_model_tour.ipynb
       - Planning in moving tissue: notebooks/02_planning_in_moving_tissue.ipynb

@@ -56,7 +56,7 @@ def verification_error() -> list[tuple[str, float]]:
         if not bool(run.plan.found):
             continue
         p, count = run.problem, int(run.plan.count)
-        controls = run.plan.controls_used()
+        controls = run.plan.controls_used(p.needle)
 
         def segment_ends(solver, p=p, controls=controls, count=count):
             path = nj.simulate_path(p.tissue, p.needle, controls, p.entry, p.entry_time, solver=solver)

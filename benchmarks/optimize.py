@@ -34,7 +34,7 @@ import jax.numpy as jnp  # noqa: E402
 import needlejax as nj  # noqa: E402
 from needlejax import runs, scenario  # noqa: E402
 from needlejax._optimize import FORWARD_MODE_MAX_PARAMETERS  # noqa: E402
-from needlejax._planning.workspaces import block_entry, random_workspace, scenario_data  # noqa: E402
+from needlejax._random_workspace.planar import block_entry, random_workspace, scenario_data  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PSI = nj.PeriodicStretch(0.2, 2.0)

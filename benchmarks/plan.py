@@ -36,9 +36,9 @@ from baselines import SerialNumpy, ompl_first_solution  # noqa: E402
 
 import needlejax as nj  # noqa: E402
 from needlejax import _geometry as g  # noqa: E402
-from needlejax._planning import problem as planning  # noqa: E402
+from needlejax import _planning as planning  # noqa: E402
 from needlejax._planning import rrt  # noqa: E402
-from needlejax._planning.workspaces import random_workspace  # noqa: E402
+from needlejax._random_workspace.planar import random_workspace  # noqa: E402
 from needlejax.scenario import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,8 +23,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import needlejax as nj  # noqa: E402
-from needlejax._planning import problem as planning  # noqa: E402
-from needlejax._planning.workspaces3d import workspace_of  # noqa: E402
+from needlejax import _planning as planning  # noqa: E402
+from needlejax._random_workspace.spatial import workspace_of  # noqa: E402
 from needlejax.scenario import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

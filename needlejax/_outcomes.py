@@ -5,7 +5,8 @@ Each is a plain function of the path (and of the workspace pieces it needs), so
 the entry, the needle's parameters, the segment durations and the map's parameters alike.
 Everything is measured in canonical space, where the target and the obstacles are fixed.
 Each works in the dimension of the path's positions (a planar or a 3D needle alike); the
-clearance takes planar polygons for a planar path and spheres and capsules for a 3D one. A
+clearance takes a workspace of the path's dimension (its `smooth_clearance`), or the
+obstacles themselves: planar polygons for a planar path, spheres and capsules for a 3D one. A
 point, bounds or obstacles of another dimension are refused at trace time, naming the
 argument.
 
@@ -18,8 +19,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._custom_types import Scalar, ScalarLike
-from ._geometry import Polygons, dot, smooth_signed_distance
-from ._geometry3d import SpatialObstacles, obstacle_distance
+from ._geometry import AbstractWorkspace, Polygons, SpatialObstacles, dot, obstacle_distance, smooth_signed_distance
 from ._results import TipPath
 from ._shapes import dimension, require_bounds, require_planar, require_point, require_spatial
 
@@ -63,7 +63,11 @@ def closest_approach(path: TipPath, center: Float[Array, " d"], *, sharpness: Sc
 
 
 def clearance_residuals(
-    path: TipPath, obstacles: Polygons | SpatialObstacles, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+    path: TipPath,
+    obstacles: AbstractWorkspace | Polygons | SpatialObstacles,
+    *,
+    margin: ScalarLike = 0.05,
+    sharpness: ScalarLike = 10.0,
 ) -> Float[Array, " m"]:
     """How far each saved point goes inside `margin` of the obstacles, as least-squares
     residuals: `max(0, margin - d)/√m` for `m` saved points, `d` the smooth signed distance
@@ -72,7 +76,8 @@ def clearance_residuals(
 
     Args:
         path: a rollout's `TipPath`.
-        obstacles: the obstacles (canonical): planar polygons for a planar path, spheres
+        obstacles: the obstacles (canonical): an `AbstractWorkspace` of the path's
+            dimension (its `smooth_clearance`), planar polygons for a planar path, or spheres
             and capsules (`SpatialObstacles`, exact distances) for a 3D one.
         margin: the clearance to keep, cm.
         sharpness: the soft minimum's sharpness over polygons, 1/cm.
@@ -87,7 +92,11 @@ def clearance_residuals(
 
 
 def _clearance_residuals(function, path, obstacles, margin, sharpness):
-    if isinstance(obstacles, SpatialObstacles):  # exact distances to spheres and capsules
+    if isinstance(obstacles, AbstractWorkspace):  # any kind: its own smooth distance
+        size = obstacles.dimension
+        require_point(function, "path.position", path.position[0], size, f"the workspace's points are {size}D")
+        distance = jax.vmap(lambda p: obstacles.smooth_clearance(p, sharpness))(path.position)
+    elif isinstance(obstacles, SpatialObstacles):  # exact distances to spheres and capsules
         require_spatial(function, "path.position", path.position, "its obstacles are spheres and capsules")
         distance = obstacle_distance(path.position, obstacles)
     else:
@@ -98,7 +107,11 @@ def _clearance_residuals(function, path, obstacles, margin, sharpness):
 
 
 def clearance_penalty(
-    path: TipPath, obstacles: Polygons | SpatialObstacles, *, margin: ScalarLike = 0.05, sharpness: ScalarLike = 10.0
+    path: TipPath,
+    obstacles: AbstractWorkspace | Polygons | SpatialObstacles,
+    *,
+    margin: ScalarLike = 0.05,
+    sharpness: ScalarLike = 10.0,
 ) -> Scalar:
     """How far the path goes inside `margin` of the obstacles: the mean over the saved points
     of `max(0, margin - d)²`, with `d` the smooth signed distance to the obstacles
@@ -107,7 +120,8 @@ def clearance_penalty(
 
     Args:
         path: a rollout's `TipPath`.
-        obstacles: the obstacles (canonical): planar polygons for a planar path, spheres
+        obstacles: the obstacles (canonical): an `AbstractWorkspace` of the path's
+            dimension (its `smooth_clearance`), planar polygons for a planar path, or spheres
             and capsules (`SpatialObstacles`, exact distances) for a 3D one.
         margin: the clearance to keep, cm.
         sharpness: the soft minimum's sharpness over polygons, 1/cm.

@@ -22,8 +22,7 @@ from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
 from ._optimize import Freedom, Insertion, descend, named_optimizer, resolve_mode
-from ._success import SuccessEstimate, p_success, polyline_schedule
-from ._surrogate import smooth_p_success
+from ._success import SuccessEstimate, p_success, polyline_schedule, smooth_p_success
 from ._uncertainty import Noise
 
 ROBUST_SAMPLES = 500

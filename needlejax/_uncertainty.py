@@ -20,9 +20,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._custom_types import ScalarLike, State, TissueMap
-from ._errors import InputError, concrete, finite
+from ._errors import InputError, finite
 from ._needle.base import AbstractNeedle
-from ._optimize import _free_duration, _tangent_basis, _unit
 
 WILSON_Z = 1.959963984540054
 """The standard normal's 97.5 % quantile: a 95 % interval."""
@@ -185,62 +184,30 @@ def perturb(
         noise: the standard deviations.
         draws: one sample's standard normals (`draw_noise`, one row).
         psi: the tissue map; a named `tissue_sd` field must be one of its numeric fields.
-        needle: the needle (its `curvature` is perturbed).
-        controls: the control sequence (planar or spatial).
-        entry: the canonical entry state (planar `(x, y, θ)` or 3D `(p, t, b)`).
+        needle: the needle: it perturbs itself, its controls and its entry
+            (`AbstractNeedle.perturb`).
+        controls: the needle's control sequence.
+        entry: the needle's canonical entry state.
         entry_time: s.
 
     Returns:
         `(psi, needle, controls, entry, entry_time)` of the sample.
 
     Raises:
-        InputError: for an entry that is neither planar nor 3D, a `tissue_sd` name the map
-            has no numeric field of, more inserting
-            segments than draws, or a noise of the other dimension (`angle_sd` in 3D,
-            `direction_sd` or `roll_sd` in 2D, given as a concrete value other than 0).
+        InputError: for an entry of another shape than the needle's, a `tissue_sd` name
+            the map has no numeric field of, more inserting segments than draws, or a noise
+            the needle cannot take (`angle_sd` in 3D, `direction_sd` or `roll_sd` in 2D,
+            given as a concrete value other than 0).
     """
-    if jnp.shape(entry) not in ((3,), (9,)):
-        raise InputError(
-            "perturb: entry", "a planar (x, y, θ) or 3D (p, t, b) entry state", f"shape {jnp.shape(entry)}"
-        )
-    planar = jnp.shape(entry) == (3,)
-    for name, wrong in (("angle_sd", not planar), ("direction_sd", planar), ("roll_sd", planar)):
-        value = concrete(getattr(noise, name))
-        if wrong and value is not None and value != 0:
-            kind = "a 3D" if name != "angle_sd" else "a planar"
-            raise InputError(f"Noise.{name}", f"0 for this entry ({name} perturbs {kind} insertion)", value)
     for name in noise.tissue_sd:
         field = getattr(psi, name, None)
         if field is None or not isinstance(field, jax.Array | float | int) or isinstance(field, bool):
             raise InputError(f"Noise.tissue_sd.{name}", f"a numeric field of the map {type(psi).__name__}", name)
-    needle = eqx.tree_at(lambda n: n.curvature, needle, needle.curvature * (1 + noise.curvature_sd * draws.curvature))
+    entry = needle.check_state(entry, "perturb")
+    needle, controls, entry = needle.perturb(noise, draws, controls, entry)
     for name, sd in noise.tissue_sd.items():
         psi = eqx.tree_at(
             lambda m, name=name: getattr(m, name), psi, getattr(psi, name) * (1 + sd * draws.tissue[name])
-        )
-    size = 2 if planar else 3
-    position = entry[:size] + noise.entry_sd * draws.entry
-    if planar:
-        entry = jnp.concatenate([position, entry[2:] + noise.angle_sd * draws.angle])
-    else:
-        direction, bevel = entry[3:6], entry[6:9]
-        e1, e2 = _tangent_basis(direction, bevel)  # the basis `entry.direction`'s cone uses
-        turned = _unit(direction + noise.direction_sd * (draws.direction[0] * e1 + draws.direction[1] * e2))
-        # Without noise the direction as given, not renormalised (1 ulp away).
-        entry = jnp.concatenate([position, jnp.where(noise.direction_sd > 0, turned, direction), bevel])
-    inserting = _free_duration(controls)  # the segments that insert (not pauses, not padding)
-    index = jnp.cumsum(inserting) - 1  # each one's place among them
-    count = draws.duration.shape[-1]
-    known = concrete(jnp.sum(inserting))
-    if known is not None and known > count:
-        raise InputError("perturb: draws", f"draws for every inserting segment ({int(known)})", f"{count}")
-    picked = jnp.clip(index, 0, count - 1)
-    factor = jnp.maximum(0.0, 1 + noise.duration_sd * draws.duration[picked])
-    controls = controls._replace(duration=jnp.where(inserting, controls.duration * factor, controls.duration))
-    if hasattr(controls, "roll"):
-        rolled = inserting & (controls.roll != 0)
-        controls = controls._replace(
-            roll=jnp.where(rolled, controls.roll + noise.roll_sd * draws.roll[picked], controls.roll)
         )
     return psi, needle, controls, entry, jnp.asarray(entry_time) + noise.time_sd * draws.time
 

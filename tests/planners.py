@@ -14,8 +14,8 @@ from shapely.geometry import LineString, Point, Polygon
 
 import needlejax as nj
 from needlejax import _geometry as g
-from needlejax._planning import problem as planning
-from needlejax._planning.workspaces import random_workspace
+from needlejax import _planning as planning
+from needlejax._random_workspace.planar import random_workspace
 from needlejax.scenario import load
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -12,7 +12,7 @@ import numpy as np
 from planners import grow_reference, side_duties
 
 import needlejax as nj
-from needlejax._planning import problem as planning
+from needlejax import _planning as planning
 
 PSI3 = nj.Breathing(amplitude=1.5, omega=np.pi / 2, width=10.0)
 """A 4 s breath, 1.5 cm at its peak: the lung-like tissue."""

@@ -10,7 +10,9 @@ import pytest
 from command import ROOT
 
 import needlejax as nj
-from needlejax import _optimize, _rollout, runs, scenario
+from needlejax import runs, scenario
+from needlejax._optimize import multistart as _optimize
+from needlejax._rollout import rollout as _rollout
 
 NEEDLE = nj.Needle(curvature=0.0468, speed=10.0)
 CONTROLS = nj.controls([(1, 1.0), (-1, 1.0)])
@@ -112,10 +114,10 @@ def test_the_command_plans_a_shipped_scenario_at_one_capacity():
 def test_the_command_grows_a_tree_without_compiling_again(monkeypatch):
     """A budget too large for one array grows as `plan` grows it, each capacity compiled
     once: a second run traces nothing, and the tree is the library's."""
-    from needlejax._planning import problem
+    from needlejax._planning import config
     from needlejax.runs import _plan
 
-    monkeypatch.setattr(problem, "INITIAL_CAPACITY", 256)
+    monkeypatch.setattr(config, "INITIAL_CAPACITY", 256)
     monkeypatch.setattr(_plan, "FULL_CAPACITY", 0)
     path = ROOT / "scenarios" / "plan_single_obstacle.toml"
     runs.plan_scenario(scenario.load(path))

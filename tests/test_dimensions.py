@@ -11,7 +11,7 @@ import pytest
 
 import needlejax as nj
 from needlejax import _geometry as g
-from needlejax._planning import problem as planning
+from needlejax import _planning as planning
 
 STEPS = 64
 LENGTH = 5.0

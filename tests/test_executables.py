@@ -15,7 +15,7 @@ from command import CACHE, ROOT, run_subprocess
 import needlejax as nj
 from needlejax import _executables, cli
 from needlejax._compiled import compiled, forget_compiled
-from needlejax._rollout import _endpoint
+from needlejax._rollout.rollout import _endpoint
 
 TIMES = ("compile_seconds", "seconds")
 

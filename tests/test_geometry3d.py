@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from needlejax import _geometry3d as g3
+from needlejax import _geometry as g3
 from needlejax._errors import InputError
 
 

@@ -15,7 +15,7 @@ import shapely
 
 import needlejax as nj
 from needlejax import runs, scenario
-from needlejax._planning.workspaces import block_entry, random_workspace, scenario_data
+from needlejax._random_workspace.planar import block_entry, random_workspace, scenario_data
 
 ROOT = Path(__file__).resolve().parent.parent
 OBSTACLES = nj.workspace([0, 0, 1, 1], [[[6.0, 3.0], [9.0, 3.0], [9.0, 6.0], [6.0, 6.0]]], [[0, 0], [1, 0], [1, 1]])

@@ -199,12 +199,19 @@ def test_the_planar_and_spatial_models_share_their_names():
 LAYERS = {"library": 0, "scenario": 1, "plotting": 1, "runs": 2, "cli": 3}
 
 
-def _family(module: str) -> str:
+def _layer(module: str) -> str:
     """`needlejax.runs._plan` -> `runs`; `__main__` is the command line's; every other
     top-level module is the library."""
     part = module.split(".")[1] if "." in module else "library"
     part = "cli" if part == "__main__" else part
     return part if part in LAYERS else "library"
+
+
+def _family(module: str) -> str:
+    """The unit that owns its private names: a top-level module or a subpackage
+    (`needlejax._planning.rrt` -> `needlejax._planning`, `needlejax._tissue` itself); the
+    package's own `__init__` is a family of its own."""
+    return ".".join(module.split(".")[:2])
 
 
 def _imports(path: Path):
@@ -226,20 +233,34 @@ def _imports(path: Path):
 
 def test_the_layers_import_downwards_only_and_by_public_names():
     """library <- scenario, plotting <- runs <- command line, as `docs/architecture.md` draws
-    it. Across families a module imports public names only, and an upper family (scenario,
-    plotting, runs) only through its package."""
+    it. Across families (each top-level module and each subpackage, `_family`) a module
+    imports public names only, and an upper layer (scenario, plotting, runs) only through its
+    package."""
     problems = []
     for path in PACKAGE.rglob("*.py"):
         module = _module_name(path)
         for target, names, _ in _imports(path):
-            here, there = _family(module), _family(target)
+            here, there = _layer(module), _layer(target)
             if LAYERS[there] > LAYERS[here] or (here != there and LAYERS[there] == LAYERS[here]):
                 problems.append(f"{module} imports {target} (a layer above or beside it)")
-            if here != there:
+            if _family(module) != _family(target):
                 problems += [f"{module} imports the private name {target}.{n}" for n in names if n.startswith("_")]
-                if there != "library" and target != f"needlejax.{there}":
-                    problems.append(f"{module} imports {target}: import from needlejax.{there}")
+            if here != there and there != "library" and target != f"needlejax.{there}":
+                problems.append(f"{module} imports {target}: import from needlejax.{there}")
     assert problems == []
+
+
+def test_the_family_check_catches_a_private_name_across_library_families(tmp_path, monkeypatch):
+    fake = tmp_path / "needlejax"
+    (fake / "_planning").mkdir(parents=True)
+    (fake / "_planning" / "__init__.py").write_text("")
+    (fake / "_planning" / "rrt.py").write_text("from .problem import _private\nfrom .._rollout import _checked\n")
+    (fake / "_planning" / "problem.py").write_text("_private = 1\n")
+    (fake / "_rollout.py").write_text("_checked = 1\n")
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", fake)
+    with pytest.raises(AssertionError, match="imports the private name needlejax._rollout._checked") as caught:
+        test_the_layers_import_downwards_only_and_by_public_names()
+    assert "problem._private" not in str(caught.value)  # the same family: allowed
 
 
 def test_no_import_cycle_even_through_function_local_imports():

@@ -10,7 +10,7 @@ from maps import Planar
 from planners3d import Problem3, reference_tree3, rolls_of
 
 import needlejax as nj
-from needlejax._planning import problem as planning
+from needlejax import _planning as planning
 
 LUNG = {
     "bounds": [-10.0, -6.0, -6.0, 8.0, 6.0, 8.0],
@@ -60,20 +60,20 @@ def test_the_3d_tree_matches_a_python_reference(changes):
     count = int(tree.count)
     assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
-    np.testing.assert_allclose(np.asarray(tree.bevel[:count]), [node["side"] for node in nodes], atol=1e-15)
+    np.testing.assert_allclose(np.asarray(tree.side[:count]), [node["side"] for node in nodes], atol=1e-15)
     np.testing.assert_allclose(np.asarray(tree.pause[:count]), [node["pause"] for node in nodes], atol=1e-15)
     np.testing.assert_array_equal(np.asarray(tree.duty[:count]), [node["duty"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.expanded[:count]), [node["expanded"] for node in nodes])
     np.testing.assert_allclose(np.asarray(tree.canonical[:count]), [n["q"] for n in nodes], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(tree.time[:count]), [node["t"] for node in nodes], rtol=1e-14)
-    assert count > 20 and len(set(np.round(np.asarray(tree.bevel[1:count]), 6))) == problem.config.rolls
+    assert count > 20 and len(set(np.round(np.asarray(tree.side[1:count]), 6))) == problem.config.rolls
     if changes.get("rotation_time"):
         assert np.any(np.asarray(tree.pause[:count]) > 0)
         root_children = np.asarray(tree.parent[:count]) == 0
-        rolled = root_children & (np.asarray(tree.bevel[:count]) != 0)
+        rolled = root_children & (np.asarray(tree.side[:count]) != 0)
         np.testing.assert_allclose(  # the root's children roll and pay too
-            np.asarray(tree.pause[:count])[rolled], 0.5 * np.abs(np.asarray(tree.bevel[:count])[rolled]) / np.pi
+            np.asarray(tree.pause[:count])[rolled], 0.5 * np.abs(np.asarray(tree.side[:count])[rolled]) / np.pi
         )
 
 
@@ -111,7 +111,7 @@ def _planar_pair(steps):
 def _planar_sides(tree3, count):
     """Each 3D node's planar bevel: the entry's bevel is +1, a roll of π flips it."""
     side = np.zeros(count)
-    parent, roll = np.asarray(tree3.parent[:count]), np.asarray(tree3.bevel[:count])
+    parent, roll = np.asarray(tree3.parent[:count]), np.asarray(tree3.side[:count])
     bevel = np.ones(count)  # the frame's bevel at each node
     for i in range(1, count):
         bevel[i] = bevel[parent[i]] * (-1.0 if abs(roll[i]) > 1 else 1.0)
@@ -130,7 +130,7 @@ def test_a_planar_3d_problem_grows_the_2d_tree(steps, tolerance):
     assert int(tree2.drawn) == int(tree3.drawn) and int(tree2.stop) == int(tree3.stop)
     # Children come in pairs, each pair one expansion: 2D orders them +1, −1; 3D keep, flip.
     # `order[i]`: the 3D node that is the 2D planner's node i.
-    sides3, sides2 = _planar_sides(tree3, count), np.asarray(tree2.bevel[:count])
+    sides3, sides2 = _planar_sides(tree3, count), np.asarray(tree2.side[:count])
     parent2, parent3 = np.asarray(tree2.parent[:count]), np.asarray(tree3.parent[:count])
     starts = np.flatnonzero(np.diff(parent3) != 0) + 1  # each expansion's children are a block
     np.testing.assert_array_equal(starts, np.flatnonzero(np.diff(parent2) != 0) + 1)
@@ -173,6 +173,10 @@ def test_vmap_over_seeds_and_entry_times_equals_one_by_one():
         np.testing.assert_array_equal(np.asarray(many.tree.parent[i, :count]), np.asarray(one.tree.parent[:count]))
         np.testing.assert_allclose(np.asarray(many.tree.canonical[i, :count]), np.asarray(one.tree.canonical[:count]))
         assert bool(many.found[i]) == bool(one.found)
+        # The plan's rows as floats, rolls and all (rad, not cast to an integer), one list a problem.
+        rows = np.asarray(one.controls)[: int(one.count)]
+        assert one.segments() == [(float(side), float(duration)) for side, duration in rows]
+        np.testing.assert_allclose(many.segments()[i], one.segments(), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -181,7 +185,7 @@ def test_capacity_grows_in_3d_and_continues_to_the_same_tree(monkeypatch):
     and ends with the tree a planner of fixed, full capacity grows, node for node."""
     problem = _lung(rolls=4, segment_times=[2.0, 4.0], rotation_time=0.5, batch=4, iterations=48)
     fixed = problem.plan()  # 4 rolls × 2 times × 48 + 1 rows: never grows (the vmap test's planner)
-    monkeypatch.setattr(planning, "INITIAL_CAPACITY", 128)
+    monkeypatch.setattr(planning.config, "INITIAL_CAPACITY", 128)
     grown = problem.plan()
     assert grown.tree.time.shape[0] == fixed.tree.time.shape[0] and int(grown.tree.count) > 128
     for name, a, b in zip(grown.tree._fields, grown.tree, fixed.tree):

@@ -219,6 +219,6 @@ def test_the_planar_pause_is_paid_where_the_bevel_changes():
     for seed in (7, 8):
         tree = from_random(seed, goal="along", rotation_time=2.0).tree()
         count = int(tree.count)
-        bevel, parent = np.asarray(tree.bevel)[:count], np.asarray(tree.parent)[:count]
+        bevel, parent = np.asarray(tree.side)[:count], np.asarray(tree.parent)[:count]
         changed = (bevel[parent[1:]] != 0) & (bevel[1:] != bevel[parent[1:]])
         np.testing.assert_array_equal(np.asarray(tree.pause)[1:count], np.where(changed, 2.0, 0.0))

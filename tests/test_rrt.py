@@ -19,7 +19,7 @@ from shapely.geometry import LineString, Point, Polygon
 from thesis import CHAPTER_4
 
 import needlejax as nj
-from needlejax._planning import problem as planning
+from needlejax import _planning as planning
 from needlejax._planning import rrt
 
 
@@ -53,7 +53,7 @@ def test_tree_matches_python_reference(name, changes):
     count = int(tree.count)
     assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
-    np.testing.assert_array_equal(np.asarray(tree.bevel[:count]), [node["bevel"] for node in nodes])
+    np.testing.assert_array_equal(np.asarray(tree.side[:count]), [node["bevel"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.pause[:count]), [node["pause"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.duty[:count]), [node["duty"] for node in nodes])
     np.testing.assert_array_equal(np.asarray(tree.goal[:count]), [node["goal"] for node in nodes])
@@ -188,6 +188,8 @@ def test_vmap_over_problems_equals_one_by_one(lockstep, monkeypatch):
             else:
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
         np.testing.assert_allclose(np.asarray(single.controls), np.asarray(batched.controls[i]), rtol=1e-12)
+        np.testing.assert_allclose(batched.segments()[i], single.segments(), rtol=1e-12)  # one list a problem
+    assert len(batched.segments()) == len(problems)
     assert len({int(c) for c in batched.tree.count}) > 1  # the problems really differ
     assert asked  # the planner's batching rule chose the way
 
@@ -269,6 +271,29 @@ class DriftingNeedle(nj.AbstractNeedle):
     def position(self, q):
         return q[:2]
 
+    # The planar needle's control set: its two bevels, run as `nj.Controls`.
+    def sides(self, rolls):
+        return np.array([1.0, -1.0])
+
+    def side_control(self, side, duration, duty=None):
+        return nj.Controls(side, duration, duty)
+
+    def continues(self, previous, side):
+        return side == previous
+
+    def plan_controls(self, side, duration, pause, duty=None):
+        return nj.Controls(jnp.where(pause, 0.0, side), duration, duty)
+
+
+def test_a_motion_model_that_does_not_say_how_it_is_sampled_is_refused_by_name():
+    needle = DriftingNeedle(speed=1.0, drift=0.004)
+    space = nj.workspace([-5, -5, 40, 40], [], nj.rectangle([20, 20], [2, 2]))
+    with pytest.raises(NotImplementedError, match="DriftingNeedle does not say how a sampled needle differs"):
+        nj.p_success(
+            nj.Identity(), needle, nj.controls([(1, 6.0)]), jnp.array([0.0, 0.0, 1.0, 0.02]), 0.0, space,
+            nj.Noise(angle_sd=0.1), samples=10,
+        )  # fmt: skip
+
 
 @pytest.mark.slow
 def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner():
@@ -290,7 +315,7 @@ def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner()
     np.testing.assert_allclose(kappa, 0.02 + 0.004 * np.asarray(plan.tree.time[: int(plan.tree.count)]))
     # Its plan, re-simulated accurately, is clear of the obstacle and ends in the target.
     path = jax.jit(lambda c: nj.simulate_path(nj.Identity(), needle, c, entry, solver=nj.Adaptive(saves=40)))(
-        plan.controls_used()
+        plan.controls_used(needle)
     )
     line = LineString(np.asarray(path.position))
     assert all(line.distance(Polygon(o)) > 0 for o in single.obstacles)

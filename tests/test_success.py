@@ -13,7 +13,8 @@ import pytest
 from command import run, run_subprocess
 
 import needlejax as nj
-from needlejax import _success, runs, scenario
+from needlejax import runs, scenario
+from needlejax._success import estimate as _success
 
 ROOT = Path(__file__).resolve().parent.parent
 SUCCESS, OBSTACLE, BOUNDS, SINGULAR, MISSED = range(5)

@@ -1,5 +1,5 @@
-"""The planar needle's control type, apart from its model: `AbstractNeedle`'s planner
-defaults build it too (`base.py`), and `planar.py` builds on `base.py`."""
+"""The planar needle's control type, and what every bevel-tip control sequence answers: its
+duty cycles, the curvature factor of a duty, the segments that insert."""
 
 from typing import Any, NamedTuple
 
@@ -49,3 +49,16 @@ def curvature_scale(control: Any) -> Any:
         The factor (an array, or the float 1.0).
     """
     return 1.0 if control.duty is None else 1.0 - control.duty
+
+
+def inserting_segments(controls: Any) -> Any:
+    """The segments that insert the needle for some time: not pauses (which keep the
+    rotation time they need), not padding (zero durations).
+
+    Args:
+        controls: controls with an `inserting` property and a `duration` field.
+
+    Returns:
+        One flag per segment.
+    """
+    return controls.inserting & (controls.duration > 0)

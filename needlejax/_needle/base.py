@@ -1,9 +1,9 @@
 """What every needle model is: an `AbstractNeedle`, whose fields are the needle's parameters
 and whose methods say how its canonical state moves under a segment's control.
 
-The rollouts and the planner see nothing else, so a new model (the planar needle of
-`planar.py`, the spatial one of `spatial.py`, a needle whose curvature drifts) needs no
-edit inside them.
+The rollouts, the planner and the judge of sampled needles see nothing else, so a new model
+(the planar needle of `planar.py`, the spatial one of `spatial.py`, a needle whose curvature
+drifts) needs no edit inside them (`docs/extending.md`).
 """
 
 import abc
@@ -16,17 +16,22 @@ import numpy as np
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, finite
 from .._tissue import determinant
-from ._controls import Controls
 
 
 class AbstractNeedle(eqx.Module):
     """A motion model: the needle's parameters (fields) and how its canonical state moves.
 
-    Subclasses implement `rate`, `to_real` and `position`; `trajectory` is needed only by
-    `simulate`. The rollouts (`simulate_endpoint`, `simulate_path`, `propagate`) and the
-    planner use nothing else, so a new model needs no edit inside them.
+    Subclasses give `speed` and implement the motion (`rate`, `to_real`, `position`) and the
+    planner's control set (`sides`, `side_control`, `continues`, `plan_controls`); how a
+    sampled needle differs (`perturb`) is needed only by `p_success`, `trajectory` only by
+    `simulate`. The
+    rollouts (`simulate_endpoint`, `simulate_path`, `propagate`), the planner and
+    `p_success` use nothing else, and no method knows a dimension.
     """
 
+    speed: eqx.AbstractVar[Any]
+    """`v`, cm/s: the insertion speed relative to the tissue, in real space (what fixes a
+    sampled needle's steps, `polyline_schedule`)."""
     state_size: ClassVar[int | None] = None
     """The length of the canonical state, when the model fixes it (the rollouts then check
     an entry's shape)."""
@@ -167,33 +172,29 @@ class AbstractNeedle(eqx.Module):
         return jnp.zeros(())
 
     # The planner's control set (OMPL's control space): the sides an expansion's children
-    # take, the control of a side, and how a plan's rows become controls again. The
-    # defaults are the planar needle's (`Controls(bevel, duration)`, bevels ±1); the 3D
-    # needle rolls its bevel instead.
+    # take, the control of a side, and how a plan's rows become controls again; and how a
+    # sampled needle differs from the nominal one (`p_success`). Each model answers them.
 
+    @abc.abstractmethod
     def sides(self, rolls: int | None) -> np.ndarray:
-        """The sides of the children every expansion rolls out, in the planner's order: by
-        default the bevels `+1, −1` (the thesis's children); the 3D needle's rolls
-        `2πk/rolls`.
+        """The sides of the children every expansion rolls out, in the planner's order (the
+        planar needle's bevels `+1, −1`, the thesis's children; the 3D needle's rolls
+        `2πk/rolls`).
 
         Args:
-            rolls: `PlannerConfig.rolls`, or `None` for the model's default (here 2, the
-                only value a two-sided needle takes).
+            rolls: `PlannerConfig.rolls`, or `None` for the model's default.
 
         Returns:
             One float per side (static: a NumPy array).
 
         Raises:
-            InputError: for `rolls` other than `None` or 2.
+            InputError: for a `rolls` the model cannot take.
         """
-        if rolls not in (None, 2):
-            raise InputError("PlannerConfig.rolls", f"2 or None for the {type(self).__name__} (bevels ±1)", rolls)
-        return np.array([1.0, -1.0])
 
+    @abc.abstractmethod
     def side_control(self, side: Any, duration: Any, duty: Any = None) -> Any:
         """The control that inserts for `duration` s on `side`, with no spin: a planner's
         child; with `duration = 0`, the control before a child, for its `rotation_pause`.
-        By default `Controls(bevel=side, duration, duty)`.
 
         Args:
             side: a value of `sides` (arrays broadcast).
@@ -203,11 +204,11 @@ class AbstractNeedle(eqx.Module):
         Returns:
             The model's control.
         """
-        return Controls(side, duration, duty)
 
+    @abc.abstractmethod
     def continues(self, previous: Any, side: Any) -> Any:
         """Whether a segment on `side` after a run on `previous` only lengthens that run, so
-        a plan merges them into one row: by default the same bevel (3D: no roll).
+        a plan merges them into one row (planar: the same bevel; 3D: no roll).
 
         Args:
             previous: the side of the run before.
@@ -216,22 +217,44 @@ class AbstractNeedle(eqx.Module):
         Returns:
             A boolean (array).
         """
-        return side == previous
 
+    @abc.abstractmethod
     def plan_controls(self, side: Any, duration: Any, pause: Any, duty: Any = None) -> Any:
-        """A plan's rows as the model's controls, ready to roll out: by default
-        `Controls(bevel, duration, duty)` with bevel 0 (a pause) on the pause rows.
+        """A plan's rows as the model's controls, ready to roll out.
 
         Args:
             side: per row.
             duration: s, per row.
-            pause: booleans, per row: the rows that are bevel-rotation pauses.
+            pause: booleans, per row: the rows that are bevel-rotation pauses (the needle
+                not inserted).
             duty: per row, or `None` (no duty cycling).
 
         Returns:
             The model's controls.
         """
-        return Controls(jnp.where(pause, 0.0, side), duration, duty)
+
+    def perturb(self, noise: Any, draws: Any, controls: Any, entry: State) -> tuple["AbstractNeedle", Any, State]:
+        """One sampled needle: this needle, its controls and its entry moved by `noise` times
+        one sample's `draws` (`docs/uncertainty.md`); with every standard deviation 0,
+        exactly the nominal ones. The map's noise and the entry time's are not the needle's
+        (`needlejax.perturb` adds them).
+
+        Args:
+            noise: the standard deviations (`Noise`).
+            draws: one sample's standard normals (`Draws`, no leading axis).
+            controls: the control sequence.
+            entry: the canonical entry state.
+
+        Returns:
+            `(needle, controls, entry)` of the sample.
+
+        Raises:
+            InputError: for a noise this model cannot take (given as a concrete value other
+                than 0), or more inserting segments than draws.
+            NotImplementedError: for a model that does not say (the default): it rolls out
+                and plans, but is not sampled.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not say how a sampled needle differs: implement perturb")
 
     def trajectory(self, psi: TissueMap, path: Any) -> Any:
         """Everything derived from a saved rollout (`simulate`'s result).
@@ -244,22 +267,6 @@ class AbstractNeedle(eqx.Module):
             The model's trajectory type.
         """
         raise NotImplementedError(f"{type(self).__name__} does not describe trajectories; use simulate_path")
-
-
-def check_needle(needle: AbstractNeedle) -> None:
-    """Refuse a needle whose concrete parameters cannot be: a curvature that is not finite, a
-    speed that is not positive, a negative rotation time (traced values pass).
-
-    Args:
-        needle: a needle with `curvature`, `speed` and `rotation_time` fields.
-
-    Raises:
-        InputError: naming the field.
-    """
-    name = type(needle).__name__
-    finite(f"{name}.curvature", needle.curvature)
-    finite(f"{name}.speed", needle.speed, positive=True)
-    finite(f"{name}.rotation_time", needle.rotation_time, nonnegative=True)
 
 
 def check_duty(duty: Any, where: str) -> None:

@@ -25,9 +25,10 @@ from .._errors import InputError, concrete
 from .._materialize import materialized
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
+from ._bevel_tip import check_needle, perturbed_durations, refuse_noise, with_curvature_noise
 from ._body import _length, _piece_starts
 from ._controls import Controls, curvature_scale
-from .base import AbstractNeedle, check_durations, check_duty, check_needle
+from .base import AbstractNeedle, check_durations, check_duty
 
 
 def controls(segments: Sequence[tuple[float, float] | tuple[float, float, float]]) -> Controls:
@@ -140,6 +141,49 @@ class Needle(AbstractNeedle):
             The pause, s.
         """
         return jnp.where((previous.bevel != 0) & (control.bevel != previous.bevel), self.rotation_time, 0.0)
+
+    def sides(self, rolls: int | None) -> np.ndarray:
+        """The bevels `+1, −1`: the thesis's two children.
+
+        Args:
+            rolls: `PlannerConfig.rolls`: `None` or 2, the only value a two-sided needle takes.
+
+        Returns:
+            `[1.0, -1.0]`.
+
+        Raises:
+            InputError: for another `rolls`.
+        """
+        if rolls not in (None, 2):
+            raise InputError("PlannerConfig.rolls", f"2 or None for the {type(self).__name__} (bevels ±1)", rolls)
+        return np.array([1.0, -1.0])
+
+    def side_control(self, side: Any, duration: Any, duty: Any = None) -> Controls:
+        return Controls(side, duration, duty)
+
+    def continues(self, previous: Any, side: Any) -> Any:
+        return side == previous  # the same bevel
+
+    def plan_controls(self, side: Any, duration: Any, pause: Any, duty: Any = None) -> Controls:
+        return Controls(jnp.where(pause, 0.0, side), duration, duty)  # bevel 0: a pause
+
+    def perturb(self, noise: Any, draws: Any, controls: Any, entry: Any) -> tuple["Needle", Controls, Any]:
+        """The curvature, the entry point and angle `θ ← θ + angle_sd·z`, and each inserting
+        segment's duration, perturbed (`AbstractNeedle.perturb`).
+
+        Args:
+            noise: the standard deviations (`Noise`; `direction_sd` and `roll_sd` are 3D's).
+            draws: one sample's standard normals.
+            controls: the `Controls`.
+            entry: `(x_c, y_c, θ_c)`.
+
+        Returns:
+            `(needle, controls, entry)` of the sample.
+        """
+        refuse_noise(noise, ("direction_sd", "roll_sd"), "a 3D insertion")
+        entry = jnp.concatenate([entry[:2] + noise.entry_sd * draws.entry, entry[2:] + noise.angle_sd * draws.angle])
+        controls, _, _ = perturbed_durations(noise, draws, controls)
+        return with_curvature_noise(self, noise, draws), controls, entry
 
     def position(self, q: Configuration) -> Point:
         return q[:2]

@@ -25,10 +25,26 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, finite
 from .._results import Endpoint, TipPath
-from .._tissue import components, jacobian_columns
+from .._tissue import components
+from ._bevel_tip import check_needle, perturbed_durations, refuse_noise, with_curvature_noise
 from ._body import _length, _piece_starts
 from ._controls import curvature_scale
-from .base import AbstractNeedle, check_durations, check_duty, check_needle
+from ._frame import (
+    _add,
+    _columns,
+    _cross,
+    _dot,
+    _frame,
+    _inverse,
+    _jet,
+    _perpendicular,
+    _scale,
+    _state,
+    _sub,
+    tangent_basis,
+    unit_vector,
+)
+from .base import AbstractNeedle, check_durations, check_duty
 
 
 class Controls(NamedTuple):
@@ -101,89 +117,6 @@ def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> 
 # Vectors are tuples of three scalars and matrices tuples of columns: under vmap every
 # operation is element-wise on the batch, which XLA fuses like a hand-written kernel
 # (slices and stacks of (N, 3) arrays run ~2x slower, benchmarks/rollout.py).
-
-
-def _columns(psi, p, t):
-    """`J`'s columns as 3-vectors of scalars, `p` an array or its coordinates."""
-    return tuple(components(column) for column in jacobian_columns(psi, p, t))
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a, b):
-    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
-
-
-def _scale(k, a):
-    return k * a[0], k * a[1], k * a[2]
-
-
-def _add(a, b):
-    return a[0] + b[0], a[1] + b[1], a[2] + b[2]
-
-
-def _sub(a, b):
-    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
-
-
-def _apply(columns, v):
-    """`J @ v` for `J` given by its columns."""
-    return _add(_add(_scale(v[0], columns[0]), _scale(v[1], columns[1])), _scale(v[2], columns[2]))
-
-
-def _inverse(columns):
-    """`J⁻¹` as a function, by the cofactor rows (`c1×c2, c2×c0, c0×c1`)/det, and `det J`."""
-    c0, c1, c2 = columns
-    r0, r1, r2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)
-    det = _dot(c0, r0)
-    return (lambda x: _scale(1 / det, (_dot(r0, x), _dot(r1, x), _dot(r2, x)))), det
-
-
-def _perpendicular(u, a):
-    """`P⊥(u) a = a − (u·a) u` for a unit `u`."""
-    return _sub(a, _scale(_dot(u, a), u))
-
-
-def _frame(columns, tangent, bevel):
-    """`(|J t_c|, t_r, |P⊥(t_r) J b_c|, n_r)`."""
-    jt = _apply(columns, tangent)
-    length = jnp.sqrt(_dot(jt, jt))
-    t_r = _scale(1 / length, jt)
-    jb = _perpendicular(t_r, _apply(columns, bevel))
-    width = jnp.sqrt(_dot(jb, jb))
-    return length, t_r, width, _scale(1 / width, jb)
-
-
-def _jet(psi, p, t, t_c, b_c):
-    """`J`'s columns and `D²psi[t_c, t_c]`, `D²psi[t_c, b_c]`, as `_columns` and the rate's
-    `second` give them, from one nested forward derivative vmapped over the five directions:
-    the map's value is computed once. Separate derivatives each compute it again, and XLA does
-    not merge the copies inside a loop's body (five exponentials a stage for `Breathing`). A
-    3D planner step runs 1.4x faster so, and 1.3x faster than with one `jax.linearize`
-    applied to the five directions (`benchmarks/plan3d.py`)."""
-    directions = jnp.concatenate([jnp.eye(3, dtype=p.dtype), jnp.stack([t_c, b_c], axis=1)], axis=1)
-
-    def along(direction):  # (J direction, D²psi[t_c, direction])
-        def first(r):
-            return jax.jvp(lambda r_: psi(r_, t), (r,), (direction,))[1]
-
-        return jax.jvp(first, (p,), (t_c,))
-
-    first, second = jax.vmap(along, in_axes=1, out_axes=1)(directions)
-    return tuple(components(first[:, k]) for k in range(3)), components(second[:, 3]), components(second[:, 4])
-
-
-def _state(*vectors, grid=False):
-    """The vectors' components, one flat array. `grid`: stacked as a (vectors, 3) grid first.
-    XLA-CPU fuses a stack of at most eight operands with what computes them, into one kernel
-    that recomputes the shared work for every component: for a few states, one kernel in
-    place of nine (a 3D planner step 1.5x faster, `benchmarks/plan3d.py`); for 10⁴ states,
-    the recomputing costs 3x."""
-    if grid:
-        return jnp.stack([jnp.stack(vector) for vector in vectors]).reshape(-1)
-    return jnp.stack([x for vector in vectors for x in vector])
 
 
 class Needle(AbstractNeedle):
@@ -348,6 +281,35 @@ class Needle(AbstractNeedle):
     def plan_controls(self, side: Any, duration: Any, pause: Any, duty: Any = None) -> Controls:
         side = jnp.where(pause, 0.0, side)
         return Controls(side, jnp.zeros_like(side), duration, jnp.where(pause, 0.0, 1.0).astype(side.dtype), duty)
+
+    def perturb(self, noise: Any, draws: Any, controls: Any, entry: State) -> tuple["Needle", Controls, State]:
+        """The curvature, the entry point, the entry direction `d ← normalize(d +
+        direction_sd·(z₁e₁ + z₂e₂))` (`e₁` along the bevel's part normal to `d`, `e₂ = d ×
+        e₁`), each inserting segment's duration and each nonzero roll, perturbed
+        (`AbstractNeedle.perturb`).
+
+        Args:
+            noise: the standard deviations (`Noise`; `angle_sd` is the planar needle's).
+            draws: one sample's standard normals.
+            controls: the spatial `Controls`.
+            entry: `(p_c, t_c, b_c)`.
+
+        Returns:
+            `(needle, controls, entry)` of the sample.
+        """
+        refuse_noise(noise, ("angle_sd",), "a planar insertion")
+        position = entry[:3] + noise.entry_sd * draws.entry
+        direction, bevel = entry[3:6], entry[6:9]
+        e1, e2 = tangent_basis(direction, bevel)  # the basis `entry.direction`'s cone uses
+        turned = unit_vector(direction + noise.direction_sd * (draws.direction[0] * e1 + draws.direction[1] * e2))
+        # Without noise the direction as given, not renormalised (1 ulp away).
+        entry = jnp.concatenate([position, jnp.where(noise.direction_sd > 0, turned, direction), bevel])
+        controls, inserting, picked = perturbed_durations(noise, draws, controls)
+        rolled = inserting & (controls.roll != 0)
+        controls = controls._replace(
+            roll=jnp.where(rolled, controls.roll + noise.roll_sd * draws.roll[picked], controls.roll)
+        )
+        return with_curvature_noise(self, noise, draws), controls, entry
 
     def rotation_pause(self, previous: Any, control: Any) -> Scalar:
         """`rotation_time·|roll|/π`: a roll takes time in proportion to its angle, whatever

@@ -11,14 +11,15 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
-from .._geometry import Workspace, in_bounds
-from .._geometry3d import SpatialWorkspace
+from .._geometry import AbstractWorkspace, in_bounds
 from .._needle.base import AbstractNeedle
 from .._results import Status, TipPath
-from .._rollout import Adaptive, Solver, simulate_path
+from .._rollout import AbstractSolver, Adaptive, simulate_path
 from .._rollout import propagate as propagate_segment
-from .problem import PlannerConfig, PlanningProblem, Propagator, child_steps, path_steps, with_max_steps
-from .rrt import Plan, Tree
+from .config import PlannerConfig, child_steps, path_steps, with_max_steps
+from .pieces import Propagator
+from .problem import PlanningProblem
+from .tree import Plan, Tree
 
 
 def edge_paths(
@@ -69,7 +70,7 @@ def _replayed_edges(tree: Tree, problem: PlanningProblem, config: PlannerConfig,
     return jax.vmap(replay)(
         tree.canonical[parent],
         start,
-        problem.needle.side_control(tree.bevel, duration, tree.duty if config.duty_cycled else None),
+        problem.needle.side_control(tree.side, duration, tree.duty if config.duty_cycled else None),
         counts[tree.segment],
         jnp.where(child, tree.cut, 0),
     )
@@ -132,13 +133,13 @@ def check_plan(
     controls: Any,
     entry: State,
     t0: ScalarLike,
-    space: Workspace | SpatialWorkspace,
+    space: AbstractWorkspace,
     *,
-    solver: Solver = Adaptive(),
+    solver: AbstractSolver = Adaptive(),
 ) -> PlanCheck:
     """Run `controls` from `entry` at `t0` with the accurate solver and test the whole path
-    against the bounds, the obstacles and the target: polygons in the plane, spheres,
-    capsules and a target ball in 3D (`SpatialWorkspace`), every point and chord.
+    against the bounds, the obstacles and the target (the workspace's own tests, every point
+    and chord).
 
     Args:
         psi: the tissue map.

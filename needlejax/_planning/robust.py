@@ -21,7 +21,7 @@ from .._errors import InputError, positive_integer
 from .._success import SuccessEstimate, p_success, polyline_schedule
 from .._uncertainty import Noise
 from .problem import PlanningProblem
-from .rrt import Plan, Tree, _extract
+from .tree import Plan, Tree, _extract
 
 CANDIDATES = 16
 """Goal nodes evaluated by default: the earliest this many."""

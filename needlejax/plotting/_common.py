@@ -4,6 +4,8 @@ and the line style of a duty-cycled segment."""
 
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
@@ -206,3 +208,25 @@ def write_gif(fig: Figure, update, frames: int, path, *, fps: float = 8.0) -> Pa
     path = Path(path)
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return path
+
+
+def sampled_field(space, field, count: int = 121) -> tuple[list[np.ndarray], np.ndarray]:
+    """A workspace's scalar field on a grid over its bounds: what a figure draws of a
+    workspace kind it does not know (the zero contours of its `signed_distance` and of its
+    `target_depth`).
+
+    Args:
+        space: an `AbstractWorkspace`.
+        field: a JAX function of points `(N, d)` to values `(N,)`, cm.
+        count: grid points along each axis.
+
+    Returns:
+        `(axes, values)`: the grid's coordinates along each axis, and the field on the grid,
+        shape `(count,) * d`.
+    """
+    bounds = np.asarray(space.bounds, dtype=float)
+    size = bounds.shape[0] // 2
+    axes = [np.linspace(bounds[i], bounds[size + i], count) for i in range(size)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    values = jax.jit(lambda flat: field(flat))(jnp.asarray(points.reshape(-1, size)))  # one compilation
+    return axes, np.asarray(values).reshape(points.shape[:-1])

@@ -3,12 +3,13 @@ an animation)."""
 
 from pathlib import Path
 
+import jax
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .._geometry import FAR
-from ._common import duty_legend, duty_style
+from .._geometry import FAR, Workspace
+from ._common import duty_legend, duty_style, sampled_field
 from ._scene import pause_intervals, save_motion
 
 
@@ -19,7 +20,11 @@ def _ring(vertices) -> np.ndarray:
 
 
 def _draw_workspace(ax, space):
-    """Bounds, obstacles and target, in canonical space (the tree's)."""
+    """Bounds, obstacles and target, in canonical space (the tree's): the polygons of a
+    `Workspace`, the zero contours of any other kind's `signed_distance` and `target_depth`."""
+    if not isinstance(space, Workspace):
+        _draw_level_sets(ax, space)
+        return
 
     def outline(vertices):
         ring = _ring(vertices)
@@ -37,6 +42,21 @@ def _draw_workspace(ax, space):
     ax.plot(ring[:, 0], ring[:, 1], "g--", linewidth=1.5)
     center = ring[:-1].mean(axis=0)
     ax.plot(*center, "g+", markersize=10)
+
+
+def _draw_level_sets(ax, space):
+    """A planar workspace of a kind the figures do not know, from the fields every workspace
+    answers: its obstacles where `signed_distance < 0`, its target's outline where
+    `target_depth = 0`."""
+    xmin, ymin, xmax, ymax = np.asarray(space.bounds)
+    ax.plot([xmin, xmax, xmax, xmin, xmin], [ymin, ymin, ymax, ymax, ymin], color="0.5", linewidth=0.8)
+    (x, y), distance = sampled_field(space, space.signed_distance)
+    if np.any(distance < 0):
+        ax.contourf(x, y, distance.T, levels=[-np.inf, 0.0], colors=["0.35"], alpha=0.8)
+    _, depth = sampled_field(space, jax.vmap(space.target_depth))
+    if np.any(depth > 0) and np.any(depth < 0):
+        ax.contour(x, y, depth.T, levels=[0.0], colors=["g"], linestyles="--", linewidths=1.5)
+    ax.plot(*np.asarray(space.target_center()), "g+", markersize=10)
 
 
 def tree_figure(plan, problem, edges) -> Figure:

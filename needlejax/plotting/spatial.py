@@ -8,15 +8,25 @@ Every 3D axis has equal aspect, so that a circle looks like one.
 
 from pathlib import Path
 
+import contourpy
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import AbstractNeedle, needle_body, spatial
+from .. import AbstractNeedle, SpatialWorkspace, needle_body, spatial
 from .._custom_types import TissueMap
-from ._common import duty_legend, duty_runs, duty_style, insertion_length_figure, pauses, save_figures, write_gif
+from ._common import (
+    duty_legend,
+    duty_runs,
+    duty_style,
+    insertion_length_figure,
+    pauses,
+    sampled_field,
+    save_figures,
+    write_gif,
+)
 
 __all__ = [
     "animated", "body_figure", "curvature_figure", "insertion_length_figure", "lattice", "pauses", "save_simulation",
@@ -62,8 +72,24 @@ def _tube_grid(a, b, radius, count: int = 16) -> np.ndarray:
     return a + s[..., None] * (b - a) + ring
 
 
+def _level_set(space, field, slices: int = 9) -> list[np.ndarray]:
+    """The zero level set of a field over a workspace, as its contour lines in `slices`
+    planes of constant z spread through the bounds, each line a one-row grid `(1, m, 3)`."""
+    (x, y, z), values = sampled_field(space, field, count=49)
+    lines = []
+    for k in np.linspace(0, len(z) - 1, slices + 2).round().astype(int)[1:-1]:
+        for line in contourpy.contour_generator(x, y, values[:, :, k].T).lines(0.0):
+            lines.append(np.column_stack([line, np.full(len(line), z[k])])[None])
+    return lines
+
+
 def _scene(space) -> list[tuple[np.ndarray, str, str]]:
-    """`(grid, colour, label)` for the target ball and every obstacle (padding left out)."""
+    """`(grid, colour, label)` for the target ball and every obstacle (padding left out); for
+    a workspace kind the figures do not know, the zero contours of its `target_depth` and
+    `signed_distance` in a few z-sections."""
+    if not isinstance(space, SpatialWorkspace):
+        items = [(line, "C2", "target") for line in _level_set(space, jax.vmap(space.target_depth))]
+        return items + [(line, "0.35", "obstacle") for line in _level_set(space, space.signed_distance)]
     items = [(_sphere_grid(space.target.center, float(space.target.radius)), "C2", "target")]
     spheres, capsules = space.obstacles
     for center, radius in zip(np.asarray(spheres.center), np.asarray(spheres.radius), strict=True):

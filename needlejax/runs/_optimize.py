@@ -25,8 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._compiled import compiled_aside
-from .._geometry import FAR, Workspace, workspace
-from .._geometry3d import SpatialWorkspace, spatial_workspace
+from .._geometry import FAR, SpatialWorkspace, Workspace, spatial_workspace, workspace
 from .._needle import spatial
 from .._needle._controls import duty_of
 from .._needle.planar import Controls
@@ -39,9 +38,8 @@ from .._optimize import (
     descend_insertion,
     optimize_insertion,
 )
-from .._planning.problem import PlannerConfig, PlanningProblem
+from .._planning import Plan, PlannerConfig, PlanningProblem, plan
 from .._planning.replay import PlanCheck, check_plan, edge_paths
-from .._planning.rrt import Plan, plan
 from .._results import Status, TipPath
 from .._robust_entry import robust_insertion
 from .._rollout import RK4, FixedStep, simulate_path
@@ -469,6 +467,41 @@ def _candidate_insertions(needle, plans, entries, times) -> Insertion:
     return Insertion(entries, times, controls)
 
 
+def _candidate_entries(problem, settings, entry_names):
+    """The candidates' entries, entry times and keys: drawn over the free entry values, or
+    the file's entry for all when only the durations (or rolls) are free."""
+    count = settings["starts"]
+    one = problem.needle.plan_controls(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool))
+    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), one)
+    if entry_names:
+        draws = _freedom(settings, entry_names)
+        z = draws.draw(jax.random.key(settings["seed"]), origin, count)
+        candidates = jax.vmap(lambda z: draws.apply(z, origin))(z)
+        entries, times = candidates.entry, candidates.entry_time
+    else:  # the candidates differ by their samples alone
+        entries, times = jnp.tile(problem.entry, (count, 1)), jnp.full(count, origin.entry_time)
+    # Candidate 0 is the file's own entry and seed: it plans what `needlejax plan` plans.
+    keys = jax.vmap(lambda i: jax.random.fold_in(problem.key, i))(jnp.arange(count))
+    return entries, times, keys.at[0].set(problem.key)
+
+
+def _not_found(scenario, space, insertion, check, objective, plans, seconds) -> dict:
+    """The result when no candidate gave a verified plan: the closest tree's entry, and
+    `plan`'s not-found keys (docs/cli.md)."""
+    found = np.asarray(plans.found)
+    count = found.shape[0]
+    result = _result(scenario, insertion, check, space, objective, "plan", count, 0, np.zeros(0), seconds)
+    size = space.dimension
+    ends = ("final",) if size == 3 else ("final_canonical", "final_real")
+    result |= {"segments" if size == 3 else "controls": []}
+    result |= dict.fromkeys(("reach_time", *ends, "target_distance", "clearance"))
+    result["reason"] = (
+        f"none of the {count} candidate entries gave a verified plan "
+        f"(planned: {int(found.sum())}; the closest tree came {float(np.min(np.asarray(plans.tree.closest))):.3g} cm)"
+    )
+    return result
+
+
 def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     scenario.require_planning()
     problem, config = scenario.planning_problem(), scenario.planner_config()
@@ -481,18 +514,7 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     )
     entry_names = [name for name in settings["free"] if name in ENTRY_VALUES]
     count = settings["starts"]
-    one = needle.plan_controls(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool))
-    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), one)
-    if entry_names:
-        draws = _freedom(settings, entry_names)
-        z = draws.draw(jax.random.key(settings["seed"]), origin, count)
-        candidates = jax.vmap(lambda z: draws.apply(z, origin))(z)
-        entries, times = candidates.entry, candidates.entry_time
-    else:  # only the durations (or rolls) are free: the candidates differ by their samples alone
-        entries, times = jnp.tile(problem.entry, (count, 1)), jnp.full(count, origin.entry_time)
-    # Candidate 0 is the file's own entry and seed: it plans what `needlejax plan` plans.
-    keys = jax.vmap(lambda i: jax.random.fold_in(problem.key, i))(jnp.arange(count))
-    keys = keys.at[0].set(problem.key)
+    entries, times, keys = _candidate_entries(problem, settings, entry_names)
 
     phase("compile")
     executable, compile_seconds = compiled(_plan_candidates, problem, entries, times, keys, config)
@@ -508,19 +530,8 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     refine = _freedom(settings, [*entry_names, *turns, "insertion.durations"])
     if not ok.any():
         best = int(np.argmin(np.asarray(plans.tree.closest)))
-        insertion, check = _take(insertions, best), _take(checks, best)
-        result = _result(
-            scenario, insertion, check, space, objective, "plan", count, 0, np.zeros(0),
-            (compile_seconds, time.perf_counter() - start),
-        )  # fmt: skip
-        # Nothing to report but the entry: `plan`'s not-found keys (docs/cli.md).
-        ends = ("final",) if size == 3 else ("final_canonical", "final_real")
-        result |= {"segments" if size == 3 else "controls": []}
-        result |= dict.fromkeys(("reach_time", *ends, "target_distance", "clearance"))
-        result["reason"] = (
-            f"none of the {count} candidate entries gave a verified plan "
-            f"(planned: {int(found.sum())}; the closest tree came {float(np.min(np.asarray(plans.tree.closest))):.3g} cm)"
-        )
+        seconds = (compile_seconds, time.perf_counter() - start)
+        result = _not_found(scenario, space, _take(insertions, best), _take(checks, best), objective, plans, seconds)
         return OptimizeRun(scenario, None, np.zeros(0), refine, objective, space, result, config=config)
     reach = np.where(ok, np.asarray(plans.reach_time), np.inf)
     best = int(np.argmin(reach))

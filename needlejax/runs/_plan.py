@@ -14,10 +14,19 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._needle.base import AbstractNeedle
-from .._planning.problem import Pieces, PlannerConfig, PlanningProblem, Stop, expansion, with_max_steps
+from .._planning import (
+    Pieces,
+    Plan,
+    PlannerConfig,
+    PlanningProblem,
+    Stop,
+    branch_controls,
+    expansion,
+    growing,
+    with_max_steps,
+)
 from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
 from .._planning.robust import RobustPlan, robust_plan
-from .._planning.rrt import Plan, branch_controls, growing
 from .._results import TipPath
 from .._rollout import FixedStep, simulate_path
 from .._tissue import determinant

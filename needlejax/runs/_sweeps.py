@@ -27,8 +27,7 @@ import jax
 import numpy as np
 
 from .._batches import BLOCK, Blocked, device_mesh, padded_rows
-from .._planning.problem import longest_child_steps
-from .._planning.rrt import plan
+from .._planning import longest_child_steps, plan
 from .._results import Status
 from .._rollout import simulate_endpoint
 from ..scenario import Scenario

@@ -10,11 +10,10 @@ from typing import Any
 import jax.numpy as jnp
 
 from .. import spatial
-from .._geometry import Workspace, rectangle, workspace
-from .._geometry3d import SpatialWorkspace, spatial_workspace
+from .._geometry import SpatialWorkspace, Workspace, rectangle, spatial_workspace, workspace
 from .._needle.planar import Controls, Needle
-from .._planning.problem import PlannerConfig, PlanningProblem
-from .._rollout import Adaptive, FixedStep, Solver
+from .._planning import PlannerConfig, PlanningProblem
+from .._rollout import AbstractSolver, Adaptive, FixedStep
 from .._tissue import TissueMap
 from .._uncertainty import NOISE_SOURCES, Noise
 from ._maps import resolve_map, static_parameters
@@ -297,7 +296,7 @@ class Scenario:
         centroid = shapely.Polygon(target["polygon"]).centroid
         return [centroid.x, centroid.y]
 
-    def solver(self, *, batch: bool = False) -> Solver:
+    def solver(self, *, batch: bool = False) -> AbstractSolver:
         """The rollout method: `[solver] method`, else adaptive for one trajectory and the
         fast fixed-step path for batches.
 

@@ -10,7 +10,7 @@ from typing import Any
 
 from .._needle.planar import Needle
 from .._optimize import LEAST_SQUARES, UNTIL, Freedom, optimize_insertion
-from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
+from .._planning import GOAL_TESTS, STOP_RULES, PlannerConfig, PlanningProblem, longest_child_steps
 from .._planning.robust import robust_plan
 from .._rollout import Adaptive, FixedStep
 from .._uncertainty import NOISE_SOURCES

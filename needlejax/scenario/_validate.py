@@ -17,10 +17,9 @@ from typing import Any
 import jax
 
 from .._errors import InputError
-from .._geometry import check_workspace
-from .._geometry3d import check_spatial_workspace
+from .._geometry import check_spatial_workspace, check_workspace
 from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES, UNTIL
-from .._planning.problem import GOAL_TESTS, STOP_RULES, PlannerConfig
+from .._planning import GOAL_TESTS, STOP_RULES, PlannerConfig
 from .._uncertainty import NOISE_SOURCES
 from ._maps import map_parameters, resolve_map, static_parameters
 from ._scenario import Scenario

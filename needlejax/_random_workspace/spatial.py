@@ -13,8 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._geometry import point_segment_distance
-from .._geometry3d import segment_segment_distance, spatial_workspace
+from .._geometry import point_segment_distance, segment_segment_distance, spatial_workspace
 from .._needle import spatial
 from .._rollout import FixedStep, simulate_path
 from .._tissue import Breathing

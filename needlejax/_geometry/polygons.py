@@ -1,9 +1,9 @@
-"""Canonical-space geometry for planning: the workspace bounds, polygonal obstacles and the
-target, with vectorised JAX tests of whole rolled-out segments.
+"""Planar polygons: packing and checking outlines, inside tests, exact and smooth distances,
+path clearance and the first crossing of a chord, and an outline carried into real space.
 
 Polygons are stored padded to a common vertex count `V` by repeating their first vertex
 (the padding edges have zero length, so they change no crossing count and no distance), and
-the obstacle list is padded with far-away degenerate polygons: scenarios of the same padded
+an obstacle list is padded with far-away degenerate polygons: workspaces of the same padded
 sizes share one compiled planner.
 """
 
@@ -16,12 +16,11 @@ import numpy as np
 import shapely
 from jaxtyping import Array, Bool, Float
 
-from ._custom_types import Point, ScalarLike, TissueMap
-from ._errors import InputError, concrete
-from ._shapes import dimension, require_bounds, require_planar, require_point
-
-FAR = 1e6
-"""Where padding polygons sit (cm): never inside, never near."""
+from .._custom_types import Point, ScalarLike, TissueMap
+from .._errors import InputError
+from .._shapes import require_planar
+from .base import FAR
+from .vectors import _is_numeric, dot, point_segment_distance
 
 
 class Polygons(NamedTuple):
@@ -117,172 +116,6 @@ def rectangle(center: Sequence[float], half_size: Sequence[float]) -> list[list[
     return [[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy], [cx - hx, cy + hy]]
 
 
-class Workspace(NamedTuple):
-    """Everything a planner checks, in canonical space (cm)."""
-
-    bounds: Float[Array, "4"]
-    """`xmin, ymin, xmax, ymax`; a point on the boundary counts as inside."""
-    obstacles: Polygons
-    """The obstacles."""
-    target: Polygons
-    """The target: one polygon (`P = 1`)."""
-
-    # What a planner asks of a workspace, in any dimension (`SpatialWorkspace` answers the
-    # same questions in 3D): the planner's loop and its default pieces ask only these.
-    dimension = 2
-    """The dimension of its points."""
-
-    def target_contains(self, p: Point) -> Bool[Array, ""]:
-        """Whether a point is in the target.
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The flag.
-        """
-        return in_target(p, self.target)
-
-    def target_gap2(self, p: Point) -> Float[Array, ""]:
-        """The squared distance from a point outside the target to it (the planner's `closest`).
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The squared distance, cm².
-        """
-        return boundary_distance2(p, self.target)[0]
-
-    def target_box(self) -> tuple[Point, Point]:
-        """The target's bounding box (where goal-biased samples are drawn).
-
-        Returns:
-            `(lower, upper)` corners, cm.
-        """
-        return jnp.min(self.target.vertices[0], axis=0), jnp.max(self.target.vertices[0], axis=0)
-
-    def target_center(self) -> Point:
-        """The target's centroid (its area's centre).
-
-        Returns:
-            The point, cm.
-        """
-        return polygon_centroid(self.target.vertices[0])
-
-    def blocks(self, p: Point) -> Bool[Array, ""]:
-        """Whether a point lies inside an obstacle (a rejected sample).
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The flag.
-        """
-        return jnp.any(inside(p, self.obstacles))
-
-    def feasible(self, points: Float[Array, "K 2"], clearance: ScalarLike) -> Bool[Array, ""]:
-        """Whether a polyline stays in the bounds and `clearance` from every obstacle, every point and chord.
-
-        Args:
-            points: the polyline, cm.
-            clearance: the distance to keep, cm.
-
-        Returns:
-            The flag.
-        """
-        return path_feasible(points, self, clearance)
-
-    def clearance(self, points: Float[Array, "K 2"]) -> Float[Array, ""]:
-        """The least distance between a polyline (points and chords) and any obstacle.
-
-        Args:
-            points: the polyline, cm.
-
-        Returns:
-            The distance, cm (negative inside an obstacle, in 3D).
-        """
-        return path_clearance(points, self.obstacles)
-
-    def target_depth(self, p: Point) -> Float[Array, ""]:
-        """How deep a point is in the target: the distance to its boundary, positive inside.
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The depth, cm.
-        """
-        return -signed_distance(p, self.target)
-
-    def point_clearance(self, p: Point) -> Float[Array, ""]:
-        """A point's signed distance to the nearest obstacle, negative inside one (`inf`
-        without obstacles).
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The distance, cm.
-        """
-        signed = jnp.where(inside(p, self.obstacles), -1.0, 1.0) * boundary_distance(p, self.obstacles)
-        return jnp.min(signed, initial=jnp.inf)
-
-    def trimmed(self) -> "Workspace":
-        """This workspace without its padding polygons but one, where none is real (for a
-        batch that checks every edge at every step; a planner keeps the padding, to share
-        compilations).
-
-        Returns:
-            The `Workspace` (itself, when traced).
-        """
-        vertices = concrete(self.obstacles.vertices)
-        if vertices is None:  # traced (under jit or vmap): as it is
-            return self
-        real = np.all(np.abs(vertices) < FAR, axis=(1, 2))
-        real[0] |= not real.any()  # one padding polygon stays where none is real: no empty arrays
-        return self._replace(obstacles=Polygons(jnp.asarray(vertices[real])))
-
-    def crossings(self, a: Point, b: Point, *, check_start: bool = True) -> "Crossings":
-        """Where along the chord `a → b` it first leaves the bounds, enters an obstacle and
-        meets the target (`docs/uncertainty.md`, "Success").
-
-        Args:
-            a: the chord's start, cm.
-            b: its end, cm.
-            check_start: whether to test `a` itself (`False` for a polyline's later chords:
-                their start ended the chord before, which found what happens there).
-
-        Returns:
-            The `Crossings`, fractions of the chord.
-        """
-        return Crossings(
-            bounds_exit(a, b, self.bounds, check_start=check_start),
-            polygon_crossing(a, b, self.obstacles, check_start=check_start),
-            polygon_crossing(a, b, self.target, check_start=check_start),
-        )
-
-
-def workspace(
-    bounds: Sequence[float], obstacles: Sequence[Sequence[Sequence[float]]], target: Sequence[Sequence[float]]
-) -> Workspace:
-    """A `Workspace` from plain lists.
-
-    Args:
-        bounds: `xmin, ymin, xmax, ymax`, cm.
-        obstacles: obstacle outlines, `[[x, y], ...]` each, cm.
-        target: the target's outline, cm.
-
-    Returns:
-        The `Workspace`, padded to share compilations.
-
-    Raises:
-        InputError: as `check_workspace` does.
-    """
-    check_workspace(bounds, obstacles, target)
-    return Workspace(jnp.asarray(bounds, dtype=float), polygons(obstacles), polygons([target], count=1))
-
-
 def check_polygon(vertices: Any, argument: str) -> Any:
     """A simple polygon of at least 3 distinct vertices, as shapely judges it.
 
@@ -310,126 +143,9 @@ def check_polygon(vertices: Any, argument: str) -> Any:
     return polygon
 
 
-def _is_numeric(value) -> bool:
-    try:
-        return np.issubdtype(np.asarray(value).dtype, np.number)
-    except (TypeError, ValueError):  # ragged lists
-        return False
-
-
-def check_workspace(bounds: Any, obstacles: Any, target: Any = None) -> None:
-    """What makes a workspace one: ordered finite bounds, simple obstacle polygons, and a
-    simple target inside the bounds and not inside an obstacle. The scenario files are
-    checked by the same function.
-
-    Args:
-        bounds: `xmin, ymin, xmax, ymax`, cm.
-        obstacles: obstacle outlines.
-        target: the target's outline (`None`: no target to check).
-
-    Raises:
-        InputError: naming `workspace.bounds`, `workspace.obstacles.i` or `workspace.target`.
-    """
-    box = np.asarray(bounds, dtype=float) if _is_numeric(bounds) else None
-    if box is None or box.shape != (4,) or not np.all(np.isfinite(box)):
-        raise InputError("workspace.bounds", "[xmin, ymin, xmax, ymax], finite numbers", bounds)
-    xmin, ymin, xmax, ymax = box
-    if not (xmin < xmax and ymin < ymax):
-        raise InputError("workspace.bounds", "xmin < xmax and ymin < ymax", bounds)
-    polygons_ = [check_polygon(o, f"workspace.obstacles.{i}") for i, o in enumerate(obstacles)]
-    if target is None:
-        return
-    goal = check_polygon(target, "workspace.target")
-    if not shapely.box(xmin, ymin, xmax, ymax).covers(goal):
-        raise InputError("workspace.target", f"a target inside the bounds {box.tolist()}")
-    for i, obstacle in enumerate(polygons_):
-        if obstacle.covers(goal):
-            raise InputError("workspace.target", f"a target outside obstacle workspace.obstacles.{i}")
-
-
-# --- points --------------------------------------------------------------------------
-
-
-def dot(u: Float[Array, "... d"], v: Float[Array, "... d"]) -> Float[Array, "..."]:
-    """The dot product of vectors over their last axis, in any dimension, written out: a sum
-    over an axis of two or three is, for XLA's CPU compiler, a reduction it hands to a
-    library call, slow at these sizes; a few products and adds fuse with everything around
-    them.
-
-    Args:
-        u: vectors, shape `(..., d)`.
-        v: vectors, shape `(..., d)` (the same `d`; the other axes broadcast).
-
-    Returns:
-        `u·v`, shape `(...)`.
-
-    Raises:
-        ValueError: when the two last axes differ.
-    """
-    size = dimension("dot", "u", u)
-    if dimension("dot", "v", v) != size:
-        raise ValueError(f"dot: u has shape {jnp.shape(u)} and v {jnp.shape(v)}: their last axes differ")
-    return _dot(*coordinates(u, v))
-
-
 def _cross2(u, v):
     """The planar cross product `u × v` (a scalar). Broadcasts."""
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
-def point_segment_distance(p: Point, a: Point, b: Point):
-    """Distance from `p` to the segment `ab` (a point when `a == b`), in any dimension.
-    Broadcasts.
-
-    Args:
-        p: a point, cm.
-        a: the segment's start, cm.
-        b: the segment's end, cm.
-
-    Returns:
-        The distance, cm.
-    """
-    p, a, b = coordinates(p, a, b)
-    ab, ap = _minus(b, a), _minus(p, a)
-    length2 = _dot(ab, ab)
-    s = jnp.clip(_dot(ap, ab) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    offset = tuple(p_i - (a_i + s * ab_i) for p_i, a_i, ab_i in zip(p, a, ab, strict=True))
-    return jnp.sqrt(_dot(offset, offset))
-
-
-def coordinates(*points: Float[Array, "... d"]) -> tuple[tuple[Array, ...], ...]:
-    """Each array of points as the tuple of its coordinates (the last axis split off), for
-    arithmetic that broadcasts coordinate by coordinate. Broadcasting `(..., d)` arrays would
-    hold `d`-wide intermediates that a planner step writes out; over a few chords and
-    obstacles they pass 512 bytes, where XLA's CPU runtime stops running a program's kernels
-    in one sequence and schedules them as a graph, several times slower for such small
-    kernels (`docs/planner.md`, "Speed").
-
-    Args:
-        points: arrays of points of one dimension `d` (their other axes broadcast).
-
-    Returns:
-        One tuple of `d` arrays per argument.
-
-    Raises:
-        ValueError: when the last axes differ.
-    """
-    sizes = {dimension("coordinates", "points", x) for x in points}
-    if len(sizes) != 1:
-        raise ValueError(f"coordinates: points of different dimensions, shapes {[jnp.shape(x) for x in points]}")
-    (size,) = sizes
-    return tuple(tuple(x[..., i] for i in range(size)) for x in points)
-
-
-def _minus(u, v):
-    return tuple(a - b for a, b in zip(u, v, strict=True))
-
-
-def _dot(u, v):
-    total = u[0] * v[0]
-    for a, b in zip(u[1:], v[1:], strict=True):
-        total = total + a * b
-    return total
 
 
 def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
@@ -573,50 +289,6 @@ def target_distance(p: Point, target: Polygons):
     return jnp.where(in_target(p, target), 0.0, boundary_distance(p, target)[0])
 
 
-def bounds_margin(p: Point, bounds: Float[Array, " 2d"]) -> Float[Array, " 2d"]:
-    """A point's distance to each face of the box `bounds`, in any dimension: positive
-    inside, negative beyond that face.
-
-    Args:
-        p: a point, cm, shape `(d,)`.
-        bounds: the `d` lower limits then the `d` upper, cm.
-
-    Returns:
-        `p − lower` then `upper − p`, cm.
-    """
-    size = dimension("bounds_margin", "p", p)
-    require_bounds("bounds_margin", "bounds", bounds, size)
-    return jnp.concatenate([p - bounds[:size], bounds[size:] - p])
-
-
-def in_bounds(p: Float[Array, "... d"], bounds: Float[Array, " 2d"]) -> Bool[Array, "..."]:
-    """Whether points lie in the closed box `bounds` (on its boundary counts as inside), in
-    any dimension.
-
-    Args:
-        p: points, cm, shape `(..., d)`.
-        bounds: the `d` lower limits then the `d` upper (`xmin, ymin, xmax, ymax` in the
-            plane), cm.
-
-    Returns:
-        One flag per point.
-
-    Raises:
-        ValueError: when `bounds` does not have `2d` values.
-    """
-    size = dimension("in_bounds", "p", p)
-    require_bounds("in_bounds", "bounds", bounds, size)
-    flags = p[..., 0] >= bounds[0]
-    for i in range(1, size):
-        flags = flags & (p[..., i] >= bounds[i])
-    for i in range(size):
-        flags = flags & (p[..., i] <= bounds[size + i])
-    return flags
-
-
-# --- segments --------------------------------------------------------------------------
-
-
 def _orientation(a, b, c):
     return jnp.sign(
         (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
@@ -705,68 +377,6 @@ def path_clear(points: Float[Array, "K 2"], obstacles: Polygons, clearance: Scal
     return ~jnp.any(crossing | near) & ~jnp.any(inside(points[0], obstacles))
 
 
-def path_feasible(points: Float[Array, "K 2"], space: Workspace, clearance: ScalarLike):
-    """Whether a rolled-out segment (every saved sub-step and the chords between them) stays
-    inside the bounds and at least `clearance` from every obstacle. The bounds are a convex
-    rectangle, so chords between inside points are inside.
-
-    Args:
-        points: the segment's saved positions, cm.
-        space: the workspace.
-        clearance: the distance to keep, cm.
-
-    Returns:
-        The flag.
-    """
-    require_planar("path_feasible", "points", points, "the workspace's obstacles are polygons")
-    return jnp.all(in_bounds(points, space.bounds)) & path_clear(points, space.obstacles, clearance)
-
-
-# --- first crossings along a chord ---------------------------------------------------------
-# Where a polyline first does something, as a fraction of the chord it happens on, exactly:
-# what classifying a sampled needle needs (`docs/uncertainty.md`, "Success"), in any dimension
-# for the bounds (and in 3D for spheres, capsules and the target ball, `_geometry3d.py`).
-
-
-class Crossings(NamedTuple):
-    """Where along one chord `a → b` things first happen, as fractions `f ∈ [0, 1]` of it
-    (the point `a + f·(b − a)`), `inf` where they do not: 0 when `a` itself is already out
-    of the bounds, in an obstacle or in the target."""
-
-    bounds: Float[Array, ""]
-    """Where the chord leaves the closed bounds."""
-    obstacle: Float[Array, ""]
-    """Where it enters an obstacle (meets its boundary, from outside)."""
-    target: Float[Array, ""]
-    """Where it meets the target (its boundary or its inside)."""
-
-
-def bounds_exit(a: Point, b: Point, bounds: Float[Array, " 2d"], *, check_start: bool = True) -> Float[Array, ""]:
-    """Where the chord `a → b` first leaves the closed box `bounds`, in any dimension: 0 when
-    `a` is outside it, `inf` when the chord stays inside (a point on the boundary is inside).
-
-    Args:
-        a: the chord's start, cm, shape `(d,)`.
-        b: its end, cm.
-        bounds: the `d` lower limits then the `d` upper, cm.
-        check_start: whether to test `a` (`False`: it is known to be inside).
-
-    Returns:
-        The fraction of the chord, or `inf`.
-    """
-    size = dimension("bounds_exit", "a", a)
-    require_point("bounds_exit", "b", b, size, f"a is a point of {size} coordinates")
-    require_bounds("bounds_exit", "bounds", bounds, size)
-    first = jnp.full(jnp.shape(a)[:-1], jnp.inf, dtype=jnp.result_type(a, b, float))
-    for i in range(size):
-        low, high = bounds[i], bounds[size + i]
-        step = b[..., i] - a[..., i]
-        # Leaving through a face, from inside: the step points out of it, so is not 0.
-        for out, face in ((b[..., i] > high, high), (b[..., i] < low, low)):
-            first = jnp.minimum(first, jnp.where(out, (face - a[..., i]) / jnp.where(out, step, 1.0), jnp.inf))
-    return jnp.where(in_bounds(a, bounds), first, 0.0) if check_start else first
-
-
 def polygon_crossing(a: Point, b: Point, polys: Polygons, *, check_start: bool = True) -> Float[Array, ""]:
     """Where the chord `a → b` first meets any polygon's boundary: 0 when `a` is inside one,
     `inf` when it meets none. For an obstacle it is where the chord enters it (it starts
@@ -793,9 +403,6 @@ def polygon_crossing(a: Point, b: Point, polys: Polygons, *, check_start: bool =
     meets = (denominator != 0) & (f >= 0) & (f <= 1) & (g >= 0) & (g <= 1)
     first = jnp.min(jnp.where(meets, f, jnp.inf), initial=jnp.inf)
     return jnp.where(jnp.any(inside(a, polys)), 0.0, first) if check_start else first
-
-
-# --- real space ------------------------------------------------------------------------
 
 
 def real_outline(psi: TissueMap, outline: Float[Array, "V 2"], t: ScalarLike, density: int = 16) -> Float[Array, "n 2"]:

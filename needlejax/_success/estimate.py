@@ -23,15 +23,18 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
-from ._batches import BLOCK, device_mesh, padded_rows
-from ._compiled import compiled, ready
-from ._custom_types import ScalarLike, State, TissueMap
-from ._errors import InputError, concrete, positive_integer
-from ._needle.base import AbstractNeedle
-from ._results import Status
-from ._rollout import RK4, FixedStep, _checked, _fixed_step
-from ._tissue import as_map
-from ._uncertainty import Noise, perturb, sample_draws, wilson_interval
+from .._batches import BLOCK, device_mesh, padded_rows
+from .._compiled import compiled, ready
+from .._custom_types import ScalarLike, State, TissueMap
+from .._errors import InputError, concrete, positive_integer
+from .._geometry import check_workspace_kind
+from .._needle.base import AbstractNeedle
+from .._results import Status
+from .._rollout import RK4, FixedStep
+from .._rollout.fixed import fixed_step
+from .._rollout.rollout import checked_entry
+from .._tissue import as_map
+from .._uncertainty import Noise, perturb, sample_draws, wilson_interval
 
 OUTCOMES = ("success", "obstacle", "bounds", "singular_map", "missed")
 """A sample's outcome, by index: success, or its one failure reason."""
@@ -143,9 +146,7 @@ def _goal(where: str, goal: str) -> bool:
 
 def _dimension(where: str, workspace: Any, size: int, of: str) -> None:
     """Refuse a workspace that is not one, or of another dimension than the points."""
-    dimension = getattr(workspace, "dimension", None)
-    if not hasattr(workspace, "crossings") or dimension is None:
-        raise InputError(f"{where}: workspace", "a Workspace or SpatialWorkspace", type(workspace).__name__)
+    dimension = check_workspace_kind(f"{where}: workspace", workspace).dimension
     if dimension != size:
         raise InputError(f"{where}: workspace", f"a workspace of {size}D points ({of})", f"a {dimension}D one")
 
@@ -315,7 +316,7 @@ def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[
 
         parts, segment = jax.lax.cond(i == 0, begin, lambda parts, segment: (parts, segment), parts, segment)
         control, clock, count = segment
-        advance = _fixed_step(needle, psi, control, method, clock, control.duration, count, min_determinant)
+        advance = fixed_step(needle, psi, control, method, clock, control.duration, count, min_determinant)
         y, s_next, status_next, moving = advance(parts, s, status, i)
         a, b = needle.position(jnp.stack(parts)), needle.position(jnp.stack(y))
         failed = running & (i < count) & ~moving  # (a padding step is no step)
@@ -351,7 +352,7 @@ def _problem(
 ) -> _Problem:
     """What every sample shares, after refusing by name what cannot be sampled (with the
     noise known, what `perturb` refuses too): `p_success`'s and its surrogate's."""
-    entry = _checked(where, psi, needle, controls, entry, entry_time, FixedStep())
+    entry = checked_entry(where, psi, needle, controls, entry, entry_time, FixedStep())
     _dimension(where, workspace, jax.eval_shape(needle.position, entry).shape[0], "the needle tip's")
     if not isinstance(noise, Noise):
         raise InputError(f"{where}: noise", "a Noise (standard deviations)", type(noise).__name__)

@@ -19,12 +19,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._custom_types import ScalarLike, State, TissueMap
-from ._errors import InputError, concrete, finite, positive_integer
-from ._geometry import bounds_margin
-from ._needle.base import AbstractNeedle
-from ._success import Schedule, _goal, _problem, _sampling, _walk
-from ._uncertainty import Noise
+from .._custom_types import ScalarLike, State, TissueMap
+from .._errors import InputError, concrete, finite, positive_integer
+from .._geometry import bounds_margin
+from .._needle.base import AbstractNeedle
+from .._uncertainty import Noise
+from .estimate import Schedule, _goal, _problem, _sampling, _walk
 
 
 def _soft_min(a: Any, b: Any, temperature: Any) -> Any:

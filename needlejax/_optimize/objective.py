@@ -1,0 +1,116 @@
+"""What the entry optimiser minimises: the squared distance of the insertion's end to the
+target, with penalties for leaving the bounds and nearing the obstacles, in canonical space.
+"""
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._custom_types import Scalar, TissueMap
+from .._geometry import FAR, AbstractWorkspace, Polygons, SpatialObstacles
+from .._needle.base import AbstractNeedle
+from .._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
+from .._results import TipPath
+from .._rollout import AbstractSolver, FixedStep, simulate_path
+from .freedom import Insertion
+
+UNBOUNDED = (-FAR, -FAR, FAR, FAR)
+"""Bounds that bound nothing (an aim problem without `[workspace]`)."""
+
+
+class Objective(eqx.Module):
+    """The loss of an insertion's path: the final tip's squared distance to `center`, plus
+    `penalty` times the clearance and bounds penalties (`outcomes.clearance_penalty`,
+    `outcomes.bounds_penalty`), all in canonical space. In the path's dimension: a 3D
+    needle's path takes a 3D `center` and bounds of six values; the obstacles are a
+    workspace of the path's dimension, or a built-in workspace's obstacles.
+
+    Args:
+        center: the target's centre, cm, a point of the path's dimension.
+        obstacles: an `AbstractWorkspace` (its `smooth_clearance`), planar `Polygons` or 3D
+            `SpatialObstacles` (default none: no clearance term).
+        bounds: the lower limits then the upper, cm (`xmin, ymin, xmax, ymax` in the
+            plane; default none: no bounds term).
+        margin: clearance kept from the obstacles, cm.
+        penalty: weight of the penalties (their unit, cm², is the distance term's).
+        sharpness: the smooth signed distance's sharpness, 1/cm.
+    """
+
+    center: Array = eqx.field(converter=jnp.asarray)
+    """The target's centre, cm."""
+    obstacles: AbstractWorkspace | Polygons | SpatialObstacles | None = None
+    """The obstacles, or none."""
+    bounds: Array | None = eqx.field(converter=lambda b: None if b is None else jnp.asarray(b), default=None)
+    """The bounds, cm, or none."""
+    margin: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    """Clearance kept, cm."""
+    penalty: Array = eqx.field(converter=jnp.asarray, default=1e4)
+    """The penalties' weight."""
+    sharpness: Array = eqx.field(converter=jnp.asarray, default=10.0)
+    """Soft-minimum sharpness, 1/cm."""
+
+    def __call__(self, path: TipPath) -> Scalar:
+        """The loss of `path`, cm²: the sum of squares of `residuals(path)`.
+
+        Args:
+            path: a rollout's `TipPath`.
+
+        Returns:
+            The loss.
+        """
+        penalties = []
+        if self.obstacles is not None:
+            penalties.append(clearance_penalty(path, self.obstacles, margin=self.margin, sharpness=self.sharpness))
+        if self.bounds is not None:
+            penalties.append(bounds_penalty(path, self.bounds))
+        distance2 = final_distance2(path, self.center)
+        if not penalties:
+            return distance2
+        return distance2 + self.penalty * sum(penalties[1:], penalties[0])  # as one weighted sum
+
+    def residuals(self, path: TipPath) -> Float[Array, " r"]:
+        """The loss as least-squares residuals, cm: the final tip minus `center`, then the
+        penalties' residuals (`outcomes.clearance_residuals`, `outcomes.bounds_residuals`)
+        times `√penalty`. Their sum of squares is `self(path)`.
+
+        Args:
+            path: a rollout's `TipPath`.
+
+        Returns:
+            The residuals: the tip's offset first (`d` of them), then the penalties'.
+        """
+        final_distance2(path, self.center)  # refuses a centre of another dimension, by name
+        parts = [path.position[-1] - self.center]
+        weight = jnp.sqrt(self.penalty)
+        if self.obstacles is not None:
+            residuals = clearance_residuals(path, self.obstacles, margin=self.margin, sharpness=self.sharpness)
+            parts.append(weight * residuals)
+        if self.bounds is not None:
+            parts.append(weight * bounds_residuals(path, self.bounds))
+        return jnp.concatenate(parts)
+
+
+def insertion_loss(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    insertion: Insertion,
+    objective: Callable[[TipPath], Scalar],
+    *,
+    solver: AbstractSolver = FixedStep(64),
+) -> Scalar:
+    """The objective of one insertion's rolled-out path.
+
+    Args:
+        psi: the tissue map.
+        needle: the motion model and its parameters.
+        insertion: the `Insertion`.
+        objective: `objective(path) -> loss`, e.g. an `Objective`.
+        solver: the rollout's solver.
+
+    Returns:
+        The loss.
+    """
+    path = simulate_path(psi, needle, insertion.controls, insertion.entry, insertion.entry_time, solver=solver)
+    return objective(path)
