@@ -104,8 +104,26 @@ CASES = _cases(PLANAR, PLANAR_KEYS) + _cases(SPATIAL, SPATIAL_KEYS)
 
 
 def test_the_full_scenarios_are_valid():
-    validate(copy.deepcopy(PLANAR), SOURCE)
-    validate(copy.deepcopy(SPATIAL), SOURCE)
+    """Every documented key, set, is accepted and kept as given: validation fills defaults
+    and changes no value it was given."""
+    for base, dimension in ((PLANAR, 2), (SPATIAL, 3)):
+        scenario = validate(copy.deepcopy(base), SOURCE)
+        assert scenario.dimension == dimension and set(base) <= set(scenario.data)
+        _assert_kept(base, scenario.data, "")
+
+
+def _assert_kept(given, validated, where):
+    """Every value given is in `validated` as given (tables may gain defaults)."""
+    if isinstance(given, dict):
+        for key, value in given.items():
+            assert key in validated, f"{where}{key}: dropped"
+            _assert_kept(value, validated[key], f"{where}{key}.")
+    elif isinstance(given, list) and given and isinstance(given[0], dict):
+        assert len(validated) == len(given), where
+        for i, (a, b) in enumerate(zip(given, validated, strict=True)):
+            _assert_kept(a, b, f"{where}{i}.")
+    else:
+        assert validated == given, f"{where[:-1]}: {validated!r} != {given!r}"
 
 
 @pytest.mark.parametrize("base, key, value", CASES, ids=[f"{k}={v!r}" for _, k, v in CASES])

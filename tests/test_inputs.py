@@ -5,7 +5,6 @@ the command exits 2 on it, and 130 on Ctrl-C with nothing left behind."""
 import os
 import signal
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
@@ -127,10 +126,15 @@ def test_random_bad_counts_name_their_field(field, value):
     rotation_time=st.floats(0, 100),
 )
 def test_random_good_settings_are_accepted(iterations, steps, speed, curvature, rotation_time):
-    nj.PlannerConfig(iterations=iterations, batch=min(iterations, 8), steps=steps)
-    nj.FixedStep(steps)
-    nj.Needle(curvature, speed, rotation_time=rotation_time)
-    nj.spatial.Needle(curvature, speed, rotation_time=rotation_time)
+    """Accepted, and kept as given."""
+    config = nj.PlannerConfig(iterations=iterations, batch=min(iterations, 8), steps=steps)
+    assert (config.iterations, config.batch, config.steps) == (iterations, min(iterations, 8), steps)
+    assert nj.FixedStep(steps).steps == steps
+    for model in (nj.Needle, nj.spatial.Needle):
+        needle = model(curvature, speed, rotation_time=rotation_time)
+        assert (float(needle.curvature), float(needle.speed), float(needle.rotation_time)) == (
+            curvature, speed, rotation_time,
+        )  # fmt: skip
 
 
 @settings(max_examples=30, deadline=None)
@@ -210,8 +214,8 @@ def test_ctrl_c_ends_a_sweep_cleanly(tmp_path):
     stdout, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
     assert stderr.strip().splitlines()[-1] == "needlejax: interrupted" and "Traceback" not in stderr
-    assert not any(spool.iterdir()) and not out.exists()
-    assert tempfile.gettempdir()  # the test's own temporary folder is untouched
+    # Nothing left behind: the spool folder is empty, and the test's own folder holds it alone.
+    assert not any(spool.iterdir()) and sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]
 
 
 @pytest.mark.slow

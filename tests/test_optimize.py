@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import optimistix as optx
 import pytest
 import shapely
 
@@ -330,3 +331,25 @@ def test_for_mode_swaps_only_what_the_mode_needs():
     assert nj.FixedStep().for_mode("forward") == nj.FixedStep()
     with pytest.raises(ValueError, match="mode"):
         nj.Adaptive().for_mode("sideways")
+
+
+@pytest.mark.parametrize("name", ["levenberg_marquardt", "gauss_newton"])
+def test_the_least_squares_loop_reads_optimistix_as_optimistix_runs(name):
+    """`least_squares` steps an optimistix solver itself (`init`, `step`, `terminate`) and
+    reads its state's residuals (`state.f_info.residual`), which optimistix does not promise
+    to keep: on Rosenbrock's residuals it must take optimistix's own loop's steps to the
+    same point, and record the sum of squares of the residuals it stopped at. A release
+    that changes those internals fails here (pyproject.toml pins the range tested)."""
+    from needlejax._optimize import least_squares_solver
+
+    def residuals(z):
+        return jnp.array([z[0] - 1.0, 10 * (z[1] - z[0] ** 2)])
+
+    start = jnp.array([-1.2, 1.0])
+    ours = nj.least_squares(residuals, start, optimizer=name, steps=200)
+    theirs = optx.least_squares(lambda y, args: residuals(y), least_squares_solver(name), start, max_steps=200)
+    assert int(ours.iterations) == int(theirs.stats["num_steps"]) > 1
+    np.testing.assert_allclose(ours.z, theirs.value, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ours.z, [1.0, 1.0], atol=1e-9)
+    last = np.asarray(ours.history)[int(ours.iterations) - 1]
+    assert float(ours.value) == last == pytest.approx(float(jnp.sum(residuals(ours.z) ** 2)), abs=1e-20)

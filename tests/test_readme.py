@@ -30,7 +30,13 @@ def test_the_docs_python_examples_run(page, monkeypatch):
     """Every Python block of a docs page runs as written, the page's blocks in order in one
     namespace, from the repository's root: no fragment that does not run."""
     monkeypatch.chdir(README.parent)
-    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
+    text = page.read_text()
+    # No Python example escapes: every fence names a language this test knows, and every
+    # Python one is a block it runs (a "```py" fence would otherwise be skipped silently).
+    languages = re.findall(r"^```(\w+)", text, re.M)
+    assert set(languages) <= {"python", "bash", "toml", "json", "text"}, page.name
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == languages.count("python")
     namespace: dict = {}
     for block in blocks:
         exec(compile(block, str(page), "exec"), namespace)  # noqa: S102 - the docs' own code

@@ -130,7 +130,9 @@ def test_workspace_validation(change, message):
 
 def test_workspace_accepts_entry_on_the_edge_and_polygon_target():
     raw = {**BASE, **WORKSPACE, "target": {"polygon": [[20, 20], [25, 20], [22, 26]]}}
-    validate(raw)
+    scenario = validate(raw)
+    assert scenario.data["target"]["polygon"] == [[20, 20], [25, 20], [22, 26]]
+    assert scenario.data["entry"] | raw["entry"] == scenario.data["entry"]  # on the bounds' edge, and kept
 
 
 def test_load_reports_file_problems(tmp_path):
