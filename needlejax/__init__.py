@@ -13,7 +13,6 @@ with the same names.
 import ast
 import importlib
 import importlib.metadata
-import warnings
 from pathlib import Path
 
 
@@ -30,18 +29,6 @@ def _read_stub() -> dict[str, tuple[str, str]]:
 _EXPORTS = _read_stub()
 __all__ = sorted(_EXPORTS)
 
-# Old names, kept for one release: name -> (new name, how to write it now).
-_DEPRECATED = {
-    "Identity3": ("Identity", "needlejax.Identity (maps are generic in the dimension)"),
-    "Scale3": ("Scale", "needlejax.Scale (maps are generic in the dimension)"),
-    "PeriodicStretch3": ("PeriodicStretch", "needlejax.PeriodicStretch(axis=...) (maps are generic in the dimension)"),
-    "Needle3": ("spatial.Needle", "needlejax.spatial.Needle"),
-    "Controls3": ("spatial.Controls", "needlejax.spatial.Controls"),
-    "controls3": ("spatial.controls", "needlejax.spatial.controls"),
-    "Trajectory3": ("spatial.Trajectory", "needlejax.spatial.Trajectory"),
-    "entry_state": ("spatial.entry_state", "needlejax.spatial.entry_state"),
-}
-
 try:
     __version__ = importlib.metadata.version("needlejax")
 except importlib.metadata.PackageNotFoundError:  # running from a source tree
@@ -49,12 +36,6 @@ except importlib.metadata.PackageNotFoundError:  # running from a source tree
 
 
 def __getattr__(name: str):
-    if name in _DEPRECATED:
-        new, advice = _DEPRECATED[name]
-        warnings.warn(f"needlejax.{name} is deprecated: use {advice}", DeprecationWarning, stacklevel=2)
-        head, _, tail = new.partition(".")
-        value = __getattr__(head)
-        return getattr(value, tail) if tail else value  # not cached: every use warns
     if name not in _EXPORTS:
         raise AttributeError(f"module 'needlejax' has no attribute {name!r}")
     module, attribute = _EXPORTS[name]

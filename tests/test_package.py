@@ -167,22 +167,14 @@ def test_the_stub_is_the_one_list_of_exports():
 
 
 @pytest.mark.parametrize(
-    ("old", "new"),
-    [
-        ("Identity3", nj.Identity),
-        ("Scale3", nj.Scale),
-        ("PeriodicStretch3", nj.PeriodicStretch),
-        ("Needle3", nj.spatial.Needle),
-        ("Controls3", nj.spatial.Controls),
-        ("controls3", nj.spatial.controls),
-        ("Trajectory3", nj.spatial.Trajectory),
-        ("entry_state", nj.spatial.entry_state),
-    ],
+    "old", ["Identity3", "Scale3", "PeriodicStretch3", "Needle3", "Controls3", "controls3", "Trajectory3", "entry_state"]
 )
-def test_old_names_warn_and_give_the_new_object(old, new):
-    with pytest.warns(DeprecationWarning, match=f"needlejax.{old} is deprecated"):
-        assert getattr(nj, old) is new
-    assert old not in nj.__all__
+def test_old_names_are_gone(old):
+    """A 0.x package that has had no release keeps no deprecated aliases (`docs/api.md`,
+    "Renamed", says what replaced each)."""
+    with pytest.raises(AttributeError, match=f"no attribute '{old}'"):
+        getattr(nj, old)
+    assert old not in nj.__all__ and old in (PACKAGE.parent / "docs" / "api.md").read_text()
 
 
 def test_the_planar_and_spatial_models_share_their_names():
