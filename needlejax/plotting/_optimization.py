@@ -11,7 +11,6 @@ from .. import Workspace
 from .._geometry import FAR
 from . import spatial
 from ._plans import tree_figure
-from ._plans3d import tree_figure3
 from ._scene import pause_intervals, save_motion
 
 
@@ -113,8 +112,7 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
         plt.close(fig)
         written.append(directory / "objective.png")
     if run.plan is not None:
-        draw_tree = tree_figure3 if run.scenario.dimension == 3 else tree_figure
-        fig = draw_tree(run.plan, run.problem, edges)
+        fig = tree_figure(run.plan, run.problem, edges)
         fig.savefig(directory / "tree.png", dpi=110)
         plt.close(fig)
         written.append(directory / "tree.png")

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from .. import OUTCOMES
 from .._geometry import FAR, real_outline
 from ._common import save_figures
-from ._plans import _draw_workspace, _ring
+from ._plans.planar import _draw_workspace, _ring
 from .spatial import _equal_aspect, _scene
 
 COLOURS = {

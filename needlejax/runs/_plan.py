@@ -192,9 +192,9 @@ class PlanRun:
         def draw(folder):
             from .. import plotting  # on first use: plotting imports matplotlib
 
-            if self.problem.workspace.dimension == 3:
-                return plotting.save_plan3(self.plan, self.problem, self.edges(), self.resimulated(), folder)
-            return plotting.save_plan(self.plan, self.problem, self.edges(), self.path(), folder)
+            # The planar figures draw the planner's own path, the 3D ones the accurate re-simulation.
+            path = self.resimulated() if self.problem.workspace.dimension == 3 else self.path()
+            return plotting.save_plan(self.plan, self.problem, self.edges(), path, folder)
 
         return save_result(directory, draw, "plan.json", self.result)
 

@@ -160,7 +160,7 @@ class Scenario:
         merged = {**self.parameters(), **(values or {})}
         needle = self.needle(merged)
         if self.dimension == 3:
-            return self._problem3(needle, merged, values, set(varying))
+            return self._spatial_problem(needle, merged, values, set(varying))
         entry = self._entry(merged)
         segments = self.data["insertion"]["segments"]
         column = self._segment_column(merged)
@@ -189,7 +189,7 @@ class Scenario:
 
         return column
 
-    def _problem3(self, needle, merged, values, varying):
+    def _spatial_problem(self, needle, merged, values, varying):
         entry = self._entry(merged)
         segs = self.data["insertion"]["segments"]
         column = self._segment_column(merged)

@@ -197,9 +197,9 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "needle" in data and data["needle"]["rotation_time"] < 0:
         raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
     if three:
-        _validate_entry3(data["entry"], fail)
+        _validate_spatial_entry(data["entry"], fail)
         if "target" in data:
-            _validate_target3(data["target"], fail)
+            _validate_spatial_target(data["target"], fail)
     if "tissue" in data:
         _validate_tissue(data["tissue"], fail, source, 3 if three else 2)
     if "insertion" in data:
@@ -209,7 +209,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     if "planner" in data:
         _validate_planner(data["planner"], fail, 3 if three else 2)
     if "workspace" in data:
-        (_validate_workspace3 if three else _validate_workspace)(data, fail)
+        (_validate_spatial_workspace if three else _validate_workspace)(data, fail)
     if "optimize" in data:
         _validate_optimize(data["optimize"], fail, 3 if three else 2)
         if data["optimize"]["objective"] == "robust" and "uncertainty" not in data:
@@ -219,7 +219,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     return Scenario(data=data, source=source)
 
 
-def _validate_entry3(entry, fail):
+def _validate_spatial_entry(entry, fail):
     vectors = {}
     for key in ("direction", "bevel"):
         value = entry[key]
@@ -235,7 +235,7 @@ def _validate_entry3(entry, fail):
                    "the needle curves towards)", entry["bevel"])  # fmt: skip
 
 
-def _validate_target3(target, fail):
+def _validate_spatial_target(target, fail):
     center = target["center"]
     if not (isinstance(center, list) and len(center) == 3 and all(_is_number(c) for c in center)):
         raise fail("target.center", "[x, y, z] finite numbers", center)
@@ -501,7 +501,7 @@ def ignored_optimize_keys(table) -> list[str]:
     return messages
 
 
-def _validate_workspace3(data, fail):
+def _validate_spatial_workspace(data, fail):
     """The library's own check (`check_spatial_workspace`), its messages under the file's
     keys; and the entry inside the box, outside every obstacle."""
     table = data["workspace"]

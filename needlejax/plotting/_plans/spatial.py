@@ -12,9 +12,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import needle_body
-from ._common import duty_legend, duty_style, save_figures, write_gif
-from .spatial import _equal_aspect, _scene, _valid, tip_trace
+from ... import needle_body
+from .._common import duty_legend, duty_style, save_figures, write_gif
+from ..spatial import _equal_aspect, _scene, _valid, tip_trace
 
 _body = eqx.filter_jit(needle_body)  # one compilation for every snapshot and frame
 
@@ -78,7 +78,7 @@ def _draw_scene(ax, scene, grids, box=None) -> list:
     return artists
 
 
-def tree_figure3(plan, problem, edges) -> Figure:
+def tree_figure(plan, problem, edges) -> Figure:
     """The tree in canonical space, each edge the arc the planner propagated, the plan
     highlighted, with the box, the obstacles and the target ball.
 
@@ -124,7 +124,7 @@ def tree_figure3(plan, problem, edges) -> Figure:
     return fig
 
 
-def plan_figure3(path, psi, space) -> Figure:
+def plan_figure(path, psi, space) -> Figure:
     """A plan's tip trace in canonical and real space side by side (`spatial.tip_trace`), the
     target and obstacles drawn in real space where the tissue has moved them at the end.
 
@@ -139,7 +139,7 @@ def plan_figure3(path, psi, space) -> Figure:
     return tip_trace(_trace(path, psi), psi=psi, space=space)
 
 
-def snapshots_figure3(trajectory, psi, space, times) -> Figure:
+def snapshots_figure(trajectory, psi, space, times) -> Figure:
     """The needle body and the workspace in real space at several times, one panel each: the
     obstacles and the target where the tissue has moved them then.
 
@@ -173,7 +173,7 @@ def snapshots_figure3(trajectory, psi, space, times) -> Figure:
     return fig
 
 
-def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
+def _animation(trajectory, psi, space, t0: float, end: float, frames: int = 40):
     """The insertion in real space, frame by frame: the workspace moving with the tissue, the
     needle body and its tip.
 
@@ -220,7 +220,7 @@ def animation3(trajectory, psi, space, t0: float, end: float, frames: int = 40):
     return fig, update, frames
 
 
-def save_plan3(plan, problem, edges, path, directory, *, prefix: str = "", snapshots: int = 4) -> list[Path]:
+def save_plan(plan, problem, edges, path, directory, *, prefix: str = "", snapshots: int = 4) -> list[Path]:
     """Write a 3D plan's figures (what `plan --out` writes in 3D): `tree.png`, `plan.png`
     (the plan's tip trace in both spaces, the workspace drawn where the tissue has moved it
     at the reach time), `snapshots.png` and `insertion.gif`.
@@ -242,12 +242,12 @@ def save_plan3(plan, problem, edges, path, directory, *, prefix: str = "", snaps
     directory = Path(directory)
     t0 = float(problem.entry_time)
     end = float(_valid(path, path.t)[-1]) if path is not None else t0 + 12.0
-    figures = {"tree": tree_figure3(plan, problem, edges)}
+    figures = {"tree": tree_figure(plan, problem, edges)}
     if path is not None:
-        figures["plan"] = plan_figure3(path, problem.tissue, problem.workspace)
-    figures["snapshots"] = snapshots_figure3(path, problem.tissue, problem.workspace, np.linspace(t0, end, snapshots))
+        figures["plan"] = plan_figure(path, problem.tissue, problem.workspace)
+    figures["snapshots"] = snapshots_figure(path, problem.tissue, problem.workspace, np.linspace(t0, end, snapshots))
     written = save_figures(figures, directory, prefix=prefix)
-    fig, update, frames = animation3(path, problem.tissue, problem.workspace, t0, end)
+    fig, update, frames = _animation(path, problem.tissue, problem.workspace, t0, end)
     written.append(write_gif(fig, update, frames, directory / f"{prefix}insertion.gif"))
     plt.close(fig)
     return written

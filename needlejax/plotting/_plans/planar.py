@@ -1,5 +1,5 @@
-"""Figures of a plan: the tree in canonical space, and the plan in real space (snapshots and
-an animation)."""
+"""Figures of a planar plan: the tree in canonical space, and the plan in real space
+(snapshots and an animation)."""
 
 from pathlib import Path
 
@@ -8,9 +8,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .._geometry import FAR, Workspace
-from ._common import duty_legend, duty_style, sampled_field
-from ._scene import pause_intervals, save_motion
+from ..._geometry import FAR, Workspace
+from .._common import duty_legend, duty_style, sampled_field
+from .._scene import pause_intervals, save_motion
 
 
 def _ring(vertices) -> np.ndarray:
