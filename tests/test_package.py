@@ -167,7 +167,8 @@ def test_the_stub_is_the_one_list_of_exports():
 
 
 @pytest.mark.parametrize(
-    "old", ["Identity3", "Scale3", "PeriodicStretch3", "Needle3", "Controls3", "controls3", "Trajectory3", "entry_state"]
+    "old",
+    ["Identity3", "Scale3", "PeriodicStretch3", "Needle3", "Controls3", "controls3", "Trajectory3", "entry_state"],
 )
 def test_old_names_are_gone(old):
     """A 0.x package that has had no release keeps no deprecated aliases (`docs/api.md`,
