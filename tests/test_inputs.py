@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import needlejax as nj
+import needlejax._planning.rrt
 
 PSI = nj.PeriodicStretch(0.2, 2.0)
 NEEDLE = nj.Needle(0.0468, 1.0)
@@ -254,7 +255,7 @@ def test_a_file_with_both_segment_keys_is_refused(tmp_path):
         load(path)
 
 
-def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating():
+def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating(monkeypatch):
     """A capacity, batch or starts × steps whose arrays exceed the machine's memory: one
     `InputError` saying how much, at once (not `RESOURCE_EXHAUSTED` after a compile)."""
     from needlejax._errors import available_memory
@@ -262,11 +263,14 @@ def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating():
     assert available_memory() is not None and available_memory() < 2**30 * 400
     space = nj.workspace([0, -20, 30, 40], [[[4, 12], [14, 12], [14, 16], [4, 16]]], nj.rectangle([14, 30], [2, 2]))
     problem = nj.PlanningProblem(tissue=PSI, needle=NEEDLE, entry=ENTRY, workspace=space)
-    start = time.perf_counter()
+    built = []  # the node arrays are made by `_begin`: refused before it, nothing was allocated
+    rrt = needlejax._planning.rrt
+    begin = rrt._begin
+    monkeypatch.setattr(rrt, "_begin", lambda *args: built.append(args) or begin(*args))
     message = refused(
         "PlannerConfig.capacity and batch", lambda: nj.plan(problem, config=nj.PlannerConfig(capacity=2**30))
     )
-    assert "GB available" in message and time.perf_counter() - start < 5
+    assert "GB available" in message and built == []
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
     freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
     refused("optimize_insertion: starts and steps", lambda: nj.optimize_insertion(
