@@ -15,7 +15,9 @@ bug to find.
 - P(success): `p_success` on the shipped `robust_*.toml` (2D and 3D) against a sweep of as
   many rollouts with as many RK4 steps (`robust.py`); target <= 2x;
 - the command: `needlejax plan --json`'s `plan_seconds` (a fresh process) against the
-  library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms.
+  library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms;
+- Ctrl-C (the full run only): seconds from SIGINT to the exit of a plan of millions of
+  samples, signalled once it has worked 5 s of CPU; target <= 3 s, exit 130.
 
     python benchmarks/check.py            # ~4 minutes on two cores
     python benchmarks/check.py --quick    # ~95 s: N = 10⁴, few rounds, two scenarios
@@ -24,7 +26,10 @@ bug to find.
 import argparse
 import contextlib
 import io
+import os
+import signal
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -47,9 +52,9 @@ ROOT = Path(__file__).resolve().parent.parent
 ROWS: list[tuple[str, float, str, bool]] = []
 
 
-def report(name: str, value: float, target: str, passes: bool) -> None:
+def report(name: str, value: float, target: str, passes: bool, unit: str = "x") -> None:
     ROWS.append((name, value, target, passes))
-    print(f"{name:<70} {value:>8.2f}x   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
+    print(f"{name:<70} {value:>8.2f}{unit:<1}   {target:<16} {'pass' if passes else 'FAIL'}", flush=True)
 
 
 def rollouts(sizes, rounds: int) -> None:
@@ -122,6 +127,31 @@ def command(repeat: int, paths) -> None:
         report(f"command / library, {name} ({(command_s - library_s) * 1e3:+.1f} ms)", value, "<= 1.2 or +5 ms", passes)
 
 
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def interrupt() -> None:
+    path = ROOT / "scenarios" / "plan_complex_obstacle_found.toml"
+    arguments = ["plan", str(path), "--set", "planner.iterations=3000000", "--set", 'planner.stop="budget"', "--json"]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "needlejax", *arguments], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    while process.poll() is None and _cpu_seconds(process.pid) < 5:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    start = time.perf_counter()
+    process.communicate(timeout=120)
+    seconds = time.perf_counter() - start
+    report(
+        "Ctrl-C during a long plan: seconds to exit",
+        seconds,
+        "<= 3 (exit 130)",
+        seconds <= 3 and process.returncode == 130,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios (~95 s)")
@@ -146,6 +176,7 @@ def main() -> None:
         gradients(10_000, 7)
         success(10_240, 5)
         command(3, None)
+        interrupt()
     failed = [name for name, _, _, passes in ROWS if not passes]
     print(f"{len(ROWS) - len(failed)}/{len(ROWS)} pass in {time.perf_counter() - start:.0f} s")
     if failed:
