@@ -84,15 +84,6 @@ class Workspace(AbstractWorkspace):
         return -signed_distance(p, self.target)
 
     def point_clearance(self, p: Point) -> Float[Array, ""]:
-        """A point's signed distance to the nearest obstacle, negative inside one (`inf`
-        without obstacles).
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The distance, cm.
-        """
         signed = jnp.where(inside(p, self.obstacles), -1.0, 1.0) * boundary_distance(p, self.obstacles)
         return jnp.min(signed, initial=jnp.inf)
 

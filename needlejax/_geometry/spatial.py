@@ -85,15 +85,6 @@ class SpatialWorkspace(AbstractWorkspace):
         return self.target.radius - jnp.sqrt(dot(offset, offset))
 
     def point_clearance(self, p: Point) -> Float[Array, ""]:
-        """A point's signed distance to the nearest obstacle, negative inside one (`inf`
-        without obstacles).
-
-        Args:
-            p: a point, cm.
-
-        Returns:
-            The distance, cm.
-        """
         return obstacle_distance(p, self.obstacles)
 
     def trimmed(self) -> "SpatialWorkspace":
