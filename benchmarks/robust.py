@@ -75,7 +75,9 @@ def in_process(path: Path, n: int, rounds: int) -> float:
     goal = loaded.planner_settings()["goal"]
     ratios = []
     for _ in range(rounds + 1):
-        robust = nj.p_success(*arguments, goal=goal, samples=n).seconds
+        start = time.perf_counter()
+        nj.p_success(*arguments, goal=goal, samples=n)
+        robust = time.perf_counter() - start
         start = time.perf_counter()
         jax.block_until_ready(sweep(times))
         ratios.append(robust / (time.perf_counter() - start))

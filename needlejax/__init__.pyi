@@ -111,6 +111,7 @@ from ._success import SuccessEstimate as SuccessEstimate
 from ._success import p_success as p_success
 from ._success import path_outcome as path_outcome
 from ._success import polyline_schedule as polyline_schedule
+from ._success import sample_outcome as sample_outcome
 from ._success import smooth_p_success as smooth_p_success
 from ._success import success_margins as success_margins
 from ._tissue import AbstractMap as AbstractMap

@@ -10,14 +10,13 @@ A plan that ends where it first touches the target grazes its edge: under any no
 half its needles miss. P̃ moves the end inside, and the durations away from the obstacles.
 """
 
-import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._compiled import compiled, ready
 from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
@@ -49,10 +48,6 @@ class RobustInsertion(NamedTuple):
     """p̂ of `insertion` on fresh draws (`seed + 1`), never the ones optimised over."""
     nominal_fresh: SuccessEstimate
     """p̂ of the start, on the same fresh draws."""
-    compile_seconds: float
-    """Compiling the ascent and the fresh estimates, s (0 for shapes compiled before)."""
-    seconds: float
-    """The ascent and the fresh estimates after compiling, s."""
 
 
 @eqx.filter_jit
@@ -89,6 +84,7 @@ def robust_insertion(
     optimizer: str = "adam",
     learning_rate: float | None = None,
     mode: str = "auto",
+    call: Callable[..., Any] | None = None,
 ) -> RobustInsertion:
     """The insertion near `nominal` most likely to succeed under `noise`: gradient ascent on
     P̃ (`smooth_p_success`, `samples` needles of `seed`) over `freedom`'s free values, from
@@ -119,6 +115,9 @@ def robust_insertion(
             (`gradient_mode`: forward for up to 64 free values). Forward mode's tangents run
             batched: on `scenarios/robust_aim.toml` (3 free values) 50 steps take 7.5 s
             forward and 8.3 s reverse, and reverse mode compiles 12 s longer.
+        call: how each jitted call (the ascent, and `p_success`'s chunks) is made,
+            `call(function, *args, **kwargs)` (default: `function(*args, **kwargs)`); the
+            command passes one that compiles ahead and times the compilation.
 
     Returns:
         The `RobustInsertion`.
@@ -147,20 +146,17 @@ def robust_insertion(
     def judged(insertion):  # p̂ on the fresh draws
         return p_success(
             *common, insertion.controls, insertion.entry, insertion.entry_time, workspace, noise, goal=goal,
-            samples=fresh_samples, seed=seed + 1,
+            samples=fresh_samples, seed=seed + 1, call=call,
         )  # fmt: skip
 
     nominal_fresh = judged(nominal)  # first: it refuses bad input by name, before compiling the ascent
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
     options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
-    executable, compile_seconds = compiled(_ascend, *arguments, rate, **options)
-    start = time.perf_counter()
-    insertion, smooth, history, ok = ready(executable(*arguments, rate, **options))
-    seconds = time.perf_counter() - start
-    fresh = judged(insertion)
-    return RobustInsertion(
-        insertion, smooth, history, ok, fresh, nominal_fresh,
-        compile_seconds=compile_seconds + fresh.compile_seconds + nominal_fresh.compile_seconds,
-        seconds=seconds + fresh.seconds + nominal_fresh.seconds,
-    )  # fmt: skip
+    insertion, smooth, history, ok = (call or _call)(_ascend, *arguments, rate, **options)
+    return RobustInsertion(insertion, smooth, history, ok, judged(insertion), nominal_fresh)
+
+
+def _call(function: Callable, *args, **kwargs) -> Any:
+    """`robust_insertion`'s default `call`: the jitted function itself."""
+    return function(*args, **kwargs)

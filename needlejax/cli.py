@@ -170,7 +170,7 @@ def _configure_jax(args=None) -> None:
     if directory is not None:
         jax.config.update("jax_compilation_cache_dir", str(directory))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    from ._executables import use_executable_cache
+    from .runs import use_executable_cache
 
     # Beside JAX's cache, which still traces each function in each process: ours skips that.
     ours = directory is not None and not _switched_off("NEEDLEJAX_EXECUTABLE_CACHE")
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         interrupted (Ctrl-C: one line, no traceback; temporary files are removed on the way
         out and `--out` is written whole or not at all).
     """
-    from ._interrupts import interrupted
+    from .runs import interrupted
 
     try:
         status = _main(argv)
@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             return status
     except KeyboardInterrupt:
         pass
-    # Also when the interrupt's exception was lost on the way (`_interrupts.catch_interrupts`).
+    # Also when the interrupt's exception was lost on the way (`runs._interrupts.catch_interrupts`).
     print("needlejax: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
 
@@ -255,7 +255,7 @@ def command() -> None:
     """The `needlejax` executable: `main`, then exit with its status. After Ctrl-C the process
     ends at once (`os._exit`): a compilation or computation it abandoned may still run in
     XLA's threads, and the interpreter's teardown would wait for it, or crash under it."""
-    from ._interrupts import catch_interrupts
+    from .runs import catch_interrupts
 
     catch_interrupts()
     status = main()
@@ -370,7 +370,7 @@ def save_whole(save, out: str) -> None:
     created = not target.exists()
     target.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=target, prefix=".needlejax-"))
-    from ._interrupts import interrupted
+    from .runs import interrupted
 
     try:
         save(staging)

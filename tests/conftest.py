@@ -37,7 +37,7 @@ def pytest_collection_modifyitems(items):
 # allows a process 65,530 (`vm.max_map_count`): past that an mmap inside XLA fails and the
 # worker dies of a segmentation fault, in a compilation or while serialising one for the
 # persistent cache. A test worker keeps thousands of executables alive (JAX's caches and
-# `needlejax._compiled`'s) and reached 55,000 maps in a full run; so past this many, the
+# `needlejax.runs._compiled`'s) and reached 55,000 maps in a full run; so past this many, the
 # executables are dropped (the persistent cache compiles them again quickly).
 MAPS_BEFORE_FORGETTING = 20_000
 
@@ -53,7 +53,7 @@ def _maps() -> int:
 def pytest_runtest_teardown(item):
     """After a test, drop the compiled executables if the process maps too many regions."""
     if _maps() > MAPS_BEFORE_FORGETTING:
-        from needlejax._compiled import forget_compiled
+        from needlejax.runs._compiled import forget_compiled
 
         forget_compiled()
         gc.collect()

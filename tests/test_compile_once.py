@@ -147,7 +147,7 @@ def test_compiling_pauses_the_garbage_collector_and_restores_it(enabled):
     also when two threads compile at once and end in either order."""
     import threading
 
-    from needlejax._compiled import _COLLECTOR, compiled, forget_compiled
+    from needlejax.runs._compiled import _COLLECTOR, compiled, forget_compiled
 
     forget_compiled()
     (gc.enable if enabled else gc.disable)()
@@ -181,7 +181,7 @@ def test_compiling_pauses_the_garbage_collector_and_restores_it(enabled):
 def test_compiling_aside_gives_what_compiled_gives_and_its_errors():
     """`compiled_aside` compiles in a thread of its own: its future holds the executable
     `compiled` then returns at once from its store, and an error comes out of `result()`."""
-    from needlejax._compiled import compiled, compiled_aside, forget_compiled
+    from needlejax.runs._compiled import compiled, compiled_aside, forget_compiled
 
     forget_compiled()
     executable, seconds = compiled_aside(_collector_state, jnp.ones(3)).result()

@@ -1,4 +1,4 @@
-"""Executables kept on disk between processes (`needlejax._executables`): the key changes
+"""Executables kept on disk between processes (`needlejax.runs._executables`): the key changes
 with anything that changes the program, is refused for what another process could not be
 trusted to mean alike, and a second process reads what the first wrote, with the same
 answers."""
@@ -13,9 +13,10 @@ import pytest
 from command import CACHE, ROOT, run_subprocess
 
 import needlejax as nj
-from needlejax import _executables, cli
-from needlejax._compiled import compiled, forget_compiled
+from needlejax import cli
 from needlejax._rollout.rollout import _endpoint
+from needlejax.runs import _executables
+from needlejax.runs._compiled import compiled, forget_compiled
 
 TIMES = ("compile_seconds", "seconds")
 

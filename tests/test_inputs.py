@@ -295,8 +295,7 @@ def test_an_interrupt_whose_exception_was_lost_still_ends_the_command(monkeypatc
     the run ends as interrupted, with nothing written."""
     import threading
 
-    from needlejax import _interrupts
-    from needlejax.runs import _io
+    from needlejax.runs import _interrupts, _io
 
     flag = threading.Event()
     flag.set()  # as the handler leaves it

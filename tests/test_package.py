@@ -292,6 +292,48 @@ def test_the_layer_check_catches_an_upward_import(tmp_path, monkeypatch):
         test_the_layers_import_downwards_only_and_by_public_names()
 
 
+# What manages the process, allowed only in `runs/` and `cli.py`: a library function is a
+# function a notebook can put under its own `jit`, `vmap` and `grad`.
+PROCESS_MACHINERY = {
+    "signal": "a signal handler", "threading": "a thread", "gc": "the garbage collector",
+    "concurrent": "a thread pool", "pickle": "a disk cache", "tempfile": "temporary files",
+}  # fmt: skip
+
+
+def _process_machinery(path: Path) -> list[str]:
+    """What `path` imports or calls of `PROCESS_MACHINERY`, `os._exit` and wall clocks."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        found += [
+            f"imports {n} ({PROCESS_MACHINERY[n.split('.')[0]]})" for n in names if n.split(".")[0] in PROCESS_MACHINERY
+        ]
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            if (node.value.id, node.attr) in {("os", "_exit"), ("time", "perf_counter"), ("time", "time")}:
+                found.append(f"calls {node.value.id}.{node.attr}")
+    return found
+
+
+def test_only_the_runners_and_the_command_manage_the_process():
+    problems = [
+        f"{_module_name(path)} {what}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        if path.relative_to(PACKAGE).parts[0] not in ("runs", "cli.py", "__main__.py")
+        for what in _process_machinery(path)
+    ]
+    assert problems == []
+
+
+def test_the_process_check_catches_a_thread_and_a_clock(tmp_path):
+    path = tmp_path / "module.py"
+    path.write_text("import threading\nimport time\nstart = time.perf_counter()\n")
+    assert _process_machinery(path) == ["imports threading (a thread)", "calls time.perf_counter"]
+
+
 def test_importing_the_package_and_the_command_loads_no_jax():
     code = "import sys, needlejax, needlejax.cli; print(sorted(m for m in ('jax', 'numpy', 'equinox') if m in sys.modules))"
     assert _fresh_python(code, timeout=120).strip() == "[]"

@@ -9,5 +9,6 @@ from .estimate import SuccessEstimate as SuccessEstimate
 from .estimate import p_success as p_success
 from .estimate import path_outcome as path_outcome
 from .estimate import polyline_schedule as polyline_schedule
+from .estimate import sample_outcome as sample_outcome
 from .surrogate import smooth_p_success as smooth_p_success
 from .surrogate import success_margins as success_margins

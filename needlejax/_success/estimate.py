@@ -11,7 +11,6 @@ same on any number of devices and in chunks of any size.
 """
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -24,7 +23,6 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
 from .._batches import BLOCK, device_mesh, padded_rows
-from .._compiled import compiled, ready
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, positive_integer
 from .._geometry import check_workspace_kind
@@ -84,10 +82,6 @@ class SuccessEstimate(NamedTuple):
     """Each sample's distance from its last point to the target's centre, cm (canonical)."""
     paths: SampledPaths | None
     """The first samples' polylines, when asked for."""
-    compile_seconds: float
-    """Compiling, s (0 when this shape was compiled before)."""
-    seconds: float
-    """Estimating, after compiling, s."""
 
 
 class _Problem(NamedTuple):
@@ -238,8 +232,10 @@ def polyline_schedule(
         InputError: for a traced speed or duration, or a `length` below the steps.
     """
     positive_integer("polyline_schedule: steps_per_cm", steps_per_cm)
-    speed, duration = concrete(needle.speed), concrete(controls.duration)
-    inserting = concrete(controls.inserting)
+    # Evaluated now even under a caller's `jit`: `inserting` is computed from known fields.
+    with jax.ensure_compile_time_eval():
+        speed, duration = concrete(needle.speed), concrete(controls.duration)
+        inserting = concrete(controls.inserting)
     if speed is None or duration is None or inserting is None:
         raise InputError(
             "polyline_schedule", "a needle speed and durations known now (they fix the steps)", "traced values"
@@ -341,10 +337,66 @@ def _walk(problem: Any, index: Any, judge: Any, *, segments: int, tissue: tuple[
     return result, points
 
 
+def sample_outcome(
+    psi: TissueMap,
+    needle: AbstractNeedle,
+    controls: Any,
+    entry: State,
+    entry_time: ScalarLike,
+    workspace: Any,
+    noise: Noise,
+    index: Any,
+    *,
+    goal: str = "along",
+    seed: int = 0,
+    min_determinant: float = 1e-9,
+    schedule: Schedule | None = None,
+) -> tuple[Int[Array, ""], Float[Array, ""]]:
+    """Sampled needle `index`'s outcome and final distance, exactly as `p_success` judges it:
+    the per-sample judge, to put under your own `jax.jit` and `jax.vmap` (over `index`, the
+    seed, the map's parameters).
+
+        judge = jax.jit(jax.vmap(lambda i: nj.sample_outcome(psi, needle, c, q0, t0, space, noise, i)))
+        judge(jnp.arange(1000))  # == nj.p_success(..., samples=1000).outcome
+
+    Args:
+        psi: the tissue map.
+        needle: the needle (planar or 3D).
+        controls: the nominal controls (durations known now, or a `schedule` given).
+        entry: the nominal canonical entry state.
+        entry_time: s.
+        workspace: the bounds, obstacles and target.
+        noise: the standard deviations.
+        index: the sample's index (an integer, traced or not).
+        goal: `"along"` or `"end"` (`path_outcome`).
+        seed: the draws' seed, as `p_success`'s.
+        min_determinant: the `det J` at which the map counts as singular.
+        schedule: the steps (default `polyline_schedule(needle, controls)`).
+
+    Returns:
+        `(outcome, final_distance)`: an index into `OUTCOMES`, and the distance from the last
+        point to the target's centre, cm (canonical).
+
+    Raises:
+        InputError: for what `p_success` refuses.
+    """
+    where = "sample_outcome"
+    along = _goal(where, goal)
+    problem = _problem(
+        where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule
+    )
+    return _walk(problem, jnp.asarray(index), _Events(along), **_sampling(problem))
+
+
 @eqx.filter_jit
 def _blocks(problem, indices, *, along, **statics):
     """`_walk` over `(blocks, BLOCK)` sample indices: every device its whole blocks."""
     return jax.vmap(jax.vmap(lambda i: _walk(problem, i, _Events(along), **statics)))(indices)
+
+
+def _call(function: Callable, *args, **kwargs) -> Any:
+    """`p_success`'s default `call`: the jitted function itself."""
+    return function(*args, **kwargs)
 
 
 def _problem(
@@ -396,6 +448,7 @@ def p_success(
     min_determinant: float = 1e-9,
     schedule: Schedule | None = None,
     on_progress: Callable[[int, int], None] | None = None,
+    call: Callable[..., Any] | None = None,
 ) -> SuccessEstimate:
     """The probability that an insertion succeeds under `noise`, from `samples` sampled
     needles (`docs/uncertainty.md`), in 2D or 3D.
@@ -423,6 +476,9 @@ def p_success(
         schedule: the steps (default `polyline_schedule(needle, controls)`); one of
             another `length` lets insertions of one row count share a compilation.
         on_progress: called as `on_progress(done, samples)` after each chunk.
+        call: how each chunk's jitted call is made, `call(function, *args, **kwargs)`
+            (default: `function(*args, **kwargs)`); the command passes one that compiles
+            ahead, reads executables from its disk cache and times the compilation.
 
     Returns:
         The `SuccessEstimate`.
@@ -453,25 +509,22 @@ def p_success(
         chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last
         return jax.device_put(chosen.reshape(-1, BLOCK), sharding)
 
-    executable, compile_seconds = compiled(_blocks, problem, indices(0, rows), save=False, **statics)
-    begin = time.perf_counter()
+    call = call or _call
     outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
+    # A Python loop over the chunks: Ctrl-C in a notebook stops it between two.
     for start in range(0, samples, rows):
         count = min(rows, samples - start)
-        chunk_outcome, chunk_distance = ready(executable(problem, indices(start, rows), save=False, **statics))
+        chunk_outcome, chunk_distance = call(_blocks, problem, indices(start, rows), save=False, **statics)
         outcome[start : start + count] = np.asarray(chunk_outcome).reshape(-1)[:count]
         distance[start : start + count] = np.asarray(chunk_distance).reshape(-1)[:count]
         if on_progress is not None:
             on_progress(start + count, samples)
-    seconds = time.perf_counter() - begin
 
     kept = None
     if paths:
         # The first samples again, saving their points: the same steps, the same outcomes.
         chosen = jnp.arange(math.ceil(paths / BLOCK) * BLOCK).reshape(-1, BLOCK) % samples
-        walk, extra = compiled(_blocks, problem, chosen, save=True, **statics)
-        (path_outcome_, _), (t, canonical, real) = ready(walk(problem, chosen, save=True, **statics))
-        compile_seconds += extra
+        (path_outcome_, _), (t, canonical, real) = call(_blocks, problem, chosen, save=True, **statics)
         points = 1 + int(np.sum(problem.schedule.count))  # the padding steps cut off
         flat = [np.asarray(a).reshape(-1, *a.shape[2:])[:paths, :points] for a in (t, canonical, real)]
         flat.append(np.asarray(path_outcome_).reshape(-1)[:paths])
@@ -481,5 +534,5 @@ def p_success(
     return SuccessEstimate(
         p_success=float(counts[0] / samples), ci=(float(lo), float(hi)), samples=samples,
         failures={name: int(counts[i]) for i, name in enumerate(OUTCOMES) if i},
-        outcome=outcome, final_distance=distance, paths=kept, compile_seconds=compile_seconds, seconds=seconds,
+        outcome=outcome, final_distance=distance, paths=kept,
     )  # fmt: skip

@@ -9,34 +9,60 @@ plan, optimise and judge (under uncertainty) a scenario, and draw the thesis's f
 
 Each function compiles once per shape: another scenario of the same sizes reuses the
 compilation (and, under the command line, the persistent compilation cache).
+
+Each name is imported on first use (PEP 562): the command line installs its Ctrl-C
+handler (`catch_interrupts`) before JAX is imported.
 """
 
-from .._batches import Blocked as Blocked
-from .._batches import device_mesh as device_mesh
-from ._figures import THESIS as THESIS
-from ._figures import scenario_figures as scenario_figures
-from ._figures import thesis_figures as thesis_figures
-from ._io import RunError as RunError
-from ._io import compiled as compiled
-from ._io import floats as floats
-from ._io import save_result as save_result
-from ._io import write_atomically as write_atomically
-from ._io import write_json as write_json
-from ._optimize import OptimizeRun as OptimizeRun
-from ._optimize import optimize_scenario as optimize_scenario
-from ._plan import VERIFY_BUCKET as VERIFY_BUCKET
-from ._plan import VERIFY_SOLVER as VERIFY_SOLVER
-from ._plan import PlanRun as PlanRun
-from ._plan import PlanSummary as PlanSummary
-from ._plan import plan_scenario as plan_scenario
-from ._robust import PATHS_DRAWN as PATHS_DRAWN
-from ._robust import RobustRun as RobustRun
-from ._robust import robust_scenario as robust_scenario
-from ._simulate import SimulationRun as SimulationRun
-from ._simulate import simulate_scenario as simulate_scenario
-from ._sweeps import SWEEP_ROWS_PRINTED as SWEEP_ROWS_PRINTED
-from ._sweeps import PlanSweepRun as PlanSweepRun
-from ._sweeps import SweepRun as SweepRun
-from ._sweeps import parse_sweep as parse_sweep
-from ._sweeps import plan_sweep_scenario as plan_sweep_scenario
-from ._sweeps import sweep_scenario as sweep_scenario
+import importlib
+
+_EXPORTS = {
+    "Blocked": ".._batches",
+    "device_mesh": ".._batches",
+    "THESIS": "._figures",
+    "scenario_figures": "._figures",
+    "thesis_figures": "._figures",
+    "catch_interrupts": "._interrupts",
+    "interrupted": "._interrupts",
+    "use_executable_cache": "._executables",
+    "RunError": "._io",
+    "compiled": "._io",
+    "floats": "._io",
+    "save_result": "._io",
+    "write_atomically": "._io",
+    "write_json": "._io",
+    "OptimizeRun": "._optimize",
+    "optimize_scenario": "._optimize",
+    "VERIFY_BUCKET": "._plan",
+    "VERIFY_SOLVER": "._plan",
+    "PlanRun": "._plan",
+    "PlanSummary": "._plan",
+    "plan_scenario": "._plan",
+    "PATHS_DRAWN": "._robust",
+    "RobustRun": "._robust",
+    "robust_scenario": "._robust",
+    "SimulationRun": "._simulate",
+    "simulate_scenario": "._simulate",
+    "SWEEP_ROWS_PRINTED": "._sweeps",
+    "PlanSweepRun": "._sweeps",
+    "SweepRun": "._sweeps",
+    "parse_sweep": "._sweeps",
+    "plan_sweep_scenario": "._sweeps",
+    "sweep_scenario": "._sweeps",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        try:  # a submodule, such as `runs._plan`, reached as an attribute
+            return importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError:
+            raise AttributeError(f"module 'needlejax.runs' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -12,9 +12,9 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 
-from .._compiled import compiled as compiled
-from .._compiled import ready as ready
-from .._interrupts import interruptible as interruptible
+from ._compiled import compiled as compiled
+from ._compiled import ready as ready
+from ._interrupts import interruptible as interruptible
 
 
 class RunError(ValueError):

@@ -24,7 +24,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._compiled import compiled_aside
 from .._geometry import FAR, SpatialWorkspace, Workspace, spatial_workspace, workspace
 from .._needle import spatial
 from .._needle._controls import duty_of
@@ -44,6 +43,7 @@ from .._results import Status, TipPath
 from .._robust_entry import robust_insertion
 from .._rollout import RK4, FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
+from ._compiled import CompiledCalls, compiled_aside
 from ._io import compiled, floats, frame, ready, save_result
 from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
 
@@ -386,11 +386,11 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     insertion, check = _take(starts.insertion, best), _take(checks, best)
     iterations = int(starts.iterations[best])
     history = np.asarray(starts.history[best])[:iterations]
-    robust = None
+    robust, robust_compile = None, 0.0
     if settings["objective"] == "robust":
-        robust, check = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
+        robust, check, robust_compile = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
         insertion, history = robust.insertion, np.asarray(robust.history)
-    seconds = _with_robust((compile_seconds, time.perf_counter() - start), robust)
+    seconds = _with_robust((compile_seconds, time.perf_counter() - start), robust_compile)
     result = _result(
         scenario, insertion, check, space, objective, "aim", settings["starts"], int(ok.sum()), history, seconds
     )
@@ -405,7 +405,8 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
 
 def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
     """`objective = "robust"`: from the nominal optimum, the most probable insertion near it
-    (`robust_insertion`, whose `insertion` it is), and its accurate re-simulation (`check_plan`)."""
+    (`robust_insertion`, whose `insertion` it is), its accurate re-simulation (`check_plan`), and
+    the seconds its compilations took."""
     phase("robust")
     uncertainty = scenario.uncertainty_settings()
     # Goal "end" whatever [planner] says: the insertion optimize returns is pushed to its end,
@@ -415,19 +416,18 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
         for name in ("optimizer", "steps", "samples", "learning_rate")
         if settings.get(f"robust_{name}") is not None
     }  # the others: robust_insertion's defaults
+    calls = CompiledCalls()
     robust = robust_insertion(
         psi, needle, nominal, freedom, space, scenario.noise(), goal="end", fresh_samples=uncertainty["samples"],
-        seed=uncertainty["seed"], temperature=uncertainty["temperature"], **given,
+        seed=uncertainty["seed"], temperature=uncertainty["temperature"], call=calls, **given,
     )  # fmt: skip
     check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
-    return robust, check
+    return robust, check, calls.compile_seconds
 
 
-def _with_robust(seconds, robust):
-    """`(compile, run)` seconds with the robust ascent's compilation moved to the first."""
-    if robust is None:
-        return seconds
-    return seconds[0] + robust.compile_seconds, seconds[1] - robust.compile_seconds
+def _with_robust(seconds, compiling):
+    """`(compile, run)` seconds with the robust ascent's `compiling` seconds moved to the first."""
+    return seconds[0] + compiling, seconds[1] - compiling
 
 
 def _robust_keys(robust) -> dict:
@@ -552,11 +552,13 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     improved = bool(refined_check.ok) and keeps and distance(refined_check) < distance(chosen_check)
     insertion, check = (refined, refined_check) if improved else (chosen, chosen_check)
     history = np.asarray(descent.history)[: int(descent.iterations)]
-    robust = None
+    robust, robust_compile = None, 0.0
     if settings["objective"] == "robust":
-        robust, check = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
+        robust, check, robust_compile = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
         insertion, history = robust.insertion, np.asarray(robust.history)
-    seconds = _with_robust((compile_seconds + refine_compile, time.perf_counter() - start - refine_compile), robust)
+    seconds = _with_robust(
+        (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile), robust_compile
+    )
     result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
     result["refined"] = improved
     if robust is not None:

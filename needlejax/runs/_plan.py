@@ -31,7 +31,8 @@ from .._results import TipPath
 from .._rollout import FixedStep, simulate_path
 from .._tissue import determinant
 from ..scenario import Scenario
-from ._io import compiled, floats, frame, ready, save_result
+from ._compiled import CompiledCalls
+from ._io import floats, frame, save_result
 
 VERIFY_SOLVER = FixedStep(1024, stacked=True)
 """The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
@@ -250,20 +251,6 @@ more; up to this size that costs less than growing into it (the complex-obstacle
 2,001 nodes: 10 ms against 14 ms, `benchmarks/plan.py`)."""
 
 
-class _CompiledCalls:
-    """Runs each piece of the planner through `compiled`, adding up the seconds spent
-    compiling (a capacity the tree grows into) apart from the planning, and waits for each
-    interruptibly (`ready`: the loop then reads its stop reason at once)."""
-
-    def __init__(self):
-        self.compile_seconds = 0.0
-
-    def __call__(self, function: Callable, *args, **kwargs):
-        executable, seconds = compiled(function, *args, **kwargs)
-        self.compile_seconds += seconds
-        return ready(executable(*args, **kwargs))
-
-
 def plan_scenario(
     scenario: Scenario,
     *,
@@ -297,7 +284,7 @@ def plan_scenario(
     if config.capacity is None and most <= FULL_CAPACITY:
         config = dataclasses.replace(config, capacity=most)
     pieces = Pieces(on_step=on_step).resolved(config)
-    calls = _CompiledCalls()
+    calls = CompiledCalls()
     start = time.perf_counter()
     # A fresh executable's first call, on a one-step tree, pays its setup (with a progress
     # bar there is none: it would move the bar).

@@ -2,6 +2,7 @@
 from sampled needles (`p_success`), and the JSON the command prints."""
 
 import dataclasses
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from .._success import SuccessEstimate, p_success
 from ..scenario import Scenario
+from ._compiled import CompiledCalls
 from ._io import save_result
 
 PATHS_DRAWN = 200
@@ -75,18 +77,21 @@ def robust_scenario(
     settings = scenario.uncertainty_settings()
     psi, needle, controls, entry, t0 = scenario.problem()
     samples = settings["samples"]
+    calls = CompiledCalls()
+    start = time.perf_counter()
     estimate = p_success(
         psi, needle, controls, entry, t0, scenario.workspace(), scenario.noise(),
         goal=scenario.planner_settings()["goal"], samples=samples, seed=settings["seed"],
-        paths=min(paths, samples), devices=devices, on_progress=on_progress,
+        paths=min(paths, samples), devices=devices, on_progress=on_progress, call=calls,
     )  # fmt: skip
+    seconds = time.perf_counter() - start - calls.compile_seconds
     result = {
         "status": "ok",
         "p_success": estimate.p_success,
         "ci": list(estimate.ci),
         "samples": estimate.samples,
         "failures": estimate.failures,
-        "compile_seconds": estimate.compile_seconds,
-        "seconds": estimate.seconds,
+        "compile_seconds": calls.compile_seconds,
+        "seconds": seconds,
     }
     return RobustRun(scenario, estimate, result)

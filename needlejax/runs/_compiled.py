@@ -78,6 +78,31 @@ def compiled_aside(function: Callable, *args, **kwargs) -> Future:
     return future
 
 
+class CompiledCalls:
+    """A library function's `call`: runs each jitted piece through `compiled`, adding up the
+    seconds spent compiling (the planner's capacities as its tree grows, `p_success`'s one
+    chunk shape) apart from the running, and waits for each interruptibly (`ready`: a
+    planner's loop then reads its stop reason at once)."""
+
+    def __init__(self):
+        self.compile_seconds = 0.0
+
+    def __call__(self, function: Callable, *args, **kwargs) -> Any:
+        """`function(*args, **kwargs)`, compiled ahead (and timed) the first time.
+
+        Args:
+            function: an `eqx.filter_jit` function, defined once.
+            *args: its arguments.
+            **kwargs: its keyword arguments.
+
+        Returns:
+            What it returns, computed.
+        """
+        executable, seconds = compiled(function, *args, **kwargs)
+        self.compile_seconds += seconds
+        return ready(executable(*args, **kwargs))
+
+
 def _compiled(function, args, kwargs, traced: threading.Event | None):
     """`compiled`; `traced` is set once the function is lowered, before XLA compiles it."""
     # The keywords as sorted pairs: a dict, even an empty one, cannot be hashed into the key.

@@ -92,7 +92,7 @@ def _dumps(value: Any) -> bytes:
 
 def _source_digest() -> str:
     """A digest of every source file of needlejax: any edit makes new keys."""
-    root = Path(__file__).parent
+    root = Path(__file__).parent.parent  # the package, not just `runs`
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         digest.update(str(path.relative_to(root)).encode())

@@ -1,0 +1,72 @@
+"""The library leaves the process alone and composes under a user's own transformations:
+`jax.jit(jax.vmap(...))` of a rollout, of `p_success`'s per-sample judge and of `plan` give
+what the unbatched calls give; a library call starts no thread, installs no signal handler,
+leaves the garbage collector as it was, and its results carry no wall-clock field."""
+
+import gc
+import signal
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import planners
+
+import needlejax as nj
+
+PSI = nj.PeriodicStretch(amplitude=0.2, omega=np.pi / 24)
+NEEDLE = nj.Needle(0.0468, 1.0)
+CONTROLS = nj.controls([(1, 6.0), (0, 5.0), (1, 6.0)])
+ENTRY = jnp.array([0.0, 0.0, 0.3])
+# The nominal needle ends at (9.09, 6.07), passing the obstacle's corner: a mixed case.
+SPACE = nj.workspace(
+    [-2.0, -4.0, 22.0, 14.0], [nj.rectangle([6.0, 4.2], [0.8, 0.5])], nj.rectangle([9.0, 6.0], [0.4, 0.4])
+)
+NOISE = nj.Noise(curvature_sd=0.005, angle_sd=0.03, time_sd=0.5, tissue_sd={"amplitude": 0.05})
+
+
+def test_jit_of_vmap_of_simulate_endpoint_is_each_call():
+    times = jnp.array([0.0, 3.0, 7.5])
+    batched = jax.jit(jax.vmap(lambda t: nj.simulate_endpoint(PSI, NEEDLE, CONTROLS, ENTRY, t).real))(times)
+    for i, t in enumerate(times):
+        one = nj.simulate_endpoint(PSI, NEEDLE, CONTROLS, ENTRY, float(t)).real
+        np.testing.assert_allclose(batched[i], one, rtol=1e-12, atol=1e-12)
+
+
+def test_jit_of_vmap_of_the_per_sample_judge_is_p_success():
+    estimate = nj.p_success(PSI, NEEDLE, CONTROLS, ENTRY, 0.0, SPACE, NOISE, samples=300, seed=4)
+    assert 0 < estimate.p_success < 1  # a mixed case: the outcomes can disagree
+    judge = jax.jit(jax.vmap(lambda i: nj.sample_outcome(PSI, NEEDLE, CONTROLS, ENTRY, 0.0, SPACE, NOISE, i, seed=4)))
+    outcome, distance = judge(jnp.arange(300))
+    np.testing.assert_array_equal(np.asarray(outcome), estimate.outcome)
+    np.testing.assert_allclose(np.asarray(distance), estimate.final_distance, rtol=1e-12, atol=1e-12)
+
+
+def test_jit_of_vmap_of_plan_runs_at_a_fixed_capacity():
+    """Under the user's `jit` the tree cannot grow: a capacity too small for the budget ends
+    the plan with `Stop.capacity`, as the docs say; one large enough plans what a Python
+    call plans."""
+    problem = planners.from_random(1)
+    seeds = jnp.array([0, 1])
+    small = nj.PlannerConfig(iterations=400, capacity=16, stop="budget")
+    full = nj.PlannerConfig(iterations=60, stop="budget")
+    for config in (small, full):
+        many = jax.jit(jax.vmap(lambda s, c=config: nj.plan(problem.problem(key=s), config=c)))(seeds)
+        for i in range(2):
+            one = nj.plan(problem.problem(key=int(seeds[i])), config=config)
+            count = int(one.tree.count)
+            assert int(many.tree.count[i]) == count
+            assert int(many.tree.stop[i]) == int(one.tree.stop)
+            np.testing.assert_array_equal(many.tree.parent[i, :count], one.tree.parent[:count])
+    assert int(many.tree.stop[0]) == nj.Stop.budget
+    stopped = jax.jit(lambda p: nj.plan(p, config=small))(problem.problem())
+    assert int(stopped.tree.stop) == nj.Stop.capacity
+
+
+def test_a_library_call_leaves_the_process_alone():
+    before = (threading.active_count(), signal.getsignal(signal.SIGINT), gc.isenabled())
+    estimate = nj.p_success(PSI, NEEDLE, CONTROLS, ENTRY, 0.0, SPACE, NOISE, samples=64)
+    nj.plan(planners.from_random(2).problem(), config=nj.PlannerConfig(iterations=30))
+    assert (threading.active_count(), signal.getsignal(signal.SIGINT), gc.isenabled()) == before
+    assert not any("seconds" in field for field in nj.SuccessEstimate._fields + nj.RobustInsertion._fields)
+    assert estimate.samples == 64
