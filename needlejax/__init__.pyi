@@ -67,6 +67,12 @@ from ._outcomes import clearance_residuals as clearance_residuals
 from ._outcomes import closest_approach as closest_approach
 from ._outcomes import final_distance2 as final_distance2
 from ._outcomes import path_length as path_length
+from ._planned_insertion import Candidates as Candidates
+from ._planned_insertion import PlannedInsertion as PlannedInsertion
+from ._planned_insertion import candidate_entries as candidate_entries
+from ._planned_insertion import check_insertions as check_insertions
+from ._planned_insertion import plan_insertion as plan_insertion
+from ._planned_insertion import plan_insertions as plan_insertions
 from ._planning import Pieces as Pieces
 from ._planning import Plan as Plan
 from ._planning import PlannerConfig as PlannerConfig

@@ -14,12 +14,20 @@ from .._custom_types import ScalarLike, State, TissueMap
 from .._geometry import AbstractWorkspace, in_bounds
 from .._needle.base import AbstractNeedle
 from .._results import Status, TipPath
-from .._rollout import AbstractSolver, Adaptive, simulate_path
+from .._rollout import AbstractSolver, Adaptive, FixedStep, simulate_path
 from .._rollout import propagate as propagate_segment
 from .config import PlannerConfig, child_steps, path_steps, with_max_steps
 from .pieces import Propagator
 from .problem import PlanningProblem
 from .tree import Plan, Tree
+
+VERIFY_SOLVER = FixedStep(1024, stacked=True)
+"""The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
+of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
+the error). Its state stacked: it re-simulates a few plans or starts at a time."""
+VERIFY_BUCKET = 8
+"""Plans are verified padded to a multiple of this many segments: one compilation serves
+them all."""
 
 
 def edge_paths(

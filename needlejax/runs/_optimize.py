@@ -34,18 +34,18 @@ from .._optimize import (
     Freedom,
     Insertion,
     Objective,
-    descend_insertion,
     optimize_insertion,
 )
-from .._planning import Plan, PlannerConfig, PlanningProblem, plan
-from .._planning.replay import PlanCheck, check_plan, edge_paths
+from .._planned_insertion import candidate_entries, check_insertions, plan_insertion, plan_insertions
+from .._planning import Plan, PlannerConfig, PlanningProblem
+from .._planning.replay import edge_paths
 from .._results import Status, TipPath
 from .._robust_entry import robust_insertion
 from .._rollout import RK4, FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._compiled import CompiledCalls, compiled_aside
 from ._io import compiled, floats, frame, ready, save_result
-from ._plan import VERIFY_BUCKET, VERIFY_SOLVER, final_real
+from ._plan import final_real
 
 OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
 """The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
@@ -218,32 +218,6 @@ def _freedom(settings, names) -> Freedom:
 _optimize = eqx.filter_jit(optimize_insertion)
 
 
-@eqx.filter_jit
-def _verify(psi, needle, insertions: Insertion, space: Workspace | SpatialWorkspace) -> PlanCheck:
-    """Every insertion (leading axis) re-simulated accurately and checked (`check_plan`)."""
-    return jax.vmap(lambda i: check_plan(psi, needle, i.controls, i.entry, i.entry_time, space, solver=VERIFY_SOLVER))(
-        insertions
-    )
-
-
-@eqx.filter_jit
-def _plan_candidates(problem, entries, times, keys, config):
-    def one(entry, t, key):
-        return plan(eqx.tree_at(lambda p: (p.entry, p.entry_time, p.key), problem, (entry, t, key)), config=config)
-
-    return jax.vmap(one)(entries, times, keys)
-
-
-@eqx.filter_jit
-def _refine(psi, needle, base, objective, freedom, steps, optimizer, learning_rate):
-    # By least squares, the penalties' residuals keep the path clear and inside.
-    options = {"optimizer": optimizer, "learning_rate": learning_rate, "solver": optimize_solver(1)}
-    descent = descend_insertion(
-        psi, needle, base, objective, freedom, freedom.unconstrained(base), steps=steps, **options
-    )
-    return freedom.apply(descent.z, base, needle), descent
-
-
 def _take(tree, index):
     return jax.tree.map(lambda leaf: leaf[index], tree)
 
@@ -365,7 +339,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     # a cold 2D aim's 12. Traced at once, the two would share Python's lock.
     shaped = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (settings["starts"], *np.shape(leaf))), base)
     start = time.perf_counter()
-    verifying = compiled_aside(_verify, psi, needle, shaped, space)
+    verifying = compiled_aside(check_insertions, psi, needle, shaped, space)
     solver = optimize_solver(settings["starts"])
     executable, _ = compiled(_optimize, *arguments, key=key, solver=solver, **options)
     verified = verifying.result()[0]
@@ -421,7 +395,7 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
         psi, needle, nominal, freedom, space, scenario.noise(), goal="end", fresh_samples=uncertainty["samples"],
         seed=uncertainty["seed"], temperature=uncertainty["temperature"], call=calls, **given,
     )  # fmt: skip
-    check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
+    check = _take(check_insertions(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
     return robust, check, calls.compile_seconds
 
 
@@ -454,37 +428,6 @@ def _why_not(finite, checks) -> str:
     return "; ".join(misses) or "no start is feasible, clear and in the target at once"
 
 
-def _candidate_insertions(needle, plans, entries, times) -> Insertion:
-    """Every candidate's plan as an `Insertion`, its rows the needle's controls
-    (`AbstractNeedle.plan_controls`) padded with zero-length rows to a multiple of
-    `VERIFY_BUCKET` (on the host: one verification compiles for them all)."""
-    counts = np.asarray(plans.count)
-    size = max(VERIFY_BUCKET, -(-int(counts.max()) // VERIFY_BUCKET) * VERIFY_BUCKET)
-    rows, pause, duty = (np.array(a[:, :size]) for a in (plans.controls, plans.pause, plans.duty))
-    unused = np.arange(size)[None, :] >= counts[:, None]
-    rows[unused], pause[unused], duty[unused] = 0.0, False, 0.0
-    controls = jax.vmap(needle.plan_controls)(*(jnp.asarray(a) for a in (rows[..., 0], rows[..., 1], pause, duty)))
-    return Insertion(entries, times, controls)
-
-
-def _candidate_entries(problem, settings, entry_names):
-    """The candidates' entries, entry times and keys: drawn over the free entry values, or
-    the file's entry for all when only the durations (or rolls) are free."""
-    count = settings["starts"]
-    one = problem.needle.plan_controls(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool))
-    origin = Insertion(problem.entry, jnp.asarray(problem.entry_time, float), one)
-    if entry_names:
-        draws = _freedom(settings, entry_names)
-        z = draws.draw(jax.random.key(settings["seed"]), origin, count)
-        candidates = jax.vmap(lambda z: draws.apply(z, origin))(z)
-        entries, times = candidates.entry, candidates.entry_time
-    else:  # the candidates differ by their samples alone
-        entries, times = jnp.tile(problem.entry, (count, 1)), jnp.full(count, origin.entry_time)
-    # Candidate 0 is the file's own entry and seed: it plans what `needlejax plan` plans.
-    keys = jax.vmap(lambda i: jax.random.fold_in(problem.key, i))(jnp.arange(count))
-    return entries, times, keys.at[0].set(problem.key)
-
-
 def _not_found(scenario, space, insertion, check, objective, plans, seconds) -> dict:
     """The result when no candidate gave a verified plan: the closest tree's entry, and
     `plan`'s not-found keys (docs/cli.md)."""
@@ -506,7 +449,6 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     scenario.require_planning()
     problem, config = scenario.planning_problem(), scenario.planner_config()
     psi, needle, space = problem.tissue, problem.needle, problem.workspace
-    size = space.dimension
     # Twice the planner's clearance: the refined path, whose penalty lets it graze that
     # margin, still keeps the clearance itself.
     objective = Objective(
@@ -514,58 +456,40 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     )
     entry_names = [name for name in settings["free"] if name in ENTRY_VALUES]
     count = settings["starts"]
-    entries, times, keys = _candidate_entries(problem, settings, entry_names)
-
-    phase("compile")
-    executable, compile_seconds = compiled(_plan_candidates, problem, entries, times, keys, config)
-    phase("plan")
-    start = time.perf_counter()
-    plans = ready(executable(problem, entries, times, keys, config))
-    found = np.asarray(plans.found)
-    insertions = _candidate_insertions(needle, plans, entries, times)
-    phase("verify")
-    checks = _verify(psi, needle, insertions, space)
-    ok = found & np.asarray(checks.ok)
+    draw = _freedom(settings, entry_names) if entry_names else None
+    candidates = candidate_entries(problem, count, draw=draw, seed=settings["seed"])
     turns = [name for name in settings["free"] if name in (*ROLL_VALUES, "insertion.duties")]
     refine = _freedom(settings, [*entry_names, *turns, "insertion.durations"])
-    if not ok.any():
-        best = int(np.argmin(np.asarray(plans.tree.closest)))
-        seconds = (compile_seconds, time.perf_counter() - start)
-        result = _not_found(scenario, space, _take(insertions, best), _take(checks, best), objective, plans, seconds)
+
+    phase("compile")
+    calls = CompiledCalls()
+    start = time.perf_counter()
+    found = plan_insertion(
+        problem, objective, refine, candidates, config=config, steps=settings["steps"], **_optimizer(settings),
+        solver=optimize_solver(1), call=calls, on_phase=phase,
+    )  # fmt: skip
+    if found.insertion is None:
+        seconds = (calls.compile_seconds, time.perf_counter() - start - calls.compile_seconds)
+        insertion = _take(plan_insertions(needle, found.plans, candidates), found.best)
+        result = _not_found(scenario, space, insertion, found.check, objective, found.plans, seconds)
         return OptimizeRun(scenario, None, np.zeros(0), refine, objective, space, result, config=config)
-    reach = np.where(ok, np.asarray(plans.reach_time), np.inf)
-    best = int(np.argmin(reach))
-    chosen, chosen_check = _take(insertions, best), _take(checks, best)
-
-    phase("refine")
-    arguments, optimizer = (psi, needle, chosen, objective, refine, settings["steps"]), _optimizer(settings)
-    executable, refine_compile = compiled(_refine, *arguments, **optimizer)
-    refined, descent = ready(executable(*arguments, **optimizer))
-    refined_check = _take(_verify(psi, needle, jax.tree.map(lambda leaf: leaf[None], refined), space), 0)
-
-    def distance(check):
-        return float(np.linalg.norm(np.asarray(check.final_canonical)[:size] - np.asarray(objective.center)))
-
-    # Refined means verified, nearer the centre, and as clear as the planner asks (or as
-    # the unrefined plan was, if that was less).
-    keeps = float(refined_check.clearance) >= min(float(problem.clearance), float(chosen_check.clearance))
-    improved = bool(refined_check.ok) and keeps and distance(refined_check) < distance(chosen_check)
-    insertion, check = (refined, refined_check) if improved else (chosen, chosen_check)
-    history = np.asarray(descent.history)[: int(descent.iterations)]
+    insertion, check = found.insertion, found.check
+    history = np.asarray(found.descent.history)[: int(found.descent.iterations)]
     robust, robust_compile = None, 0.0
     if settings["objective"] == "robust":
         robust, check, robust_compile = _robust(scenario, settings, psi, needle, insertion, refine, space, phase)
         insertion, history = robust.insertion, np.asarray(robust.history)
-    seconds = _with_robust(
-        (compile_seconds + refine_compile, time.perf_counter() - start - refine_compile), robust_compile
+    seconds = _with_robust((calls.compile_seconds, time.perf_counter() - start - calls.compile_seconds), robust_compile)
+    result = _result(
+        scenario, insertion, check, space, objective, "plan", count, int(found.verified.sum()), history, seconds
     )
-    result = _result(scenario, insertion, check, space, objective, "plan", count, int(ok.sum()), history, seconds)
-    result["refined"] = improved
+    result["refined"] = found.refined
     if robust is not None:
         result |= _robust_keys(robust)
+    best = found.best
     chosen_problem = eqx.tree_at(
-        lambda p: (p.entry, p.entry_time, p.key), problem, (entries[best], times[best], keys[best])
+        lambda p: (p.entry, p.entry_time, p.key), problem, (candidates.entry[best], candidates.entry_time[best], candidates.key[best])
     )  # fmt: skip
     return OptimizeRun(
-        scenario, insertion, history, refine, objective, space, result, _take(plans, best), chosen_problem, config
+        scenario, insertion, history, refine, objective, space, result, _take(found.plans, best), chosen_problem, config
     )

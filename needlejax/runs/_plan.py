@@ -25,7 +25,7 @@ from .._planning import (
     growing,
     with_max_steps,
 )
-from .._planning.replay import PlanCheck, check_plan, edge_paths, plan_path
+from .._planning.replay import VERIFY_BUCKET, VERIFY_SOLVER, PlanCheck, check_plan, edge_paths, plan_path
 from .._planning.robust import RobustPlan, robust_plan
 from .._results import TipPath
 from .._rollout import FixedStep, simulate_path
@@ -34,16 +34,9 @@ from ..scenario import Scenario
 from ._compiled import CompiledCalls
 from ._io import floats, frame, save_result
 
-VERIFY_SOLVER = FixedStep(1024, stacked=True)
-"""The accurate re-simulation of a plan: RK4, 1,024 steps a segment. It compiles in a fraction
-of the adaptive solve's time and stays within 1e-6 cm of it (`benchmarks/cli.py` prints
-the error). Its state stacked: it re-simulates a few plans or starts at a time."""
 FIGURE_SOLVER = FixedStep(256)
 """The re-simulation the 3D figures draw: RK4, 256 steps a segment (it compiles in a
 fraction of the adaptive solver's time, and a figure cannot tell them apart)."""
-VERIFY_BUCKET = 8
-"""Plans are verified padded to a multiple of this many segments: one compilation serves
-them all."""
 
 
 def _padded(summary: "PlanSummary", needle: AbstractNeedle) -> Any:
