@@ -20,7 +20,7 @@ nav:
   - Scenario files: scenarios.md
   - The command line: cli.md
   - The planner: planner.md
-  - The optimiser: optimizer.md
+  - The optimizer: optimizer.md
   - Under uncertainty: uncertainty.md
   - Extending needlejax: extending.md
   - Notebooks:

@@ -1,6 +1,6 @@
 """The baselines of `benchmarks/plan.py`, frozen as they stood when the planner's speed work
 began (issue 8): a serial NumPy implementation of Algorithm 1 and OMPL's control-based RRT
-with a Python propagator. Do not optimise them: the speed-ups reported against them keep
+with a Python propagator. Do not optimize them: the speed-ups reported against them keep
 their meaning only while they stay as they are.
 """
 

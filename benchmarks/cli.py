@@ -62,7 +62,7 @@ def verification_error() -> list[tuple[str, float]]:
             path = nj.simulate_path(p.tissue, p.needle, controls, p.entry, p.entry_time, solver=solver)
             return path.position[1:].reshape(count, solver.saves, 2)[:, -1]
 
-        fixed = eqx.filter_jit(segment_ends)(runs.VERIFY_SOLVER)
+        fixed = eqx.filter_jit(segment_ends)(nj.planning.VERIFY_SOLVER)
         adaptive = eqx.filter_jit(segment_ends)(nj.Adaptive(rtol=1e-12, atol=1e-12, saves=1))
         errors.append((path.stem, float(np.max(np.linalg.norm(np.asarray(fixed) - np.asarray(adaptive), axis=1)))))
     return errors

@@ -44,14 +44,14 @@ def _timed(problem, config) -> tuple[float, object]:
 
 
 def _planar(seed: int):
-    w = nj.random_workspace(seed)
+    w = nj.geometry.random_workspace(seed)
     psi = nj.PeriodicStretch(amplitude=0.2, omega=math.pi / 24)
     space = nj.workspace(w.bounds, w.obstacles, w.target)
     return nj.PlanningProblem(psi, nj.Needle(0.0468, 1.0), jnp.asarray(w.entry, float), space, key=seed), 2
 
 
 def _spatial(seed: int):
-    w = nj.random_spatial_workspace(seed)
+    w = nj.geometry.random_spatial_workspace(seed)
     psi = nj.Breathing(amplitude=1.5, omega=np.pi / 2, width=10.0)
     entry = nj.spatial.entry_state(jnp.asarray(w.position), jnp.asarray(w.direction), jnp.asarray(w.bevel))
     problem = nj.PlanningProblem(
@@ -101,8 +101,13 @@ def main(argv=None) -> None:
     parser.add_argument("--iterations-3d", type=int, default=2000)
     args = parser.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; duty cycling in the planner, float64")
-    table("2D (nj.random_workspace, periodic stretch)", _planar, args.random, args.iterations_2d)
-    table("3D (nj.random_spatial_workspace, breathing, segment time 2 s)", _spatial, args.random, args.iterations_3d)
+    table("2D (nj.geometry.random_workspace, periodic stretch)", _planar, args.random, args.iterations_2d)
+    table(
+        "3D (nj.geometry.random_spatial_workspace, breathing, segment time 2 s)",
+        _spatial,
+        args.random,
+        args.iterations_3d,
+    )
     shipped()
 
 

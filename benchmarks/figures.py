@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def main() -> None:
     run = runs.plan_scenario(scenario.load(ROOT / "scenarios" / "plan_single_obstacle.toml"))
     problem, reach = run.problem, float(run.plan.reach_time)
-    path = nj.plan_path(run.plan, problem, config=run.config)
+    path = nj.planning.plan_path(run.plan, problem, config=run.config)
     ours, full, pillow = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         for _ in range(3):

@@ -1,7 +1,7 @@
-"""Gradients and the entry optimiser: what a derivative costs beside a rollout, in forward
+"""Gradients and the entry optimizer: what a derivative costs beside a rollout, in forward
 and reverse mode, on the fast and the adaptive path; the mode table behind
-`FORWARD_MODE_MAX_PARAMETERS`; optimising 1,024 starts in one call; the success rate of a
-fixed entry against an optimised one on random workspaces whose entry is blocked; and
+`FORWARD_MODE_MAX_PARAMETERS`; optimizing 1,024 starts in one call; the success rate of a
+fixed entry against an optimized one on random workspaces whose entry is blocked; and
 aiming: iterations and wall time to 1e-6 cm for Levenberg–Marquardt, Gauss–Newton, L-BFGS
 and Adam on the same 2D and 3D aims, and `needlejax optimize`'s cold and warm wall time.
 
@@ -65,7 +65,7 @@ def final_x(angles, solver):
 
 def final_distance2(angles, solver):
     """The final squared distance to a point, for each entry angle (a batch): the whole path
-    saved, as the optimiser's objective needs it."""
+    saved, as the optimizer's objective needs it."""
 
     def one(angle):
         path = nj.simulate_path(PSI, NEEDLE, CONTROLS, jnp.stack([0.0, 30.0, angle]), solver=solver)
@@ -95,7 +95,7 @@ def derivative_costs(count: int) -> None:
 
 
 def mode_table() -> None:
-    """Forward against reverse mode by parameter count, one insertion, as the optimiser uses it."""
+    """Forward against reverse mode by parameter count, one insertion, as the optimizer uses it."""
     print("\nthe gradient of one insertion's objective by P scalars (P - 1 durations and the angle), ms")
     print(f"{'P':>4}{'value':>10}{'forward':>10}{'reverse':>10}  faster")
     objective = nj.Objective(TARGET)
@@ -109,11 +109,11 @@ def mode_table() -> None:
         z = freedom.unconstrained(base)
 
         def loss(z, freedom=freedom, base=base):
-            return nj.insertion_loss(PSI, NEEDLE, freedom.apply(z, base), objective)
+            return nj.optimize.insertion_loss(PSI, NEEDLE, freedom.apply(z, base), objective)
 
         value = timed(jax.jit(loss), z)
-        forward = timed(jax.jit(nj.value_and_gradient(loss, mode="forward")), z)
-        reverse = timed(jax.jit(nj.value_and_gradient(loss, mode="reverse")), z)
+        forward = timed(jax.jit(nj.optimize.value_and_gradient(loss, mode="forward")), z)
+        reverse = timed(jax.jit(nj.optimize.value_and_gradient(loss, mode="reverse")), z)
         faster = "forward" if forward < reverse else "reverse"
         print(f"{parameters:>4}{value * 1e3:>10.3f}{forward * 1e3:>10.3f}{reverse * 1e3:>10.3f}  {faster}")
     print(f"needlejax uses forward mode up to {FORWARD_MODE_MAX_PARAMETERS} scalars")
@@ -146,7 +146,7 @@ def success_rate(count: int) -> None:
         f"\nrandom workspaces (7 obstacles) with a bar across the entry's heading (block_entry): "
         f"the first {count} where the fixed entry fails, as in tests/test_optimize.py"
     )
-    tried = fixed_found = optimised = 0
+    tried = fixed_found = optimized = 0
     seconds, seed = [], 0
     while tried < count:
         tables = scenario_data(block_entry(random_workspace(seed, obstacles=7)), planner={"iterations": 400})
@@ -162,9 +162,9 @@ def success_rate(count: int) -> None:
         start = time.perf_counter()
         result = runs.optimize_scenario(sc).result
         seconds.append(time.perf_counter() - start)
-        optimised += result["status"] == "found"
+        optimized += result["status"] == "found"
     print(f"  fixed entry angle: found {fixed_found}/{fixed_found + tried} (those that failed are the {tried} below)")
-    print(f"  optimised entry (64 candidates, angle free in [-pi/2, pi/2]): verified plans on {optimised}/{tried}")
+    print(f"  optimized entry (64 candidates, angle free in [-pi/2, pi/2]): verified plans on {optimized}/{tried}")
     print(
         f"  optimize_scenario wall time: median {statistics.median(seconds):.2f} s (compilations included on the first)"
     )
@@ -349,7 +349,7 @@ def main() -> None:
         return
     derivative_costs(args.count)
     mode_table()
-    print("\noptimising many starts in one call")
+    print("\noptimizing many starts in one call")
     many_starts(args.starts)
     success_rate(args.workspaces)
 

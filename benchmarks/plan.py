@@ -399,7 +399,7 @@ def main():
         settings_table([random_problem(seed, args.random_iterations) for seed in range(args.random)])
     if args.random:
         print(
-            f"\n{args.random} random workspaces (nj.random_workspace, seeds 0..{args.random - 1}), n = {args.random_iterations}"
+            f"\n{args.random} random workspaces (nj.geometry.random_workspace, seeds 0..{args.random - 1}), n = {args.random_iterations}"
         )
         single = argparse.Namespace(**{**vars(args), "ompl_runs": 1})
         random_rows = []

@@ -133,7 +133,7 @@ def random_rate(count: int, iterations: int) -> None:
     config = planning.PlannerConfig(iterations=iterations, rolls=4, stop="first_solution")
     found, times, spheres, capsules = 0, [], [], []
     for seed in range(count):
-        w = nj.random_spatial_workspace(seed)
+        w = nj.geometry.random_spatial_workspace(seed)
         spheres.append(len(w.spheres))
         capsules.append(len(w.capsules))
         entry = nj.spatial.entry_state(jnp.asarray(w.position), jnp.asarray(w.direction), jnp.asarray(w.bevel))
@@ -142,7 +142,7 @@ def random_rate(count: int, iterations: int) -> None:
         found += bool(plan.found)
         times.append(seconds)
     print(
-        f"\n{count} random 3D workspaces (nj.random_spatial_workspace, seeds 0..{count - 1}: {np.mean(spheres):.1f} spheres, "
+        f"\n{count} random 3D workspaces (nj.geometry.random_spatial_workspace, seeds 0..{count - 1}: {np.mean(spheres):.1f} spheres, "
         f"{np.mean(capsules):.1f} capsules on average, each around a witness), rolls 4, segment time 2 s, n <= {iterations}, "
         f"stop = first_solution:\n  success {found}/{count}; median plan {statistics.median(times) * 1e3:.0f} ms"
     )

@@ -46,7 +46,7 @@ def steps(path: Path) -> tuple[int, int]:
     from needlejax.scenario import load
 
     _, needle, controls, _, _ = load(path).problem()
-    schedule = nj.polyline_schedule(needle, controls)
+    schedule = nj.uncertainty.polyline_schedule(needle, controls)
     return int(schedule.count.sum()), len(schedule.count)
 
 
@@ -106,7 +106,7 @@ def surrogate(samples: int, rounds: int) -> list[tuple[str, float]]:
         loaded = load(path)
         psi, needle, controls, entry, t0 = loaded.problem()
         space, noise, goal = loaded.workspace(), loaded.noise(), loaded.planner_settings()["goal"]
-        schedule = nj.polyline_schedule(needle, controls)
+        schedule = nj.uncertainty.polyline_schedule(needle, controls)
         turn = 2 if loaded.dimension == 2 else 4  # the angle, or the direction's y (a tilt)
         free = 2 + int(controls.duration.shape[0])
 

@@ -144,7 +144,7 @@ class DiffraxRK4(diffrax.AbstractERK):
 
 def make_diffrax(steps):
     psi, needle, _ = _problem()
-    term = diffrax.ODETerm(lambda t, q, args: nj.canonical_rate(psi, needle, BEVEL, q, t))
+    term = diffrax.ODETerm(lambda t, q, args: nj.planar.canonical_rate(psi, needle, BEVEL, q, t))
 
     @jax.jit
     def run(angles):
@@ -165,7 +165,7 @@ def make_diffrax_scan(steps):
     tuple of components (the layout the library's scan uses): diffrax's arithmetic without
     its adaptive-ready loop."""
     psi, needle, _ = _problem()
-    term = diffrax.ODETerm(lambda t, y, args: tuple(nj.canonical_rate(psi, needle, BEVEL, jnp.stack(y), t)))
+    term = diffrax.ODETerm(lambda t, y, args: tuple(nj.planar.canonical_rate(psi, needle, BEVEL, jnp.stack(y), t)))
     solver = DiffraxRK4()
     h = DURATION / steps
 

@@ -7,7 +7,9 @@ end; planning problems are pytrees, so one `vmap` plans many.
 The public names are listed once, in `__init__.pyi`; each is loaded on first use (PEP 562),
 so `import needlejax` and the command's `--help` do not import JAX. `dir(needlejax)` lists
 them all. The planar model is also `needlejax.planar`, the spatial one `needlejax.spatial`,
-with the same names.
+with the same names; the parts a user reaches for less often live in the documented
+submodules `needlejax.geometry`, `needlejax.planning`, `needlejax.optimize` and
+`needlejax.uncertainty`.
 """
 
 import ast
@@ -39,6 +41,10 @@ def __getattr__(name: str):
     if name not in _EXPORTS:
         raise AttributeError(f"module 'needlejax' has no attribute {name!r}")
     module, attribute = _EXPORTS[name]
+    if module == ".":  # a public submodule (`from . import geometry`)
+        value = importlib.import_module(f".{attribute}", __name__)
+        globals()[name] = value
+        return value
     package = importlib.import_module(module, __name__)
     # A submodule (`planar`) is an attribute of its package only once imported.
     value = (

@@ -11,7 +11,7 @@ point, bounds or obstacles of another dimension are refused at trace time, namin
 argument.
 
     path = nj.simulate_path(psi, needle, controls, entry, t0)
-    loss = nj.final_distance2(path, center) + 10.0 * nj.clearance_penalty(path, obstacles, margin=0.05)
+    loss = nj.final_distance2(path, center) + 10.0 * nj.optimize.clearance_penalty(path, obstacles, margin=0.05)
 """
 
 import jax

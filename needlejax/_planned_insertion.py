@@ -3,7 +3,7 @@ each candidate entry at once, verify every plan by an accurate re-simulation, ta
 verified plan that reaches the target first, refine it by least squares, and accept the
 refinement only if it verifies, ends nearer the target's centre and keeps its clearance.
 
-    candidates = nj.candidate_entries(problem, 16, draw=nj.Freedom(("entry.angle",)), seed=0)
+    candidates = nj.optimize.candidate_entries(problem, 16, draw=nj.Freedom(("entry.angle",)), seed=0)
     found = nj.plan_insertion(problem, objective, refine, candidates, config=config)
     found.insertion, found.check, found.refined
 
@@ -28,7 +28,7 @@ from ._rollout import RK4, AbstractSolver, FixedStep
 
 REFINE_SOLVER = FixedStep(64, RK4(loop=True), stacked=True)
 """The rollout the refinement differentiates: RK4, 64 steps a segment, one start's state
-stacked (as the command's optimiser's, `docs/optimizer.md`)."""
+stacked (as the command's optimizer's, `docs/optimizer.md`)."""
 
 
 class Candidates(NamedTuple):

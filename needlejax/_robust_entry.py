@@ -25,12 +25,12 @@ from ._success import SuccessEstimate, p_success, polyline_schedule, smooth_p_su
 from ._uncertainty import Noise
 
 ROBUST_SAMPLES = 500
-"""Sampled needles P̃ is optimised over by default (its gradient's cost grows with them)."""
+"""Sampled needles P̃ is optimized over by default (its gradient's cost grows with them)."""
 ROBUST_STEPS = 50
-"""Optimiser steps by default."""
+"""Optimizer steps by default."""
 ROBUST_LEARNING_RATE = 0.1
 """Adam's (and SGD's) step by default, in the free values' unconstrained coordinates: P̃'s
-gradients are small (a sigmoid's tails), so larger than the nominal optimiser's 0.01."""
+gradients are small (a sigmoid's tails), so larger than the nominal optimizer's 0.01."""
 
 
 class RobustInsertion(NamedTuple):
@@ -39,13 +39,13 @@ class RobustInsertion(NamedTuple):
     insertion: Insertion
     """The insertion of the highest P̃ met (the start itself if no step raised it)."""
     smooth: Float[Array, ""]
-    """Its P̃, on the draws optimised over."""
+    """Its P̃, on the draws optimized over."""
     history: Float[Array, " steps"]
     """P̃ at each step, before its update (rising as it works)."""
     finite: Bool[Array, ""]
     """Whether every P̃ and gradient stayed finite."""
     fresh: SuccessEstimate
-    """p̂ of `insertion` on fresh draws (`seed + 1`), never the ones optimised over."""
+    """p̂ of `insertion` on fresh draws (`seed + 1`), never the ones optimized over."""
     nominal_fresh: SuccessEstimate
     """p̂ of the start, on the same fresh draws."""
 
@@ -102,11 +102,11 @@ def robust_insertion(
         workspace: the bounds, obstacles and target.
         noise: the standard deviations.
         goal: `"along"` or `"end"` (`path_outcome`).
-        samples: the needles P̃ is optimised over.
+        samples: the needles P̃ is optimized over.
         fresh_samples: the fresh needles p̂ is measured on.
-        seed: the optimised draws' seed; the fresh draws' is `seed + 1`.
+        seed: the optimized draws' seed; the fresh draws' is `seed + 1`.
         temperature: P̃'s τ, cm.
-        steps: optimiser steps.
+        steps: optimizer steps.
         optimizer: a gradient optimizer by name (`"adam"`, `"sgd"`, `"lbfgs"`): least
             squares does not apply to a probability.
         learning_rate: its step size (default `ROBUST_LEARNING_RATE`; none for `"lbfgs"`,

@@ -3,7 +3,7 @@ a pytree of standard deviations, its standard-normal draws as a pure function of
 one sample's perturbed insertion, and the Wilson interval of an estimated probability.
 
     noise = nj.Noise(curvature_sd=0.05, angle_sd=0.02, tissue_sd={"amplitude": 0.1})
-    draws = nj.draw_noise(jax.random.key(0), 10_000, segments=2, dimension=2, tissue=("amplitude",))
+    draws = nj.uncertainty.draw_noise(jax.random.key(0), 10_000, segments=2, dimension=2, tissue=("amplitude",))
     sample = jax.tree.map(lambda leaf: leaf[7], draws)          # the draws of sample 7
     psi7, needle7, controls7, entry7, t7 = nj.perturb(noise, sample, psi, needle, controls, entry, t0)
 

@@ -447,7 +447,7 @@ def _run(scenario, args, progress):
         from .runs import optimize_scenario
 
         names = {
-            "compile": "compiling", "plan": "planning from every candidate entry", "optimize": "optimising every start",
+            "compile": "compiling", "plan": "planning from every candidate entry", "optimize": "optimizing every start",
             "verify": "verifying", "refine": "refining the entry and durations",
             "robust": "raising P(success) under [uncertainty]",
         }  # fmt: skip

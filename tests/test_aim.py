@@ -80,13 +80,15 @@ def test_levenberg_marquardt_s_damping_falls_faster_than_optimistix_s_default():
 
 
 def test_least_squares_reports_its_iterations_and_stops_at_convergence():
-    result = nj.least_squares(lambda z: jnp.stack([z[0] - 1.0, 10.0 * (z[1] - z[0] ** 2)]), jnp.zeros(2), steps=100)
+    result = nj.optimize.least_squares(
+        lambda z: jnp.stack([z[0] - 1.0, 10.0 * (z[1] - z[0] ** 2)]), jnp.zeros(2), steps=100
+    )
     np.testing.assert_allclose(result.z, [1.0, 1.0], atol=1e-10)
     iterations = int(result.iterations)
     assert 2 <= iterations < 100 and bool(result.finite)
     assert np.all(np.isfinite(result.history[:iterations])) and np.all(np.isnan(result.history[iterations:]))
     assert float(result.history[0]) == pytest.approx(1.0)  # the start's sum of squares
-    reverse = nj.least_squares(
+    reverse = nj.optimize.least_squares(
         lambda z: jnp.stack([z[0] - 1.0, 10.0 * (z[1] - z[0] ** 2)]), jnp.zeros(2), steps=100, mode="reverse"
     )
     np.testing.assert_allclose(reverse.history, result.history, rtol=1e-12)

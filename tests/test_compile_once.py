@@ -1,4 +1,4 @@
-"""Compile once, by design: the public rollouts and the optimiser are jitted inside, so a
+"""Compile once, by design: the public rollouts and the optimizer are jitted inside, so a
 second call with new values of the same shapes traces nothing (`eqx.debug` counts traces)."""
 
 import gc
@@ -48,7 +48,7 @@ def test_a_second_rollout_with_new_values_does_not_trace(public, compiled):
     assert traces(compiled) == before + 1
 
 
-def _optimise(**settings):
+def _run_optimizer(**settings):
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
     freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
     return nj.optimize_insertion(
@@ -58,20 +58,20 @@ def _optimise(**settings):
 
 
 def test_an_optimizer_by_name_compiles_once_for_every_learning_rate():
-    _optimise(optimizer="adam", learning_rate=0.05)
+    _run_optimizer(optimizer="adam", learning_rate=0.05)
     before = traces(_optimize._optimize_insertion)
-    slow, fast = _optimise(optimizer="adam", learning_rate=0.01), _optimise(optimizer="adam", learning_rate=0.2)
+    slow, fast = _run_optimizer(optimizer="adam", learning_rate=0.01), _run_optimizer(optimizer="adam", learning_rate=0.2)
     assert traces(_optimize._optimize_insertion) == before
     assert not jnp.allclose(slow.value, fast.value)  # the rate reached the compiled code
 
 
 def test_an_optax_object_compiles_once_per_object():
     adam = optax.adam(0.05)
-    _optimise(optimizer=adam)
+    _run_optimizer(optimizer=adam)
     before = traces(_optimize._optimize_insertion)
-    _optimise(optimizer=adam)
+    _run_optimizer(optimizer=adam)
     assert traces(_optimize._optimize_insertion) == before
-    _optimise(optimizer=optax.adam(0.05))  # a new object is a new static setting
+    _run_optimizer(optimizer=optax.adam(0.05))  # a new object is a new static setting
     assert traces(_optimize._optimize_insertion) == before + 1
 
 
@@ -86,7 +86,7 @@ def test_an_optax_object_compiles_once_per_object():
 )
 def test_bad_optimizer_settings_are_refused_by_name(settings, argument):
     with pytest.raises(nj.InputError, match=argument):
-        _optimise(**settings)
+        _run_optimizer(**settings)
 
 
 PLANNER_PIECES = ("grow", "first_run", "_widen_jit", "_advance_jit", "_finish_jit")

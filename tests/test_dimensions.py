@@ -83,9 +83,9 @@ def test_bounds_penalty_of_a_path_that_leaves_the_box(line):
     upper[np.argmax(axis(dimension))] = 4.0
     along = np.linspace(0.0, LENGTH, STEPS + 1)
     expected = np.mean(np.maximum(along - 4.0, 0.0) ** 2)
-    penalty = float(nj.bounds_penalty(path, jnp.concatenate([lower, upper])))
+    penalty = float(nj.optimize.bounds_penalty(path, jnp.concatenate([lower, upper])))
     assert abs(penalty - expected) < 1e-12 and expected > 0
-    inside = float(nj.bounds_penalty(path, jnp.concatenate([lower, np.full(dimension, 10.0)])))
+    inside = float(nj.optimize.bounds_penalty(path, jnp.concatenate([lower, np.full(dimension, 10.0)])))
     assert inside == 0.0
 
 
@@ -138,10 +138,13 @@ SPACE = g.workspace([0.0, 0.0, 10.0, 10.0], [[[4.0, 4.0], [6.0, 4.0], [6.0, 6.0]
     [
         (lambda path: nj.final_distance2(path, jnp.zeros(2)), ["final_distance2", "center", "(2,)", "(3,)"]),
         (lambda path: nj.closest_approach(path, jnp.zeros(2)), ["closest_approach", "center"]),
-        (lambda path: nj.bounds_penalty(path, jnp.zeros(4)), ["bounds_penalty", "bounds", "(4,)"]),
-        (lambda path: nj.clearance_penalty(path, SPACE.obstacles), ["clearance_penalty", "path.position", "planar"]),
-        (lambda path: nj.bounds_residuals(path, jnp.zeros(4)), ["bounds_residuals", "bounds", "(4,)"]),
-        (lambda path: nj.clearance_residuals(path, SPACE.obstacles), ["clearance_residuals", "path.position"]),
+        (lambda path: nj.optimize.bounds_penalty(path, jnp.zeros(4)), ["bounds_penalty", "bounds", "(4,)"]),
+        (
+            lambda path: nj.optimize.clearance_penalty(path, SPACE.obstacles),
+            ["clearance_penalty", "path.position", "planar"],
+        ),
+        (lambda path: nj.optimize.bounds_residuals(path, jnp.zeros(4)), ["bounds_residuals", "bounds", "(4,)"]),
+        (lambda path: nj.optimize.clearance_residuals(path, SPACE.obstacles), ["clearance_residuals", "path.position"]),
         (lambda path: g.path_feasible(path.position, SPACE, 0.05), ["path_feasible", "points", "(65, 3)"]),
         (lambda path: g.inside(path.position[0], SPACE.obstacles), ["inside", "p", "(3,)"]),
         (lambda path: g.signed_distance(path.position[0], SPACE.obstacles), ["inside", "p"]),
@@ -161,7 +164,7 @@ def test_a_planar_function_handed_3d_points_names_the_argument(call, names):
 def test_a_3d_objective_in_the_path_dimension():
     path = straight(3)
     objective = nj.Objective(jnp.array([0.0, 0.0, 3.0]), bounds=jnp.array([-1.0, -1.0, -1.0, 1.0, 1.0, 4.0]))
-    expected = 2.0**2 + float(objective.penalty) * float(nj.bounds_penalty(path, objective.bounds))
+    expected = 2.0**2 + float(objective.penalty) * float(nj.optimize.bounds_penalty(path, objective.bounds))
     assert abs(float(objective(path)) - expected) < 1e-9 and expected > 4.0
 
 
@@ -204,7 +207,7 @@ def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_
 
 
 @pytest.mark.slow
-def test_a_3d_insertion_is_optimised_in_time_and_duration():
+def test_a_3d_insertion_is_optimized_in_time_and_duration():
     """Identity tissue, a straight 3D needle: the duration that brings the tip to a point on
     its line is the distance, whatever the entry time."""
     needle = nj.spatial.Needle(0.0, 1.0)
@@ -243,7 +246,7 @@ def outcome_values(values, dimension):
             nj.final_distance2(path, centre),
             nj.closest_approach(path, centre, sharpness=2.0),
             nj.path_length(path),
-            nj.bounds_penalty(path, bounds),
+            nj.optimize.bounds_penalty(path, bounds),
         ]
     )
 

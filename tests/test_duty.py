@@ -128,7 +128,7 @@ def test_a_planar_duty_cycled_plan_is_checked_independently_and_lists_its_duties
 
 
 @pytest.mark.slow
-def test_the_optimiser_chooses_a_duty_from_the_circle_through_the_target():
+def test_the_optimizer_chooses_a_duty_from_the_circle_through_the_target():
     """Identity tissue, one segment from the origin along +x: the circle through (10, 1)
     tangent there has radius 50.5 cm, so with κ = 0.05 the duty is 1 − 1/(50.5·0.05)."""
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0, 0.3)]))

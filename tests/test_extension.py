@@ -71,7 +71,9 @@ class DiskWorkspace(nj.AbstractWorkspace):
         if check_start:
             obstacle = jnp.where(self.point_clearance(a) < 0, 0.0, obstacle)
             target = jnp.where(self.target_contains(a), 0.0, target)
-        return nj.Crossings(nj.bounds_exit(a, b, self.bounds, check_start=check_start), obstacle, target)
+        return nj.geometry.Crossings(
+            nj.geometry.bounds_exit(a, b, self.bounds, check_start=check_start), obstacle, target
+        )
 
 
 BOUNDS = [-5.0, -10.0, 40.0, 45.0]
@@ -142,7 +144,7 @@ def test_a_new_workspace_kind_gives_clearance_gradients():
 
     def clearance(angle):
         path = nj.simulate_path(TISSUE, needle, controls, ENTRY.at[2].set(angle))
-        return DISKS.clearance(path.position), nj.clearance_penalty(path, DISKS, margin=4.0)
+        return DISKS.clearance(path.position), nj.optimize.clearance_penalty(path, DISKS, margin=4.0)
 
     angle, step = np.pi / 3, 1e-5
     gradient = jax.jacfwd(clearance)(angle)
@@ -155,7 +157,7 @@ def test_a_new_workspace_kind_gives_clearance_gradients():
 @pytest.mark.slow
 def test_a_new_workspace_kind_is_drawn_from_its_signed_distance(disk_plan, tmp_path):
     problem, config, plan = disk_plan
-    figure = plotting.tree_figure(plan, problem, nj.edge_paths(plan.tree, problem, config=config))
+    figure = plotting.tree_figure(plan, problem, nj.planning.edge_paths(plan.tree, problem, config=config))
     figure.savefig(tmp_path / "tree.png")
     (ax,) = figure.axes
     outlines = [path.vertices for collection in ax.collections for path in collection.get_paths() if len(path.vertices)]

@@ -145,7 +145,7 @@ def test_3d_figures_show_the_3d_rollout(tmp_path):
 
 
 def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
-    path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
+    path = nj.planning.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
     fig = plotting.snapshots_figure(
         path,
@@ -169,7 +169,7 @@ def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
     plt.close(fig)
 
 
-def test_tree_and_optimiser_figures(planned):
+def test_tree_and_optimizer_figures(planned):
     fig = plotting.tree_figure(planned.plan, planned.problem, planned.edges())
     ax = fig.axes[0]
     _labels_have_units(ax)
@@ -184,7 +184,7 @@ def test_tree_and_optimiser_figures(planned):
 
 @pytest.mark.slow
 def test_the_animation_is_readable_and_fast_to_write(planned, tmp_path):
-    path = nj.plan_path(planned.plan, planned.problem, config=planned.config)
+    path = nj.planning.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
     fig, update, count = plotting.planar.animated(path, planned.problem.tissue, space=planned.problem.workspace)
     assert count == int(np.ceil(reach)) + 1  # a frame a second of tissue time, and the end

@@ -161,11 +161,11 @@ def test_the_clearance_residuals_of_a_3d_path_are_the_depths_inside_the_margin()
     space = g3.spatial_workspace(**WORKSPACE)
     entry = nj.spatial.entry_state([-6.0, -2.2, 10.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     path = nj.simulate_path(nj.Identity(), nj.spatial.Needle(0.0, 1.0), nj.spatial.controls([(0.0, 0.0, 12.0)]), entry)
-    residuals = np.asarray(nj.clearance_residuals(path, space.obstacles, margin=0.5))
+    residuals = np.asarray(nj.optimize.clearance_residuals(path, space.obstacles, margin=0.5))
     points = np.asarray(path.position)
     depth = np.array([max(0.5 - (np.linalg.norm(p - [0.0, 0.0, 10.0]) - 2.0), 0.0) for p in points])
     np.testing.assert_allclose(residuals, depth / np.sqrt(len(points)), atol=1e-12)
     assert residuals.max() > 0  # the straight path passes 0.2 cm from the sphere
     with pytest.raises(ValueError, match="clearance_residuals: path.position has shape .*spatial"):
         planar = nj.simulate_path(nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 5.0)]), jnp.zeros(3))
-        nj.clearance_residuals(planar, space.obstacles)
+        nj.optimize.clearance_residuals(planar, space.obstacles)

@@ -25,7 +25,7 @@ def test_relative_speed_is_v(name):
     """Invariant 1: |J ṗ_c| = v at every state."""
     psi = ALL[name]
     q, t, s = random_states()
-    speed = jax.vmap(lambda q_, t_, s_: nj.relative_speed(psi, NEEDLE, s_, q_, t_))(q, t, s)
+    speed = jax.vmap(lambda q_, t_, s_: nj.planar.relative_speed(psi, NEEDLE, s_, q_, t_))(q, t, s)
     np.testing.assert_allclose(speed, NEEDLE.speed, rtol=1e-12)
 
 
@@ -34,15 +34,15 @@ def test_relative_turn_rate_is_kappa_v(name):
     """Invariant 2: θ̇_r − g·(∂J/∂t w_c) = κ v s, with θ̇_r the true derivative of ψ̄."""
     psi = ALL[name]
     q, t, s = random_states(seed=1)
-    theta_r_rate = jax.vmap(lambda q_, t_, s_: nj.real_rate(psi, NEEDLE, s_, q_, t_)[2])(q, t, s)
-    tissue = jax.vmap(lambda q_, t_: nj.tissue_turn_rate(psi, q_, t_))(q, t)
+    theta_r_rate = jax.vmap(lambda q_, t_, s_: nj.planar.real_rate(psi, NEEDLE, s_, q_, t_)[2])(q, t, s)
+    tissue = jax.vmap(lambda q_, t_: nj.planar.tissue_turn_rate(psi, q_, t_))(q, t)
     np.testing.assert_allclose(theta_r_rate - tissue, NEEDLE.curvature * NEEDLE.speed * s, rtol=1e-10, atol=1e-12)
 
 
 def test_identity_is_webster_unicycle():
     """Invariant 4: with the identity map, ṗ = v (cos θ, sin θ), θ̇ = κ v s."""
     q, t, s = random_states(seed=2)
-    rate = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(nj.Identity(), NEEDLE, s_, q_, t_))(q, t, s)
+    rate = jax.vmap(lambda q_, t_, s_: nj.planar.canonical_rate(nj.Identity(), NEEDLE, s_, q_, t_))(q, t, s)
     v, kappa = NEEDLE.speed, NEEDLE.curvature
     expected = np.column_stack([v * np.cos(q[:, 2]), v * np.sin(q[:, 2]), kappa * v * np.asarray(s)])
     np.testing.assert_allclose(rate, expected, rtol=1e-13, atol=1e-13)
@@ -53,7 +53,7 @@ def test_rigid_needle_in_linear_map_keeps_canonical_angle(name):
     """Invariant 5 (rates): κ = 0 and a map linear in p give θ̇_c = 0."""
     q, t, s = random_states(seed=3)
     rigid = nj.Needle(curvature=0.0, speed=5.0)
-    rate = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(ALL[name], rigid, s_, q_, t_))(q, t, s)
+    rate = jax.vmap(lambda q_, t_, s_: nj.planar.canonical_rate(ALL[name], rigid, s_, q_, t_))(q, t, s)
     np.testing.assert_allclose(rate[:, 2], 0.0, atol=1e-13)
 
 
@@ -89,7 +89,7 @@ def numpy_rate(q, t, kappa, v, bevel):
 def test_canonical_rate_matches_numpy():
     psi = breathing_bulge()
     q, t, s = random_states(n=200, seed=4)
-    ours = jax.vmap(lambda q_, t_, s_: nj.canonical_rate(psi, NEEDLE, s_, q_, t_))(q, t, s)
+    ours = jax.vmap(lambda q_, t_, s_: nj.planar.canonical_rate(psi, NEEDLE, s_, q_, t_))(q, t, s)
     theirs = np.array(
         [numpy_rate(np.asarray(a), float(b), NEEDLE.curvature, NEEDLE.speed, float(c)) for a, b, c in zip(q, t, s)]
     )
@@ -131,15 +131,15 @@ def test_real_rate_formula(x, y, theta, t, bevel):
 @jax.jit
 def _real_rate_and_formula(q, t, bevel):
     psi = breathing_bulge()
-    pdot = nj.canonical_rate(psi, NEEDLE, bevel, q, t)
+    pdot = nj.planar.canonical_rate(psi, NEEDLE, bevel, q, t)
     jet = nj.jet(psi, q[:2], t)
     formula = jnp.concatenate(
         [
             jet.velocity + jet.jacobian @ pdot[:2],
-            (nj.tissue_turn_rate(psi, q, t) + NEEDLE.curvature * NEEDLE.speed * bevel)[None],
+            (nj.planar.tissue_turn_rate(psi, q, t) + NEEDLE.curvature * NEEDLE.speed * bevel)[None],
         ]
     )
-    return jnp.stack([nj.real_rate(psi, NEEDLE, bevel, q, t), formula])
+    return jnp.stack([nj.planar.real_rate(psi, NEEDLE, bevel, q, t), formula])
 
 
 def test_a_planar_trajectory_holds_its_controls_as_the_spatial_one_does():

@@ -337,7 +337,7 @@ def test_insertion_length_across_pauses_is_what_was_pushed():
 
 
 def test_reverse_mode_equals_forward_mode():
-    """Reverse mode through the 3D rate (its optimisation barriers included) equals forward
+    """Reverse mode through the 3D rate (its optimization barriers included) equals forward
     mode, with respect to the state and the map's parameters (one rate: rollouts are scans
     of it, which JAX differentiates the same way in 2D)."""
     ctrl = jax.tree.map(lambda c: c[0], nj.spatial.controls([(0.7, 0.5, 1.0)]))

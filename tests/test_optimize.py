@@ -1,4 +1,4 @@
-"""Differentiable outcomes against finite differences, the optimiser against a known optimum,
+"""Differentiable outcomes against finite differences, the optimizer against a known optimum,
 and the entry chosen where a fixed entry fails (docs/model.md, "Choosing the entry")."""
 
 import math
@@ -41,8 +41,8 @@ def outcomes(values, solver=nj.FixedStep(64)):
         [
             nj.final_distance2(path, CENTER),
             nj.closest_approach(path, CENTER, sharpness=2.0),
-            nj.clearance_penalty(path, OBSTACLES.obstacles, margin=1.5),
-            nj.bounds_penalty(path, BOUNDS),
+            nj.optimize.clearance_penalty(path, OBSTACLES.obstacles, margin=1.5),
+            nj.optimize.bounds_penalty(path, BOUNDS),
             nj.path_length(path),
             nj.insertion_length(psi, needle, path, path.t[-1]),
         ]
@@ -113,11 +113,11 @@ def test_adaptive_gradient_matches_the_fixed_step_one():
 
 
 def test_gradient_mode_follows_the_parameter_count():
-    assert nj.gradient_mode(1) == "forward" and nj.gradient_mode(1000) == "reverse"
+    assert nj.optimize.gradient_mode(1) == "forward" and nj.optimize.gradient_mode(1000) == "reverse"
     f = lambda z: jnp.sum(jnp.sin(z["a"]) * z["b"])  # noqa: E731
     z = {"a": jnp.arange(3.0), "b": jnp.array(2.0)}
     for mode in ("forward", "reverse", "auto"):
-        value, gradient = nj.value_and_gradient(f, mode=mode)(z)
+        value, gradient = nj.optimize.value_and_gradient(f, mode=mode)(z)
         assert np.isclose(value, f(z))
         np.testing.assert_allclose(gradient["a"], 2.0 * np.cos(np.arange(3.0)), rtol=1e-12)
 
@@ -215,8 +215,8 @@ def blocked_workspace(seed):
 
 
 @pytest.mark.slow
-def test_optimised_entries_succeed_where_the_fixed_entry_fails():
-    """On 10 random workspaces whose fixed entry finds nothing, the optimiser finds verified
+def test_optimized_entries_succeed_where_the_fixed_entry_fails():
+    """On 10 random workspaces whose fixed entry finds nothing, the optimizer finds verified
     plans for at least 70 % (`benchmarks/optimize.py` prints the same over 30, with 64
     candidate entries)."""
     tried = found = 0
@@ -289,7 +289,7 @@ def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
     ("can't apply forward-mode autodiff (jvp) to a custom_vjp function"). Now every mode
     descends the same way: the forward-mode and reverse-mode gradients through the adaptive
     solver agree (as `test_adaptive_gradient_matches_the_fixed_step_one` checks directly)."""
-    assert nj.resolve_mode("auto", AIM["freedom"].unconstrained(AIM["base"])) == "forward"
+    assert nj.optimize.resolve_mode("auto", AIM["freedom"].unconstrained(AIM["base"])) == "forward"
     auto, reverse = (_adaptive_aim(mode, optax.adam(0.05)) for mode in ("auto", "reverse"))
     np.testing.assert_allclose(auto.history, reverse.history, rtol=1e-7)
     np.testing.assert_allclose(auto.value, reverse.value, rtol=1e-7)
@@ -297,7 +297,7 @@ def test_optimize_insertion_through_the_adaptive_solver_in_every_mode():
 
 
 def test_a_line_search_differentiates_a_forward_only_loss():
-    """In forward mode `descend` hands the optimiser a loss whose reverse-mode derivative is
+    """In forward mode `descend` hands the optimizer a loss whose reverse-mode derivative is
     taken in forward mode, so L-BFGS's line search (which calls `jax.value_and_grad`) works
     through a rollout that has forward mode only."""
 
@@ -308,7 +308,7 @@ def test_a_line_search_differentiates_a_forward_only_loss():
     z = jnp.array([0.5, -1.0])
     with pytest.raises(ValueError, match="Reverse-mode differentiation does not work"):
         jax.grad(forward_only)(z)
-    result = nj.descend(forward_only, z, optimizer=optax.lbfgs(), steps=8, mode="forward")
+    result = nj.optimize.descend(forward_only, z, optimizer=optax.lbfgs(), steps=8, mode="forward")
     np.testing.assert_allclose(result.z, [3.0, 3.0], atol=1e-8)
 
 
@@ -346,7 +346,7 @@ def test_the_least_squares_loop_reads_optimistix_as_optimistix_runs(name):
         return jnp.array([z[0] - 1.0, 10 * (z[1] - z[0] ** 2)])
 
     start = jnp.array([-1.2, 1.0])
-    ours = nj.least_squares(residuals, start, optimizer=name, steps=200)
+    ours = nj.optimize.least_squares(residuals, start, optimizer=name, steps=200)
     theirs = optx.least_squares(lambda y, args: residuals(y), least_squares_solver(name), start, max_steps=200)
     assert int(ours.iterations) == int(theirs.stats["num_steps"]) > 1
     np.testing.assert_allclose(ours.z, theirs.value, rtol=0, atol=1e-12)

@@ -158,7 +158,7 @@ def test_the_stub_is_the_one_list_of_exports():
     assert all(alias.asname == alias.name for node in imports for alias in node.names)  # a re-export
     assert len(names) == len(set(names)) and sorted(names) == nj.__all__
     for node in imports:
-        module = importlib.import_module("." * node.level + node.module, "needlejax")
+        module = importlib.import_module("." * node.level + (node.module or ""), "needlejax")
         for alias in node.names:
             expected = getattr(module, alias.name, None) or importlib.import_module(f"{module.__name__}.{alias.name}")
             assert getattr(nj, alias.name) is expected
@@ -370,9 +370,29 @@ def test_the_package_reexports_the_api_and_a_version():
 
 def test_the_api_reference_lists_every_export_once():
     """`docs/api.md` renders objects, not modules: each public name once, none that is gone."""
-    listed = re.findall(r"^::: needlejax\.(\w+)$", (PACKAGE.parent / "docs" / "api.md").read_text(), re.M)
+    text = (PACKAGE.parent / "docs" / "api.md").read_text()
+    listed = re.findall(r"^::: needlejax\.(\w+)$", text, re.M)
     assert len(listed) == len(set(listed))
-    assert set(listed) == set(nj.__all__) - {"planar", "spatial"}
+    assert set(listed) == set(nj.__all__) - {"planar", "spatial", *SUBMODULES}
+    for name in SUBMODULES:
+        inside = re.findall(rf"^::: needlejax\.{name}\.(\w+)$", text, re.M)
+        assert len(inside) == len(set(inside)) and set(inside) == set(getattr(nj, name).__all__), name
+
+
+SUBMODULES = ("geometry", "optimize", "planning", "uncertainty")
+
+
+def test_a_user_holds_the_api_in_mind():
+    """At most 80 top-level names; the rest in the documented submodules, each name in one
+    place (a submodule repeats no top-level name), none with a dimension suffix."""
+    assert len(nj.__all__) <= 80
+    for name in SUBMODULES:
+        module = getattr(nj, name)
+        assert module.__doc__ and set(module.__all__).isdisjoint(nj.__all__), name
+        assert all(hasattr(module, n) for n in module.__all__)
+    everything = [*nj.__all__, *(n for m in SUBMODULES for n in getattr(nj, m).__all__)]
+    # (`final_distance2` is squared, not planar; RK4 is the method's name.)
+    assert not [n for n in everything if re.search(r"([23]|[23][dD])$", n) and n != "final_distance2"]
 
 
 def test_plotting_mirrors_the_models_and_shadows_no_library_name():

@@ -28,7 +28,7 @@ def _setup():
 def test_the_accepted_insertion_verifies_and_is_no_farther_than_its_plan():
     problem, config, objective = _setup()
     draw = nj.Freedom(("entry.angle",), angle_range=(0.8, 1.3))
-    candidates = nj.candidate_entries(problem, 3, draw=draw, seed=1)
+    candidates = nj.optimize.candidate_entries(problem, 3, draw=draw, seed=1)
     assert candidates.entry.shape == (3, 3) and jnp.array_equal(candidates.key[0], problem.key)
     refine = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(0.8, 1.3))
     phases = []
@@ -38,8 +38,11 @@ def test_the_accepted_insertion_verifies_and_is_no_farther_than_its_plan():
     # The chosen plan is the verified one that reaches the target first.
     reach = np.where(found.verified, np.asarray(found.plans.reach_time), np.inf)
     assert found.best == int(np.argmin(reach))
-    planned = nj.check_insertions(
-        problem.tissue, problem.needle, nj.plan_insertions(problem.needle, found.plans, candidates), problem.workspace
+    planned = nj.optimize.check_insertions(
+        problem.tissue,
+        problem.needle,
+        nj.optimize.plan_insertions(problem.needle, found.plans, candidates),
+        problem.workspace,
     )
     center = np.asarray(objective.center)
     before = np.linalg.norm(np.asarray(planned.final_canonical)[found.best, :2] - center)
@@ -68,4 +71,4 @@ def test_plan_insertion_refuses_what_it_cannot_use():
     with pytest.raises(nj.InputError, match="plan_insertion: candidates"):
         nj.plan_insertion(problem, objective, nj.Freedom(("entry.angle",)), candidates=[problem.entry])
     with pytest.raises(nj.InputError, match="candidate_entries: count"):
-        nj.candidate_entries(problem, 0)
+        nj.optimize.candidate_entries(problem, 0)

@@ -202,8 +202,8 @@ def test_a_workspace_of_the_wrong_dimension_is_refused_at_trace_time():
 
 @pytest.mark.slow
 def test_a_random_3d_workspace_has_a_feasible_witness():
-    w = nj.random_spatial_workspace(3)
-    assert w == nj.random_spatial_workspace(3)  # seeded
+    w = nj.geometry.random_spatial_workspace(3)
+    assert w == nj.geometry.random_spatial_workspace(3)  # seeded
     assert len(w.spheres) + len(w.capsules) >= 6
     entry = nj.spatial.entry_state(jnp.asarray(w.position), jnp.asarray(w.direction), jnp.asarray(w.bevel))
     controls = nj.spatial.controls([(roll, 0.0, duration) for roll, duration in w.witness])

@@ -34,21 +34,23 @@ def test_replayed_edges_end_at_the_tree_nodes(mode):
         planning_problem = problem.problem()
         plan = nj.plan(planning_problem, config=problem.config)
         tree, count = plan.tree, int(plan.tree.count)
-        edges = nj.edge_paths(tree, planning_problem, config=problem.config)
+        edges = nj.planning.edge_paths(tree, planning_problem, config=problem.config)
         rows, cut = np.arange(count), np.asarray(tree.cut)[:count]
         np.testing.assert_allclose(
             np.asarray(edges.canonical)[rows, cut], np.asarray(tree.canonical)[:count], atol=1e-12
         )
         np.testing.assert_allclose(np.asarray(edges.t)[rows, cut], np.asarray(tree.time)[:count], atol=1e-12)
         # As `plan` does, replay works max_steps out from the segment times when not given.
-        unresolved = nj.edge_paths(tree, planning_problem, config=dataclasses.replace(problem.config, max_steps=None))
+        unresolved = nj.planning.edge_paths(
+            tree, planning_problem, config=dataclasses.replace(problem.config, max_steps=None)
+        )
         np.testing.assert_array_equal(unresolved.canonical, edges.canonical)
         # Past each cut nothing is valid (the point a node was made from may itself be a
         # shorter segment's padding, which repeats its end).
         after = np.arange(edges.t.shape[1])[None, :] > cut[:, None]
         assert not np.any(np.asarray(edges.valid)[:count] & after)
         if bool(plan.found):
-            path = nj.plan_path(plan, planning_problem, config=problem.config)
+            path = nj.planning.plan_path(plan, planning_problem, config=problem.config)
             nodes = [n for n in np.asarray(plan.nodes) if n >= 0]
             points = np.asarray(path.canonical)[np.asarray(path.valid)]
             for node in nodes[1:]:
@@ -88,7 +90,7 @@ class Midpoint(nj.AbstractFixedMethod):
         return y + h * k2, jnp.minimum(d1, d2)
 
 
-@nj.goal_test(truncates=True)
+@nj.planning.goal_test(truncates=True)
 def near_centre(path, problem):
     """A hit at the first valid point within 1 cm of the target's centre (not its outline)."""
     centre = jnp.mean(problem.workspace.target.vertices[0, :-1], axis=0)
@@ -110,10 +112,10 @@ def test_a_custom_propagator_and_goal_test_with_several_segment_times():
     distances = np.linalg.norm(np.asarray(tree.canonical)[:count, :2] - centre, axis=1)
     assert np.all(distances[goals] < 1.0) and np.all(distances[~goals] >= 1.0)
     # Replay with the same propagator lands on the nodes; with RK4 it would not.
-    edges = nj.edge_paths(tree, planning_problem, config=problem.config, propagate=midpoint_propagate)
+    edges = nj.planning.edge_paths(tree, planning_problem, config=problem.config, propagate=midpoint_propagate)
     ends = np.asarray(edges.canonical)[np.arange(count), np.asarray(tree.cut)[:count]]
     np.testing.assert_allclose(ends, np.asarray(tree.canonical)[:count], atol=1e-12)
-    rk4 = nj.edge_paths(tree, planning_problem, config=problem.config)
+    rk4 = nj.planning.edge_paths(tree, planning_problem, config=problem.config)
     assert np.max(np.abs(np.asarray(rk4.canonical)[np.arange(count), np.asarray(tree.cut)[:count]] - ends)) > 1e-6
 
 
@@ -140,8 +142,8 @@ def test_a_goal_test_that_does_not_say_whether_it_cuts_is_refused():
     with pytest.raises(TypeError, match="truncates"):
         nj.plan(problem.problem(), config=problem.config, goal=unmarked)
     with pytest.raises(TypeError, match="truncates"):
-        nj.goal_test(truncates=1)
-    assert nj.goal_along.truncates is True and nj.goal_at_end.truncates is False
+        nj.planning.goal_test(truncates=1)
+    assert nj.planning.goal_along.truncates is True and nj.planning.goal_at_end.truncates is False
 
 
 def test_the_planner_reads_the_goal_tests_attribute_not_its_identity():
@@ -149,18 +151,18 @@ def test_the_planner_reads_the_goal_tests_attribute_not_its_identity():
     built-in's tree; marked as keeping the whole segment, another tree."""
 
     def copy(path, problem):
-        return nj.goal_along(path, problem)
+        return nj.planning.goal_along(path, problem)
 
     problem = from_random(5, goal="along")
     built_in = nj.plan(problem.problem(), config=problem.config).tree
-    cutting = nj.plan(problem.problem(), config=problem.config, goal=nj.goal_test(truncates=True)(copy)).tree
+    cutting = nj.plan(problem.problem(), config=problem.config, goal=nj.planning.goal_test(truncates=True)(copy)).tree
     for a, b in zip(jax.tree.leaves(built_in), jax.tree.leaves(cutting), strict=True):
         np.testing.assert_array_equal(a, b)
 
     def whole(path, problem):
-        return nj.goal_along(path, problem)
+        return nj.planning.goal_along(path, problem)
 
-    keeping = nj.plan(problem.problem(), config=problem.config, goal=nj.goal_test(truncates=False)(whole)).tree
+    keeping = nj.plan(problem.problem(), config=problem.config, goal=nj.planning.goal_test(truncates=False)(whole)).tree
     count = int(keeping.count)
     same = count == int(built_in.count) and np.array_equal(
         np.asarray(keeping.parent)[:count], np.asarray(built_in.parent)[:count]
@@ -195,7 +197,7 @@ def test_the_planner_takes_the_pause_from_the_needle():
     pause, parent, time = np.asarray(tree.pause)[:count], np.asarray(tree.parent)[:count], np.asarray(tree.time)[:count]
     np.testing.assert_array_equal(pause[1:], 0.75)
     np.testing.assert_allclose(time[1:] - time[parent[1:]], 0.75 + 4.0, atol=1e-12)
-    edges = nj.edge_paths(tree, planning_problem, config=problem.config)
+    edges = nj.planning.edge_paths(tree, planning_problem, config=problem.config)
     np.testing.assert_allclose(
         np.asarray(edges.canonical)[np.arange(count), -1], np.asarray(tree.canonical)[:count], atol=1e-12
     )

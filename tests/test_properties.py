@@ -86,8 +86,8 @@ def _invariants(psi, states, t, bevel):
 
     def one(q):
         det = nj.determinant(psi, q[:2], t)
-        speed = nj.relative_speed(psi, NEEDLE, bevel, q, t)
-        turn = nj.real_rate(psi, NEEDLE, bevel, q, t)[2] - nj.tissue_turn_rate(psi, q, t)
+        speed = nj.planar.relative_speed(psi, NEEDLE, bevel, q, t)
+        turn = nj.planar.real_rate(psi, NEEDLE, bevel, q, t)[2] - nj.planar.tissue_turn_rate(psi, q, t)
         return det, speed, turn
 
     return jax.vmap(one)(states)

@@ -41,15 +41,15 @@ def test_goal_candidates_are_the_earliest_goal_nodes_in_order(grazing):
     count = int(tree.count)
     goals = [i for i in range(count) if bool(tree.goal[i])]
     expected = sorted(goals, key=lambda i: (float(tree.time[i]), i))
-    assert list(nj.goal_candidates(tree, 100)) == expected and len(expected) >= 16
-    assert list(nj.goal_candidates(tree, 1)) == [int(tree.best)]
+    assert list(nj.planning.goal_candidates(tree, 100)) == expected and len(expected) >= 16
+    assert list(nj.planning.goal_candidates(tree, 1)) == [int(tree.best)]
 
 
 @pytest.mark.slow
 def test_the_most_probable_branch_is_chosen_and_its_gain_holds_on_fresh_draws(grazing):
     case, problem, planned = grazing
     choice = nj.robust_plan(planned, problem, case.noise(), goal="along", samples=SAMPLES, seed=0)
-    assert list(choice.nodes) == list(nj.goal_candidates(planned.tree))
+    assert list(choice.nodes) == list(nj.planning.goal_candidates(planned.tree))
     assert choice.chosen == int(np.argmax(choice.p_success)) and choice.estimate.p_success == choice.p_success.max()
     assert int(choice.plan.tree.best) == choice.nodes[choice.chosen]
     assert float(choice.plan.reach_time) == float(planned.tree.time[choice.nodes[choice.chosen]])
@@ -79,7 +79,7 @@ def test_robust_plan_refuses_what_it_cannot_choose_from():
     with pytest.raises(nj.InputError, match="reached the target"):
         nj.robust_plan(planned, problem, nj.Noise())
     with pytest.raises(nj.InputError, match="candidates"):
-        nj.goal_candidates(planned.tree, 0)
+        nj.planning.goal_candidates(planned.tree, 0)
 
 
 @pytest.mark.slow

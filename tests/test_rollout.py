@@ -267,7 +267,7 @@ def test_a_fixed_step_method_plugs_in():
 LAYOUTS = {
     "loop": nj.FixedStep(32, nj.RK4(loop=True)),
     "stacked": nj.FixedStep(32, stacked=True),
-    "loop, stacked": nj.FixedStep(32, nj.RK4(loop=True), stacked=True),  # the command's optimiser
+    "loop, stacked": nj.FixedStep(32, nj.RK4(loop=True), stacked=True),  # the command's optimizer
 }
 
 
@@ -301,7 +301,7 @@ def test_rk4_in_a_loop_or_on_a_stacked_state_is_rk4(dimension, variant):
         return nj.simulate_endpoint(moved, needle, controls, entry(angle), solver=solver).real[1]
 
     angles, amplitude = jnp.linspace(-0.2, 0.2, 5), jnp.asarray(0.2 if dimension == 2 else 1.5)
-    # 3D: 10 s a compilation; the stacked layout is for forward mode (the optimiser's Jacobian)
+    # 3D: 10 s a compilation; the stacked layout is for forward mode (the optimizer's Jacobian)
     modes = (jax.jacfwd, jax.jacrev) if dimension == 2 else (jax.jacfwd if "stacked" in variant else jax.jacrev,)
     values = {}
     for name, solver in (("looped", looped), ("unrolled", unrolled)):

@@ -313,8 +313,8 @@ def test_samples_are_the_same_in_any_chunks_and_any_count(monkeypatch):
     np.testing.assert_array_equal(whole.paths.outcome, whole.outcome[:5])
     target = np.asarray(_centre_half(CASES["along"][1])[0])
     np.testing.assert_allclose(np.linalg.norm(whole.paths.canonical[:, -1] - target, axis=1), whole.final_distance[:5])
-    draws = nj.draw_noise(jax.random.key(4), 6, segments=3, dimension=2)
-    one = nj.sample_draws(jax.random.key(4), 5, segments=2, dimension=2)
+    draws = nj.uncertainty.draw_noise(jax.random.key(4), 6, segments=3, dimension=2)
+    one = nj.uncertainty.sample_draws(jax.random.key(4), 5, segments=2, dimension=2)
     assert float(one.curvature) == float(draws.curvature[5])
     np.testing.assert_array_equal(one.duration, draws.duration[5, :2])  # segment j's draw, whatever the count
 
@@ -322,7 +322,7 @@ def test_samples_are_the_same_in_any_chunks_and_any_count(monkeypatch):
 def test_zero_noise_succeeds_and_the_interval_is_wilson_s():
     estimate = _case(nj.Noise(), samples=16)
     assert estimate.p_success == 1.0 and estimate.failures == dict.fromkeys(nj.OUTCOMES[1:], 0)
-    lo, hi = nj.wilson_interval(16, 16)
+    lo, hi = nj.uncertainty.wilson_interval(16, 16)
     assert estimate.ci == (float(lo), float(hi))
 
 

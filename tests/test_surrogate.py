@@ -26,7 +26,7 @@ def test_as_the_temperature_falls_the_surrogate_is_p_hat_away_from_grazing(goal)
     noise, entry, n = nj.Noise(**NOISE), jnp.array([0.0, 0.0, ANGLE]), 2000
     estimate = nj.p_success(psi, needle, controls, entry, 0.0, space, noise, goal=goal, samples=n, seed=5)
     margins = np.asarray(
-        nj.success_margins(
+        nj.uncertainty.success_margins(
             psi, needle, controls, entry, 0.0, space, noise, goal=goal, samples=n, seed=5, temperature=1e-4
         )
     )
@@ -56,7 +56,7 @@ def _central(function, x, h=1e-5):
 @pytest.mark.slow
 def test_planar_gradients_match_central_differences():
     psi, needle, controls, space = _planar("along")
-    noise, schedule = nj.Noise(**NOISE), nj.polyline_schedule(needle, controls)
+    noise, schedule = nj.Noise(**NOISE), nj.uncertainty.polyline_schedule(needle, controls)
 
     def smooth(angle, durations, t0):
         entry = jnp.array([0.0, 0.0, 0.0]).at[2].set(angle)
@@ -82,7 +82,7 @@ def test_3d_gradients_match_central_differences():
     loaded = scenario.load(ROOT / "scenarios" / "robust_lung.toml")
     psi, needle, controls, entry, t0 = loaded.problem()
     space, noise = loaded.workspace(), loaded.noise()
-    schedule = nj.polyline_schedule(needle, controls)
+    schedule = nj.uncertainty.polyline_schedule(needle, controls)
 
     @jax.jit
     def smooth(values):
@@ -112,4 +112,4 @@ def test_the_surrogate_refuses_traced_durations_without_a_schedule():
     with pytest.raises(ValueError, match="success_margins: schedule"):
         jax.grad(smooth)(controls.duration)
     with pytest.raises(ValueError, match="success_margins: temperature"):
-        nj.success_margins(psi, needle, controls, jnp.zeros(3), 0.0, space, nj.Noise(), temperature=0.0)
+        nj.uncertainty.success_margins(psi, needle, controls, jnp.zeros(3), 0.0, space, nj.Noise(), temperature=0.0)

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.mark.parametrize("successes, samples", [(0, 10), (3, 10), (10, 10), (512, 1000), (9999, 10000), (1, 1)])
 def test_the_wilson_interval_is_scipys(successes, samples):
-    lo, hi = nj.wilson_interval(successes, samples)
+    lo, hi = nj.uncertainty.wilson_interval(successes, samples)
     expected = binomtest(successes, samples).proportion_ci(confidence_level=0.95, method="wilson")
     np.testing.assert_allclose([float(lo), float(hi)], [expected.low, expected.high], rtol=1e-9, atol=1e-12)
 
@@ -48,7 +48,7 @@ def _one(draws, i):
 @pytest.mark.parametrize("make, dimension", [(_planar, 2), (_spatial, 3)], ids=["2d", "3d"])
 def test_no_noise_is_the_nominal_insertion_exactly(make, dimension):
     psi, needle, controls, entry, t0 = make()
-    draws = nj.draw_noise(jax.random.key(0), 4, segments=2, dimension=dimension, tissue=("amplitude",))
+    draws = nj.uncertainty.draw_noise(jax.random.key(0), 4, segments=2, dimension=dimension, tissue=("amplitude",))
     noise = nj.Noise(tissue_sd={"amplitude": 0.0})
     moved = nj.perturb(noise, _one(draws, 2), psi, needle, controls, entry, t0)
     for a, b in zip(jax.tree.leaves((psi, needle, controls, entry, t0)), jax.tree.leaves(moved)):
@@ -57,22 +57,22 @@ def test_no_noise_is_the_nominal_insertion_exactly(make, dimension):
 
 def test_draws_are_a_pure_function_of_the_key_and_each_source_its_own():
     key = jax.random.key(7)
-    one = nj.draw_noise(key, 100, segments=3, dimension=2, tissue=("amplitude",))
-    two = nj.draw_noise(key, 100, segments=3, dimension=2, tissue=("omega", "amplitude"))
+    one = nj.uncertainty.draw_noise(key, 100, segments=3, dimension=2, tissue=("amplitude",))
+    two = nj.uncertainty.draw_noise(key, 100, segments=3, dimension=2, tissue=("omega", "amplitude"))
     np.testing.assert_array_equal(one.curvature, two.curvature)
     np.testing.assert_array_equal(one.tissue["amplitude"], two.tissue["amplitude"])  # naming omega changes nothing
-    other = nj.draw_noise(jax.random.key(8), 100, segments=3, dimension=2)
+    other = nj.uncertainty.draw_noise(jax.random.key(8), 100, segments=3, dimension=2)
     assert not np.allclose(one.curvature, other.curvature)
     assert one.duration.shape == (100, 3) and one.entry.shape == (100, 2) and one.direction.shape == (100, 2)
     # Standard normals: mean and spread within a few standard errors.
-    many = nj.draw_noise(key, 20000, segments=1, dimension=3)
+    many = nj.uncertainty.draw_noise(key, 20000, segments=1, dimension=3)
     for leaf in (many.curvature, many.time, many.entry[:, 2]):
         assert abs(float(jnp.mean(leaf))) < 4 / math.sqrt(20000) and abs(float(jnp.std(leaf)) - 1) < 0.03
 
 
 def test_planar_perturbation_follows_the_table():
     psi, needle, controls, entry, t0 = _planar()
-    draws = _one(nj.draw_noise(jax.random.key(1), 3, segments=2, dimension=2, tissue=("amplitude",)), 1)
+    draws = _one(nj.uncertainty.draw_noise(jax.random.key(1), 3, segments=2, dimension=2, tissue=("amplitude",)), 1)
     noise = nj.Noise(
         curvature_sd=0.05, angle_sd=0.02, entry_sd=0.1, time_sd=0.2, duration_sd=0.3, tissue_sd={"amplitude": 0.1}
     )
@@ -93,7 +93,7 @@ def test_planar_perturbation_follows_the_table():
 
 def test_3d_perturbation_turns_the_direction_and_the_rolled_segments_only():
     psi, needle, controls, entry, t0 = _spatial()
-    draws = _one(nj.draw_noise(jax.random.key(2), 3, segments=2, dimension=3), 0)
+    draws = _one(nj.uncertainty.draw_noise(jax.random.key(2), 3, segments=2, dimension=3), 0)
     noise = nj.Noise(direction_sd=0.05, roll_sd=0.1, duration_sd=0.02)
     _, _, controls1, entry1, _ = nj.perturb(noise, draws, psi, needle, controls, entry, t0)
     z = jax.tree.map(np.asarray, draws)
@@ -111,7 +111,7 @@ def test_3d_perturbation_turns_the_direction_and_the_rolled_segments_only():
 
 def test_many_samples_under_vmap_spread_as_their_deviation_says():
     psi, needle, controls, entry, t0 = _planar()
-    draws = nj.draw_noise(jax.random.key(3), 10000, segments=2, dimension=2)
+    draws = nj.uncertainty.draw_noise(jax.random.key(3), 10000, segments=2, dimension=2)
     noise = nj.Noise(curvature_sd=0.1)
     curvature = jax.vmap(lambda d: nj.perturb(noise, d, psi, needle, controls, entry, t0)[1].curvature)(draws)
     assert float(jnp.mean(curvature)) == pytest.approx(0.0468, abs=4 * 0.1 * 0.0468 / 100)
@@ -120,7 +120,7 @@ def test_many_samples_under_vmap_spread_as_their_deviation_says():
 
 def test_bad_noise_is_refused_by_name():
     psi, needle, controls, entry, t0 = _planar()
-    draws = _one(nj.draw_noise(jax.random.key(0), 1, segments=2, dimension=2, tissue=("width",)), 0)
+    draws = _one(nj.uncertainty.draw_noise(jax.random.key(0), 1, segments=2, dimension=2, tissue=("width",)), 0)
     with pytest.raises(ValueError, match="Noise.curvature_sd"):
         nj.Noise(curvature_sd=-0.1)
     with pytest.raises(ValueError, match="Noise.tissue_sd.width"):
@@ -128,16 +128,16 @@ def test_bad_noise_is_refused_by_name():
     with pytest.raises(ValueError, match="Noise.direction_sd"):
         nj.perturb(nj.Noise(direction_sd=0.1), draws, psi, needle, controls, entry, t0)
     psi3, needle3, controls3, entry3, t3 = _spatial()
-    draws3 = _one(nj.draw_noise(jax.random.key(0), 1, segments=2, dimension=3), 0)
+    draws3 = _one(nj.uncertainty.draw_noise(jax.random.key(0), 1, segments=2, dimension=3), 0)
     with pytest.raises(ValueError, match="Noise.angle_sd"):
         nj.perturb(nj.Noise(angle_sd=0.1), draws3, psi3, needle3, controls3, entry3, t3)
-    short = _one(nj.draw_noise(jax.random.key(0), 1, segments=1, dimension=2), 0)
+    short = _one(nj.uncertainty.draw_noise(jax.random.key(0), 1, segments=1, dimension=2), 0)
     with pytest.raises(ValueError, match="perturb: draws"):
         nj.perturb(nj.Noise(), short, psi, needle, controls, entry, t0)
     with pytest.raises(ValueError, match="perturb: entry"):
         nj.perturb(nj.Noise(), draws, psi, needle, controls, jnp.zeros(4), t0)
     with pytest.raises(ValueError, match="draw_noise: samples"):
-        nj.draw_noise(jax.random.key(0), 0, segments=1, dimension=2)
+        nj.uncertainty.draw_noise(jax.random.key(0), 0, segments=1, dimension=2)
 
 
 # --- the [uncertainty] section -----------------------------------------------------------------

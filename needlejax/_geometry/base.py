@@ -1,6 +1,6 @@
 """What every workspace is: an `AbstractWorkspace`, the bounds, obstacles and target of a
 planning problem in canonical space, and the questions the planner, the judge of sampled
-needles (`p_success`), its surrogate, the optimiser's penalties and the figures ask of it.
+needles (`p_success`), its surrogate, the optimizer's penalties and the figures ask of it.
 None of them knows a workspace's kind or dimension: a new kind (obstacles from a label image,
 from an implicit function) is a subclass in a file of its own.
 """
@@ -187,7 +187,7 @@ class AbstractWorkspace(eqx.Module):
 
     def smooth_clearance(self, p: Point, sharpness: ScalarLike = 10.0) -> Float[Array, ""]:
         """A point's signed distance to the obstacles, smoothed where its gradient jumps, for
-        the optimiser's clearance penalty; by default `point_clearance` itself.
+        the optimizer's clearance penalty; by default `point_clearance` itself.
 
         Args:
             p: a point, cm.

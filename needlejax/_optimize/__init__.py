@@ -1,4 +1,4 @@
-"""The entry optimiser: gradient descent (optax) or least squares (optimistix) on a
+"""The entry optimizer: gradient descent (optax) or least squares (optimistix) on a
 differentiable insertion outcome over the values left free — entry angle, entry time, entry
 point along an edge, segment durations, 3D direction and rolls — from many starts in one
 vmapped call (`docs/model.md`, "Choosing the entry").
@@ -29,7 +29,7 @@ from .least_squares import least_squares as least_squares
 from .least_squares import least_squares_solver as least_squares_solver
 from .multistart import OPTIMIZERS as OPTIMIZERS
 from .multistart import UNTIL as UNTIL
-from .multistart import Optimised as Optimised
+from .multistart import Optimized as Optimized
 from .multistart import aim as aim
 from .multistart import descend_insertion as descend_insertion
 from .multistart import optimize_insertion as optimize_insertion

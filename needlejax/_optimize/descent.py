@@ -15,7 +15,7 @@ from .._errors import InputError, finite
 from .._lazy import lazy
 from .gradients import _reverse_by_forward, resolve_mode, value_and_gradient
 
-optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimiser is made or traced
+optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimizer is made or traced
 
 
 class Descent(NamedTuple):
@@ -42,7 +42,7 @@ def descend(
     steps: int,
     mode: str = "auto",
 ) -> Descent:
-    """Minimise `loss` from `z` for `steps` optimiser steps (a `lax.scan`), keeping the best
+    """Minimise `loss` from `z` for `steps` optimizer steps (a `lax.scan`), keeping the best
     point met. Works with any optax transformation, including `optax.lbfgs()`, whose line
     search is given the loss.
 
@@ -50,7 +50,7 @@ def descend(
         loss: a scalar function of the unconstrained pytree.
         z: the starting point.
         optimizer: the optax transformation (`optax.adam(0.01)`, `optax.lbfgs()`).
-        steps: optimiser steps (static).
+        steps: optimizer steps (static).
         mode: the gradient's mode (`value_and_gradient`).
 
     Returns:

@@ -1,5 +1,5 @@
-"""Which values of an insertion an optimiser may change, and the smooth maps that take an
-unconstrained coordinate into each one's range (no optimiser clips).
+"""Which values of an insertion an optimizer may change, and the smooth maps that take an
+unconstrained coordinate into each one's range (no optimizer clips).
 """
 
 import math
@@ -33,7 +33,7 @@ SPATIAL_VALUES = ("entry.direction", "entry.roll", "insertion.rolls")
 
 
 class Insertion(NamedTuple):
-    """An insertion as an optimiser changes it: where and when it enters, and its controls.
+    """An insertion as an optimizer changes it: where and when it enters, and its controls.
     Any motion model's: the entry is its canonical state and the controls its control type."""
 
     entry: State
@@ -83,10 +83,10 @@ def _smallest_rotation(a, b, v):
 
 
 class Freedom(eqx.Module):
-    """Which values of an `Insertion` an optimiser may change, and their ranges.
+    """Which values of an `Insertion` an optimizer may change, and their ranges.
 
     Every free value reaches its range through a smooth map of an unconstrained coordinate
-    (`apply`), so no optimiser clips.
+    (`apply`), so no optimizer clips.
 
     Args:
         names: any of `FREE_VALUES`:
@@ -155,7 +155,7 @@ class Freedom(eqx.Module):
         """Refuse an insertion these free values cannot move, at trace time.
 
         Args:
-            base: the insertion to optimise.
+            base: the insertion to optimize.
 
         Raises:
             ValueError: for `entry.angle` with an entry that is not planar `(x, y, θ)`,

@@ -14,7 +14,7 @@ from .._errors import InputError, finite, positive_integer
 from .._lazy import lazy
 from .descent import Descent
 
-optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimiser is made or traced
+optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimizer is made or traced
 
 
 LEAST_SQUARES = ("levenberg_marquardt", "gauss_newton")

@@ -1,4 +1,4 @@
-"""The entry optimiser's entry points: the best insertion from many starts, by least squares
+"""The entry optimizer's entry points: the best insertion from many starts, by least squares
 or by gradient descent, and `aim` at a target point.
 """
 
@@ -24,10 +24,10 @@ from .gradients import resolve_mode
 from .least_squares import LEAST_SQUARES, STARTS_AXIS, least_squares
 from .objective import Objective
 
-optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimiser is made or traced
+optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimizer is made or traced
 
 
-class Optimised(NamedTuple):
+class Optimized(NamedTuple):
     """Every start of `optimize_insertion`, best point each (leading axis: the starts)."""
 
     insertion: Insertion
@@ -50,14 +50,14 @@ class Optimised(NamedTuple):
         finite, value = np.asarray(self.finite), np.asarray(self.value)  # on the host: no program to compile
         return int(np.argmin(np.where(finite & np.isfinite(value), value, np.inf)))
 
-    def take(self, index: int) -> "Optimised":
+    def take(self, index: int) -> "Optimized":
         """One start, its leading axis dropped.
 
         Args:
             index: which start.
 
         Returns:
-            That start's `Optimised`.
+            That start's `Optimized`.
         """
         return jax.tree.map(lambda leaf: leaf[index], self)
 
@@ -118,8 +118,8 @@ def optimize_insertion(
     solver: AbstractSolver = FixedStep(64),
     mode: str = "auto",
     until: str = "all",
-) -> Optimised:
-    """Optimise the free values of an insertion from `starts` points (`Freedom.draw`) in one
+) -> Optimized:
+    """Optimize the free values of an insertion from `starts` points (`Freedom.draw`) in one
     vmapped call, compiled inside: a second call with the same settings and new values of
     the same shapes (another base, objective, map parameter or learning rate) runs without
     compiling again.
@@ -127,13 +127,13 @@ def optimize_insertion(
     Args:
         psi: the tissue map.
         needle: the motion model and its parameters.
-        base: the insertion whose free values are optimised (and the first start).
+        base: the insertion whose free values are optimized (and the first start).
         objective: `objective(path) -> loss` (an `Objective`). A least-squares optimizer
             needs its `residuals(path)`, which an `Objective` has.
         freedom: the free values and their ranges.
         key: a JAX PRNG key for the other starts (default `jax.random.key(0)`).
         starts: how many starts.
-        steps: optimiser steps; for a least-squares solver the iteration limit (it stops
+        steps: optimizer steps; for a least-squares solver the iteration limit (it stops
             at convergence, `least_squares`).
         optimizer: a name in `OPTIMIZERS`: `"levenberg_marquardt"` or `"gauss_newton"`
             (optimistix, on `objective.residuals`; no learning rate), or `"adam"`, `"sgd"`,
@@ -153,7 +153,7 @@ def optimize_insertion(
             one answer: the batch then takes the steps of its fastest start that hits).
 
     Returns:
-        The `Optimised` starts.
+        The `Optimized` starts.
 
     Raises:
         InputError: for a bad count, optimizer or rate, a learning rate with a
@@ -203,7 +203,7 @@ def descend_insertion(
     Args:
         psi: the tissue map.
         needle: the motion model and its parameters.
-        base: the insertion whose free values are optimised.
+        base: the insertion whose free values are optimized.
         objective: the loss of a path (an `Objective`; its `residuals` for least squares).
         freedom: the free values and their ranges.
         z: the start, unconstrained.
@@ -252,7 +252,7 @@ def _optimize_insertion(
 
     runs = jax.vmap(run, axis_name=STARTS_AXIS)(z0)
     insertions = jax.vmap(lambda z: freedom.apply(z, base, needle))(runs.z)
-    return Optimised(insertions, runs.value, runs.history, runs.finite, runs.iterations)
+    return Optimized(insertions, runs.value, runs.history, runs.finite, runs.iterations)
 
 
 def aim(
@@ -262,7 +262,7 @@ def aim(
     target: ArrayLike,
     freedom: Freedom,
     **options: Any,
-) -> Optimised:
+) -> Optimized:
     """Aim an insertion at a point: `optimize_insertion` on `Objective(center=target)`, by
     Levenberg–Marquardt unless `options` name another optimizer. What `needlejax optimize`
     runs in mode `"aim"` without a `[workspace]`.
@@ -280,7 +280,7 @@ def aim(
         **options: `optimize_insertion`'s keywords (`key`, `starts`, `steps`, `optimizer`, ...).
 
     Returns:
-        The `Optimised` starts; each `value` is the squared distance of the final tip to
+        The `Optimized` starts; each `value` is the squared distance of the final tip to
         `target`, cm².
     """
     return optimize_insertion(psi, needle, base, Objective(center=target), freedom, **options)

@@ -1,4 +1,4 @@
-"""What the entry optimiser minimises: the squared distance of the insertion's end to the
+"""What the entry optimizer minimises: the squared distance of the insertion's end to the
 target, with penalties for leaving the bounds and nearing the obstacles, in canonical space.
 """
 

@@ -109,7 +109,7 @@ def truncates(goal: GoalTest) -> bool:
     if not isinstance(flag, bool):
         raise TypeError(
             f"goal: {goal!r} does not say whether a hit cuts its segment; mark it with "
-            '@needlejax.goal_test(truncates=True) (cut at the hit, as goal = "along") or '
+            '@needlejax.planning.goal_test(truncates=True) (cut at the hit, as goal = "along") or '
             'truncates=False (keep the whole segment, as goal = "end"), or give it a boolean `truncates` attribute'
         )
     return flag

@@ -53,7 +53,7 @@ class RK4(AbstractFixedMethod):
         loop: take the four stages in a `lax.scan` over one rate, not written out: the rate
             is traced and compiled once, not four times. The same method, its sums rounded
             in another order (not bitwise the unrolled one's), and as fast for small batches;
-            for a program compiled more often than it runs, as the command's optimiser is
+            for a program compiled more often than it runs, as the command's optimizer is
             (a 3D aim's first call, tracing and compiling, takes a third less time,
             `docs/benchmarks.md`).
     """
@@ -146,7 +146,7 @@ class FixedStep(AbstractSolver):
         stacked: carry the state as one array and take the model's `propagation_rate`,
             laid out for a few states at a time (as `propagate` does), not component by
             component (the default, the fast layout for thousands). For the command's
-            optimiser, 16 starts, the 3D aim's program is a third smaller, compiles about
+            optimizer, 16 starts, the 3D aim's program is a third smaller, compiles about
             1 s faster and runs as fast; at 64 starts the solve runs 1.4-1.6x slower
             (`docs/benchmarks.md`).
     """

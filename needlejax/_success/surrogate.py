@@ -3,7 +3,7 @@ each sampled needle's success replaced by a sigmoid of a signed margin, in cm, s
 gradients with respect to the entry, the durations and the rolls flow through the fixed
 draws.
 
-    margins = nj.success_margins(psi, needle, controls, entry, t0, workspace, noise, samples=2000)
+    margins = nj.uncertainty.success_margins(psi, needle, controls, entry, t0, workspace, noise, samples=2000)
     smooth = nj.smooth_p_success(psi, needle, controls, entry, t0, workspace, noise, samples=2000)
     jax.grad(lambda angle: nj.smooth_p_success(..., entry.at[2].set(angle), ...))(angle)
 

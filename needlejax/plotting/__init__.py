@@ -2,7 +2,7 @@
 is the caller's: the command line picks Agg).
 
 A rollout's figures have the same names for both models: `plotting.planar` draws a planar
-`Trajectory`, `plotting.spatial` a 3D one. Plans, sweeps and the entry optimiser have their
+`Trajectory`, `plotting.spatial` a 3D one. Plans, sweeps and the entry optimizer have their
 figures here; none of them runs a rollout (the runners pass the paths in).
 """
 

@@ -1,4 +1,4 @@
-"""Figures of the entry optimiser: its history, the landscape it searched, the insertion it
+"""Figures of the entry optimizer: its history, the landscape it searched, the insertion it
 chose."""
 
 from pathlib import Path
@@ -15,7 +15,7 @@ from ._scene import pause_intervals, save_motion
 
 
 def objective_figure(history, *, robust: bool = False) -> Figure:
-    """The objective at each optimiser step of the returned start (log scale), or with
+    """The objective at each optimizer step of the returned start (log scale), or with
     `robust` the smooth P(success) P̃ at each step of the robust ascent (linear).
 
     Args:
@@ -31,15 +31,15 @@ def objective_figure(history, *, robust: bool = False) -> Figure:
         ax.plot(np.arange(len(history)), history, color="tab:green")
         ax.set(
             title="robust ascent from the nominal optimum",
-            xlabel="optimiser step",
-            ylabel="P̃, smooth P(success) on the optimised draws",
+            xlabel="optimizer step",
+            ylabel="P̃, smooth P(success) on the optimized draws",
         )
     else:
         positive = np.where(history > 0, history, np.nan)
         ax.semilogy(np.arange(len(history)), positive, color="tab:blue")
         ax.set(
             title="objective of the returned start",
-            xlabel="optimiser step (iterations)",
+            xlabel="optimizer step (iterations)",
             ylabel="distance² to target centre + penalties (cm²)",
         )
     ax.grid(True, which="both", alpha=0.3)
@@ -97,7 +97,7 @@ def save_optimization(run, path, edges, directory) -> list[Path]:
     Args:
         run: an `OptimizeRun`.
         path: the returned insertion's `TipPath` (or `None` when there is none).
-        edges: mode `"plan"`: the candidate tree's edges (`needlejax.edge_paths`); else `None`.
+        edges: mode `"plan"`: the candidate tree's edges (`needlejax.planning.edge_paths`); else `None`.
         directory: where to write; created if missing.
 
     Returns:

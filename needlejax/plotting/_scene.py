@@ -9,8 +9,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import needle_body, real_outline, rectangle
+from .. import needle_body, rectangle
 from .._geometry import FAR
+from ..geometry import real_outline
 from ._common import write_gif
 
 

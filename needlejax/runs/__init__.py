@@ -1,5 +1,5 @@
 """What the command line does, as library functions a notebook can call: simulate, sweep,
-plan, optimise and judge (under uncertainty) a scenario, and draw the thesis's figures, compiled and timed, with exactly the results the command prints.
+plan, optimize and judge (under uncertainty) a scenario, and draw the thesis's figures, compiled and timed, with exactly the results the command prints.
 
     from needlejax import runs, scenario
     run = runs.plan_scenario(scenario.load("scenarios/plan_single_obstacle.toml"))
@@ -33,8 +33,6 @@ _EXPORTS = {
     "write_json": "._io",
     "OptimizeRun": "._optimize",
     "optimize_scenario": "._optimize",
-    "VERIFY_BUCKET": "._plan",
-    "VERIFY_SOLVER": "._plan",
     "PlanRun": "._plan",
     "PlanSummary": "._plan",
     "plan_scenario": "._plan",

@@ -46,7 +46,7 @@ def scenario_figures(scenario: Scenario, directory: str | Path, *, prefix: str =
     """Write every figure that applies to a scenario: with `[insertion]`, the rollout's (tip
     trace, tip coordinates, angles and curvatures, needle body and its curvature, insertion
     length, real-space snapshots and an animation of 41 frames or a frame a second); with `[workspace]` and `[target]`, the
-    plan's (tree, snapshots, animation); with `[optimize]`, the optimiser's (history,
+    plan's (tree, snapshots, animation); with `[optimize]`, the optimizer's (history,
     landscape). A 3D scenario's are its rollout's 3D figures and animation
     (`plotting.spatial.save_simulation`).
 

@@ -8,7 +8,7 @@ call and get the numbers the command prints.
 
 Mode `"plan"` plans from `starts` candidate entries in one vmapped call, keeps the verified
 plan reached earliest and refines its entry and durations by gradients; mode `"aim"` runs
-no planner and optimises the `[insertion]` itself from `starts` multi-starts.
+no planner and optimizes the `[insertion]` itself from `starts` multi-starts.
 `docs/model.md` ("Choosing the entry") states both.
 """
 
@@ -48,10 +48,10 @@ from ._io import compiled, floats, frame, ready, save_result
 from ._plan import final_real
 
 OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
-"""The rollout the optimiser differentiates: RK4, 64 steps a segment (the fast path), its
+"""The rollout the optimizer differentiates: RK4, 64 steps a segment (the fast path), its
 stages in a loop: the command compiles its solve more often than the solve runs."""
 STACKED_STARTS = 16
-"""Up to this many starts the optimiser carries each state stacked (`FixedStep(stacked=True)`).
+"""Up to this many starts the optimizer carries each state stacked (`FixedStep(stacked=True)`).
 For 16 starts of the 3D aim, its program is a third smaller: it compiles about 1 s faster,
 is read 0.15 s faster and runs as fast. For 64 starts its solve runs 1.4-1.6x slower
 (`docs/benchmarks.md`)."""
@@ -61,7 +61,7 @@ def optimize_solver(starts: int) -> FixedStep:
     """`OPTIMIZE_SOLVER` for a batch of `starts`, stacked for a few (`STACKED_STARTS`).
 
     Args:
-        starts: how many starts the optimiser runs at once.
+        starts: how many starts the optimizer runs at once.
 
     Returns:
         The fixed-step solver.
@@ -78,14 +78,14 @@ rolls their start."""
 
 @dataclasses.dataclass
 class OptimizeRun:
-    """One scenario optimised: what `needlejax optimize` prints, and the arrays behind it."""
+    """One scenario optimized: what `needlejax optimize` prints, and the arrays behind it."""
 
     scenario: Scenario
     """The scenario."""
     insertion: Insertion | None
     """The returned insertion (controls padded with zero-length rows), or `None`."""
     history: np.ndarray
-    """The objective at each optimiser step of the returned start, cm²; with `objective =
+    """The objective at each optimizer step of the returned start, cm²; with `objective =
     "robust"`, P̃ at each step of the robust ascent (`robust`)."""
     freedom: Freedom
     """The free values and their ranges."""
@@ -142,7 +142,7 @@ class OptimizeRun:
         )
 
     def edges(self) -> TipPath | None:
-        """Mode `"plan"`: the chosen candidate tree's edges (`needlejax.edge_paths`); else `None`.
+        """Mode `"plan"`: the chosen candidate tree's edges (`needlejax.planning.edge_paths`); else `None`.
 
         Returns:
             The edges, for the tree figure.

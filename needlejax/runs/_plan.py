@@ -208,7 +208,7 @@ class PlanRun:
         )
 
     def edges(self) -> TipPath:
-        """Every edge of the tree, replayed as the planner grew it (`needlejax.edge_paths`).
+        """Every edge of the tree, replayed as the planner grew it (`needlejax.planning.edge_paths`).
 
         Returns:
             The edges' `TipPath`s, one row a node.
@@ -216,7 +216,7 @@ class PlanRun:
         return edge_paths(self.plan.tree, self.problem, config=self.config)
 
     def path(self) -> TipPath | None:
-        """The plan's path from the entry to the goal (`needlejax.plan_path`), or `None` when
+        """The plan's path from the entry to the goal (`needlejax.planning.plan_path`), or `None` when
         nothing was found.
 
         Returns:

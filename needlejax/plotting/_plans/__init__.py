@@ -32,7 +32,7 @@ def tree_figure(plan, problem, edges) -> Figure:
     Args:
         plan: the `Plan` from `needlejax.plan`.
         problem: its `PlanningProblem`.
-        edges: the tree's edges, `needlejax.edge_paths(plan.tree, problem, config=config)`.
+        edges: the tree's edges, `needlejax.planning.edge_paths(plan.tree, problem, config=config)`.
 
     Returns:
         The matplotlib `Figure`.
@@ -97,8 +97,8 @@ def save_plan(
     Args:
         plan: the `Plan` from `needlejax.plan`.
         problem: its `PlanningProblem`.
-        edges: the tree's edges (`needlejax.edge_paths`).
-        path: the plan's path (`needlejax.plan_path` in the plane, the re-simulated
+        edges: the tree's edges (`needlejax.planning.edge_paths`).
+        path: the plan's path (`needlejax.planning.plan_path` in the plane, the re-simulated
             `TipPath` in 3D), or `None` when none was found.
         directory: where to write; created if missing.
         prefix: put before every file name.

@@ -67,7 +67,7 @@ def tree_figure(plan, problem, edges) -> Figure:
     Args:
         plan: the `Plan` from `needlejax.plan`.
         problem: its `PlanningProblem`.
-        edges: the tree's edges, `needlejax.edge_paths(plan.tree, problem, config=config)`.
+        edges: the tree's edges, `needlejax.planning.edge_paths(plan.tree, problem, config=config)`.
 
     Returns:
         The matplotlib `Figure`.
@@ -109,8 +109,8 @@ def save_plan(plan, problem, edges, path, directory, *, period: float = 12.0, pr
     Args:
         plan: the `Plan` from `needlejax.plan`.
         problem: its `PlanningProblem`.
-        edges: the tree's edges (`needlejax.edge_paths`).
-        path: the plan's path (`needlejax.plan_path`), or `None` when none was found.
+        edges: the tree's edges (`needlejax.planning.edge_paths`).
+        path: the plan's path (`needlejax.planning.plan_path`), or `None` when none was found.
         directory: where to write; created if missing.
         period: time between snapshots, s.
         prefix: put before every file name.

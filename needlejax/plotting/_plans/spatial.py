@@ -85,7 +85,7 @@ def tree_figure(plan, problem, edges) -> Figure:
     Args:
         plan: the `Plan` from `needlejax.plan` on a 3D problem.
         problem: its `PlanningProblem`.
-        edges: the tree's edges (`needlejax.edge_paths`).
+        edges: the tree's edges (`needlejax.planning.edge_paths`).
 
     Returns:
         The figure.
@@ -228,7 +228,7 @@ def save_plan(plan, problem, edges, path, directory, *, prefix: str = "", snapsh
     Args:
         plan: the `Plan`.
         problem: its `PlanningProblem`.
-        edges: the tree's edges (`needlejax.edge_paths`).
+        edges: the tree's edges (`needlejax.planning.edge_paths`).
         path: the plan re-simulated, a `TipPath` (`simulate_path` of
             `plan.controls_used(needle)`), or `None` when nothing was found (no `plan.png`;
             the workspace moves alone).
