@@ -104,8 +104,7 @@ def mode_table() -> None:
         base = nj.Insertion(
             jnp.array([0.0, 30.0, 0.2]), jnp.asarray(0.0), nj.controls([(1, 4.0 / segments)] * segments)
         )
-        names = ("entry.angle", "insertion.durations") if parameters > 1 else ("entry.angle",)
-        freedom = nj.Freedom(names)
+        freedom = nj.Freedom(entry_angle=True, durations=parameters > 1)
         z = freedom.unconstrained(base)
 
         def loss(z, freedom=freedom, base=base):
@@ -124,7 +123,7 @@ def many_starts(starts: int) -> None:
     psi, needle, controls, start, t0 = sc.problem()
     base = nj.Insertion(start, jnp.asarray(t0), controls)
     objective = nj.Objective(jnp.asarray(sc.target_center()))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.0, 1.0))
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=(-1.0, 1.0))
     for count in (1, starts):
         run = eqx.filter_jit(
             lambda b, n=count: nj.optimize_insertion(psi, needle, b, objective, freedom, starts=n, steps=200)
@@ -184,7 +183,7 @@ def aim_cases() -> dict:
     """The aims of `tests/test_aim.py`: identity tissue and one arc in 2D (answers known in
     closed form), and a 3D aim in breathing tissue (direction, roll and durations free)."""
     planar = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.2, 1.2))
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=(-1.2, 1.2))
     cases = {
         f"2D, target {t}": (nj.Identity(), nj.Needle(0.05, 1.0), planar, jnp.asarray(t), freedom)
         for t in ((10.0, 5.0), (15.0, -3.0), (25.0, 10.0))
@@ -192,7 +191,7 @@ def aim_cases() -> dict:
     needle = nj.spatial.Needle(0.0468, 1.0, rotation_time=0.5)
     controls = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 6.0), (1.5, 0.0, 6.0)]), where=[False, True])
     spatial = nj.Insertion(nj.spatial.entry_state([-8.0, 0, 0], [1.0, 0, 0.2], [0, 0, 1.0]), jnp.asarray(0.0), controls)
-    free3 = nj.Freedom(("entry.direction", "insertion.rolls", "insertion.durations"), direction_cone=0.5)
+    free3 = nj.Freedom(entry_direction=True, rolls=True, durations=True, direction_cone=0.5)
     cases["3D breathing, target (3, 1, 2.5)"] = (
         nj.Breathing(1.5, math.pi / 2, 10.0), needle, spatial, jnp.array([3.0, 1.0, 2.5]), free3,
     )  # fmt: skip

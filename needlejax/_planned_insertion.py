@@ -3,7 +3,7 @@ each candidate entry at once, verify every plan by an accurate re-simulation, ta
 verified plan that reaches the target first, refine it by least squares, and accept the
 refinement only if it verifies, ends nearer the target's centre and keeps its clearance.
 
-    candidates = nj.optimize.candidate_entries(problem, 16, draw=nj.Freedom(("entry.angle",)), seed=0)
+    candidates = nj.optimize.candidate_entries(problem, 16, draw=nj.Freedom(entry_angle=True), seed=0)
     found = nj.plan_insertion(problem, objective, refine, candidates, config=config)
     found.insertion, found.check, found.refined
 
@@ -76,7 +76,7 @@ def candidate_entries(
     Args:
         problem: the planning problem (its entry, entry time and key).
         count: how many candidates.
-        draw: the entry values to draw (such as `Freedom(("entry.angle", "entry.time"))`).
+        draw: the entry values to draw (such as `Freedom(entry_angle=True, entry_time=True)`).
         seed: the draws' seed.
 
     Returns:

@@ -2,7 +2,7 @@
 insertion, gradient ascent on the smooth surrogate P̃ over the free values, through fixed
 draws, and p̂ of the result and of the start measured on fresh draws.
 
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"))
+    freedom = nj.Freedom(entry_angle=True, durations=True)
     robust = nj.robust_insertion(psi, needle, nominal, freedom, space, noise, goal="end")
     robust.insertion, robust.fresh.p_success, robust.nominal_fresh.p_success
 

@@ -42,7 +42,7 @@ def test_the_test_targets_have_one_answer_well_inside_the_range():
 def test_closed_form_aims_in_2d_are_hit_to_a_micrometre_on_the_defaults(optimizer):
     needle = nj.Needle(CURVATURE, 1.0)
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=ANGLES)
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=ANGLES)
     options = {} if optimizer is None else {"optimizer": optimizer}
     for target in TARGETS:
         result = nj.aim(nj.Identity(), needle, base, jnp.asarray(target), freedom, **options)
@@ -64,7 +64,7 @@ def test_levenberg_marquardt_s_damping_falls_faster_than_optimistix_s_default():
     # reduction (optimistix's own: 99 %), and reaches each target in fewer iterations.
     needle = nj.Needle(CURVATURE, 1.0)
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=ANGLES)
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=ANGLES)
     default = optx.LevenbergMarquardt(rtol=TOLERANCE, atol=TOLERANCE)
     counts = []
     for target in TARGETS:
@@ -97,7 +97,7 @@ def test_least_squares_reports_its_iterations_and_stops_at_convergence():
 def test_until_first_ends_every_start_with_the_first_on_the_target():
     needle = nj.Needle(CURVATURE, 1.0)
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=ANGLES)
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=ANGLES)
     target = jnp.asarray(TARGETS[4])
     each = nj.aim(nj.Identity(), needle, base, target, freedom, starts=16)
     first = nj.aim(nj.Identity(), needle, base, target, freedom, starts=16, until="first")
@@ -131,7 +131,7 @@ def circle_point(roll, length):
 def test_a_3d_aim_finds_the_roll_and_the_duration_of_the_circle():
     needle = nj.spatial.Needle(CURVATURE, 1.0)
     base = nj.Insertion(nj.spatial.entry_state(P0, D0, B0), jnp.asarray(0.0), nj.spatial.controls([(0.0, 0.0, 10.0)]))
-    freedom = nj.Freedom(("entry.roll", "insertion.durations"))
+    freedom = nj.Freedom(entry_roll=True, durations=True)
     for roll, length in [(0.7, 12.0), (-2.0, 20.0), (2.9, 8.0)]:
         result = nj.aim(nj.Identity(), needle, base, jnp.asarray(circle_point(roll, length)), freedom, starts=16)
         best = result.take(result.best())
@@ -146,7 +146,7 @@ def breathing_aim():
     needle = nj.spatial.Needle(0.0468, 1.0, rotation_time=0.5)
     controls = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 6.0), (1.5, 0.0, 6.0)]), where=[False, True])
     base = nj.Insertion(nj.spatial.entry_state([-8.0, 0.0, 0.0], [1.0, 0.0, 0.2], [0.0, 0.0, 1.0]), 0.0, controls)
-    freedom = nj.Freedom(("entry.direction", "insertion.rolls", "insertion.durations"), direction_cone=0.5)
+    freedom = nj.Freedom(entry_direction=True, rolls=True, durations=True, direction_cone=0.5)
     return psi, needle, base, freedom
 
 
@@ -212,16 +212,39 @@ def test_3d_free_values_stay_in_their_ranges_and_come_back():
 
 def test_a_planar_needle_refuses_the_3d_free_values():
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    for name in ("entry.direction", "entry.roll", "insertion.rolls"):
+    for name, flag in (
+        ("entry.direction", "entry_direction"),
+        ("entry.roll", "entry_roll"),
+        ("insertion.rolls", "rolls"),
+    ):
         with pytest.raises(ValueError, match=rf"{name} move a 3D entry .* base.entry has shape \(3,\)"):
-            nj.Freedom((name,)).unconstrained(base)
+            nj.Freedom(**{flag: True}).unconstrained(base)
     with pytest.raises(InputError, match="direction_cone"):
-        nj.Freedom(("entry.direction",), direction_cone=2.0)
+        nj.Freedom(entry_direction=True, direction_cone=2.0)
+
+
+def test_freedom_is_typed_and_a_scenario_list_keeps_its_order():
+    with pytest.raises(InputError, match="at least one free value"):
+        nj.Freedom()
+    with pytest.raises(InputError, match="Freedom.durations"):
+        nj.Freedom(durations="yes")
+    with pytest.raises(InputError, match="Freedom.names"):
+        nj.Freedom.from_names(["entry.angle", "entry.angle"])
+    with pytest.raises(InputError, match="Freedom.names"):
+        nj.Freedom.from_names(["entry.heading"])
+    typed = nj.Freedom(rolls=True, entry_direction=True, durations=True)
+    listed = nj.Freedom.from_names(["entry.direction", "insertion.rolls", "insertion.durations"])
+    assert typed.names == ("insertion.durations", "entry.direction", "insertion.rolls")
+    assert listed.names == ("entry.direction", "insertion.rolls", "insertion.durations")
+    # The same values free: the same unconstrained coordinates; only the draws' keys differ.
+    base = nj.Insertion(jnp.array([0.0, 0.0, 0.0, 0, 0, 1.0, 1.0, 0, 0]), jnp.asarray(0.0),
+                        nj.spatial.controls([(0.0, 0.0, 2.0), (1.0, 0.0, 3.0)]))  # fmt: skip
+    assert jax.tree.structure(typed.unconstrained(base)) == jax.tree.structure(listed.unconstrained(base))
 
 
 def test_optimizer_names_and_their_settings_are_checked():
     args = (nj.Identity(), nj.Needle(CURVATURE, 1.0), nj.Insertion(jnp.zeros(3), 0.0, nj.controls([(1, 10.0)])))
-    freedom = nj.Freedom(("entry.angle",))
+    freedom = nj.Freedom(entry_angle=True)
     objective = nj.Objective(jnp.array([10.0, 2.0]))
     with pytest.raises(InputError, match="optimizer"):
         nj.optimize_insertion(*args, objective, freedom, optimizer="newton")

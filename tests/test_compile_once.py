@@ -50,7 +50,7 @@ def test_a_second_rollout_with_new_values_does_not_trace(public, compiled):
 
 def _run_optimizer(**settings):
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
-    freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
+    freedom, objective = nj.Freedom(entry_angle=True), nj.Objective(center=jnp.array([10.0, 5.0]))
     return nj.optimize_insertion(
         nj.Identity(), nj.Needle(0.05, 1.0), base, objective, freedom, starts=2, steps=3,
         solver=nj.FixedStep(8), **settings,
@@ -60,7 +60,10 @@ def _run_optimizer(**settings):
 def test_an_optimizer_by_name_compiles_once_for_every_learning_rate():
     _run_optimizer(optimizer="adam", learning_rate=0.05)
     before = traces(_optimize._optimize_insertion)
-    slow, fast = _run_optimizer(optimizer="adam", learning_rate=0.01), _run_optimizer(optimizer="adam", learning_rate=0.2)
+    slow, fast = (
+        _run_optimizer(optimizer="adam", learning_rate=0.01),
+        _run_optimizer(optimizer="adam", learning_rate=0.2),
+    )
     assert traces(_optimize._optimize_insertion) == before
     assert not jnp.allclose(slow.value, fast.value)  # the rate reached the compiled code
 

@@ -191,19 +191,19 @@ def test_freedom_moves_any_entry_in_time_and_durations_but_only_a_planar_one_in_
     entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
     controls = nj.spatial.Controls(jnp.zeros(3), jnp.zeros(3), jnp.array([4.0, 1.0, 6.0]), jnp.array([1.0, 0.0, 1.0]))
     base = nj.Insertion(entry, jnp.asarray(1.0), controls)
-    freedom = nj.Freedom(("entry.time", "insertion.durations"), time_range=(0.0, 10.0))
+    freedom = nj.Freedom(entry_time=True, durations=True, time_range=(0.0, 10.0))
     moved = freedom.apply(jax.tree.map(lambda z: z + 0.5, freedom.unconstrained(base)), base)
     np.testing.assert_array_equal(moved.entry, entry)
     assert float(moved.entry_time) != 1.0
     durations = np.asarray(moved.controls.duration)
     assert durations[1] == 1.0 and durations[0] != 4.0 and durations[2] != 6.0  # the pause keeps its time
     with pytest.raises(ValueError, match=r"entry.angle move a planar entry .* base.entry has shape \(9,\)"):
-        nj.Freedom(("entry.angle",)).unconstrained(base)
+        nj.Freedom(entry_angle=True).unconstrained(base)
     objective = nj.Objective(jnp.array([10.0, 0.0, 5.0]))
     with pytest.raises(ValueError, match="base.entry"):
-        nj.optimize_insertion(nj.Identity(), needle, base, objective, nj.Freedom(("entry.angle",)), starts=2, steps=2)
+        nj.optimize_insertion(nj.Identity(), needle, base, objective, nj.Freedom(entry_angle=True), starts=2, steps=2)
     with pytest.raises(ValueError, match=r"entry_edge: expected two points of the entry's dimension, shape \(2, 3\)"):
-        nj.Freedom(("entry.along",), entry_edge=[[0.0, 0.0], [1.0, 0.0]]).unconstrained(base)
+        nj.Freedom(entry_along=True, entry_edge=[[0.0, 0.0], [1.0, 0.0]]).unconstrained(base)
 
 
 @pytest.mark.slow
@@ -214,7 +214,7 @@ def test_a_3d_insertion_is_optimized_in_time_and_duration():
     entry = nj.spatial.entry_state([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
     base = nj.Insertion(entry, jnp.asarray(0.0), nj.spatial.controls([(0.0, 0.0, 3.0)]))
     result = nj.optimize_insertion(
-        nj.Identity(), needle, base, nj.Objective(jnp.array([0.0, 0.0, 7.0])), nj.Freedom(("insertion.durations",)),
+        nj.Identity(), needle, base, nj.Objective(jnp.array([0.0, 0.0, 7.0])), nj.Freedom(durations=True),
         starts=2, steps=60, optimizer=optax.adam(0.2), solver=nj.FixedStep(8),
     )  # fmt: skip
     best = int(jnp.argmin(result.value))

@@ -132,7 +132,7 @@ def test_the_optimizer_chooses_a_duty_from_the_circle_through_the_target():
     """Identity tissue, one segment from the origin along +x: the circle through (10, 1)
     tangent there has radius 50.5 cm, so with κ = 0.05 the duty is 1 − 1/(50.5·0.05)."""
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0, 0.3)]))
-    freedom = nj.Freedom(("insertion.duties", "insertion.durations"))
+    freedom = nj.Freedom(duties=True, durations=True)
     result = nj.aim(nj.Identity(), nj.Needle(0.05, 1.0), base, jnp.array([10.0, 1.0]), freedom, starts=4)
     best = result.take(result.best())
     radius = (10.0**2 + 1.0**2) / 2.0

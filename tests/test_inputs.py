@@ -50,8 +50,8 @@ def refused(argument, call):
         ("PlannerConfig.iterations", lambda: nj.PlannerConfig(iterations=2**31)),
         ("PlannerConfig.batch", lambda: nj.PlannerConfig(iterations=10, batch=11)),
         ("PlannerConfig.capacity", lambda: nj.PlannerConfig(capacity=0)),
-        ("Freedom.angle_range", lambda: nj.Freedom(("entry.angle",), angle_range=(1.0, -1.0))),
-        ("Freedom.time_range", lambda: nj.Freedom(("entry.time",), time_range=(0.0, float("inf")))),
+        ("Freedom.angle_range", lambda: nj.Freedom(entry_angle=True, angle_range=(1.0, -1.0))),
+        ("Freedom.time_range", lambda: nj.Freedom(entry_time=True, time_range=(0.0, float("inf")))),
         ("workspace.bounds", lambda: nj.workspace([1, 0, 0, 1], [], nj.rectangle([0.5, 0.5], [0.1, 0.1]))),
         ("workspace.obstacles.0", lambda: nj.workspace([0, 0, 9, 9], [[[0, 0], [2, 2], [2, 0], [0, 2]]], nj.rectangle([5, 5], [1, 1]))),
         ("workspace.target", lambda: nj.workspace([0, 0, 9, 9], [], nj.rectangle([20, 5], [1, 1]))),
@@ -89,7 +89,7 @@ def test_an_integer_entry_is_a_float_entry():
 
 def test_optimize_insertion_refuses_no_starts():
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
-    freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
+    freedom, objective = nj.Freedom(entry_angle=True), nj.Objective(center=jnp.array([10.0, 5.0]))
     for name in ("starts", "steps"):
         refused(f"optimize_insertion: {name}", lambda n=name: nj.optimize_insertion(
             nj.Identity(), NEEDLE, base, objective, freedom, **{n: 0}))  # fmt: skip
@@ -280,7 +280,7 @@ def test_settings_that_cannot_fit_in_memory_are_refused_before_allocating(monkey
     )
     assert "GB available" in message and built == []
     base = nj.Insertion(entry=jnp.zeros(3), entry_time=jnp.asarray(0.0), controls=nj.controls([(1, 10.0)]))
-    freedom, objective = nj.Freedom(("entry.angle",)), nj.Objective(center=jnp.array([10.0, 5.0]))
+    freedom, objective = nj.Freedom(entry_angle=True), nj.Objective(center=jnp.array([10.0, 5.0]))
     refused("optimize_insertion: starts and steps", lambda: nj.optimize_insertion(
         nj.Identity(), NEEDLE, base, objective, freedom, starts=2**20, steps=2**20))  # fmt: skip
     result, output = run_json(

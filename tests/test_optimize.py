@@ -130,7 +130,7 @@ CURVATURE = 0.05
 @eqx.filter_jit
 def _aim(target, angle_range):
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=angle_range)
+    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=angle_range)
     return nj.optimize_insertion(
         nj.Identity(), nj.Needle(CURVATURE, 1.0), base, nj.Objective(target), freedom,
         starts=4, steps=40, optimizer=optax.lbfgs(),
@@ -156,9 +156,7 @@ def test_lbfgs_finds_the_known_optimum(target):
 
 
 def test_ranges_are_kept_without_clipping():
-    freedom = nj.Freedom(
-        ("entry.angle", "entry.time", "insertion.durations"), angle_range=(-0.5, 0.25), time_range=(2, 3)
-    )
+    freedom = nj.Freedom(entry_angle=True, entry_time=True, durations=True, angle_range=(-0.5, 0.25), time_range=(2, 3))
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(2.5), nj.controls([(1, 4.0), (0, 2.0), (-1, 3.0)]))
     z = freedom.draw(jax.random.key(1), base, 256)
     z = jax.tree.map(lambda leaf: 40.0 * leaf, z)  # far out in every direction
@@ -273,7 +271,7 @@ AIM = {
     "needle": nj.Needle(CURVATURE, 1.0),
     "base": nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 12.0)])),
     "objective": nj.Objective(jnp.array([10.0, 3.0])),
-    "freedom": nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(-1.0, 1.0)),
+    "freedom": nj.Freedom(entry_angle=True, durations=True, angle_range=(-1.0, 1.0)),
 }
 
 

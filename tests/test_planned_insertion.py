@@ -27,10 +27,10 @@ def _setup():
 
 def test_the_accepted_insertion_verifies_and_is_no_farther_than_its_plan():
     problem, config, objective = _setup()
-    draw = nj.Freedom(("entry.angle",), angle_range=(0.8, 1.3))
+    draw = nj.Freedom(entry_angle=True, angle_range=(0.8, 1.3))
     candidates = nj.optimize.candidate_entries(problem, 3, draw=draw, seed=1)
     assert candidates.entry.shape == (3, 3) and jnp.array_equal(candidates.key[0], problem.key)
-    refine = nj.Freedom(("entry.angle", "insertion.durations"), angle_range=(0.8, 1.3))
+    refine = nj.Freedom(entry_angle=True, durations=True, angle_range=(0.8, 1.3))
     phases = []
     found = nj.plan_insertion(problem, objective, refine, candidates, config=config, steps=20, on_phase=phases.append)
     assert phases == ["plan", "verify", "refine"]
@@ -59,7 +59,7 @@ def test_with_no_candidate_verified_nothing_is_accepted():
     problem, config, objective = _setup()
     # A target the budget cannot reach: every tree stops short; the closest is reported.
     config = dataclasses.replace(config, iterations=3)
-    found = nj.plan_insertion(problem, objective, nj.Freedom(("insertion.durations",)), config=config, steps=5)
+    found = nj.plan_insertion(problem, objective, nj.Freedom(durations=True), config=config, steps=5)
     assert found.insertion is None and not found.refined and found.descent is None
     assert not found.verified.any() and found.best == int(np.argmin(np.asarray(found.plans.tree.closest)))
 
@@ -69,6 +69,6 @@ def test_plan_insertion_refuses_what_it_cannot_use():
     with pytest.raises(nj.InputError, match="plan_insertion: refine"):
         nj.plan_insertion(problem, objective, ("entry.angle",))
     with pytest.raises(nj.InputError, match="plan_insertion: candidates"):
-        nj.plan_insertion(problem, objective, nj.Freedom(("entry.angle",)), candidates=[problem.entry])
+        nj.plan_insertion(problem, objective, nj.Freedom(entry_angle=True), candidates=[problem.entry])
     with pytest.raises(nj.InputError, match="candidate_entries: count"):
         nj.optimize.candidate_entries(problem, 0)

@@ -120,7 +120,7 @@ def test_robust_insertion_refuses_least_squares_and_what_is_not_an_insertion():
     case = scenario.load(AIM)
     psi, needle, controls, entry, t0 = case.problem()
     base = nj.Insertion(entry, jnp.asarray(t0, float), controls)
-    freedom = nj.Freedom(("entry.angle",))
+    freedom = nj.Freedom(entry_angle=True)
     arguments = (psi, needle, base, freedom, case.workspace(), case.noise())
     with pytest.raises(nj.InputError, match="optimizer"):
         nj.robust_insertion(*arguments, optimizer="levenberg_marquardt")

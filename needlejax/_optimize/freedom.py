@@ -3,6 +3,7 @@ unconstrained coordinate into each one's range (no optimizer clips).
 """
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import equinox as eqx
@@ -82,29 +83,37 @@ def _smallest_rotation(a, b, v):
     return v + turned + jnp.cross(axis, turned) / (1 + cosine)
 
 
+FLAGS = {
+    "entry.angle": "entry_angle", "entry.time": "entry_time", "entry.along": "entry_along",
+    "insertion.durations": "durations", "entry.direction": "entry_direction", "entry.roll": "entry_roll",
+    "insertion.rolls": "rolls", "insertion.duties": "duties",
+}  # fmt: skip
+"""Each free value's name (`FREE_VALUES`, the scenario's) and its `Freedom` flag."""
+
+
 class Freedom(eqx.Module):
     """Which values of an `Insertion` an optimizer may change, and their ranges.
 
     Every free value reaches its range through a smooth map of an unconstrained coordinate
     (`apply`), so no optimizer clips.
 
+        nj.Freedom(entry_angle=True, durations=True, angle_range=(-1.0, 0.5))
+        nj.Freedom(entry_direction=True, rolls=True, durations=True, direction_cone=0.5)  # 3D
+
     Args:
-        names: any of `FREE_VALUES`:
-
-            - `"entry.time"` (s, in `time_range`) and `"insertion.durations"` (every
-              inserting segment's duration, s, positive): any needle;
-            - `"entry.along"`: a fraction in [0, 1] of `entry_edge`, the segment the entry
-              point slides on (planar or 3D, as the entry);
-            - `"entry.angle"` (rad, in `angle_range`): a planar entry `(x, y, θ)`;
-            - `"entry.direction"`: a 3D entry's tangent, within `direction_cone` of the
-              base's (two coordinates: a tangent-plane offset `w`, `|w| < tan(cone)`, the
-              direction `normalize(t + w)`), its bevel turned along by the smallest
-              rotation;
-            - `"entry.roll"`: the roll of the first inserting 3D segment (rad, unbounded);
-            - `"insertion.rolls"`: the rolls of the other inserting 3D segments;
-            - `"insertion.duties"`: every inserting segment's duty cycle, in [0, 1] (the
-              curvature `κ·(1 − duty)`; a spinning 3D segment keeps none): any needle.
-
+        entry_angle: free the entry angle (rad, in `angle_range`) of a planar entry
+            `(x, y, θ)`.
+        entry_time: free the entry time (s, in `time_range`): any needle.
+        entry_along: free the entry point's place along `entry_edge` (a fraction in
+            [0, 1]; planar or 3D, as the entry).
+        durations: free every inserting segment's duration (s, positive): any needle.
+        entry_direction: free a 3D entry's tangent, within `direction_cone` of the base's
+            (two coordinates: a tangent-plane offset `w`, `|w| < tan(cone)`, the direction
+            `normalize(t + w)`), its bevel turned along by the smallest rotation.
+        entry_roll: free the roll of the first inserting 3D segment (rad, unbounded).
+        rolls: free the rolls of the other inserting 3D segments.
+        duties: free every inserting segment's duty cycle, in [0, 1] (the curvature
+            `κ·(1 − duty)`; a spinning 3D segment keeps none): any needle.
         angle_range: `(lo, hi)` of the entry angle, rad.
         time_range: `(lo, hi)` of the entry time, s.
         entry_edge: `[start, end]`, two points of the entry's dimension, cm.
@@ -112,31 +121,80 @@ class Freedom(eqx.Module):
             rad, in (0, π/2).
 
     Raises:
-        ValueError: for an unknown or repeated name, an empty `names`, `entry.along` without
-            an edge, an edge that is not two points, or a cone outside (0, π/2).
+        InputError: for no free value, `entry_along` without an edge, an edge that is not
+            two points, a range that is not `lo < hi`, or a cone outside (0, π/2).
     """
 
     names: tuple[str, ...] = eqx.field(static=True)
-    """The free values, in `FREE_VALUES`."""
-    angle_range: Array = eqx.field(converter=jnp.asarray, default=(-math.pi / 2, math.pi / 2))
+    """The free values by their scenario names (`FREE_VALUES`), in the order their starts are
+    drawn (`draw`)."""
+    angle_range: Array
     """Entry-angle range, rad."""
-    time_range: Array = eqx.field(converter=jnp.asarray, default=(0.0, 48.0))
+    time_range: Array
     """Entry-time range, s."""
-    entry_edge: Array | None = eqx.field(converter=lambda e: None if e is None else jnp.asarray(e), default=None)
+    entry_edge: Array | None
     """The entry point's segment, cm."""
-    direction_cone: Array = eqx.field(converter=jnp.asarray, default=math.pi / 4)
+    direction_cone: Array
     """The entry direction's largest turn from the base's, rad."""
+
+    def __init__(
+        self,
+        *,
+        entry_angle: bool = False,
+        entry_time: bool = False,
+        entry_along: bool = False,
+        durations: bool = False,
+        entry_direction: bool = False,
+        entry_roll: bool = False,
+        rolls: bool = False,
+        duties: bool = False,
+        angle_range: Any = (-math.pi / 2, math.pi / 2),
+        time_range: Any = (0.0, 48.0),
+        entry_edge: Any = None,
+        direction_cone: Any = math.pi / 4,
+    ):
+        flags = dict(
+            entry_angle=entry_angle, entry_time=entry_time, entry_along=entry_along, durations=durations,
+            entry_direction=entry_direction, entry_roll=entry_roll, rolls=rolls, duties=duties,
+        )  # fmt: skip
+        for flag, value in flags.items():
+            if not isinstance(value, bool):
+                raise InputError(f"Freedom.{flag}", "True or False", value)
+        self.names = tuple(name for name, flag in FLAGS.items() if flags[flag])
+        self.angle_range, self.time_range = jnp.asarray(angle_range), jnp.asarray(time_range)
+        self.entry_edge = None if entry_edge is None else jnp.asarray(entry_edge)
+        self.direction_cone = jnp.asarray(direction_cone)
+
+    @classmethod
+    def from_names(cls, names: Sequence[str], **ranges: Any) -> "Freedom":
+        """The `Freedom` of a scenario's `[optimize].free` list: the named values free, their
+        starts drawn in the list's order (as the command always has).
+
+        Args:
+            names: names from `FREE_VALUES`, each once.
+            **ranges: `angle_range`, `time_range`, `entry_edge`, `direction_cone`.
+
+        Returns:
+            The `Freedom`.
+
+        Raises:
+            InputError: for an unknown or repeated name, and what the constructor refuses.
+        """
+        for name in names:
+            if name not in FREE_VALUES:
+                raise InputError("Freedom.names", f"names from {', '.join(FREE_VALUES)}", repr(name))
+        if len(set(names)) < len(names):
+            raise InputError("Freedom.names", "each name once", tuple(names))
+        freedom = cls(**{FLAGS[name]: True for name in names}, **ranges)
+        # The list's order keys the starts' draws: set past the frozen constructor, once.
+        object.__setattr__(freedom, "names", tuple(names))
+        return freedom
 
     def __check_init__(self):
         if not self.names:
-            raise InputError("Freedom.names", "at least one free value", self.names)
-        for name in self.names:
-            if name not in FREE_VALUES:
-                raise InputError("Freedom.names", f"names from {', '.join(FREE_VALUES)}", repr(name))
-        if len(set(self.names)) < len(self.names):
-            raise InputError("Freedom.names", "each name once", self.names)
+            raise InputError("Freedom", "at least one free value (entry_angle=True, durations=True, ...)", "none")
         if "entry.along" in self.names and self.entry_edge is None:
-            raise InputError("Freedom.entry_edge", "the edge entry.along slides on, [start, end]", None)
+            raise InputError("Freedom.entry_edge", "the edge entry_along slides on, [start, end]", None)
         if self.entry_edge is not None and (self.entry_edge.ndim != 2 or self.entry_edge.shape[0] != 2):
             raise InputError("Freedom.entry_edge", "two points [start, end]", f"shape {self.entry_edge.shape}")
         for name in ("angle_range", "time_range"):

@@ -209,8 +209,8 @@ def _until(settings) -> str:
 
 
 def _freedom(settings, names) -> Freedom:
-    return Freedom(
-        tuple(names), angle_range=settings["angle_range"], time_range=settings["time_range"],
+    return Freedom.from_names(
+        names, angle_range=settings["angle_range"], time_range=settings["time_range"],
         entry_edge=settings.get("entry_edge"), direction_cone=settings["direction_cone"],
     )  # fmt: skip
 

@@ -32,12 +32,12 @@ _REQUIRED = object()
 def _default(owner, name: str) -> Any:
     """The default of `name` in a class's fields or a function's signature: the scenario's
     defaults are the defaults of what they configure."""
-    if dataclasses.is_dataclass(owner):
-        field = {f.name: f for f in dataclasses.fields(owner)}[name]
-        if field.default_factory is not dataclasses.MISSING:
-            return field.default_factory()
+    field = {f.name: f for f in dataclasses.fields(owner)}.get(name) if dataclasses.is_dataclass(owner) else None
+    if field is not None and field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    if field is not None and field.default is not dataclasses.MISSING:
         value = field.default
-    else:
+    else:  # a function's, or a class's own `__init__`'s (`Freedom`'s)
         value = inspect.signature(owner).parameters[name].default
     return list(value) if isinstance(value, tuple) else value
 
