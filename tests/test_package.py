@@ -180,6 +180,11 @@ def test_old_names_are_gone(old):
 
 def test_the_planar_and_spatial_models_share_their_names():
     shared = ("Needle", "Controls", "controls", "Trajectory", "describe")
+    assert set(shared) <= set(nj.planar.__all__) & set(nj.spatial.__all__)
+    for module in (nj.planar, nj.spatial):  # each listed name documented in docs/api.md
+        text = (PACKAGE.parent / "docs" / "api.md").read_text()
+        for name in module.__all__:
+            assert re.search(rf"^::: needlejax\.({module.__name__.rsplit('.', 1)[1]}\.)?{name}$", text, re.M), name
     for name in shared:
         assert getattr(nj.planar, name) is not getattr(nj.spatial, name)
     assert nj.Needle is nj.planar.Needle and nj.Trajectory is nj.planar.Trajectory

@@ -30,6 +30,20 @@ from ._body import _length, _piece_starts
 from ._controls import Controls, curvature_scale
 from .base import AbstractNeedle, check_durations, check_duty
 
+# The model's public names (`nj.planar`, `nj.spatial`): the rest are its helpers.
+__all__ = [
+    "Controls",
+    "Needle",
+    "Trajectory",
+    "canonical_rate",
+    "controls",
+    "describe",
+    "real_rate",
+    "relative_speed",
+    "tissue_turn_rate",
+    "to_real",
+]
+
 
 def controls(segments: Sequence[tuple[float, float] | tuple[float, float, float]]) -> Controls:
     """`Controls` from a sequence of `(bevel, duration)` pairs, or `(bevel, duration, duty)`

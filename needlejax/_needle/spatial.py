@@ -46,6 +46,9 @@ from ._frame import (
 )
 from .base import AbstractNeedle, check_durations, check_duty
 
+# The model's public names (`nj.planar`, `nj.spatial`): the rest are its helpers.
+__all__ = ["Controls", "Needle", "Trajectory", "controls", "curvature_and_torsion", "describe", "entry_state"]
+
 
 class Controls(NamedTuple):
     """Piecewise-constant controls of the 3D needle: segment `i` turns the bevel by `roll[i]`
