@@ -7,7 +7,7 @@ bug to find.
 - the planner: the single-obstacle plan against the frozen serial implementation of
   `baselines.py`, interleaved rounds; target >= 60x;
 - the 3D planner: one step of the lung case at rolls = 2 against one planar step
-  (`plan3d.py`), interleaved rounds; target <= 3x;
+  (`spatial_plan.py`), interleaved rounds; target <= 3x;
 - gradients, 2D (periodic stretch) and 3D (`Breathing`), at N = 10⁴, against a forward
   pass: one forward-mode tangent (the entry angle), target <= 3x; the reverse-mode gradient
   of the final tip's x (2D) or z (3D) by the entry angle and the map's amplitude together,
@@ -42,9 +42,9 @@ import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import plan  # noqa: E402
-import plan3d  # noqa: E402
 import robust  # noqa: E402
 import rollout  # noqa: E402
+import spatial_plan  # noqa: E402
 
 import needlejax as nj  # noqa: E402
 
@@ -60,7 +60,7 @@ def report(name: str, value: float, target: str, passes: bool, unit: str = "x") 
 def rollouts(sizes, rounds: int) -> None:
     for dimension, kernel, library, target in (
         ("2D", rollout.make_hand_fused, rollout.make_needlejax, 1.1),
-        ("3D", rollout.make_hand_fused3, rollout.make_needlejax3, 1.5),
+        ("3D", rollout.make_hand_fused_spatial, rollout.make_needlejax_spatial, 1.5),
     ):
         rows = {"kernel": kernel(64), "needlejax": library(64)}
         for n in sizes:
@@ -75,9 +75,9 @@ def planner(rounds: int) -> None:
     report("planner, single obstacle: serial time / needlejax time", value, ">= 60 (same tree)", value >= 60 and same)
 
 
-def planner3d(rounds: int) -> None:
+def spatial_planner(rounds: int) -> None:
     with contextlib.redirect_stdout(io.StringIO()):  # its own table: the ratio alone here
-        ratios = plan3d.steps(rounds)
+        ratios = spatial_plan.steps(rounds)
     report("planner 3D, one step at rolls = 2: 3D lung / 2D single obstacle", ratios[2], "<= 3", ratios[2] <= 3)
 
 
@@ -87,7 +87,7 @@ def success(n: int, rounds: int) -> None:
         report(f"P(success) {name}, N = {n:,}: p_success / a sweep of as many rollouts", value, "<= 2", value <= 2)
 
 
-def _final_2d(angles, amplitude):
+def _final_planar(angles, amplitude):
     """The final real x of insertions from (0, 30) at `angles`, periodic stretch of `amplitude`."""
     needle, controls = nj.Needle(0.0468, 10.0), nj.controls([(1, 2.0), (-1, 2.0)])
     psi = nj.PeriodicStretch(amplitude, 2.0)
@@ -95,16 +95,16 @@ def _final_2d(angles, amplitude):
     return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[0])(entries)
 
 
-def _final_3d(elevations, amplitude):
+def _final_spatial(elevations, amplitude):
     """The final real z of `rollout.py`'s 3D case at `elevations`, breathing of `amplitude`."""
-    _, needle, controls = rollout._problem3()
+    _, needle, controls = rollout._spatial_problem()
     psi = nj.Breathing(amplitude, rollout.B_OMEGA, rollout.B_WIDTH)
     entries = rollout.breathing_entries(elevations)
     return jax.vmap(lambda q: nj.simulate_endpoint(psi, needle, controls, q).real[2])(entries)
 
 
 def gradients(n: int, repeat: int) -> None:
-    for dimension, final, amplitude in (("2D", _final_2d, 0.2), ("3D", _final_3d, rollout.B_AMPLITUDE)):
+    for dimension, final, amplitude in (("2D", _final_planar, 0.2), ("3D", _final_spatial, rollout.B_AMPLITUDE)):
         amplitude = jnp.asarray(amplitude)
         forward = jax.jit(final)
         tangent = jax.jit(lambda a, f=final, m=amplitude: jax.jvp(lambda b: f(b, m), (a,), (jnp.ones_like(a),))[1])
@@ -165,14 +165,14 @@ def main() -> None:
         ]
         rollouts([10_000], 3)
         planner(3)
-        planner3d(9)
+        spatial_planner(9)
         gradients(10_000, 3)
         success(10_240, 3)
         command(1, scenarios)
     else:
         rollouts([10_000, 100_000], 5)
         planner(7)
-        planner3d(21)
+        spatial_planner(21)
         gradients(10_000, 7)
         success(10_240, 5)
         command(3, None)

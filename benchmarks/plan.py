@@ -2,7 +2,7 @@
 NumPy Algorithm 1 and OMPL's control-based RRT), on the thesis's Chapter 4 scenarios and on
 random workspaces; the cost of one step; many problems in one vmapped call against one by
 one; a budget of a million samples; the command's `plan_seconds` against the library; the
-3D table of `benchmarks/plan3d.py`; and duty cycling's success rates (`benchmarks/duty.py`).
+3D table of `benchmarks/spatial_plan.py`; and duty cycling's success rates (`benchmarks/duty.py`).
 
     pip install '.[bench]' && python benchmarks/plan.py
     python benchmarks/plan.py --random 20 --ompl-limit 2 --no-vmap
@@ -372,7 +372,7 @@ def main():
     parser.add_argument("--no-ompl", action="store_true")
     parser.add_argument("--no-vmap", action="store_true", help="skip the vmapped-K measurement")
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per measurement")
-    parser.add_argument("--no-3d", action="store_true", help="skip the 3D table (benchmarks/plan3d.py)")
+    parser.add_argument("--no-3d", action="store_true", help="skip the 3D table (benchmarks/spatial_plan.py)")
     parser.add_argument("--no-duty", action="store_true", help="skip the duty-cycling table (benchmarks/duty.py)")
     args = parser.parse_args()
     if not args.no_ompl:
@@ -438,9 +438,9 @@ def main():
                     f"{len(fast)} (target: all); the three lowest: {worst}"
                 )
     if not args.no_3d:
-        import plan3d
+        import spatial_plan
 
-        plan3d.main(["--repeat", str(args.repeat), "--random", str(min(args.random, 20))])
+        spatial_plan.main(["--repeat", str(args.repeat), "--random", str(min(args.random, 20))])
     if not args.no_duty:
         import duty
 

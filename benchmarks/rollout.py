@@ -320,7 +320,7 @@ def breathing_entries(elevations):
     return jnp.stack([zero - 8.0, zero, zero, c, zero, s, -s, zero, c], axis=1)
 
 
-def make_hand_fused3(steps):
+def make_hand_fused_spatial(steps):
     @jax.jit
     def run(elevations):
         h = B_DURATION / steps
@@ -339,7 +339,7 @@ def make_hand_fused3(steps):
     return run
 
 
-def _problem3():
+def _spatial_problem():
     return (
         nj.Breathing(B_AMPLITUDE, B_OMEGA, B_WIDTH),
         nj.spatial.Needle(CURVATURE, B_SPEED),
@@ -347,8 +347,8 @@ def _problem3():
     )
 
 
-def make_needlejax3(steps, solver=None):
-    psi, needle, ctrl = _problem3()
+def make_needlejax_spatial(steps, solver=None):
+    psi, needle, ctrl = _spatial_problem()
     solver = solver or nj.FixedStep(steps=steps)
 
     @jax.jit
@@ -361,7 +361,7 @@ def make_needlejax3(steps, solver=None):
     return run
 
 
-def scipy_loop3(elevations, rtol=1e-6):
+def scipy_loop_spatial(elevations, rtol=1e-6):
     ends = []
     for q in np.asarray(breathing_entries(jnp.asarray(elevations))):
         sol = solve_ivp(
@@ -372,8 +372,8 @@ def scipy_loop3(elevations, rtol=1e-6):
 
 
 def three_d_table(args) -> None:
-    rows = {"hand-fused": make_hand_fused3(args.steps), "needlejax": make_needlejax3(args.steps)}
-    reference3 = make_needlejax3(args.steps, nj.Adaptive(rtol=1e-12, atol=1e-12))
+    rows = {"hand-fused": make_hand_fused_spatial(args.steps), "needlejax": make_needlejax_spatial(args.steps)}
+    reference3 = make_needlejax_spatial(args.steps, nj.Adaptive(rtol=1e-12, atol=1e-12))
     print(
         f"\n3D: Breathing tissue, float64, RK4 {args.steps} steps, 8 s spinning at 0.3 rad/s (canonical end errors, cm)"
     )
@@ -392,7 +392,7 @@ def three_d_table(args) -> None:
         rate = {name: n / seconds for name, seconds in best.items()}
         sample = np.linspace(0, n - 1, min(n, args.scipy_sample)).astype(int)
         start = time.perf_counter()
-        scipy_end = scipy_loop3(np.asarray(elevations)[sample])
+        scipy_end = scipy_loop_spatial(np.asarray(elevations)[sample])
         rate_scipy = len(sample) / (time.perf_counter() - start)
         check = np.linspace(0, n - 1, min(n, args.error_sample)).astype(int)
         ref, ref_scipy = (np.asarray(reference3(elevations[rows_])) for rows_ in (check, sample))

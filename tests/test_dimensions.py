@@ -258,7 +258,7 @@ def test_outcome_gradients_match_central_differences(dimension):
     forward = jax.jit(lambda v: outcome_values(v, dimension))
     assert float(forward(values)[3]) > 0  # the path leaves the bounds: every outcome is active
     # Reverse mode against differences (forward mode equals reverse mode on both needles:
-    # tests/test_optimize.py and tests/test_needle3d.py).
+    # tests/test_optimize.py and tests/test_spatial_needle.py).
     reverse = jax.jit(jax.jacrev(lambda v: outcome_values(v, dimension)))(values)
     for key, value in GRADIENT_PARAMETERS.items():
         h = 1e-5 * abs(value)

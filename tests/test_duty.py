@@ -1,7 +1,7 @@
 """Duty cycling (docs/model.md and docs/model3d.md, "Duty cycling"): a segment of duty `u`
 follows an arc of curvature κ(1 − u), in 2D and 3D; its gradient is a duration's kind; the
 planner's duty-cycled children (trees against the Python references: tests/test_rrt.py and
-tests/test_planner3d.py; the shipped scenario: tests/test_cli.py)."""
+tests/test_spatial_planner.py; the shipped scenario: tests/test_cli.py)."""
 
 import math
 

@@ -95,7 +95,7 @@ def _jet(psi, p, t, t_c, b_c):
     the map's value is computed once. Separate derivatives each compute it again, and XLA does
     not merge the copies inside a loop's body (five exponentials a stage for `Breathing`). A
     3D planner step runs 1.4x faster so, and 1.3x faster than with one `jax.linearize`
-    applied to the five directions (`benchmarks/plan3d.py`)."""
+    applied to the five directions (`benchmarks/spatial_plan.py`)."""
     directions = jnp.concatenate([jnp.eye(3, dtype=p.dtype), jnp.stack([t_c, b_c], axis=1)], axis=1)
 
     def along(direction):  # (J direction, D²psi[t_c, direction])
@@ -112,7 +112,7 @@ def _state(*vectors, grid=False):
     """The vectors' components, one flat array. `grid`: stacked as a (vectors, 3) grid first.
     XLA-CPU fuses a stack of at most eight operands with what computes them, into one kernel
     that recomputes the shared work for every component: for a few states, one kernel in
-    place of nine (a 3D planner step 1.5x faster, `benchmarks/plan3d.py`); for 10⁴ states,
+    place of nine (a 3D planner step 1.5x faster, `benchmarks/spatial_plan.py`); for 10⁴ states,
     the recomputing costs 3x."""
     if grid:
         return jnp.stack([jnp.stack(vector) for vector in vectors]).reshape(-1)

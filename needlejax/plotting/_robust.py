@@ -38,7 +38,7 @@ def _lines(ax, points, outcome, dims: int) -> None:
         ax.plot(*joined.T, color=COLOURS[name], linewidth=0.6, alpha=0.45, label=_label(name, len(picked), total))
 
 
-def _real_rings_2d(psi, space, t):
+def _planar_real_rings(psi, space, t):
     """The bounds, the target and the obstacles as the map puts them at `t`: `(ring, kind)`."""
     xmin, ymin, xmax, ymax = np.asarray(space.bounds)
     rings = [(np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]), "bounds")]
@@ -75,7 +75,7 @@ def fan_figure(paths, psi, space, nominal_time: float) -> Figure:
             if column == 0:
                 _draw_workspace(ax, space)
             else:
-                for ring, kind in _real_rings_2d(psi, space, nominal_time):
+                for ring, kind in _planar_real_rings(psi, space, nominal_time):
                     style = {"bounds": ("0.5", "-"), "target": ("g", "--"), "obstacle": ("0.35", "-")}[kind]
                     ax.plot(*ring.T, color=style[0], linestyle=style[1], linewidth=1.2)
             ax.plot([], [], color="0.35", linewidth=3, label="obstacles" + ("" if column == 0 else f" ({at})"))

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from maps import Planar
-from planners3d import Problem3, reference_tree3, rolls_of
+from spatial_planners import SpatialProblem, rolls_of, spatial_reference_tree
 
 import needlejax as nj
 from needlejax import _planning as planning
@@ -38,7 +38,7 @@ def test_the_children_roll_by_2_pi_k_over_rolls_wrapped_to_minus_pi_pi():
 
 
 def _lung(**changes):
-    return Problem3(**{**LUNG, **changes})
+    return SpatialProblem(**{**LUNG, **changes})
 
 
 @pytest.mark.slow
@@ -56,7 +56,7 @@ def test_the_3d_tree_matches_a_python_reference(changes):
     tree = problem.plan().tree
     samples = np.asarray(planning.samples(problem.problem(), problem.config.iterations))
     assert samples.shape == (problem.config.iterations, 3)
-    nodes, drawn, stop = reference_tree3(problem, samples)
+    nodes, drawn, stop = spatial_reference_tree(problem, samples)
     count = int(tree.count)
     assert (count, int(tree.drawn), nj.Stop(int(tree.stop)).name) == (len(nodes), drawn, stop)
     np.testing.assert_array_equal(np.asarray(tree.parent[:count]), [node["parent"] for node in nodes])
@@ -211,7 +211,7 @@ def test_a_random_3d_workspace_has_a_feasible_witness():
     path = jax.jit(lambda c: nj.simulate_path(psi, nj.spatial.Needle(0.0468, 1.0), c, entry, solver=nj.FixedStep(64)))(
         controls
     )
-    problem = Problem3(w.bounds, w.spheres, w.capsules, w.target, iterations=1)  # this suite's geometry
+    problem = SpatialProblem(w.bounds, w.spheres, w.capsules, w.target, iterations=1)  # this suite's geometry
     points = np.asarray(path.position)
     assert problem.in_bounds(points) and problem.in_target(points[-1])
     assert problem.clearance_of(points) > 0.4  # the workspace keeps 0.5 cm from its own witness (8 steps a segment)

@@ -52,7 +52,7 @@ def segment_segment(p0, p1, q0, q1) -> float:
     return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
 
 
-class Problem3:
+class SpatialProblem:
     """A 3D planning problem as plain lists and as needlejax's `PlanningProblem`."""
 
     def __init__(
@@ -132,7 +132,7 @@ def _propagate(psi, needle, q, t, roll, duration, duty, count, *, steps):
     return nj.propagate(psi, needle, control, q, t, steps=steps, count=count)
 
 
-def reference_tree3(problem: Problem3, samples):
+def spatial_reference_tree(problem: SpatialProblem, samples):
     """The 3D Algorithm 1 of docs/model3d.md, one node at a time, with the geometry of this
     module: children (φ_k, u, d) in the order φ₀ u₁ d₁ … d_m, φ₀ u₂ d₁ …, φ₁ …, … (a duty
     u = 1 on φ₀ alone); a pause of `rotation_time·|φ|/π` before each rolled child (the

@@ -1,11 +1,11 @@
 """Planning in 3D (docs/model3d.md, "Planning in 3D"): one step of the 3D planner against one
 step of the planar one in the same run; the lung-like scenario's first-solution and
-full-budget times (compile excluded); the pure-Python 3D reference (tests/planners3d.py) as
+full-budget times (compile excluded); the pure-Python 3D reference (tests/spatial_planners.py) as
 the serial baseline; and the success rate on random 3D workspaces. `benchmarks/plan.py`
 runs it too.
 
-    python benchmarks/plan3d.py
-    python benchmarks/plan3d.py --random 20 --seeds 10
+    python benchmarks/spatial_plan.py
+    python benchmarks/spatial_plan.py --random 20 --seeds 10
 """
 
 import argparse
@@ -29,7 +29,7 @@ from needlejax.scenario import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
-from planners3d import Problem3, reference_tree3  # noqa: E402
+from spatial_planners import SpatialProblem, spatial_reference_tree  # noqa: E402
 
 
 def _timed(problem, config, repeat: int) -> tuple[float, object]:
@@ -108,16 +108,16 @@ def lung_times(seeds: int, repeat: int) -> None:
     )
     data = load(ROOT / "scenarios" / "plan3d_lung.toml").data
     entry = data["entry"]
-    reference = Problem3(
+    reference = SpatialProblem(
         data["workspace"]["bounds"], data["workspace"]["spheres"], data["workspace"]["capsules"], data["target"],
         position=[entry["x"], entry["y"], entry["z"]], direction=entry["direction"], bevel=entry["bevel"],
         iterations=config.iterations, segment_times=data["planner"]["segment_times"], goal=config.goal,
         rotation_time=data["needle"]["rotation_time"], rolls=4,
     )  # fmt: skip
     samples = np.asarray(planning.samples(reference.problem(), config.iterations))
-    reference_tree3(reference, samples[:8])  # compile its propagator
+    spatial_reference_tree(reference, samples[:8])  # compile its propagator
     start = time.perf_counter()
-    nodes, _, _ = reference_tree3(reference, samples)
+    nodes, _, _ = spatial_reference_tree(reference, samples)
     serial_s = time.perf_counter() - start
     same = len(nodes) == int(plan.tree.count)
     print(
