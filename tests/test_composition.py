@@ -5,12 +5,16 @@ leaves the garbage collector as it was, and its results carry no wall-clock fiel
 
 import gc
 import signal
+import subprocess
+import sys
+import textwrap
 import threading
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import planners
+import pytest
 
 import needlejax as nj
 
@@ -19,9 +23,8 @@ NEEDLE = nj.Needle(0.0468, 1.0)
 CONTROLS = nj.controls([(1, 6.0), (0, 5.0), (1, 6.0)])
 ENTRY = jnp.array([0.0, 0.0, 0.3])
 # The nominal needle ends at (9.09, 6.07), passing the obstacle's corner: a mixed case.
-SPACE = nj.workspace(
-    [-2.0, -4.0, 22.0, 14.0], [nj.rectangle([6.0, 4.2], [0.8, 0.5])], nj.rectangle([9.0, 6.0], [0.4, 0.4])
-)
+SPACE_BOUNDS = [-2.0, -4.0, 22.0, 14.0]
+SPACE = nj.workspace(SPACE_BOUNDS, [nj.rectangle([6.0, 4.2], [0.8, 0.5])], nj.rectangle([9.0, 6.0], [0.4, 0.4]))
 NOISE = nj.Noise(curvature_sd=0.005, angle_sd=0.03, time_sd=0.5, tissue_sd={"amplitude": 0.05})
 
 
@@ -70,3 +73,37 @@ def test_a_library_call_leaves_the_process_alone():
     assert (threading.active_count(), signal.getsignal(signal.SIGINT), gc.isenabled()) == before
     assert not any("seconds" in field for field in nj.SuccessEstimate._fields + nj.RobustInsertion._fields)
     assert estimate.samples == 64
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_long_p_success_between_its_chunks():
+    """Python's own handler (the library installs none): SIGINT after the first chunk of a
+    40-chunk estimate raises `KeyboardInterrupt` at the end of the chunk running, not at the
+    estimate's end."""
+    code = textwrap.dedent(f"""
+        import sys
+        import jax
+        jax.config.update("jax_enable_x64", True)
+        import jax.numpy as jnp, numpy as np
+        import needlejax as nj
+        from needlejax._success.estimate import CHUNK
+        psi, needle = nj.PeriodicStretch(amplitude=0.2, omega=np.pi / 24), nj.Needle(0.0468, 1.0)
+        space = nj.workspace({SPACE_BOUNDS}, [], nj.rectangle([9.0, 6.0], [0.4, 0.4]))
+        try:
+            nj.p_success(psi, needle, nj.controls([(1, 6.0)]), jnp.array([0.0, 0.0, 0.3]), 0.0, space,
+                         nj.Noise(angle_sd=0.03), samples=40 * CHUNK,
+                         on_progress=lambda done, total: print(done, total, flush=True))
+        except KeyboardInterrupt:
+            print("interrupted", flush=True)
+            sys.exit(0)
+        print("finished", flush=True)
+    """)
+    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = process.stdout.readline().split()  # one chunk done: the loop is running
+    assert len(first) == 2, process.communicate(timeout=60)[1]
+    process.send_signal(signal.SIGINT)
+    rest, stderr = process.communicate(timeout=120)
+    lines = rest.split("\n")
+    assert process.returncode == 0 and "interrupted" in lines and "finished" not in lines, stderr
+    done = [int(line.split()[0]) for line in lines if line and line != "interrupted"]
+    assert max(done, default=int(first[0])) < int(first[1])  # stopped short of the end

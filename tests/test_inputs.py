@@ -206,11 +206,14 @@ def test_ctrl_c_ends_a_sweep_cleanly(tmp_path):
         [*COMMAND, "simulate", str(BEVEL), "--sweep", "entry.angle=-1:1:5000000", "--out", str(out), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
+
+    def spooled() -> bool:  # rows written past the files' headers: mid-sweep
+        return any(f.stat().st_size > 4096 for f in spool.glob("needlejax-sweep-*/*.npy"))
+
     deadline = time.time() + 120
-    while time.time() < deadline and not any(spool.glob("needlejax-sweep-*")):
-        time.sleep(0.1)  # the sweep has started spooling rows
-    assert any(spool.glob("needlejax-sweep-*")), "the sweep never started"
-    time.sleep(0.5)
+    while time.time() < deadline and process.poll() is None and not spooled():
+        time.sleep(0.05)  # polling, not a race: the signal waits for the condition
+    assert spooled(), "the sweep never spooled a row"
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
