@@ -12,23 +12,13 @@ submodules `needlejax.geometry`, `needlejax.planning`, `needlejax.optimize` and
 `needlejax.uncertainty`.
 """
 
-import ast
 import importlib
 import importlib.metadata
 from pathlib import Path
 
+from ._stub import read_stub
 
-def _read_stub() -> dict[str, tuple[str, str]]:
-    """`name -> (module, attribute)` from the `from .x import y as y` lines of the stub."""
-    table = {}
-    for node in ast.parse((Path(__file__).parent / "__init__.pyi").read_text()).body:
-        if isinstance(node, ast.ImportFrom):
-            for alias in node.names:
-                table[alias.asname or alias.name] = ("." * node.level + (node.module or ""), alias.name)
-    return table
-
-
-_EXPORTS = _read_stub()
+_EXPORTS = read_stub(Path(__file__).parent / "__init__.pyi")
 __all__ = sorted(_EXPORTS)
 
 try:

@@ -15,39 +15,11 @@ handler (`catch_interrupts`) before JAX is imported.
 """
 
 import importlib
+from pathlib import Path
 
-_EXPORTS = {
-    "Blocked": ".._batches",
-    "device_mesh": ".._batches",
-    "THESIS": "._figures",
-    "scenario_figures": "._figures",
-    "thesis_figures": "._figures",
-    "catch_interrupts": "._interrupts",
-    "interrupted": "._interrupts",
-    "use_executable_cache": "._executables",
-    "RunError": "._io",
-    "compiled": "._io",
-    "floats": "._io",
-    "save_result": "._io",
-    "write_atomically": "._io",
-    "write_json": "._io",
-    "OptimizeRun": "._optimize",
-    "optimize_scenario": "._optimize",
-    "PlanRun": "._plan",
-    "PlanSummary": "._plan",
-    "plan_scenario": "._plan",
-    "PATHS_DRAWN": "._robust",
-    "RobustRun": "._robust",
-    "robust_scenario": "._robust",
-    "SimulationRun": "._simulate",
-    "simulate_scenario": "._simulate",
-    "SWEEP_ROWS_PRINTED": "._sweeps",
-    "PlanSweepRun": "._sweeps",
-    "SweepRun": "._sweeps",
-    "parse_sweep": "._sweeps",
-    "plan_sweep_scenario": "._sweeps",
-    "sweep_scenario": "._sweeps",
-}
+from .._stub import read_stub
+
+_EXPORTS = read_stub(Path(__file__).parent / "__init__.pyi")
 __all__ = sorted(_EXPORTS)
 
 
@@ -55,9 +27,12 @@ def __getattr__(name: str):
     if name not in _EXPORTS:
         try:  # a submodule, such as `runs._plan`, reached as an attribute
             return importlib.import_module(f".{name}", __name__)
-        except ModuleNotFoundError:
+        except ModuleNotFoundError as error:
+            if error.name != f"{__name__}.{name}":  # a library the submodule needs
+                raise
             raise AttributeError(f"module 'needlejax.runs' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    module, attribute = _EXPORTS[name]
+    value = getattr(importlib.import_module(module, __name__), attribute)
     globals()[name] = value  # once loaded, a plain attribute
     return value
 
