@@ -81,11 +81,12 @@ def compiled_aside(function: Callable, *args, **kwargs) -> Future:
 class CompiledCalls:
     """A library function's `call`: runs each jitted piece through `compiled`, adding up the
     seconds spent compiling (the planner's capacities as its tree grows, `p_success`'s one
-    chunk shape) apart from the running, and waits for each interruptibly (`ready`: a
-    planner's loop then reads its stop reason at once)."""
+    chunk shape) apart from those spent running, and waits for each interruptibly (`ready`:
+    a planner's loop then reads its stop reason at once)."""
 
     def __init__(self):
         self.compile_seconds = 0.0
+        self.run_seconds = 0.0  # in the compiled calls themselves, waited for
 
     def __call__(self, function: Callable, *args, **kwargs) -> Any:
         """`function(*args, **kwargs)`, compiled ahead (and timed) the first time.
@@ -100,7 +101,10 @@ class CompiledCalls:
         """
         executable, seconds = compiled(function, *args, **kwargs)
         self.compile_seconds += seconds
-        return ready(executable(*args, **kwargs))
+        start = time.perf_counter()
+        value = ready(executable(*args, **kwargs))
+        self.run_seconds += time.perf_counter() - start
+        return value
 
 
 def _compiled(function, args, kwargs, traced: threading.Event | None):

@@ -2,7 +2,6 @@
 from sampled needles (`p_success`), and the JSON the command prints."""
 
 import dataclasses
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -78,13 +77,11 @@ def robust_scenario(
     psi, needle, controls, entry, t0 = scenario.problem()
     samples = settings["samples"]
     calls = CompiledCalls()
-    start = time.perf_counter()
     estimate = p_success(
         psi, needle, controls, entry, t0, scenario.workspace(), scenario.noise(),
         goal=scenario.planner_settings()["goal"], samples=samples, seed=settings["seed"],
         paths=min(paths, samples), devices=devices, on_progress=on_progress, call=calls,
     )  # fmt: skip
-    seconds = time.perf_counter() - start - calls.compile_seconds
     result = {
         "status": "ok",
         "p_success": estimate.p_success,
@@ -92,6 +89,6 @@ def robust_scenario(
         "samples": estimate.samples,
         "failures": estimate.failures,
         "compile_seconds": calls.compile_seconds,
-        "seconds": seconds,
+        "seconds": calls.run_seconds,  # the samples' chunks (and drawn paths), not the input checks
     }
     return RobustRun(scenario, estimate, result)
