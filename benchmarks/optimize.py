@@ -63,13 +63,13 @@ def final_x(angles, solver):
     return jax.vmap(one)(angles)
 
 
-def final_distance2(angles, solver):
+def final_distance_squared(angles, solver):
     """The final squared distance to a point, for each entry angle (a batch): the whole path
     saved, as the optimizer's objective needs it."""
 
     def one(angle):
         path = nj.simulate_path(PSI, NEEDLE, CONTROLS, jnp.stack([0.0, 30.0, angle]), solver=solver)
-        return nj.final_distance2(path, TARGET)
+        return nj.final_distance_squared(path, TARGET)
 
     return jax.vmap(one)(angles)
 
@@ -80,7 +80,7 @@ def derivative_costs(count: int) -> None:
     angles = jnp.linspace(-0.5, 0.5, count)
     for name, outcome, solver, n in (
         ("fast, FixedStep(64), final x (simulate_endpoint)", final_x, nj.FixedStep(64), count),
-        ("fast, FixedStep(64), final distance² (simulate_path)", final_distance2, nj.FixedStep(64), count),
+        ("fast, FixedStep(64), final distance² (simulate_path)", final_distance_squared, nj.FixedStep(64), count),
         ("adaptive, Tsit5 rtol 1e-10, one, final x", final_x, nj.Adaptive(), 1),
     ):
         batch = angles[:n]

@@ -26,7 +26,7 @@ from ._optimize import Objective as Objective
 from ._optimize import aim as aim
 from ._optimize import optimize_insertion as optimize_insertion
 from ._outcomes import closest_approach as closest_approach
-from ._outcomes import final_distance2 as final_distance2
+from ._outcomes import final_distance_squared as final_distance_squared
 from ._outcomes import path_length as path_length
 from ._planned_insertion import plan_insertion as plan_insertion
 from ._planning import Plan as Plan

@@ -11,7 +11,7 @@ point, bounds or obstacles of another dimension are refused at trace time, namin
 argument.
 
     path = nj.simulate_path(psi, needle, controls, entry, t0)
-    loss = nj.final_distance2(path, center) + 10.0 * nj.optimize.clearance_penalty(path, obstacles, margin=0.05)
+    loss = nj.final_distance_squared(path, center) + 10.0 * nj.optimize.clearance_penalty(path, obstacles, margin=0.05)
 """
 
 import jax
@@ -28,7 +28,7 @@ def _tip_dimension(path: TipPath) -> int:
     return dimension("outcomes", "path.position", path.position)
 
 
-def final_distance2(path: TipPath, center: Float[Array, " d"]) -> Scalar:
+def final_distance_squared(path: TipPath, center: Float[Array, " d"]) -> Scalar:
     """Squared distance of the final tip to a point (the target's centre).
 
     Args:
@@ -38,7 +38,7 @@ def final_distance2(path: TipPath, center: Float[Array, " d"]) -> Scalar:
     Returns:
         `|p(t_end) - center|²`, cm².
     """
-    require_point("final_distance2", "center", center, _tip_dimension(path), "the path's positions are")
+    require_point("final_distance_squared", "center", center, _tip_dimension(path), "the path's positions are")
     offset = path.position[-1] - jnp.asarray(center)
     return dot(offset, offset)
 

@@ -54,12 +54,12 @@ def test_the_straight_path_runs_along_its_axis(line):
 def test_path_length_and_final_distance_of_a_straight_insertion(line):
     dimension, path = line
     assert abs(float(nj.path_length(path)) - LENGTH) < 1e-9
-    assert abs(float(nj.final_distance2(path, jnp.zeros(dimension))) - LENGTH**2) < 1e-9
+    assert abs(float(nj.final_distance_squared(path, jnp.zeros(dimension))) - LENGTH**2) < 1e-9
     # A point 3 cm along the axis and 4 cm off it: the final tip, at 5 cm, is (5 − 3)² + 4²
     # away, squared.
     off = np.eye(dimension)[1]
     point = 3.0 * axis(dimension) + 4.0 * off
-    assert abs(float(nj.final_distance2(path, jnp.asarray(point))) - (2.0**2 + 4.0**2)) < 1e-9
+    assert abs(float(nj.final_distance_squared(path, jnp.asarray(point))) - (2.0**2 + 4.0**2)) < 1e-9
 
 
 def test_closest_approach_to_a_point_off_the_line(line):
@@ -136,7 +136,10 @@ SPACE = g.workspace([0.0, 0.0, 10.0, 10.0], [[[4.0, 4.0], [6.0, 4.0], [6.0, 6.0]
 @pytest.mark.parametrize(
     "call, names",
     [
-        (lambda path: nj.final_distance2(path, jnp.zeros(2)), ["final_distance2", "center", "(2,)", "(3,)"]),
+        (
+            lambda path: nj.final_distance_squared(path, jnp.zeros(2)),
+            ["final_distance_squared", "center", "(2,)", "(3,)"],
+        ),
         (lambda path: nj.closest_approach(path, jnp.zeros(2)), ["closest_approach", "center"]),
         (lambda path: nj.optimize.bounds_penalty(path, jnp.zeros(4)), ["bounds_penalty", "bounds", "(4,)"]),
         (
@@ -150,7 +153,7 @@ SPACE = g.workspace([0.0, 0.0, 10.0, 10.0], [[[4.0, 4.0], [6.0, 4.0], [6.0, 6.0]
         (lambda path: g.signed_distance(path.position[0], SPACE.obstacles), ["inside", "p"]),
         (lambda path: g.path_clearance(path.position, SPACE.obstacles), ["path_clearance", "points"]),
         (lambda path: g.in_bounds(path.position, SPACE.bounds), ["in_bounds", "bounds", "(4,)"]),
-        (lambda path: nj.Objective(jnp.zeros(2))(path), ["final_distance2", "center"]),
+        (lambda path: nj.Objective(jnp.zeros(2))(path), ["final_distance_squared", "center"]),
     ],
 )
 def test_a_planar_function_handed_3d_points_names_the_argument(call, names):
@@ -243,7 +246,7 @@ def outcome_values(values, dimension):
     path = nj.simulate_path(psi, needle, controls, entry, values["entry.time"], solver=nj.FixedStep(32))
     return jnp.stack(
         [
-            nj.final_distance2(path, centre),
+            nj.final_distance_squared(path, centre),
             nj.closest_approach(path, centre, sharpness=2.0),
             nj.path_length(path),
             nj.optimize.bounds_penalty(path, bounds),

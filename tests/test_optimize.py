@@ -39,7 +39,7 @@ def outcomes(values, solver=nj.FixedStep(64)):
     path = nj.simulate_path(psi, needle, controls, start, values["entry.time"], solver=solver)
     return jnp.stack(
         [
-            nj.final_distance2(path, CENTER),
+            nj.final_distance_squared(path, CENTER),
             nj.closest_approach(path, CENTER, sharpness=2.0),
             nj.optimize.clearance_penalty(path, OBSTACLES.obstacles, margin=1.5),
             nj.optimize.bounds_penalty(path, BOUNDS),
@@ -50,7 +50,7 @@ def outcomes(values, solver=nj.FixedStep(64)):
 
 
 NAMES = [
-    "final_distance2",
+    "final_distance_squared",
     "closest_approach",
     "clearance_penalty",
     "bounds_penalty",

@@ -396,8 +396,8 @@ def test_a_user_holds_the_api_in_mind():
         assert module.__doc__ and set(module.__all__).isdisjoint(nj.__all__), name
         assert all(hasattr(module, n) for n in module.__all__)
     everything = [*nj.__all__, *(n for m in SUBMODULES for n in getattr(nj, m).__all__)]
-    # (`final_distance2` is squared, not planar; RK4 is the method's name.)
-    assert not [n for n in everything if re.search(r"([23]|[23][dD])$", n) and n != "final_distance2"]
+    # (`final_distance_squared` is squared, not planar; RK4 is the method's name.)
+    assert not [n for n in everything if re.search(r"([23]|[23][dD])$", n) and n != "final_distance_squared"]
 
 
 def test_plotting_mirrors_the_models_and_shadows_no_library_name():

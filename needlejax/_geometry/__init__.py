@@ -12,7 +12,7 @@ from .planar import path_feasible as path_feasible
 from .planar import workspace as workspace
 from .polygons import Polygons as Polygons
 from .polygons import boundary_distance as boundary_distance
-from .polygons import boundary_distance2 as boundary_distance2
+from .polygons import boundary_distance_squared as boundary_distance_squared
 from .polygons import check_polygon as check_polygon
 from .polygons import in_target as in_target
 from .polygons import inside as inside

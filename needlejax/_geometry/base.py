@@ -118,7 +118,7 @@ class AbstractWorkspace(eqx.Module):
             The `Crossings`, fractions of the chord.
         """
 
-    def target_gap2(self, p: Point) -> Float[Array, ""]:
+    def target_gap_squared(self, p: Point) -> Float[Array, ""]:
         """The squared distance from a point outside the target to it (the planner's
         `closest`); by default from `target_depth`.
 

@@ -18,7 +18,7 @@ from .base import FAR, AbstractWorkspace, Crossings
 from .polygons import (
     Polygons,
     boundary_distance,
-    boundary_distance2,
+    boundary_distance_squared,
     check_polygon,
     in_target,
     inside,
@@ -49,8 +49,8 @@ class Workspace(AbstractWorkspace):
     def target_contains(self, p: Point) -> Bool[Array, ""]:
         return in_target(p, self.target)
 
-    def target_gap2(self, p: Point) -> Float[Array, ""]:
-        return boundary_distance2(p, self.target)[0]
+    def target_gap_squared(self, p: Point) -> Float[Array, ""]:
+        return boundary_distance_squared(p, self.target)[0]
 
     def target_box(self) -> tuple[Point, Point]:
         return jnp.min(self.target.vertices[0], axis=0), jnp.max(self.target.vertices[0], axis=0)

@@ -168,7 +168,7 @@ def inside(p: Point, polys: Polygons) -> Bool[Array, " P"]:
     return jnp.sum(crosses & (left * dy < 0), axis=-1) % 2 == 1
 
 
-def boundary_distance2(p: Point, polys: Polygons) -> Float[Array, " P"]:
+def boundary_distance_squared(p: Point, polys: Polygons) -> Float[Array, " P"]:
     """Squared distance from `p` to each polygon's boundary (no square root).
 
     Args:
@@ -178,7 +178,7 @@ def boundary_distance2(p: Point, polys: Polygons) -> Float[Array, " P"]:
     Returns:
         One squared distance per polygon, cm².
     """
-    require_planar("boundary_distance2", "p", p, "polygons are planar")
+    require_planar("boundary_distance_squared", "p", p, "polygons are planar")
     a, b = polys.starts, polys.ends
     ab, ap = b - a, p - a
     length2 = dot(ab, ab)

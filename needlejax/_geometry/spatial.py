@@ -46,7 +46,7 @@ class SpatialWorkspace(AbstractWorkspace):
     def target_contains(self, p: Point) -> Bool[Array, ""]:
         return in_ball(p, self.target)
 
-    def target_gap2(self, p: Point) -> Float[Array, ""]:
+    def target_gap_squared(self, p: Point) -> Float[Array, ""]:
         offset = p - self.target.center
         gap = jnp.maximum(jnp.sqrt(dot(offset, offset)) - self.target.radius, 0.0)
         return gap * gap

@@ -11,7 +11,7 @@ from jaxtyping import Array, Float
 from .._custom_types import Scalar, TissueMap
 from .._geometry import FAR, AbstractWorkspace, Polygons, SpatialObstacles
 from .._needle.base import AbstractNeedle
-from .._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance2
+from .._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance_squared
 from .._results import TipPath
 from .._rollout import AbstractSolver, FixedStep, simulate_path
 from .freedom import Insertion
@@ -65,7 +65,7 @@ class Objective(eqx.Module):
             penalties.append(clearance_penalty(path, self.obstacles, margin=self.margin, sharpness=self.sharpness))
         if self.bounds is not None:
             penalties.append(bounds_penalty(path, self.bounds))
-        distance2 = final_distance2(path, self.center)
+        distance2 = final_distance_squared(path, self.center)
         if not penalties:
             return distance2
         return distance2 + self.penalty * sum(penalties[1:], penalties[0])  # as one weighted sum
@@ -81,7 +81,7 @@ class Objective(eqx.Module):
         Returns:
             The residuals: the tip's offset first (`d` of them), then the penalties'.
         """
-        final_distance2(path, self.center)  # refuses a centre of another dimension, by name
+        final_distance_squared(path, self.center)  # refuses a centre of another dimension, by name
         parts = [path.position[-1] - self.center]
         weight = jnp.sqrt(self.penalty)
         if self.obstacles is not None:

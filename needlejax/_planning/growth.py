@@ -424,7 +424,7 @@ def _finish(state: _Growth, problem: PlanningProblem, capacity: int) -> "Plan":
     best = jnp.where(jnp.any(is_goal), jnp.argmin(jnp.where(is_goal, time, jnp.inf)), -1).astype(jnp.int32)
     # Only goal nodes lie in the target: elsewhere the distance is to its boundary. Squared
     # distances, one square root of their least.
-    gap2 = jax.vmap(problem.workspace.target_gap2)(nodes[:, columns.position])
+    gap2 = jax.vmap(problem.workspace.target_gap_squared)(nodes[:, columns.position])
     closest = jnp.where(jnp.any(is_goal), 0.0, jnp.sqrt(jnp.min(jnp.where(is_node, gap2, jnp.inf))))
     tree = Tree(
         canonical=nodes[:, columns.state],
