@@ -6,9 +6,11 @@ into its one line and exit status 2. The checks look at concrete values only: un
 wrong there as a status (`Status.nonfinite`).
 """
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 _NOTHING = object()
@@ -57,6 +59,29 @@ def concrete(value: Any) -> np.ndarray | None:
         return np.asarray(value)
     except (TypeError, jax.errors.TracerArrayConversionError):
         return None
+
+
+def as_numbers(argument: str, convert: Callable[[Any], Any] = jnp.asarray) -> Callable[[Any], Any]:
+    """A field converter: `convert(value)`, refusing by name what JAX cannot read as numbers
+    (a string, a dict, an object), where JAX's own `TypeError` names no argument.
+
+    Args:
+        argument: where, for the message (`"Needle.curvature"`).
+        convert: the conversion (default `jnp.asarray`).
+
+    Returns:
+        The converter.
+    """
+
+    def converter(value: Any) -> Any:
+        if isinstance(value, str | bytes):
+            raise InputError(argument, "numbers", repr(value))
+        try:
+            return convert(value)
+        except TypeError:
+            raise InputError(argument, "numbers", value) from None
+
+    return converter
 
 
 def available_memory() -> int | None:

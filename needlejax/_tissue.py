@@ -18,6 +18,7 @@ import numpy as np
 from jaxtyping import Array
 
 from ._custom_types import Matrix, Point, Scalar, ScalarLike, TissueMap
+from ._errors import as_numbers
 
 
 class AbstractMap(eqx.Module):
@@ -91,11 +92,11 @@ class Scale(AbstractMap):
         sz: scale factor along z (dimensionless, > 0; planar points have no z).
     """
 
-    sx: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    sx: Array = eqx.field(converter=as_numbers("Scale.sx"), default=1.0)
     """Scale factor along x."""
-    sy: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    sy: Array = eqx.field(converter=as_numbers("Scale.sy"), default=1.0)
     """Scale factor along y."""
-    sz: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    sz: Array = eqx.field(converter=as_numbers("Scale.sz"), default=1.0)
     """Scale factor along z (3D only)."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:
@@ -115,9 +116,9 @@ class LinearStretch(AbstractMap):
             recompiles.
     """
 
-    offset: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    offset: Array = eqx.field(converter=as_numbers("LinearStretch.offset"), default=0.05)
     """Stretch factor at `t = 0`."""
-    rate: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    rate: Array = eqx.field(converter=as_numbers("LinearStretch.rate"), default=1.0)
     """Growth of the stretch factor, 1/s."""
     axis: int = eqx.field(static=True, default=0, converter=_axis)
     """The stretched axis (0, 1 or 2)."""
@@ -139,9 +140,9 @@ class PeriodicStretch(AbstractMap):
             recompiles.
     """
 
-    amplitude: Array = eqx.field(converter=jnp.asarray, default=0.2)
+    amplitude: Array = eqx.field(converter=as_numbers("PeriodicStretch.amplitude"), default=0.2)
     """Relative stretch amplitude."""
-    omega: Array = eqx.field(converter=jnp.asarray, default=2.0)
+    omega: Array = eqx.field(converter=as_numbers("PeriodicStretch.omega"), default=2.0)
     """Angular frequency, rad/s."""
     axis: int = eqx.field(static=True, default=0, converter=_axis)
     """The stretched axis (0, 1 or 2)."""
@@ -163,11 +164,11 @@ class Breathing(AbstractMap):
         width: how far from the axis the displacement reaches, cm.
     """
 
-    amplitude: Array = eqx.field(converter=jnp.asarray, default=1.5)
+    amplitude: Array = eqx.field(converter=as_numbers("Breathing.amplitude"), default=1.5)
     """Largest displacement, cm."""
-    omega: Array = eqx.field(converter=jnp.asarray, default=2 * 3.141592653589793 / 4)
+    omega: Array = eqx.field(converter=as_numbers("Breathing.omega"), default=2 * 3.141592653589793 / 4)
     """Angular frequency, rad/s."""
-    width: Array = eqx.field(converter=jnp.asarray, default=10.0)
+    width: Array = eqx.field(converter=as_numbers("Breathing.width"), default=10.0)
     """Reach from the axis, cm."""
 
     def __call__(self, p: Point, t: ScalarLike) -> Point:

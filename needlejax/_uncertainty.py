@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._custom_types import ScalarLike, State, TissueMap
-from ._errors import InputError, finite
+from ._errors import InputError, as_numbers, finite
 from ._needle.base import AbstractNeedle
 
 WILSON_Z = 1.959963984540054
@@ -48,19 +48,19 @@ class Noise(eqx.Module):
         tissue_sd: relative, per named numeric field of the map: `a ← a·(1 + sd·z)`.
     """
 
-    curvature_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    curvature_sd: Array = eqx.field(converter=as_numbers("Noise.curvature_sd"), default=0.0)
     """Relative."""
-    angle_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    angle_sd: Array = eqx.field(converter=as_numbers("Noise.angle_sd"), default=0.0)
     """rad (planar)."""
-    direction_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    direction_sd: Array = eqx.field(converter=as_numbers("Noise.direction_sd"), default=0.0)
     """The direction's offset normal to it (3D)."""
-    entry_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    entry_sd: Array = eqx.field(converter=as_numbers("Noise.entry_sd"), default=0.0)
     """cm, per coordinate."""
-    time_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    time_sd: Array = eqx.field(converter=as_numbers("Noise.time_sd"), default=0.0)
     """s."""
-    duration_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    duration_sd: Array = eqx.field(converter=as_numbers("Noise.duration_sd"), default=0.0)
     """Relative, per inserting segment."""
-    roll_sd: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    roll_sd: Array = eqx.field(converter=as_numbers("Noise.roll_sd"), default=0.0)
     """rad, per rolled segment (3D)."""
     tissue_sd: dict[str, Array] = eqx.field(default_factory=dict)
     """Relative, per named numeric field of the map."""

@@ -297,23 +297,33 @@ def _main(argv):
         from . import InputError
         from .runs import RunError
         from .scenario import IgnoredKeyWarning, ScenarioError, load
+        from .uncertainty import NoiselessWarning
+
+        ours = (IgnoredKeyWarning, NoiselessWarning)  # one line each on standard error
 
         lead = jax.process_index() == 0  # with several processes, process 0 reports and writes
+        unwritten = None
         try:
             check_out(args.out)
             scenario = load(args.scenario, args.set)
+            for line in unused_settings(args.command, args.set):
+                print(f"needlejax: warning: {line}", file=sys.stderr)
             with warnings.catch_warnings(record=True) as ignored:
-                warnings.simplefilter("always", IgnoredKeyWarning)
+                for category in ours:
+                    warnings.simplefilter("always", category)
                 run = _run(scenario, args, progress)
             for warning in ignored:  # one line each; any other warning goes on as Python shows it
-                if issubclass(warning.category, IgnoredKeyWarning):
+                if issubclass(warning.category, ours):
                     print(f"needlejax: warning: {warning.message}", file=sys.stderr)
                 else:
                     warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
             if args.out and lead:
                 progress.phase("writing figures")
                 _headless()
-                save_whole(run.save, args.out)
+                try:
+                    save_whole(run.save, args.out)
+                except OSError as failed:  # the result stands; it is printed, then this line
+                    unwritten = RunError(f"--out {args.out}: cannot write there ({failed.strerror or failed})")
             error = None
         except (ScenarioError, RunError, InputError) as caught:
             error = caught
@@ -328,10 +338,42 @@ def _main(argv):
             return EXIT_BAD_INPUT
     if lead:
         _report(run, args)
+    if unwritten is not None:
+        print(f"needlejax: {unwritten}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     status = run.result["status"]
     if status in ("singular_map", "nonfinite"):  # a sweep row's (a single rollout's raised above)
         return EXIT_BAD_INPUT
     return EXIT_FAILURE if status in ("max_steps", "solver_failed") else EXIT_OK
+
+
+USED_SECTIONS = {
+    "simulate": ("needle", "tissue", "entry", "insertion", "solver", "workspace", "target"),
+    "plan": ("needle", "tissue", "entry", "workspace", "target", "planner", "uncertainty"),
+    "optimize": ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "optimize", "uncertainty"),
+    "robust": ("needle", "tissue", "entry", "insertion", "workspace", "target", "planner", "uncertainty"),
+}  # fmt: skip
+"""The scenario sections each command reads: a `--set` elsewhere changes nothing."""
+
+
+def unused_settings(command: str, settings: list[str] | None) -> list[str]:
+    """One line for each `--set KEY=VALUE` in a section `command` does not read.
+
+    Args:
+        command: `simulate`, `plan`, `optimize` or `robust`.
+        settings: the `--set` strings.
+
+    Returns:
+        The warnings' lines (none when every key is read).
+    """
+    used = USED_SECTIONS.get(command)
+    lines = []
+    for setting in settings or []:
+        key = setting.partition("=")[0].strip()
+        section = key.partition(".")[0]
+        if used is not None and section not in used:
+            lines.append(f"--set {key}: `{command}` does not read [{section}], so it changes nothing")
+    return lines
 
 
 def check_out(out: str | None) -> None:

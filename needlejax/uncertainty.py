@@ -7,6 +7,7 @@ sampled polylines kept for figures. `Noise`, `perturb`, `p_success`, `sample_out
     draws = uncertainty.sample_draws(jax.random.key(0), 7, segments=3, dimension=2)
 """
 
+from ._success import NoiselessWarning as NoiselessWarning
 from ._success import SampledPaths as SampledPaths
 from ._success import Schedule as Schedule
 from ._success import polyline_schedule as polyline_schedule
@@ -17,6 +18,7 @@ from ._uncertainty import sample_draws as sample_draws
 from ._uncertainty import wilson_interval as wilson_interval
 
 __all__ = [
+    "NoiselessWarning",
     "Draws",
     "SampledPaths",
     "Schedule",

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
-from .._errors import InputError, concrete, finite
+from .._errors import InputError, as_numbers, concrete, finite
 from .._tissue import determinant
 
 
@@ -63,7 +63,7 @@ class AbstractNeedle(eqx.Module):
         Raises:
             InputError: on a wrong shape or a non-finite value.
         """
-        q = jnp.asarray(q)
+        q = as_numbers(f"{where}: entry")(q)
         if not jnp.issubdtype(q.dtype, jnp.floating):
             if not jnp.issubdtype(q.dtype, jnp.integer) and q.dtype != bool:
                 raise InputError(f"{where}: entry", "real numbers", q.dtype)

@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Configuration, Point, Scalar, ScalarLike, TissueMap
-from .._errors import InputError, concrete
+from .._errors import InputError, as_numbers, concrete
 from .._materialize import materialized
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
@@ -79,11 +79,11 @@ class Needle(AbstractNeedle):
         rotation_time: s: the pause a bevel change takes (the planner's; default 0).
     """
 
-    curvature: Array = eqx.field(converter=jnp.asarray)
+    curvature: Array = eqx.field(converter=as_numbers("Needle.curvature"))
     """`κ`, 1/cm."""
-    speed: Array = eqx.field(converter=jnp.asarray)
+    speed: Array = eqx.field(converter=as_numbers("Needle.speed"))
     """`v`, cm/s."""
-    rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    rotation_time: Array = eqx.field(converter=as_numbers("Needle.rotation_time"), default=0.0)
     """The pause at a bevel change, s."""
     state_size: ClassVar[int] = 3
     """`(x_c, y_c, θ_c)`."""

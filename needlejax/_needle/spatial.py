@@ -23,7 +23,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
-from .._errors import InputError, concrete, finite
+from .._errors import InputError, as_numbers, concrete, finite
 from .._results import Endpoint, TipPath
 from .._tissue import components
 from ._bevel_tip import check_needle, perturbed_durations, refuse_noise, with_curvature_noise
@@ -109,11 +109,29 @@ def entry_state(position: ArrayLike, direction: ArrayLike, bevel: ArrayLike) -> 
 
     Returns:
         The 9-vector state.
+
+    Raises:
+        InputError: for a concrete position, direction or bevel that is not three finite
+            numbers, a zero direction, or a bevel with no part perpendicular to the direction
+            (no side to curve towards). Traced values pass.
     """
-    direction = jnp.asarray(direction, dtype=float)
-    return jnp.concatenate(
-        [jnp.asarray(position, dtype=float), direction / jnp.linalg.norm(direction), jnp.asarray(bevel, dtype=float)]
-    )
+    parts = {}
+    for name, value in (("position", position), ("direction", direction), ("bevel", bevel)):
+        vector = jnp.asarray(as_numbers(f"entry_state: {name}")(value), dtype=float)
+        if vector.shape != (3,):
+            raise InputError(f"entry_state: {name}", "three numbers (x, y, z)", f"shape {vector.shape}")
+        finite(f"entry_state: {name}", vector)
+        parts[name] = vector
+    direction, bevel = parts["direction"], parts["bevel"]
+    d, b = concrete(direction), concrete(bevel)
+    if d is not None and not np.linalg.norm(d) > 0:
+        raise InputError("entry_state: direction", "a nonzero direction", d)
+    if d is not None and b is not None:
+        unit = d / np.linalg.norm(d)
+        side = b - (b @ unit) * unit
+        if not np.linalg.norm(side) > 1e-9 * max(np.linalg.norm(b), 1.0):
+            raise InputError("entry_state: bevel", "a bevel with a part perpendicular to the direction", b)
+    return jnp.concatenate([parts["position"], direction / jnp.linalg.norm(direction), bevel])
 
 
 # --- 3-vector algebra on tuples of scalars ---------------------------------------------------
@@ -135,11 +153,11 @@ class Needle(AbstractNeedle):
         rotation_time: s: the pause a half turn (π) of the bevel takes (default 0).
     """
 
-    curvature: Array = eqx.field(converter=jnp.asarray)
+    curvature: Array = eqx.field(converter=as_numbers("Needle.curvature"))
     """`κ`, 1/cm."""
-    speed: Array = eqx.field(converter=jnp.asarray)
+    speed: Array = eqx.field(converter=as_numbers("Needle.speed"))
     """`v`, cm/s."""
-    rotation_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    rotation_time: Array = eqx.field(converter=as_numbers("Needle.rotation_time"), default=0.0)
     """The pause a roll of π takes, s."""
     state_size: ClassVar[int] = 9
     """`(p_c, t_c, b_c)`."""

@@ -13,7 +13,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Scalar, TissueMap
-from .._errors import InputError, fits_in_memory, positive_integer
+from .._errors import InputError, as_numbers, finite, fits_in_memory, positive_integer
 from .._lazy import lazy
 from .._needle.base import AbstractNeedle
 from .._results import TipPath
@@ -283,4 +283,5 @@ def aim(
         The `Optimized` starts; each `value` is the squared distance of the final tip to
         `target`, cm².
     """
+    finite("aim: target", as_numbers("aim: target")(target))
     return optimize_insertion(psi, needle, base, Objective(center=target), freedom, **options)

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._custom_types import Scalar, TissueMap
+from .._errors import as_numbers, finite
 from .._geometry import FAR, AbstractWorkspace, Polygons, SpatialObstacles
 from .._needle.base import AbstractNeedle
 from .._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance_squared
@@ -38,18 +39,28 @@ class Objective(eqx.Module):
         sharpness: the smooth signed distance's sharpness, 1/cm.
     """
 
-    center: Array = eqx.field(converter=jnp.asarray)
+    center: Array = eqx.field(converter=as_numbers("Objective.center"))
     """The target's centre, cm."""
     obstacles: AbstractWorkspace | Polygons | SpatialObstacles | None = None
     """The obstacles, or none."""
-    bounds: Array | None = eqx.field(converter=lambda b: None if b is None else jnp.asarray(b), default=None)
+    bounds: Array | None = eqx.field(
+        converter=lambda b: None if b is None else as_numbers("Objective.bounds")(b), default=None
+    )
     """The bounds, cm, or none."""
-    margin: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    margin: Array = eqx.field(converter=as_numbers("Objective.margin"), default=0.05)
     """Clearance kept, cm."""
-    penalty: Array = eqx.field(converter=jnp.asarray, default=1e4)
+    penalty: Array = eqx.field(converter=as_numbers("Objective.penalty"), default=1e4)
     """The penalties' weight."""
-    sharpness: Array = eqx.field(converter=jnp.asarray, default=10.0)
+    sharpness: Array = eqx.field(converter=as_numbers("Objective.sharpness"), default=10.0)
     """Soft-minimum sharpness, 1/cm."""
+
+    def __check_init__(self):
+        finite("Objective.center", self.center)
+        if self.bounds is not None:
+            finite("Objective.bounds", self.bounds)
+        finite("Objective.margin", self.margin, nonnegative=True)
+        finite("Objective.penalty", self.penalty, nonnegative=True)
+        finite("Objective.sharpness", self.sharpness, positive=True)
 
     def __call__(self, path: TipPath) -> Scalar:
         """The loss of `path`, cm²: the sum of squares of `residuals(path)`.

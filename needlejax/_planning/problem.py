@@ -12,7 +12,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._custom_types import TissueMap
-from .._errors import InputError, concrete, finite
+from .._errors import InputError, as_numbers, concrete, finite
 from .._geometry import AbstractWorkspace, check_workspace_kind
 from .._needle.base import AbstractNeedle
 from .._shapes import shape_of
@@ -21,12 +21,16 @@ from .config import PlannerConfig
 
 
 def _as_key(seed):
-    seed = jnp.asarray(seed)
-    return seed if jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key) else jax.random.key(seed)
+    seed = as_numbers("PlanningProblem.key")(seed)
+    if jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key):
+        return seed
+    if not jnp.issubdtype(seed.dtype, jnp.integer):
+        raise InputError("PlanningProblem.key", "a JAX PRNG key or an integer seed", seed)
+    return jax.random.key(seed)
 
 
 def _as_times(times):
-    return jnp.atleast_1d(jnp.asarray(times))
+    return jnp.atleast_1d(as_numbers("PlanningProblem.segment_times")(times))
 
 
 class PlanningProblem(eqx.Module):
@@ -52,17 +56,17 @@ class PlanningProblem(eqx.Module):
     """The tissue map."""
     needle: AbstractNeedle
     """The motion model."""
-    entry: Array = eqx.field(converter=jnp.asarray)
+    entry: Array = eqx.field(converter=as_numbers("PlanningProblem.entry"))
     """Canonical state at the entry."""
     workspace: AbstractWorkspace
     """Bounds, obstacles and target."""
-    entry_time: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    entry_time: Array = eqx.field(converter=as_numbers("PlanningProblem.entry_time"), default=0.0)
     """Entry time, s."""
     segment_times: Array = eqx.field(converter=_as_times, default=4.0)
     """Child segment durations, s, shape `(D,)`."""
-    goal_bias: Array = eqx.field(converter=jnp.asarray, default=0.1)
+    goal_bias: Array = eqx.field(converter=as_numbers("PlanningProblem.goal_bias"), default=0.1)
     """Probability of a sample in the target."""
-    clearance: Array = eqx.field(converter=jnp.asarray, default=0.05)
+    clearance: Array = eqx.field(converter=as_numbers("PlanningProblem.clearance"), default=0.05)
     """Distance kept from obstacles, cm."""
     key: Array = eqx.field(converter=_as_key, default=0)
     """The PRNG key that draws the samples."""
@@ -78,6 +82,26 @@ class PlanningProblem(eqx.Module):
         bias = concrete(self.goal_bias)
         if bias is not None and not np.all((bias >= 0) & (bias <= 1)):  # NaN fails both
             raise InputError("PlanningProblem.goal_bias", "a probability in [0, 1]", bias)
+        self._check_entry_point()
+
+    def _check_entry_point(self):
+        """Refuse a concrete entry whose point lies outside the bounds or inside an obstacle:
+        no sample could grow from it (the planner would spend its whole budget to say
+        `found = False`). Traced entries, and shapes the planner will refuse, pass."""
+        entry, bounds = concrete(self.entry), concrete(self.workspace.bounds)
+        if entry is None or bounds is None or entry.ndim != 1:
+            return
+        try:
+            point = np.asarray(self.needle.position(jnp.asarray(entry)))
+        except Exception:  # a state this needle cannot read: the planner says why
+            return
+        size = point.shape[0] if point.ndim == 1 else -1
+        if size != self.workspace.dimension or bounds.shape != (2 * size,):
+            return
+        if not np.all((bounds[:size] <= point) & (point <= bounds[size:])):
+            raise InputError("PlanningProblem.entry", f"an entry point inside the workspace's bounds {bounds}", point)
+        if float(self.workspace.point_clearance(jnp.asarray(point))) < 0:
+            raise InputError("PlanningProblem.entry", "an entry point outside every obstacle", point)
 
 
 def check_dimensions(problem: PlanningProblem) -> int:

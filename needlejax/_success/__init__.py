@@ -3,6 +3,7 @@ P(success) over sampled needles (`estimate.py`), and its smooth surrogate, rolle
 same walk (`surrogate.py`)."""
 
 from .estimate import OUTCOMES as OUTCOMES
+from .estimate import NoiselessWarning as NoiselessWarning
 from .estimate import SampledPaths as SampledPaths
 from .estimate import Schedule as Schedule
 from .estimate import SuccessEstimate as SuccessEstimate

@@ -11,6 +11,7 @@ same on any number of devices and in chunks of any size.
 """
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -49,6 +50,17 @@ GOALS = ("along", "end")
 # Kinds of event along a polyline, in the order exact ties go; `_NONE`: nothing happened.
 _SINGULAR, _BOUNDS, _OBSTACLE, _TARGET, _NONE = range(5)
 _OUTCOME_OF_KIND = (OUTCOMES.index("singular_map"), OUTCOMES.index("bounds"), OUTCOMES.index("obstacle"), 0)
+
+
+class NoiselessWarning(UserWarning):
+    """`p_success` was given noise that is zero throughout: every sample is the nominal
+    insertion, so the estimate is 0 or 1 whatever the sample count."""
+
+
+def _noiseless(noise: Noise) -> bool:
+    """Whether every standard deviation of `noise` is known now and zero."""
+    values = [concrete(leaf) for leaf in jax.tree.leaves(noise)]
+    return all(value is not None and not np.any(value) for value in values)
 
 
 class SampledPaths(NamedTuple):
@@ -509,6 +521,12 @@ def p_success(
         chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last
         return jax.device_put(chosen.reshape(-1, BLOCK), sharding)
 
+    if _noiseless(noise):
+        warnings.warn(
+            f"{where}: the noise is zero throughout, so all {samples} samples are the nominal insertion and the "
+            "estimate is 0 or 1; give Noise(...) some standard deviations",
+            NoiselessWarning, stacklevel=2,
+        )  # fmt: skip
     call = call or _call
     outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
     # A Python loop over the chunks: Ctrl-C in a notebook stops it between two.

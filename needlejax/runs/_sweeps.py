@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from .._batches import BLOCK, Blocked, device_mesh, padded_rows
+from .._errors import available_memory
 from .._planning import longest_child_steps, plan
 from .._results import Status
 from .._rollout import simulate_endpoint
@@ -75,6 +76,12 @@ def parse_sweep(scenario: Scenario, text: str, *, planning: bool = False) -> tup
         raise RunError(f"--sweep {text}: START and STOP must be numbers and N an integer") from None
     if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
         raise RunError(f"--sweep {text}: N must be positive and START, STOP finite")
+    available = available_memory()  # the grid's own array first: N = 10^11 values are 800 GB
+    if available is not None and 8.0 * count > available:
+        raise RunError(
+            f"--sweep {text}: N = {count:,} values need {8 * count / 1e9:,.1f} GB of memory, "
+            f"{available / 1e9:,.1f} GB available"
+        )
     values = np.linspace(start, stop, count)
     if key == "planner.seed":
         if not np.all(values == np.round(values)) or min(start, stop) < 0 or max(start, stop) >= 2**31:

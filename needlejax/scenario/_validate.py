@@ -173,6 +173,14 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     three = isinstance(data.get("entry"), dict) and "z" in data["entry"]
     if not three and isinstance(data.get("entry"), dict) and {"direction", "bevel"} & set(data["entry"]):
         raise fail("entry.z", "a value (this key is required: direction and bevel make a 3D entry)")
+    if three and "angle" in data["entry"]:  # a 2D scenario given a z (by --set, say)
+        raise fail(
+            "entry.z",
+            "no z beside angle: z makes the scenario 3D, whose [entry] takes direction = [dx, dy, dz] and "
+            "bevel = [bx, by, bz] in place of angle, and whose [insertion], [workspace] and [target] are 3D too "
+            "(scenarios/plan3d_lung.toml is one)",
+            data["entry"]["z"],
+        )
     schemas = _SCHEMA | _SPATIAL if three else _SCHEMA
     for section, schema in schemas.items():
         if section not in data:
