@@ -5,6 +5,7 @@ from . import optimize as optimize
 from . import planning as planning
 from . import uncertainty as uncertainty
 from ._errors import InputError as InputError
+from ._memory_maps import MemoryMapsWarning as MemoryMapsWarning
 from ._geometry import AbstractWorkspace as AbstractWorkspace
 from ._geometry import SpatialWorkspace as SpatialWorkspace
 from ._geometry import Workspace as Workspace

@@ -72,6 +72,7 @@ def test_3d_grad_names_list_items():
     np.testing.assert_allclose(grad["position"], central, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 @pytest.mark.slow
 @pytest.mark.parametrize("path", PLAN, ids=[p.stem for p in PLAN])
 def test_every_shipped_scenario_plans(path):

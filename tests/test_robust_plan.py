@@ -63,6 +63,7 @@ def test_the_most_probable_branch_is_chosen_and_its_gain_holds_on_fresh_draws(gr
     assert _estimate(case, problem, choice.plan, seed=1).p_success >= _estimate(case, problem, planned, 1).p_success
 
 
+@pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 @pytest.mark.slow
 def test_without_noise_every_candidate_succeeds_and_the_earliest_is_kept(grazing):
     _, problem, planned = grazing

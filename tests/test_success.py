@@ -270,6 +270,7 @@ def _centre_half(box):
     return [(x0 + x1) / 2, (y0 + y1) / 2], [(x1 - x0) / 2, (y1 - y0) / 2]
 
 
+@pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 def test_the_independent_rollout_is_the_library_s_without_noise():
     """The closed form the Monte-Carlo rests on, against the library's own polyline."""
     space = nj.workspace([-5.0, -5.0, 10.0, 30.0], [], nj.rectangle([8.0, 28.0], [0.5, 0.5]))
@@ -319,6 +320,7 @@ def test_samples_are_the_same_in_any_chunks_and_any_count(monkeypatch):
     np.testing.assert_array_equal(one.duration, draws.duration[5, :2])  # segment j's draw, whatever the count
 
 
+@pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 def test_zero_noise_succeeds_and_the_interval_is_wilson_s():
     estimate = _case(nj.Noise(), samples=16)
     assert estimate.p_success == 1.0 and estimate.failures == dict.fromkeys(nj.OUTCOMES[1:], 0)
@@ -349,6 +351,7 @@ def test_p_success_refuses_bad_input_by_name():
 FOUND = [p for p in sorted((ROOT / "scenarios").glob("plan3d_*.toml")) if not p.stem.endswith("blocked")]
 
 
+@pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 @pytest.mark.slow
 @pytest.mark.parametrize("path", FOUND, ids=[p.stem for p in FOUND])
 def test_zero_noise_every_verified_shipped_plan_succeeds(path):

@@ -117,3 +117,43 @@ def test_a_setting_the_command_does_not_read_warns(command, scenario, setting):
         f"--set {setting.partition('=')[0]}: `{command}` does not read [{section}], so it changes nothing"
     ]
     assert unused_settings(command, ["needle.speed=2.0"]) == []
+
+
+# --- a long session ---------------------------------------------------------------------------
+
+
+def test_the_library_warns_once_when_the_memory_maps_near_the_limit(monkeypatch):
+    from needlejax import _memory_maps
+
+    if _memory_maps.memory_maps() is None:
+        pytest.skip("no /proc/self/maps here")  # not Linux: nothing to count
+    monkeypatch.setattr(_memory_maps, "WARN_AT", 1)
+    monkeypatch.setattr(_memory_maps, "_warned", False)
+    monkeypatch.setattr(_memory_maps, "_calls", 0)
+    args = (nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 1.0)]), jnp.zeros(3))
+    with pytest.warns(nj.MemoryMapsWarning, match="jax.clear_caches"):
+        nj.simulate_endpoint(*args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", nj.MemoryMapsWarning)
+        for _ in range(2 * _memory_maps.EVERY):  # once only
+            nj.simulate_endpoint(*args)
+
+
+def test_the_command_keeps_a_bounded_number_of_executables(monkeypatch):
+    import equinox as eqx
+
+    from needlejax.runs import _compiled
+
+    @eqx.filter_jit
+    def double(x):
+        return 2.0 * x
+
+    monkeypatch.setattr(_compiled, "KEPT", 2)
+    _compiled.forget_compiled()
+    for size in (1, 2, 3):
+        _compiled.compiled(double, jnp.ones(size))
+    kept = [key for key in _compiled._EXECUTABLES if key[0] is double]
+    assert [key[2][0][0] for key in kept] == [(2,), (3,)]  # the least recently used went first
+    monkeypatch.setattr(_compiled, "CLEAR_AT", 0)  # past the maps' bound: everything goes
+    _compiled.compiled(double, jnp.ones(4))
+    assert [key[2][0][0] for key in _compiled._EXECUTABLES if key[0] is double] == [(4,)]

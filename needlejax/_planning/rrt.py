@@ -21,6 +21,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
+from .._memory_maps import check_memory_maps
 from .._rollout import propagate as propagate_segment
 from .config import PlannerConfig, Stop, with_max_steps
 from .growth import _advance, _begin, _finish, _fits, _widen
@@ -179,6 +180,7 @@ def plan(
     """
     pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step, sample=sample).resolved(config)
     config = with_max_steps(config, problem.segment_times)
+    check_memory_maps()
     if _traced(problem):  # inside jit or vmap: fixed shapes
         return grow(problem, config=config, capacity=config.nodes(*expansion(problem, config)), **pieces._asdict())
     return growing(problem, config, pieces)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, finite
+from .._memory_maps import check_memory_maps
 from .._needle.base import AbstractNeedle
 from .._results import Endpoint, Status, TipPath
 from .._tissue import components
@@ -160,6 +161,7 @@ def _run(compiled, where, psi, needle, controls, entry, t0, solver, min_determin
     static argument: a new value, a new compilation)."""
     entry = checked_entry(where, psi, needle, controls, entry, t0, solver)
     finite(f"{where}: min_determinant", min_determinant)
+    check_memory_maps()
     t0, min_determinant = jnp.asarray(t0, entry.dtype), jnp.asarray(min_determinant, entry.dtype)
     try:
         return compiled(psi, needle, controls, entry, t0, solver, min_determinant)

@@ -27,6 +27,7 @@ from .._batches import BLOCK, device_mesh, padded_rows
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, positive_integer
 from .._geometry import check_workspace_kind
+from .._memory_maps import check_memory_maps
 from .._needle.base import AbstractNeedle
 from .._results import Status
 from .._rollout import RK4, FixedStep
@@ -521,6 +522,7 @@ def p_success(
         chosen = np.minimum(np.arange(start, start + count), samples - 1)  # padding repeats the last
         return jax.device_put(chosen.reshape(-1, BLOCK), sharding)
 
+    check_memory_maps()
     if _noiseless(noise):
         warnings.warn(
             f"{where}: the noise is zero throughout, so all {samples} samples are the nominal insertion and the "

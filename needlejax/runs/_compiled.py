@@ -2,6 +2,7 @@
 shardings and static values, so that the first call's compilation can be reported on its
 own and a second call of the same shapes compiles nothing."""
 
+import collections
 import contextlib
 import gc
 import threading
@@ -13,6 +14,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
+from .._memory_maps import memory_maps
 from ._executables import executable_key, load_or_compile, stored
 from ._interrupts import interruptible
 
@@ -29,7 +31,14 @@ def ready(value: Any) -> Any:
     return interruptible(jax.block_until_ready, value)
 
 
-_EXECUTABLES: dict = {}
+KEPT = 512
+"""Executables `compiled` keeps alive at most, the least recently used dropped first."""
+CLEAR_AT = 30_000
+"""Memory maps past which `compiled` drops every executable, ours and JAX's
+(`jax.clear_caches`), before compiling another: XLA maps about three regions for each live
+executable and Linux allows 65,530 (`needlejax/_memory_maps.py`); the library warns at
+40,000."""
+_EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
 
 
 def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
@@ -121,7 +130,11 @@ def _compiled(function, args, kwargs, traced: threading.Event | None):
         key = executable_key(function, args, kwargs)
         executable = _EXECUTABLES.get(key)
     if executable is not None:
+        _EXECUTABLES.move_to_end(key)
         return executable, 0.0
+    maps = memory_maps()
+    if maps is not None and maps > CLEAR_AT:
+        forget_compiled()
 
     def compile_lowered(lowered: jax.stages.Lowered, options: dict | None = None) -> jax.stages.Compiled:
         if traced is not None:
@@ -141,6 +154,8 @@ def _compiled(function, args, kwargs, traced: threading.Event | None):
     seconds = time.perf_counter() - start
     if key is not None:
         _EXECUTABLES[key] = executable
+        while len(_EXECUTABLES) > KEPT:
+            _EXECUTABLES.popitem(last=False)
     return executable, seconds
 
 

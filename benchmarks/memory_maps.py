@@ -1,0 +1,84 @@
+"""A long session's memory maps: compile many different executables in one process and count
+the maps (`/proc/self/maps`) as they go, twice, each in a fresh process:
+
+- as a library user would, every executable kept alive by JAX's caches: the count climbs
+  about three maps an executable towards Linux's 65,530 (`needlejax/_memory_maps.py` warns
+  once past 40,000);
+- through the command's `runs.compiled`, which keeps at most `KEPT` executables and clears
+  JAX's caches past `CLEAR_AT` maps: the count stays bounded, and the table shows what the
+  bound costs per compilation.
+
+    python benchmarks/memory_maps.py                  # 30,000 executables each (minutes)
+    python benchmarks/memory_maps.py --count 3000     # quicker
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+CHILD = r"""
+import json, sys, time, warnings
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from needlejax._memory_maps import memory_maps, check_memory_maps, MemoryMapsWarning
+from needlejax.runs import compiled
+
+count, bounded = int(sys.argv[1]), sys.argv[2] == "bounded"
+
+@eqx.filter_jit
+def bump(x, k):
+    return x * 2.0 + k
+
+rows, warned, start = [], None, time.perf_counter()
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always", MemoryMapsWarning)
+    for i in range(1, count + 1):
+        x = jnp.ones(i)  # a new shape: a new executable
+        if bounded:
+            executable, _ = compiled(bump, x, 1.0)
+            executable(x, 1.0)
+        else:
+            bump(x, 1.0).block_until_ready()
+            check_memory_maps()
+        if warned is None and caught:
+            warned = i
+        if i % max(count // 10, 1) == 0:
+            rows.append((i, memory_maps(), time.perf_counter() - start))
+print(json.dumps({"rows": rows, "warned": warned}))
+"""
+
+
+def run(count: int, mode: str) -> dict:
+    result = subprocess.run(
+        [sys.executable, "-c", CHILD, str(count), mode], capture_output=True, text=True, timeout=7200
+    )
+    if result.returncode != 0:
+        return {"rows": [], "warned": None, "error": result.stderr.strip().splitlines()[-1:]}
+    return json.loads(result.stdout)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--count", type=int, default=30_000, help="executables to compile (default 30,000)")
+    count = parser.parse_args().count
+    print(f"{count:,} different executables in one process (float32, CPU)")
+    for mode in ("unbounded", "bounded"):
+        start = time.perf_counter()
+        outcome = run(count, mode)
+        label = "kept by JAX (a library session)" if mode == "unbounded" else "runs.compiled (the command's bound)"
+        print(f"\n{label}: {time.perf_counter() - start:.0f} s in all; warned at executable {outcome['warned']}")
+        if "error" in outcome:
+            print(f"  died: {outcome['error']}")
+        print(f"  {'compiled':>9} {'memory maps':>12} {'ms / compile':>13}")
+        previous_i, previous_s = 0, 0.0
+        for i, maps, seconds in outcome["rows"]:
+            per = (seconds - previous_s) / (i - previous_i) * 1e3
+            print(f"  {i:>9,} {maps if maps is not None else '?':>12} {per:>13.2f}")
+            previous_i, previous_s = i, seconds
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+"""A warning, once, when the process nears Linux's limit on memory maps. XLA's CPU runtime
+maps about three regions for each executable it keeps alive, and Linux allows 65,530 per
+process (`vm.max_map_count`): a long session that compiles tens of thousands of shapes
+would die in a compilation, with no message. The library does not free anything itself
+(that is the caller's choice); it says what to do."""
+
+import warnings
+from pathlib import Path
+
+MAPS_LIMIT = 65_530
+"""Linux's default `vm.max_map_count`."""
+WARN_AT = 40_000
+"""The count past which `check_memory_maps` warns."""
+EVERY = 32
+"""`check_memory_maps` reads the maps on one call in this many (a read costs about 1 ms)."""
+_MAPS = Path("/proc/self/maps")
+_warned, _calls = False, 0
+
+
+class MemoryMapsWarning(UserWarning):
+    """The process holds so many memory maps that its next compilations may fail."""
+
+
+def memory_maps() -> int | None:
+    """How many memory maps this process holds (`/proc/self/maps`), `None` where unknown.
+
+    Returns:
+        The count.
+    """
+    try:
+        with _MAPS.open("rb") as maps:
+            return sum(1 for _ in maps)
+    except OSError:  # not Linux, or no /proc
+        return None
+
+
+def check_memory_maps() -> None:
+    """Warn once (`MemoryMapsWarning`) when the process holds more than `WARN_AT` memory
+    maps; the maps are read on the first call and one in `EVERY` after it."""
+    global _warned, _calls
+    _calls += 1
+    if _warned or (_calls - 1) % EVERY:
+        return
+    count = memory_maps()
+    if count is not None and count > WARN_AT:
+        _warned = True
+        warnings.warn(
+            f"this process holds {count:,} memory maps, and Linux allows {MAPS_LIMIT:,}: each compiled executable "
+            "keeps about three, so compiling many more shapes will fail. Call jax.clear_caches() to release "
+            "the executables no longer used (they compile again when next called).",
+            MemoryMapsWarning, stacklevel=3,
+        )  # fmt: skip
