@@ -5,13 +5,13 @@ from . import optimize as optimize
 from . import planning as planning
 from . import uncertainty as uncertainty
 from ._errors import InputError as InputError
-from ._memory_maps import MemoryMapsWarning as MemoryMapsWarning
 from ._geometry import AbstractWorkspace as AbstractWorkspace
 from ._geometry import SpatialWorkspace as SpatialWorkspace
 from ._geometry import Workspace as Workspace
 from ._geometry import rectangle as rectangle
 from ._geometry import spatial_workspace as spatial_workspace
 from ._geometry import workspace as workspace
+from ._memory_maps import MemoryMapsWarning as MemoryMapsWarning
 from ._needle import planar as planar
 from ._needle import spatial as spatial
 from ._needle._body import insertion_length as insertion_length

@@ -227,7 +227,8 @@ def test_an_animation_drawn_once_shows_the_frames_of_a_full_draw(trajectory, dim
     assert all(artist.figure is fig for artist in update(1))  # what it moved, for write_gif
     drawn_once = _frames(plotting.write_gif(fig, update, count, tmp_path / "once.gif"))
     assert not any(artist.get_animated() for artist in fig.findobj())  # the figure draws as before
-    x0, y0, x1, y1 = fig.axes[0].get_legend().get_window_extent().padded(3).extents
+    box = fig.axes[0].get_legend() or fig.legends[0]  # in the axes, or under them
+    x0, y0, x1, y1 = box.get_window_extent().padded(3).extents
     plt.close(fig)
     fig, update, count = build()
     full = _frames(plotting.write_gif(fig, lambda k: update(k) and None, count, tmp_path / "full.gif"))

@@ -3,6 +3,7 @@ of a trajectory (planar bevel 0, spatial `insert = 0`: `Controls.inserting` says
 and the line style of a duty-cycled segment."""
 
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -230,3 +231,38 @@ def sampled_field(space, field, count: int = 121) -> tuple[list[np.ndarray], np.
     points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     values = jax.jit(lambda flat: field(flat))(jnp.asarray(points.reshape(-1, size)))  # one compilation
     return axes, np.asarray(values).reshape(points.shape[:-1])
+
+
+def axes_3d(fig: Any, *position: int, ticks: int = 5) -> Any:
+    """A 3D axes of `fig` (`fig.add_subplot(*position, projection="3d")`) with at most `ticks`
+    ticks on each axis: matplotlib's default crowds a narrow panel's labels into one another.
+
+    Args:
+        fig: the figure.
+        *position: `add_subplot`'s `(rows, columns, index)`, or nothing for one axes.
+        ticks: the most ticks an axis shows.
+
+    Returns:
+        The axes.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    ax = fig.add_subplot(*position, projection="3d")
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(ticks))
+    return ax
+
+
+def below_axes(fig: Any, ax: Any, columns: int = 3) -> None:
+    """`ax`'s legend under the axes, outside the data (an animation's tip and tissue move
+    under any corner), and the layout tightened above it.
+
+    Args:
+        fig: the figure.
+        ax: the axes whose labelled artists the legend lists.
+        columns: the legend's columns.
+    """
+    handles, labels = ax.get_legend_handles_labels()
+    rows = -(-len(labels) // columns)
+    fig.legend(handles, labels, loc="lower center", ncol=columns, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, 1))

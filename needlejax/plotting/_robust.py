@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 
 from .. import OUTCOMES
 from .._geometry import FAR, real_outline
-from ._common import save_figures
+from ._common import axes_3d, save_figures
 from ._plans.planar import _draw_workspace, _ring
 from .spatial import _equal_aspect, _scene
 
@@ -69,7 +69,7 @@ def fan_figure(paths, psi, space, nominal_time: float) -> Figure:
     fig = plt.figure(figsize=(12, 5.4))
     at = f"nominal map at t = {nominal_time:.3g} s"
     for column, (title, points) in enumerate((("canonical space", canonical), ("real space", real))):
-        ax = fig.add_subplot(1, 2, column + 1, **({"projection": "3d"} if dims == 3 else {}))
+        ax = axes_3d(fig, 1, 2, column + 1) if dims == 3 else fig.add_subplot(1, 2, column + 1)
         _lines(ax, points, outcome, dims)
         if dims == 2:
             if column == 0:

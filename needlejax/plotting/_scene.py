@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from .. import needle_body, rectangle
 from .._geometry import FAR
 from ..geometry import real_outline
-from ._common import write_gif
+from ._common import below_axes, write_gif
 
 
 class Scene:
@@ -281,8 +281,7 @@ def animated(path, psi, *, space=None, t0=None, end=None, pauses=(), entry=None,
     scene = Scene(psi, space, path, entry, times, pauses)
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     artists = scene.draw(ax, 0)
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    below_axes(fig, ax)  # the data moves under any corner of the axes
     return fig, lambda k: scene.update(ax, artists, k), len(times)
 
 

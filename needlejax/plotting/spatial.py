@@ -18,6 +18,8 @@ from matplotlib.figure import Figure
 from .. import AbstractNeedle, SpatialWorkspace, needle_body, spatial
 from .._custom_types import TissueMap
 from ._common import (
+    axes_3d,
+    below_axes,
     duty_legend,
     duty_runs,
     duty_style,
@@ -125,7 +127,7 @@ def tip_trace(trajectory: Trajectory, *, psi: TissueMap | None = None, space=Non
     for column, (title, points) in enumerate(
         (("canonical space", trajectory.position), ("real space", trajectory.real_position))
     ):
-        ax = fig.add_subplot(1, 2, column + 1, projection="3d")
+        ax = axes_3d(fig, 1, 2, column + 1)
         xyz = _valid(trajectory, points)
         runs = duty_runs(trajectory.control, len(xyz))
         named = next((k for k, run in enumerate(runs) if run[2] == 0), 0)  # a solid run names the trace
@@ -167,7 +169,7 @@ def body_figure(trajectory: Trajectory, psi: TissueMap, t=None) -> Figure:
     saved = np.asarray(trajectory.t)
     times = np.quantile(saved, [0.25, 0.5, 0.75, 1.0]) if t is None else np.atleast_1d(np.asarray(t, dtype=float))
     fig = plt.figure(figsize=(6.5, 6))
-    ax = fig.add_subplot(projection="3d")
+    ax = axes_3d(fig)
     trace = _valid(trajectory, trajectory.real_position)
     ax.plot(*trace.T, color="0.6", linewidth=1, linestyle="--", label="real tip trace")
     bodies = []
@@ -271,15 +273,14 @@ def animated(path, psi: TissueMap, *, t0=None, end=None, frames: int = 40, latti
     tissue = np.asarray(jax.vmap(lambda at: jax.vmap(lambda p: psi(p, at))(points))(jnp.asarray(times)))
     bodies = [tuple(np.asarray(a) for a in needle_body(psi, path, at)) for at in times]
     fig = plt.figure(figsize=(6.5, 6.5))
-    ax = fig.add_subplot(projection="3d")
+    ax = axes_3d(fig)
     _equal_aspect(ax, tissue, *(b[0][b[1]] for b in bodies))
     cloud = ax.scatter(*tissue[0].T, s=6, color="0.55", alpha=0.6, label="tissue", depthshade=False)
     (body,) = ax.plot([], [], [], color="k", linewidth=2.2, label="needle")
     (tip,) = ax.plot([], [], [], "o", color="C3", markersize=5, label="tip")
     stamp = ax.text2D(0.02, 0.95, "", transform=ax.transAxes)
     ax.set_title("the insertion in real space")
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    below_axes(fig, ax)
 
     def update(k):
         cloud._offsets3d = tuple(tissue[k].T)

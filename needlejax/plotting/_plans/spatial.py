@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ... import needle_body
-from .._common import duty_legend, duty_style, save_figures, write_gif
+from .._common import axes_3d, duty_legend, duty_style, save_figures, write_gif
 from ..spatial import _equal_aspect, _scene, _valid, tip_trace
 
 _body = eqx.filter_jit(needle_body)  # one compilation for every snapshot and frame
@@ -95,7 +95,7 @@ def tree_figure(plan, problem, edges) -> Figure:
     scene = _scene(problem.workspace)
     box = _box_edges(np.asarray(problem.workspace.bounds))
     fig = plt.figure(figsize=(7.5, 7))
-    ax = fig.add_subplot(projection="3d")
+    ax = axes_3d(fig)
     _draw_scene(ax, scene, [grid for grid, _, _ in scene], box)
     arcs = np.asarray(edges.position)
     duty = np.asarray(tree.duty)
@@ -155,7 +155,7 @@ def snapshots_figure(trajectory, psi, space, times) -> Figure:
     scene, grids, boxes = _moving_scene(psi, space, times)
     fig = plt.figure(figsize=(4.2 * len(times), 4.6))
     for k, at in enumerate(times):
-        ax = fig.add_subplot(1, len(times), k + 1, projection="3d")
+        ax = axes_3d(fig, 1, len(times), k + 1)
         _draw_scene(ax, scene, [g[k] for g in grids], boxes[k])
         if trajectory is not None:
             points, inserted = (np.asarray(a) for a in _body(psi, trajectory, at))
@@ -195,7 +195,7 @@ def _animation(trajectory, psi, space, t0: float, end: float, frames: int = 40):
     if trajectory is not None:
         bodies = [tuple(np.asarray(a) for a in _body(psi, trajectory, at)) for at in times]
     fig = plt.figure(figsize=(6.5, 6.5))
-    ax = fig.add_subplot(projection="3d")
+    ax = axes_3d(fig)
     _equal_aspect(ax, boxes)
     (body,) = ax.plot([], [], [], color="k", linewidth=2.2, label="needle")
     (tip,) = ax.plot([], [], [], "o", color="C3", markersize=5, label="tip")
