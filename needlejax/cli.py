@@ -168,6 +168,12 @@ def _configure_jax(args=None) -> None:
     jax.config.update("jax_enable_x64", True)
     directory = compilation_cache_directory()
     if directory is not None:
+        from .runs import open_cache
+
+        removed = open_cache(directory)  # what a killed run may have left half-written
+        if removed:
+            print(f"needlejax: removed {len(removed)} compilation cache entries a killed run may have left "
+                  "half-written (they compile again)", file=sys.stderr)  # fmt: skip
         jax.config.update("jax_compilation_cache_dir", str(directory))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     from .runs import use_executable_cache
@@ -243,12 +249,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         status = _main(argv)
         if not interrupted():
+            _close_cache()
             return status
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # the journal stays: work abandoned in XLA may still write
         pass
     # Also when the interrupt's exception was lost on the way (`runs._interrupts.catch_interrupts`).
     print("needlejax: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
+
+
+def _close_cache() -> None:
+    """End this run's journal in JAX's cache (`runs.open_cache`), if the command opened one."""
+    directory = compilation_cache_directory()
+    if directory is not None and "jax" in sys.modules:  # --help and bad flags never open it
+        from .runs import close_cache
+
+        close_cache(directory)
 
 
 def command() -> None:

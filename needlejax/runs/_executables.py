@@ -100,6 +100,20 @@ def _source_digest() -> str:
     return digest.hexdigest()
 
 
+def _cpu() -> str:
+    """The host CPU's model and feature flags (`/proc/cpuinfo`), or the platform's name: an
+    executable compiled for one CPU's instructions may crash another."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        import platform
+
+        return f"{platform.machine()} {platform.processor()}"
+    wanted = ("model name", "flags", "Features", "CPU implementer", "CPU part")
+    lines = {line.split(":", 1)[0].strip(): line for line in text.splitlines() if ":" in line}
+    return hashlib.sha256("\n".join(lines.get(name, "") for name in wanted).encode()).hexdigest()
+
+
 def _versions() -> list:
     versions = []
     for name in _LIBRARIES:
@@ -114,7 +128,7 @@ def _settings() -> bytes:
     """What else a program depends on, the constant part computed once a process."""
     global _SETTINGS_KEY
     if _SETTINGS_KEY is None:
-        _SETTINGS_KEY = repr((sys.version, _versions(), _source_digest())).encode()
+        _SETTINGS_KEY = repr((sys.version, _versions(), _source_digest(), _cpu())).encode()
     config = sorted(
         (name, repr(value))
         for name, value in jax.config.values.items()
@@ -256,6 +270,37 @@ def _initialize_custom_calls() -> None:
     _CUSTOM_CALLS_READY = True
 
 
+_MAGIC = b"needlejax-executable-1\n"
+"""A cache file: this line, the payload's length (8 bytes) and SHA-256 (32), the payload."""
+
+
+def _framed(data: bytes) -> bytes:
+    return _MAGIC + len(data).to_bytes(8, "little") + hashlib.sha256(data).digest() + data
+
+
+def _unframed(blob: bytes) -> bytes | None:
+    """The payload of a cache file, or `None` when it is not one whole: truncated, zeroed,
+    corrupted, or written by another format. Checked before anything is unpickled or handed
+    to XLA, whose deserialiser does not survive a damaged executable."""
+    head = len(_MAGIC) + 8 + 32
+    if len(blob) < head or not blob.startswith(_MAGIC):
+        return None
+    size = int.from_bytes(blob[len(_MAGIC) : len(_MAGIC) + 8], "little")
+    data = blob[head:]
+    if len(data) != size or hashlib.sha256(data).digest() != blob[len(_MAGIC) + 8 : head]:
+        return None
+    return data
+
+
+def _discard(path: Path, why: str) -> None:
+    """Delete a cache file that cannot be used, saying so in one line."""
+    print(f"needlejax: the cached executable {path.name[:16]}… is {why}: compiling it again", file=sys.stderr)
+    try:
+        path.unlink()
+    except OSError:
+        pass
+
+
 def stored(key: str) -> bool:
     """Whether the cache holds an executable under `key` (`executable_key`).
 
@@ -286,14 +331,21 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
     path, leaves = _DIRECTORY / f"{key}.executable", _arrays(args, kwargs)
     if stored(key):
         try:
-            payload, skeleton, lapack = pickle.loads(path.read_bytes())
-            if lapack:
-                _initialize_custom_calls()
-            in_tree = jax.tree.structure(((0,) * len(leaves), {}))
-            out_tree = jax.tree.structure([0] * sum(x is _Array for x in jax.tree.leaves(skeleton)))
-            return Loaded(serialize_executable.deserialize_and_load(payload, in_tree, out_tree), skeleton)
-        except Exception:  # unreadable, or from another build: compile it again
-            pass
+            data = _unframed(path.read_bytes())
+        except OSError:
+            data = None
+        if data is None:
+            _discard(path, "damaged (truncated, zeroed or corrupted)")
+        else:
+            try:
+                payload, skeleton, lapack = pickle.loads(data)
+                if lapack:
+                    _initialize_custom_calls()
+                in_tree = jax.tree.structure(((0,) * len(leaves), {}))
+                out_tree = jax.tree.structure([0] * sum(x is _Array for x in jax.tree.leaves(skeleton)))
+                return Loaded(serialize_executable.deserialize_and_load(payload, in_tree, out_tree), skeleton)
+            except Exception:  # whole, but not loadable here (another build): compile it again
+                _discard(path, "not loadable here")
     skeleton = []
     flat = _flat(function, args, kwargs, skeleton)
     flat.__name__ = f"needlejax_{key[:32]}"  # the module's name in JAX's log
@@ -309,9 +361,28 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
         lapack = "lapack" in lowered.as_text()  # binding its kernels costs 0.1 s: only if called
         data = _dumps((payload, skeleton[0], lapack))  # nothing a later process could misread
         path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
-        partial.write_bytes(data)
-        os.replace(partial, path)  # whole or not at all, for other processes reading
+        write_whole(path, _framed(data))
     except Exception:  # not serialisable (a host callback), or the disk refuses: just use it
         pass
     return Loaded(executable, skeleton[0])
+
+
+def write_whole(path: Path, data: bytes) -> None:
+    """Write `data` to `path` whole or not at all: a temporary file beside it, flushed to the
+    disk (`fsync`), then renamed. A process killed on the way leaves at most a `.partial`
+    file, which nothing reads.
+
+    Args:
+        path: where.
+        data: what.
+    """
+    partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
+    try:
+        with open(partial, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(partial, path)
+    finally:
+        if partial.exists():
+            partial.unlink()
