@@ -9,7 +9,7 @@ the maps (`/proc/self/maps`) as they go, twice, each in a fresh process:
   bound costs per compilation.
 
     python benchmarks/memory_maps.py                  # 30,000 executables each (minutes)
-    python benchmarks/memory_maps.py --count 3000     # quicker
+    python benchmarks/memory_maps.py --count 3000 --clear-at 4000   # quicker, the bound reached
 """
 
 import argparse
@@ -22,11 +22,12 @@ CHILD = r"""
 import json, sys, time, warnings
 import equinox as eqx
 import jax
-import jax.numpy as jnp
+import numpy as np
 from needlejax._memory_maps import memory_maps, check_memory_maps, MemoryMapsWarning
-from needlejax.runs import compiled
+from needlejax.runs import _compiled
 
-count, bounded = int(sys.argv[1]), sys.argv[2] == "bounded"
+count, bounded, clear_at = int(sys.argv[1]), sys.argv[2] == "bounded", int(sys.argv[3])
+_compiled.CLEAR_AT = clear_at
 
 @eqx.filter_jit
 def bump(x, k):
@@ -36,9 +37,9 @@ rows, warned, start = [], None, time.perf_counter()
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always", MemoryMapsWarning)
     for i in range(1, count + 1):
-        x = jnp.ones(i)  # a new shape: a new executable
+        x = np.ones(i, np.float32)  # a new shape: a new executable (NumPy's: no JAX program)
         if bounded:
-            executable, _ = compiled(bump, x, 1.0)
+            executable, _ = _compiled.compiled(bump, x, 1.0)
             executable(x, 1.0)
         else:
             bump(x, 1.0).block_until_ready()
@@ -51,9 +52,9 @@ print(json.dumps({"rows": rows, "warned": warned}))
 """
 
 
-def run(count: int, mode: str) -> dict:
+def run(count: int, mode: str, clear_at: int) -> dict:
     result = subprocess.run(
-        [sys.executable, "-c", CHILD, str(count), mode], capture_output=True, text=True, timeout=7200
+        [sys.executable, "-c", CHILD, str(count), mode, str(clear_at)], capture_output=True, text=True, timeout=7200
     )
     if result.returncode != 0:
         return {"rows": [], "warned": None, "error": result.stderr.strip().splitlines()[-1:]}
@@ -63,11 +64,13 @@ def run(count: int, mode: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--count", type=int, default=30_000, help="executables to compile (default 30,000)")
-    count = parser.parse_args().count
-    print(f"{count:,} different executables in one process (float32, CPU)")
+    parser.add_argument("--clear-at", type=int, default=30_000, help="the command's CLEAR_AT (default 30,000)")
+    args = parser.parse_args()
+    count = args.count
+    print(f"{count:,} different executables in one process (float32, CPU); the bound clears at {args.clear_at:,} maps")
     for mode in ("unbounded", "bounded"):
         start = time.perf_counter()
-        outcome = run(count, mode)
+        outcome = run(count, mode, args.clear_at)
         label = "kept by JAX (a library session)" if mode == "unbounded" else "runs.compiled (the command's bound)"
         print(f"\n{label}: {time.perf_counter() - start:.0f} s in all; warned at executable {outcome['warned']}")
         if "error" in outcome:
