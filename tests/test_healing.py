@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import zlib
 
 import jax.numpy as jnp
 import numpy as np
@@ -74,22 +75,52 @@ def _dead_pid() -> int:
     return process.pid
 
 
+def _entry(text: bytes) -> bytes:
+    return zlib.compress(text)  # as JAX writes an entry without zstandard
+
+
 def test_a_killed_run_s_entries_are_removed_and_no_one_else_s(tmp_path):
     old, new = tmp_path / "jit_old-cache", tmp_path / "jit_new-cache"
-    old.write_bytes(b"written before the killed run")
+    old.write_bytes(_entry(b"written before the killed run"))
     os.utime(old, ns=(10**18, 10**18))
-    new.write_bytes(b"half writt")
+    new.write_bytes(_entry(b"whole, but written while the killed run was writing too"))
     (tmp_path / "executables").mkdir()  # the command's own, checked apart
+    journals = tmp_path / ".needlejax-runs"
+    journals.mkdir()
     dead, alive = _dead_pid(), os.getppid()
-    (tmp_path / f".needlejax-run-{dead}").write_text(str(10**18 + 1))
-    (tmp_path / f".needlejax-run-{alive}").write_text("0")  # a run still going: not judged
+    (journals / f"run-{dead}").write_text(str(10**18 + 1))
+    (journals / f"run-{alive}").write_text("0")  # a run still going: not judged
     removed = _jax_cache.open_cache(tmp_path)
     assert removed == ["jit_new-cache"] and old.exists() and not new.exists()
-    assert sorted(p.name for p in tmp_path.glob(".needlejax-run-*")) == sorted(
-        [f".needlejax-run-{alive}", f".needlejax-run-{os.getpid()}"]
-    )
+    assert sorted(p.name for p in journals.iterdir()) == sorted([f"run-{alive}", f"run-{os.getpid()}"])
     _jax_cache.close_cache(tmp_path)
-    assert not (tmp_path / f".needlejax-run-{os.getpid()}").exists()
+    assert not (journals / f"run-{os.getpid()}").exists()
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_a_damaged_jax_entry_is_removed_and_a_whole_one_kept(damage, tmp_path):
+    whole, hurt = tmp_path / "jit_whole-cache", tmp_path / "jit_hurt-cache"
+    entry = _entry(bytes(range(256)) * 64)
+    whole.write_bytes(entry)
+    hurt.write_bytes(DAMAGES[damage](entry))
+    (tmp_path / "jit_hurt-atime").write_bytes(b"12345678")  # JAX's timestamps: not an entry
+    assert _jax_cache.open_cache(tmp_path) == ["jit_hurt-cache"]
+    assert whole.exists() and (tmp_path / "jit_hurt-atime").exists()
+    _jax_cache.close_cache(tmp_path)
+
+
+def test_each_entry_is_checked_once(tmp_path, monkeypatch):
+    (tmp_path / "jit_a-cache").write_bytes(_entry(b"a"))
+    _jax_cache.open_cache(tmp_path)
+    _jax_cache.close_cache(tmp_path)
+    checked = []
+    monkeypatch.setattr(_jax_cache, "_decompresses", lambda data: checked.append(data) or True)
+    _jax_cache.open_cache(tmp_path)  # the folder as it was: nothing read
+    assert checked == []
+    (tmp_path / "jit_b-cache").write_bytes(_entry(b"b"))  # a new entry: it alone is read
+    _jax_cache.open_cache(tmp_path)
+    assert checked == [_entry(b"b")]
+    _jax_cache.close_cache(tmp_path)
 
 
 @pytest.mark.slow
@@ -119,4 +150,4 @@ def test_a_command_killed_while_it_writes_the_cache_leaves_the_next_one_working(
     )  # fmt: skip
     assert again.returncode == 0, again.stderr
     assert "compilation cache entries a killed run may have left half-written" in again.stderr
-    assert not list(tmp_path.glob(".needlejax-run-*"))  # that run ended: its journal too
+    assert not list((tmp_path / ".needlejax-runs").iterdir())  # that run ended: its journal too

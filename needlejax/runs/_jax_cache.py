@@ -2,20 +2,86 @@
 with `Path.write_bytes`, which is not atomic, and reads an entry it finds without checking
 it: a run killed mid-write leaves a truncated entry, and the next run that compiles the same
 program segfaults reading it (no exception to catch). JAX offers no hook, so each command
-journals its run: a file `.needlejax-run-PID` holding when it started, removed when it
+journals its run: a file `.needlejax-runs/run-PID` holding when it started, removed when it
 ends. A journal whose process is gone belongs to a run that was killed: before the next
 command turns the cache on, every entry written since that run started is removed (a whole
 one is only compiled again), and then the journal.
 
-Entries are judged by when they were written, not by a list of those known whole: other
-processes share the folder (a notebook, the test workers), and their entries are not the
-command's to delete. Standard library only."""
+Any other damage (a full disk, a bad sector, a file cut short by hand) is caught by the
+entry's own format: JAX stores each executable compressed (zlib, with its checksum, or
+zstd), so an entry that does not decompress is not whole. Each entry is checked once: those
+found whole are listed (name, size, modification time) in `needlejax-verified.json`, and
+only new or changed entries are decompressed at the next start. Entries are judged by when
+they were written and by their format, not deleted for being unknown: other processes share
+the folder (a notebook, the test workers), and their whole entries are not the command's to
+delete. Standard library only (zstandard when JAX uses it)."""
 
+import json
 import os
 import time
+import zlib
 from pathlib import Path
 
-_JOURNAL = ".needlejax-run-"
+_JOURNALS = ".needlejax-runs"  # a subfolder: journals come and go without touching the folder's time
+_JOURNAL = "run-"
+VERIFIED = "needlejax-verified.json"
+"""The entries found whole, by name: `[size, modification time in ns]`."""
+_ENTRY = "-cache"  # JAX's entries (`jax._src.lru_cache`); its "-atime" files hold timestamps
+
+
+def _decompresses(data: bytes) -> bool:
+    """Whether `data` is a whole compressed entry, as JAX wrote it (zlib or zstd)."""
+    try:
+        zlib.decompress(data)
+        return True
+    except zlib.error:
+        pass
+    try:
+        import zstandard
+
+        zstandard.ZstdDecompressor().decompress(data)
+        return True
+    except Exception:  # not installed, or not a whole zstd frame either
+        return False
+
+
+def _verify(directory: Path) -> list[str]:
+    """Remove the entries that do not decompress; list the others as verified. Nothing to
+    do when the folder has not changed since the last check (its modification time, kept in
+    a stamp file written in place, which does not change it)."""
+    stamp = directory / f"{VERIFIED}.stamp"
+    try:
+        if int(stamp.read_text()) == directory.stat().st_mtime_ns:
+            return []
+    except (OSError, ValueError):
+        pass
+    try:
+        known = json.loads((directory / VERIFIED).read_text())
+        known = known if isinstance(known, dict) else {}
+    except (OSError, ValueError):
+        known = {}
+    verified, removed = {}, []
+    for path in directory.iterdir():
+        if not path.name.endswith(_ENTRY) or not path.is_file():
+            continue
+        try:
+            stat = path.stat()
+            mark = [stat.st_size, stat.st_mtime_ns]
+            if known.get(path.name) == mark or _decompresses(path.read_bytes()):
+                verified[path.name] = mark
+            else:
+                path.unlink()
+                removed.append(path.name)
+        except OSError:  # gone meanwhile (another process's eviction)
+            continue
+    partial = directory / f"{VERIFIED}.{os.getpid()}.partial"
+    partial.write_text(json.dumps(verified))
+    os.replace(partial, directory / VERIFIED)
+    with open(stamp, "a+") as file:  # in place: the folder's time stays what was checked
+        file.seek(0)
+        file.truncate()
+        file.write(str(directory.stat().st_mtime_ns))
+    return removed
 
 
 def _alive(pid: int) -> bool:
@@ -29,7 +95,8 @@ def _alive(pid: int) -> bool:
 
 
 def open_cache(directory: Path) -> list[str]:
-    """Heal the folder after any killed run, then journal this one.
+    """Heal the folder after any killed run, remove the entries that are not whole, then
+    journal this run.
 
     Args:
         directory: JAX's cache folder (made if missing).
@@ -38,8 +105,10 @@ def open_cache(directory: Path) -> list[str]:
         The names of the entries removed.
     """
     directory.mkdir(parents=True, exist_ok=True)
+    journals = directory / _JOURNALS
+    journals.mkdir(exist_ok=True)
     removed = []
-    for journal in directory.glob(f"{_JOURNAL}*"):
+    for journal in journals.glob(f"{_JOURNAL}*"):
         try:
             pid, started = int(journal.name[len(_JOURNAL) :]), int(journal.read_text() or 0)
         except (OSError, ValueError):
@@ -47,7 +116,7 @@ def open_cache(directory: Path) -> list[str]:
         if pid == os.getpid() or (pid > 0 and _alive(pid)):
             continue
         for path in directory.iterdir():
-            if path.is_file() and not path.name.startswith(_JOURNAL):
+            if path.is_file() and path.name.endswith((_ENTRY, "-atime")):
                 try:
                     if path.stat().st_mtime_ns >= started:
                         path.unlink()
@@ -55,7 +124,8 @@ def open_cache(directory: Path) -> list[str]:
                 except OSError:
                     pass
         journal.unlink(missing_ok=True)
-    own = directory / f"{_JOURNAL}{os.getpid()}"
+    removed += [name for name in _verify(directory) if name not in removed]
+    own = journals / f"{_JOURNAL}{os.getpid()}"
     # A second of slack: a file system's timestamps may be coarser than the clock's.
     own.write_text(str(time.time_ns() - 1_000_000_000))
     return removed
@@ -67,4 +137,4 @@ def close_cache(directory: Path) -> None:
     Args:
         directory: JAX's cache folder.
     """
-    (directory / f"{_JOURNAL}{os.getpid()}").unlink(missing_ok=True)
+    (directory / _JOURNALS / f"{_JOURNAL}{os.getpid()}").unlink(missing_ok=True)
