@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from ._calls import call_directly
 from ._errors import InputError, positive_integer
 from ._needle.base import AbstractNeedle
 from ._optimize import Descent, Freedom, Insertion, Objective, descend_insertion
@@ -163,11 +164,6 @@ def plan_insertions(needle: AbstractNeedle, plans: Plan, candidates: Candidates)
     return Insertion(candidates.entry, candidates.entry_time, controls)
 
 
-def _call(function: Callable, *args, **kwargs) -> Any:
-    """`plan_insertion`'s default `call`: the jitted function itself."""
-    return function(*args, **kwargs)
-
-
 def plan_insertion(
     problem: PlanningProblem,
     objective: Objective,
@@ -220,7 +216,7 @@ def plan_insertion(
     if not isinstance(candidates, Candidates):
         raise InputError(f"{where}: candidates", "Candidates (candidate_entries)", type(candidates).__name__)
     config = PlannerConfig() if config is None else config
-    call, phase = call or _call, on_phase or (lambda name: None)
+    call, phase = call or call_directly, on_phase or (lambda name: None)
     psi, needle, space = problem.tissue, problem.needle, problem.workspace
 
     phase("plan")

@@ -17,6 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from ._calls import call_directly
 from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
@@ -153,10 +154,5 @@ def robust_insertion(
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
     options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
-    insertion, smooth, history, ok = (call or _call)(_ascend, *arguments, rate, **options)
+    insertion, smooth, history, ok = (call or call_directly)(_ascend, *arguments, rate, **options)
     return RobustInsertion(insertion, smooth, history, ok, judged(insertion), nominal_fresh)
-
-
-def _call(function: Callable, *args, **kwargs) -> Any:
-    """`robust_insertion`'s default `call`: the jitted function itself."""
-    return function(*args, **kwargs)

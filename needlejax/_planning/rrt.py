@@ -16,11 +16,11 @@ problems (entry angles, entry times, map parameters, seeds) in one call.
 """
 
 from collections.abc import Callable
-from typing import Any
 
 import equinox as eqx
 import jax
 
+from .._calls import call_directly
 from .._memory_maps import check_memory_maps
 from .._rollout import propagate as propagate_segment
 from .config import PlannerConfig, Stop, with_max_steps
@@ -186,11 +186,7 @@ def plan(
     return growing(problem, config, pieces)
 
 
-def _call(function: Callable, *args, **kwargs) -> Any:
-    return function(*args, **kwargs)
-
-
-def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, call: Callable = _call) -> "Plan":
+def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, call: Callable = call_directly) -> "Plan":
     """`plan` from Python with a growing capacity: the run at the first capacity, and while
     the arrays fill, the same loop continued in twice the room.
 

@@ -24,6 +24,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
 from .._batches import BLOCK, device_mesh, padded_rows
+from .._calls import call_directly
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, positive_integer
 from .._geometry import check_workspace_kind
@@ -407,11 +408,6 @@ def _blocks(problem, indices, *, along, **statics):
     return jax.vmap(jax.vmap(lambda i: _walk(problem, i, _Events(along), **statics)))(indices)
 
 
-def _call(function: Callable, *args, **kwargs) -> Any:
-    """`p_success`'s default `call`: the jitted function itself."""
-    return function(*args, **kwargs)
-
-
 def _problem(
     where, psi, needle, controls, entry, entry_time, workspace, noise, seed, min_determinant, schedule=None
 ) -> _Problem:
@@ -529,7 +525,7 @@ def p_success(
             "estimate is 0 or 1; give Noise(...) some standard deviations",
             NoiselessWarning, stacklevel=2,
         )  # fmt: skip
-    call = call or _call
+    call = call or call_directly
     outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
     # A Python loop over the chunks: Ctrl-C in a notebook stops it between two.
     for start in range(0, samples, rows):
