@@ -22,6 +22,9 @@ USED_WITHOUT_IMPORT = {
 }
 # JAX's own dependencies, declared only to keep a release out (pyproject.toml says why)
 CONSTRAINED = {"ml_dtypes"}
+# Imported only where present, as JAX itself does: `runs/_jax_cache.py` checks a cache entry
+# with zstandard when JAX compressed it so (without it, JAX uses zlib).
+IF_PRESENT = {"zstandard"}
 
 
 def imported(folder: str) -> set[str]:
@@ -75,7 +78,7 @@ def test_dependencies_are_the_imports():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     core = declared(project["dependencies"])
     extras = {name: declared(reqs) for name, reqs in project["optional-dependencies"].items()}
-    package = imported("needlejax")
+    package = imported("needlejax") - IF_PRESENT
     assert package <= core, f"imported by needlejax but not declared: {package - core}"
     assert core - CONSTRAINED <= package, f"declared but not imported by needlejax: {core - CONSTRAINED - package}"
     tests = imported("tests")
