@@ -11,8 +11,9 @@ MAPS_LIMIT = 65_530
 """Linux's default `vm.max_map_count`."""
 WARN_AT = 40_000
 """The count past which `check_memory_maps` warns."""
-EVERY = 32
-"""`check_memory_maps` reads the maps on one call in this many (a read costs about 1 ms)."""
+EVERY = 256
+"""`check_memory_maps` reads the maps on one call in this many: the kernel writes the list
+out on each read, about 1 µs a map (1.2 ms for 1,400, some 20 ms near the limit)."""
 _MAPS = Path("/proc/self/maps")
 _warned, _calls = False, 0
 
@@ -29,7 +30,7 @@ def memory_maps() -> int | None:
     """
     try:
         with _MAPS.open("rb") as maps:
-            return sum(1 for _ in maps)
+            return maps.read().count(b"\n")
     except OSError:  # not Linux, or no /proc
         return None
 

@@ -130,6 +130,7 @@ def test_the_library_warns_once_when_the_memory_maps_near_the_limit(monkeypatch)
     monkeypatch.setattr(_memory_maps, "WARN_AT", 1)
     monkeypatch.setattr(_memory_maps, "_warned", False)
     monkeypatch.setattr(_memory_maps, "_calls", 0)
+    monkeypatch.setattr(_memory_maps, "EVERY", 4)
     args = (nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 1.0)]), jnp.zeros(3))
     with pytest.warns(nj.MemoryMapsWarning, match="jax.clear_caches"):
         nj.simulate_endpoint(*args)
