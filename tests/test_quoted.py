@@ -21,7 +21,7 @@ def _at(result, path: str):
 def _as_quoted(value, quoted: str) -> str:
     """`value` written as `quoted` is: as many decimals, or a whole number."""
     decimals = len(quoted.partition(".")[2])
-    return f"{value:.{decimals}f}" if "." in quoted else str(int(value))
+    return f"{value:.{decimals}f}" if "." in quoted else str(round(value))
 
 
 def _made(name: str) -> dict:
@@ -47,6 +47,7 @@ def test_the_command_still_makes_what_the_docs_quote(name):
 
 def test_the_rounding_is_the_page_s():
     assert _as_quoted(0.77695, "0.7770") == "0.7770" and _as_quoted(139, "139") == "139"
+    assert _as_quoted(38.07, "38") == "38" and _as_quoted(38.7, "38") == "39"
     assert _as_quoted(8.374932, "8.37") == "8.37" and _as_quoted(8.376, "8.37") == "8.38"
 
 
