@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._calls import call_directly
+from ._calls import Call, call_directly
 from ._errors import InputError, positive_integer
 from ._needle.base import AbstractNeedle
 from ._optimize import Descent, Freedom, Insertion, Objective, descend_insertion
@@ -175,7 +175,7 @@ def plan_insertion(
     optimizer: str = "levenberg_marquardt",
     learning_rate: float | None = None,
     solver: AbstractSolver = REFINE_SOLVER,
-    call: Callable[..., Any] | None = None,
+    call: Call = call_directly,
     on_phase: Callable[[str], None] | None = None,
 ) -> PlannedInsertion:
     """Plan from every candidate entry at once (one `vmap`ped `plan`), verify each plan by
@@ -216,7 +216,7 @@ def plan_insertion(
     if not isinstance(candidates, Candidates):
         raise InputError(f"{where}: candidates", "Candidates (candidate_entries)", type(candidates).__name__)
     config = PlannerConfig() if config is None else config
-    call, phase = call or call_directly, on_phase or (lambda name: None)
+    phase = on_phase or (lambda name: None)
     psi, needle, space = problem.tissue, problem.needle, problem.workspace
 
     phase("plan")

@@ -10,14 +10,13 @@ A plan that ends where it first touches the target grazes its edge: under any no
 half its needles miss. P̃ moves the end inside, and the durations away from the obstacles.
 """
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._calls import call_directly
+from ._calls import Call, call_directly
 from ._custom_types import ScalarLike, TissueMap
 from ._errors import InputError, finite, positive_integer
 from ._needle.base import AbstractNeedle
@@ -85,7 +84,7 @@ def robust_insertion(
     optimizer: str = "adam",
     learning_rate: float | None = None,
     mode: str = "auto",
-    call: Callable[..., Any] | None = None,
+    call: Call = call_directly,
 ) -> RobustInsertion:
     """The insertion near `nominal` most likely to succeed under `noise`: gradient ascent on
     P̃ (`smooth_p_success`, `samples` needles of `seed`) over `freedom`'s free values, from
@@ -154,5 +153,5 @@ def robust_insertion(
     schedule = polyline_schedule(needle, nominal.controls)
     arguments = (*common, nominal, freedom, workspace, noise, schedule, jnp.asarray(temperature, nominal.entry.dtype))
     options = dict(goal=goal, samples=samples, seed=seed, name=optimizer, steps=steps, mode=mode)
-    insertion, smooth, history, ok = (call or call_directly)(_ascend, *arguments, rate, **options)
+    insertion, smooth, history, ok = call(_ascend, *arguments, rate, **options)
     return RobustInsertion(insertion, smooth, history, ok, judged(insertion), nominal_fresh)

@@ -261,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
 def _close_cache() -> None:
     """End this run's journal in JAX's cache (`runs.open_cache`), if the command opened one."""
     directory = compilation_cache_directory()
-    if directory is not None and "jax" in sys.modules:  # --help and bad flags never open it
+    if directory is not None:  # (a run that never opened it has no journal to end)
         from .runs import close_cache
 
         close_cache(directory)

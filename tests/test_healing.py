@@ -17,6 +17,7 @@ from command import ROOT
 from needlejax._rollout.rollout import _endpoint
 from needlejax.runs import _executables, _jax_cache
 from needlejax.runs._compiled import compiled, forget_compiled
+from needlejax.runs._files import write_atomically
 
 
 def _arguments():
@@ -65,7 +66,7 @@ def test_an_executable_file_is_written_whole_or_not_at_all(tmp_path, monkeypatch
 
     monkeypatch.setattr(os, "fsync", fail)
     with pytest.raises(OSError):
-        _executables.write_whole(path, b"data")
+        write_atomically(path, lambda temporary: temporary.write_bytes(b"data"), durable=True)
     assert list(tmp_path.iterdir()) == []  # no file, and no partial one
 
 

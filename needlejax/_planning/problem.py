@@ -13,7 +13,7 @@ from jaxtyping import Array, Float, Int
 
 from .._custom_types import TissueMap
 from .._errors import InputError, as_numbers, concrete, finite
-from .._geometry import AbstractWorkspace, check_workspace_kind
+from .._geometry import AbstractWorkspace, check_workspace_kind, in_bounds
 from .._needle.base import AbstractNeedle
 from .._shapes import shape_of
 from .._tissue import as_map
@@ -98,9 +98,9 @@ class PlanningProblem(eqx.Module):
         size = point.shape[0] if point.ndim == 1 else -1
         if size != self.workspace.dimension or bounds.shape != (2 * size,):
             return
-        if not np.all((bounds[:size] <= point) & (point <= bounds[size:])):
+        if not bool(in_bounds(point, bounds)):
             raise InputError("PlanningProblem.entry", f"an entry point inside the workspace's bounds {bounds}", point)
-        if float(self.workspace.point_clearance(jnp.asarray(point))) < 0:
+        if bool(self.workspace.blocks(jnp.asarray(point))):
             raise InputError("PlanningProblem.entry", "an entry point outside every obstacle", point)
 
 

@@ -20,7 +20,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 
-from .._calls import call_directly
+from .._calls import Call, call_directly
 from .._memory_maps import check_memory_maps
 from .._rollout import propagate as propagate_segment
 from .config import PlannerConfig, Stop, with_max_steps
@@ -186,7 +186,7 @@ def plan(
     return growing(problem, config, pieces)
 
 
-def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, call: Callable = call_directly) -> "Plan":
+def growing(problem: PlanningProblem, config: PlannerConfig, pieces: Pieces, call: Call = call_directly) -> "Plan":
     """`plan` from Python with a growing capacity: the run at the first capacity, and while
     the arrays fill, the same loop continued in twice the room.
 

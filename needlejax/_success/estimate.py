@@ -24,7 +24,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
 from .._batches import BLOCK, device_mesh, padded_rows
-from .._calls import call_directly
+from .._calls import Call, call_directly
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, concrete, positive_integer
 from .._geometry import check_workspace_kind
@@ -457,7 +457,7 @@ def p_success(
     min_determinant: float = 1e-9,
     schedule: Schedule | None = None,
     on_progress: Callable[[int, int], None] | None = None,
-    call: Callable[..., Any] | None = None,
+    call: Call = call_directly,
 ) -> SuccessEstimate:
     """The probability that an insertion succeeds under `noise`, from `samples` sampled
     needles (`docs/uncertainty.md`), in 2D or 3D.
@@ -525,7 +525,6 @@ def p_success(
             "estimate is 0 or 1; give Noise(...) some standard deviations",
             NoiselessWarning, stacklevel=2,
         )  # fmt: skip
-    call = call or call_directly
     outcome, distance = np.empty(samples, np.int8), np.empty(samples, dtype)
     # A Python loop over the chunks: Ctrl-C in a notebook stops it between two.
     for start in range(0, samples, rows):

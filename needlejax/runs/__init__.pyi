@@ -6,13 +6,13 @@ from ._executables import use_executable_cache as use_executable_cache
 from ._figures import THESIS as THESIS
 from ._figures import scenario_figures as scenario_figures
 from ._figures import thesis_figures as thesis_figures
+from ._files import write_atomically as write_atomically
 from ._interrupts import catch_interrupts as catch_interrupts
 from ._interrupts import interrupted as interrupted
 from ._io import RunError as RunError
 from ._io import compiled as compiled
 from ._io import floats as floats
 from ._io import save_result as save_result
-from ._io import write_atomically as write_atomically
 from ._io import write_json as write_json
 from ._jax_cache import close_cache as close_cache
 from ._jax_cache import open_cache as open_cache

@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental import serialize_executable
 
+from ._files import write_atomically
+
 _DIRECTORY: Path | None = None
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "optax", "jaxtyping")
 _TRUSTED = ("needlejax", *_LIBRARIES, "numpy", "builtins", "collections", "enum", "functools", "types")
@@ -360,29 +362,7 @@ def load_or_compile(function: Callable, args: tuple, kwargs: dict, compile: Call
         payload, _, _ = serialize_executable.serialize(executable)
         lapack = "lapack" in lowered.as_text()  # binding its kernels costs 0.1 s: only if called
         data = _dumps((payload, skeleton[0], lapack))  # nothing a later process could misread
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_whole(path, _framed(data))
+        write_atomically(path, lambda temporary: temporary.write_bytes(_framed(data)), durable=True)
     except Exception:  # not serialisable (a host callback), or the disk refuses: just use it
         pass
     return Loaded(executable, skeleton[0])
-
-
-def write_whole(path: Path, data: bytes) -> None:
-    """Write `data` to `path` whole or not at all: a temporary file beside it, flushed to the
-    disk (`fsync`), then renamed. A process killed on the way leaves at most a `.partial`
-    file, which nothing reads.
-
-    Args:
-        path: where.
-        data: what.
-    """
-    partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
-    try:
-        with open(partial, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(partial, path)
-    finally:
-        if partial.exists():
-            partial.unlink()

@@ -1,19 +1,18 @@
 """What every runner shares: the error a run raises, compiling once and timing it apart
-(`_compiled.py`, re-exported), writing files atomically, and the JSON the results are made of."""
+(`_compiled.py`, re-exported), writing files atomically (`_files.py`, re-exported), and the
+JSON the results are made of."""
 
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
 
 import equinox as eqx
 import numpy as np
 
 from ._compiled import compiled as compiled
 from ._compiled import ready as ready
+from ._files import write_atomically as write_atomically
 from ._interrupts import interruptible as interruptible
 
 
@@ -73,27 +72,6 @@ def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]
     start = time.perf_counter()
     compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile)
     return compiled, time.perf_counter() - start
-
-
-def write_atomically(path: Path, write: Callable[[Path], Any]) -> None:
-    """Write a file under a temporary name beside it, then rename: never half a file.
-
-    Args:
-        path: the file to write.
-        write: `write(temporary_path)` writes the content.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(handle)
-    try:
-        write(Path(temporary))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def write_json(path: Path, result: Mapping) -> None:

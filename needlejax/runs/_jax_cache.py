@@ -26,7 +26,7 @@ _JOURNALS = ".needlejax-runs"  # a subfolder: journals come and go without touch
 _JOURNAL = "run-"
 VERIFIED = "needlejax-verified.json"
 """The entries found whole, by name: `[size, modification time in ns]`."""
-_ENTRY = "-cache"  # JAX's entries (`jax._src.lru_cache`); its "-atime" files hold timestamps
+_ENTRY, _ATIME = "-cache", "-atime"  # JAX's entries and their timestamps (`jax._src.lru_cache`)
 
 
 def _decompresses(data: bytes) -> bool:
@@ -107,24 +107,28 @@ def open_cache(directory: Path) -> list[str]:
     directory.mkdir(parents=True, exist_ok=True)
     journals = directory / _JOURNALS
     journals.mkdir(exist_ok=True)
-    removed = []
+    # Runs whose process is gone were killed: every entry written since the earliest began.
+    killed = []
     for journal in journals.glob(f"{_JOURNAL}*"):
         try:
             pid, started = int(journal.name[len(_JOURNAL) :]), int(journal.read_text() or 0)
         except (OSError, ValueError):
             pid, started = -1, 0  # unreadable: its run was killed as it began
-        if pid == os.getpid() or (pid > 0 and _alive(pid)):
-            continue
+        if pid != os.getpid() and not (pid > 0 and _alive(pid)):
+            killed.append((journal, started))
+    removed = []
+    if killed:
+        since = min(started for _, started in killed)
         for path in directory.iterdir():
-            if path.is_file() and path.name.endswith((_ENTRY, "-atime")):
-                try:
-                    if path.stat().st_mtime_ns >= started:
-                        path.unlink()
-                        removed.append(path.name)
-                except OSError:
-                    pass
-        journal.unlink(missing_ok=True)
-    removed += [name for name in _verify(directory) if name not in removed]
+            try:
+                if path.is_file() and path.name.endswith((_ENTRY, _ATIME)) and path.stat().st_mtime_ns >= since:
+                    path.unlink()
+                    removed.append(path.name)
+            except OSError:  # gone meanwhile
+                pass
+        for journal, _ in killed:
+            journal.unlink(missing_ok=True)
+    removed += _verify(directory)
     own = journals / f"{_JOURNAL}{os.getpid()}"
     # A second of slack: a file system's timestamps may be coarser than the clock's.
     own.write_text(str(time.time_ns() - 1_000_000_000))
