@@ -1,9 +1,10 @@
 """The results the docs quote cannot drift: `docs/quoted.json` holds each as its page prints
-it, with the command that makes it. The page must still print every string, and (slow) the
-command must still make it, rounded as quoted. Run as a script, this prints what the commands
+it, with the command that makes it. The page must still print every string (inside the
+case's phrase, where it has one), and (slow) the command must still make it, rounded as quoted. Run as a script, this prints what the commands
 make today, to update the file and the page together."""
 
 import json
+import re
 
 import pytest
 from command import ROOT, run
@@ -13,13 +14,21 @@ CASES = [name for name in QUOTED if not name.startswith("_")]
 
 
 def _at(result, path: str):
-    for part in path.split("."):
-        result = result[int(part)] if isinstance(result, list) else result[part]
+    """The value at a dotted `path`; a dict's key may hold dots itself (`"0.1"`)."""
+    parts = path.split(".")
+    while parts:
+        if isinstance(result, list):
+            result = result[int(parts.pop(0))]
+            continue
+        take = next(n for n in range(len(parts), 0, -1) if ".".join(parts[:n]) in result)
+        result, parts = result[".".join(parts[:take])], parts[take:]
     return result
 
 
 def _as_quoted(value, quoted: str) -> str:
-    """`value` written as `quoted` is: as many decimals, or a whole number."""
+    """`value` written as `quoted` is: as many decimals, or a whole number (words as they are)."""
+    if isinstance(value, str):
+        return value
     decimals = len(quoted.partition(".")[2])
     return f"{value:.{decimals}f}" if "." in quoted else str(round(value))
 
@@ -31,10 +40,22 @@ def _made(name: str) -> dict:
 
 
 @pytest.mark.parametrize("name", CASES)
+def _words(text: str) -> str:
+    return re.sub(r"\s+", " ", text)
+
+
+def _phrase(case: dict) -> str:
+    """The case's phrase with each `<key>` replaced by its quoted value."""
+    return re.sub(r"<([^<>]+)>", lambda match: case["quotes"][match[1]], case["phrase"])
+
+
+@pytest.mark.parametrize("name", CASES)
 def test_the_page_prints_what_the_file_holds(name):
-    text = (ROOT / QUOTED[name]["page"]).read_text()
-    missing = [quoted for quoted in QUOTED[name]["quotes"].values() if quoted not in text]
-    assert missing == []
+    case, text = QUOTED[name], _words((ROOT / QUOTED[name]["page"]).read_text())
+    if "phrase" in case:
+        assert _words(_phrase(case)) in text
+    else:
+        assert [quoted for quoted in case["quotes"].values() if quoted not in text] == []
 
 
 @pytest.mark.slow
@@ -43,6 +64,13 @@ def test_the_command_still_makes_what_the_docs_quote(name):
     made = _made(name)
     for path, quoted in QUOTED[name]["quotes"].items():
         assert _as_quoted(_at(made, path), quoted) == quoted, path
+
+
+def test_a_phrase_holds_its_values_and_a_key_may_hold_dots():
+    case = {"phrase": "p̂ ≈ <p>, at <q.0.5> s", "quotes": {"p": "0.95", "q.0.5": "32.0"}}
+    assert _phrase(case) == "p̂ ≈ 0.95, at 32.0 s"
+    assert _at({"q": {"0.5": 32.0}, "c": [[1, 8.0]]}, "q.0.5") == 32.0
+    assert _at({"q": {"0.5": 32.0}, "c": [[1, 8.0]]}, "c.0.1") == 8.0
 
 
 def test_the_rounding_is_the_page_s():
