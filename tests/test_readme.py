@@ -23,6 +23,18 @@ def test_readme_python_examples_run(monkeypatch):
 
 DOCS = sorted((README.parent / "docs").glob("*.md"))
 
+# Results a page's examples quote in their comments: (an expression in the page's namespace,
+# what it must print, as the comment prints it).
+QUOTED_IN_EXAMPLES = {
+    "uncertainty": [
+        ("f'{estimate.p_success:.3f}, ({estimate.ci[0]:.3f}, {estimate.ci[1]:.3f})'", "0.822, (0.805, 0.838)"),
+        (
+            "f\"{estimate.failures['obstacle']} obstacle, {estimate.failures['missed']} missed\"",
+            "319 obstacle, 37 missed",
+        ),
+    ],
+}
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("page", DOCS, ids=[page.stem for page in DOCS])
@@ -40,3 +52,5 @@ def test_the_docs_python_examples_run(page, monkeypatch):
     namespace: dict = {}
     for block in blocks:
         exec(compile(block, str(page), "exec"), namespace)  # noqa: S102 - the docs' own code
+    for expression, printed in QUOTED_IN_EXAMPLES.get(page.stem, []):
+        assert printed in text and eval(expression, namespace) == printed  # noqa: S307 - the test's own expressions
