@@ -362,7 +362,8 @@ def test_reverse_mode_equals_forward_mode():
 )
 def test_the_propagation_rate_is_the_rate(psi):
     """`propagation_rate` (the planner's layout: one nested derivative, one stacked grid) gives
-    `rate`'s numbers, spin and duty included, alone and vmapped over states."""
+    `rate`'s numbers, spin and duty included, alone and vmapped over states; `position_rate`
+    its first three, in a pause too."""
     rng = np.random.default_rng(3)
     states = []
     for _ in range(5):
@@ -385,6 +386,11 @@ def test_the_propagation_rate_is_the_rate(psi):
             np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(rate[1]), rtol=1e-12, atol=1e-14)
             one = NEEDLE.propagation_rate(psi, control, states[0], t)[0]
             np.testing.assert_allclose(np.asarray(one), np.asarray(rate[0][0]), rtol=1e-12, atol=1e-12)
+            # The position's rate alone (the trajectory's jets, from J only) is the rate's first three.
+            position = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.position_rate(psi, c, q, t)))(states)
+            np.testing.assert_allclose(np.asarray(position), np.asarray(rate[0][:, :3]), rtol=1e-14, atol=1e-14)
+    pause = nj.spatial.Controls(*(jnp.asarray(v) for v in (0.0, 0.0, 2.0, 0.0)))
+    np.testing.assert_array_equal(np.asarray(NEEDLE.position_rate(psi, pause, states[0], 0.3)), np.zeros(3))
 
 
 def test_the_planar_needle_propagates_with_its_rate():

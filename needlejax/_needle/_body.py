@@ -19,11 +19,8 @@ def _piece_starts(psi, needle, path):
     (its later point's): across a pause's end both ends of a piece then move, or neither,
     and the trapezoid rule stays exact there."""
 
-    def rate(control, q, s):
-        return needle.position(needle.rate(psi, control, q, s)[0])
-
     later = jax.tree.map(lambda c: c[1:], path.control)
-    return jax.vmap(rate)(later, path.canonical[:-1], path.t[:-1])
+    return jax.vmap(lambda c, q, s: needle.position_rate(psi, c, q, s))(later, path.canonical[:-1], path.t[:-1])
 
 
 def _length(psi, t, positions, starts, ends, at):
@@ -52,9 +49,7 @@ def insertion_length(psi: TissueMap, needle: AbstractNeedle, path: TipPath, t: S
     Returns:
         `L(t) = ∫ |J(p_c(τ), t) ṗ_c(τ)| dτ` over the saved `τ ≤ t` (trapezoid rule), cm.
     """
-    rates = jax.vmap(lambda c, q, s: needle.rate(psi, c, q, s)[0])(path.control, path.canonical, path.t)
-    # The position's rate is the rate's position part: `position` slices the state.
-    ends = jax.vmap(needle.position)(rates)[1:]
+    ends = jax.vmap(lambda c, q, s: needle.position_rate(psi, c, q, s))(path.control, path.canonical, path.t)[1:]
     return _length(psi, path.t, path.position, _piece_starts(psi, needle, path), ends, t)
 
 

@@ -104,6 +104,22 @@ class AbstractNeedle(eqx.Module):
         """
         return self.rate(psi, control, q, t)
 
+    def position_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> Point:
+        """The tip position's canonical rate, `position` of `rate`: what the insertion length
+        and the trace's jets need. A model may give it more cheaply (the 3D needle's needs
+        `J` alone, its whole rate `D²psi` too).
+
+        Args:
+            psi: the tissue map.
+            control: one segment's control (scalar leaves).
+            q: canonical state.
+            t: time, s.
+
+        Returns:
+            `dp_c/dt`, cm/s.
+        """
+        return self.position(self.rate(psi, control, q, t)[0])
+
     @abc.abstractmethod
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """The real configuration of a canonical state.

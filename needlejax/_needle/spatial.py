@@ -258,6 +258,23 @@ class Needle(AbstractNeedle):
         # (2.3x the hand-fused kernel's time at N = 10⁵, against 1.2x; benchmarks/rollout.py).
         return jax.lax.optimization_barrier(_state(_scale(step, tangent), tdot, bdot, grid=grid) * control.insert), det
 
+    def position_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> Point:
+        """`ṗ_c = v t_c/|J t_c|` while inserting (0 in a pause): the rate's first three
+        components, from `J` alone (the whole rate needs `D²psi` too).
+
+        Args:
+            psi: the tissue map.
+            control: one segment's `Controls`.
+            q: canonical state `(p_c, t_c, b_c)`.
+            t: time, s.
+
+        Returns:
+            `dp_c/dt`, cm/s.
+        """
+        tangent = components(q[3:6])
+        length = _frame(_columns(psi, components(q[:3]), t), tangent, components(q[6:9]))[0]
+        return jnp.stack(_scale(self.speed / length, tangent)) * control.insert
+
     def to_real(self, psi: TissueMap, q: State, t: ScalarLike) -> State:
         """`(p_r, t_r, n_r)`: the real position, unit tangent and unit bevel direction.
 
@@ -465,30 +482,36 @@ def curvature_and_torsion(velocity: Any, acceleration: Any, jerk: Any) -> tuple[
     return curvature, torsion
 
 
-def _flow_jet(field, q, s):
-    """`q̇, q̈, q⃛` along the flow `q̇ = field(q, s)`: the third from the second derivative of
-    `field` along the flow's own Taylor polynomial (two nested jvps in one scalar)."""
+def _position_jet(psi, needle, control, q, s):
+    """`q̇`, and the canonical position's jet `ṗ, p̈, p⃛` along the flow: `p̈` from one jvp of
+    the rate (`q̈`), `p⃛` as the second derivative of the position's rate along the flow's
+    Taylor polynomial `q + τq̇ + τ²q̈/2`, which needs `J` only: a third derivative of the
+    whole rate would differentiate `D²psi` twice more."""
     one = jnp.ones_like(s)
+
+    def field(q_, s_):
+        return needle.rate(psi, control, q_, s_)[0]
+
     qd = field(q, s)
     qdd = jax.jvp(field, (q, s), (qd, one))[1]
 
-    def rate_along(tau):
-        return field(q + tau * qd + 0.5 * tau * tau * qdd, s + tau)
+    def along(tau):
+        return needle.position_rate(psi, control, q + tau * qd + 0.5 * tau * tau * qdd, s + tau)
 
     def change(tau):
-        return jax.jvp(rate_along, (tau,), (one,))[1]
+        return jax.jvp(along, (tau,), (one,))[1]
 
-    return qd, qdd, jax.jvp(change, (jnp.zeros_like(s),), (one,))[1]
+    return qd, (qd[:3], qdd[:3], jax.jvp(change, (jnp.zeros_like(s),), (one,))[1])
 
 
-def _trace_jet(trace, jet, q, s):
-    """Velocity, acceleration and jerk of `trace(q, s)` given the flow's jet at `(q, s)`:
-    derivatives in one scalar of `trace` along the flow's Taylor polynomial."""
-    qd, qdd, qddd = jet
+def _trace_jet(trace, jet, p, s):
+    """Velocity, acceleration and jerk of `trace(p, s)` given the position's jet at `(p, s)`:
+    derivatives in one scalar of `trace` along the position's Taylor polynomial."""
+    pd, pdd, pddd = jet
     one = jnp.ones_like(s)
 
     def along(tau):
-        return trace(q + tau * qd + tau * tau / 2 * qdd + tau * tau * tau / 6 * qddd, s + tau)
+        return trace(p + tau * pd + tau * tau / 2 * pdd + tau * tau * tau / 6 * pddd, s + tau)
 
     def derivative(f):
         return lambda tau: jax.jvp(f, (tau,), (one,))[1]
@@ -514,13 +537,8 @@ def describe(psi: TissueMap, needle: Needle, path: TipPath) -> Trajectory:
     real = jax.vmap(lambda q, s: needle.to_real(psi, q, s))(canonical, t)
 
     def geometry(control, q, s):
-        def field(q_, s_):
-            return needle.rate(psi, control, q_, s_)[0]
-
-        jet = _flow_jet(field, q, s)
-        qd, qdd, qddd = jet
-        real_jet = _trace_jet(lambda q_, s_: psi(q_[:3], s_), jet, q, s)
-        return qd, curvature_and_torsion(qd[:3], qdd[:3], qddd[:3]), curvature_and_torsion(*real_jet)
+        qd, jet = _position_jet(psi, needle, control, q, s)
+        return qd, curvature_and_torsion(*jet), curvature_and_torsion(*_trace_jet(psi, jet, q[:3], s))
 
     qdot, (k_c, tau_c), (k_r, tau_r) = jax.vmap(geometry)(path.control, canonical, t)
     # During a pause the real tip still moves with the tissue; its trace has no needle
