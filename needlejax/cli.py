@@ -117,9 +117,9 @@ def compilation_cache_directory() -> Path | None:
     """
     if _switched_off("NEEDLEJAX_COMPILATION_CACHE"):
         return None
-    if os.environ.get("NEEDLEJAX_CACHE_DIR"):
-        return Path(os.environ["NEEDLEJAX_CACHE_DIR"])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "needlejax" / "jax"
+    from .runs import default_cache_directory  # the standard library only: no JAX yet
+
+    return default_cache_directory()
 
 
 def distributed_error(args) -> str | None:
@@ -168,14 +168,9 @@ def _configure_jax(args=None) -> None:
     jax.config.update("jax_enable_x64", True)
     directory = compilation_cache_directory()
     if directory is not None:
-        from .runs import open_cache
+        from .runs import use_compilation_cache
 
-        removed = open_cache(directory)  # what a killed run may have left half-written
-        if removed:
-            print(f"needlejax: removed {len(removed)} compilation cache entries a killed run may have left "
-                  "half-written (they compile again)", file=sys.stderr)  # fmt: skip
-        jax.config.update("jax_compilation_cache_dir", str(directory))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        use_compilation_cache(directory)  # healed first: what a killed run may have left half-written
     from .runs import use_executable_cache
 
     # Beside JAX's cache, which still traces each function in each process: ours skips that.

@@ -152,3 +152,48 @@ def test_a_command_killed_while_it_writes_the_cache_leaves_the_next_one_working(
     assert again.returncode == 0, again.stderr
     assert "compilation cache entries a killed run may have left half-written" in again.stderr
     assert not list((tmp_path / ".needlejax-runs").iterdir())  # that run ended: its journal too
+
+
+@pytest.mark.slow
+def test_a_notebook_s_opt_in_cache_is_healed_filled_and_read_by_the_next_session(tmp_path):
+    """`runs.use_compilation_cache` turns JAX's cache on for one process (importing needlejax
+    does not), heals the folder first, and leaves no journal when the process exits; a second
+    session then reads what the first wrote (JAX's own hit counter)."""
+    (tmp_path / "cache" / ".needlejax-runs").mkdir(parents=True)
+    (tmp_path / "cache" / ".needlejax-runs" / "run-999999999").write_text("0")  # a killed run's journal
+    script = textwrap.dedent(
+        """
+        import sys
+        import jax
+        import jax.numpy as jnp
+        import needlejax as nj
+        from jax._src import monitoring
+        from needlejax import runs
+
+        assert not jax.config.jax_compilation_cache_dir  # importing needlejax set nothing
+        hits = []
+        monitoring.register_event_listener(lambda event, **kw: hits.append(event) if "cache_hits" in event else None)
+        folder = runs.use_compilation_cache(sys.argv[1])
+        ends = nj.simulate_endpoint(nj.PeriodicStretch(0.2, 2.0), nj.Needle(0.0468, 10.0),
+                                    nj.controls([(1, 2.0)]), jnp.array([0.0, 30.0, 0.0]))
+        print(folder == __import__("pathlib").Path(sys.argv[1]), int(ends.status), len(hits))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")} | {"EQX_ON_ERROR": "nan"}
+    outputs = []
+    for _ in range(2):
+        result = subprocess.run(
+            [sys.executable, "-c", script, str(tmp_path / "cache")], capture_output=True, text=True, env=env, cwd=ROOT
+        )
+        assert result.returncode == 0, result.stderr
+        outputs.append(result.stdout.split())
+    assert outputs[0][:2] == ["True", "0"] and outputs[0][2] == "0"  # nothing to read yet
+    assert int(outputs[1][2]) >= 1  # the second session read the first's executables
+    assert list((tmp_path / "cache" / ".needlejax-runs").iterdir()) == []  # healed, and closed at exit
+    assert any(path.name.endswith("-cache") for path in (tmp_path / "cache").iterdir())
+    # With equinox's checks as host callbacks, the adaptive rollouts cannot be cached: it says so.
+    checked = subprocess.run(
+        [sys.executable, "-c", "from needlejax import runs; runs.use_compilation_cache(__import__('sys').argv[1])",
+         str(tmp_path / "cache")], capture_output=True, text=True, env=dict(env, EQX_ON_ERROR="raise"), cwd=ROOT,
+    )  # fmt: skip
+    assert checked.returncode == 0 and "CallbacksWarning" in checked.stderr and "EQX_ON_ERROR" in checked.stderr

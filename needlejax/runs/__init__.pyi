@@ -14,8 +14,11 @@ from ._io import compiled as compiled
 from ._io import floats as floats
 from ._io import save_result as save_result
 from ._io import write_json as write_json
+from ._jax_cache import CallbacksWarning as CallbacksWarning
 from ._jax_cache import close_cache as close_cache
+from ._jax_cache import default_cache_directory as default_cache_directory
 from ._jax_cache import open_cache as open_cache
+from ._jax_cache import use_compilation_cache as use_compilation_cache
 from ._optimize import OptimizeRun as OptimizeRun
 from ._optimize import optimize_scenario as optimize_scenario
 from ._plan import PlanRun as PlanRun

@@ -16,9 +16,12 @@ they were written and by their format, not deleted for being unknown: other proc
 the folder (a notebook, the test workers), and their whole entries are not the command's to
 delete. Standard library only (zstandard when JAX uses it)."""
 
+import atexit
 import json
 import os
+import sys
 import time
+import warnings
 import zlib
 from pathlib import Path
 
@@ -142,3 +145,70 @@ def close_cache(directory: Path) -> None:
         directory: JAX's cache folder.
     """
     (directory / _JOURNALS / f"{_JOURNAL}{os.getpid()}").unlink(missing_ok=True)
+
+
+def default_cache_directory() -> Path:
+    """The command's folder for JAX's cache: `$NEEDLEJAX_CACHE_DIR`, else
+    `$XDG_CACHE_HOME/needlejax/jax` (`~/.cache/needlejax/jax`).
+
+    Returns:
+        The folder (perhaps not made yet).
+    """
+    if os.environ.get("NEEDLEJAX_CACHE_DIR"):
+        return Path(os.environ["NEEDLEJAX_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "needlejax" / "jax"
+
+
+def use_compilation_cache(directory: str | os.PathLike | None = None) -> Path:
+    """Turn on JAX's persistent compilation cache for this process, kept whole as the command
+    keeps its own: a notebook's one opt-in line. Importing needlejax never does this; after
+    it, a new session's first calls load their executables from disk and pay only tracing
+    and lowering (`docs/rollouts.md`, "First calls").
+
+    The folder is healed first (`open_cache`: what a killed run left half-written is
+    removed, with one line on standard error), this process is journalled until it exits,
+    and every compilation is cached, however short (JAX's own default keeps only those
+    over a second).
+
+    JAX never caches a program that holds a host callback, and equinox's runtime checks are
+    callbacks unless `EQX_ON_ERROR=nan` (or `off`) is set before equinox is imported: among
+    them diffrax's checks of its save times, in every `Adaptive` rollout. Without it this
+    warns once, and those programs compile in every session (the command sets it; the
+    rollouts report their failures as a `Status`, not through those checks).
+
+    Args:
+        directory: the cache folder; default the one JAX is already set to, else the
+            command's (`$NEEDLEJAX_CACHE_DIR`, else `~/.cache/needlejax/jax`).
+
+    Returns:
+        The folder in use.
+    """
+    import jax
+
+    if directory is None:
+        directory = jax.config.jax_compilation_cache_dir or default_cache_directory()
+    directory = Path(directory).expanduser()
+    removed = open_cache(directory)
+    if removed:
+        print(
+            f"needlejax: removed {len(removed)} compilation cache entries a killed run may have left "
+            "half-written (they compile again)",
+            file=sys.stderr,
+        )
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    atexit.register(close_cache, directory)
+    if os.environ.get("EQX_ON_ERROR", "raise") not in ("nan", "off"):
+        warnings.warn(
+            "JAX does not cache programs with host callbacks, and equinox's runtime checks are callbacks: "
+            'set os.environ["EQX_ON_ERROR"] = "nan" before importing needlejax (or equinox) to cache the '
+            "Adaptive rollouts too",
+            CallbacksWarning,
+            stacklevel=2,
+        )
+    return directory
+
+
+class CallbacksWarning(UserWarning):
+    """`use_compilation_cache` in a process whose equinox checks are host callbacks, which JAX
+    never caches."""
