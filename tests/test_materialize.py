@@ -70,3 +70,25 @@ def test_tangents_materialized_leaves_the_plain_program_alone():
     assert jax.jit(marked).lower(x).as_text().count("optimization_barrier") == 0
     assert "optimization_barrier" in jax.jit(jax.grad(marked)).lower(x).as_text()
     assert jax.jit(jax.grad(plain)).lower(x).as_text().count("optimization_barrier") == 0
+
+
+def test_the_plain_layout_marks_nothing_and_an_unknown_one_is_refused():
+    """`_layout.laid_out("plain")` turns every mark (`barrier`, `materialized`,
+    `tangents_materialized`) into the identity: the program holds no barrier, in value or
+    derivative; the default layout keeps them."""
+    from needlejax._layout import barrier, laid_out, layout
+
+    def f(x):
+        a, b = materialized(jnp.sin(x), jnp.cos(x))
+        return jnp.sum(barrier(tangents_materialized(jnp.stack([a, b]))))
+
+    def barriers(kind):
+        with laid_out(kind):
+            return str(jax.make_jaxpr(jax.grad(f))(0.3)).count("optimization_barrier")
+
+    assert barriers("many") >= 2 and barriers("plain") == 0
+    with laid_out("plain"):
+        assert layout() == "plain" and float(jax.grad(f)(0.3)) == float(jnp.cos(0.3) - jnp.sin(0.3))
+    assert layout() == "many"
+    with pytest.raises(ValueError, match="layout"), laid_out("gpu"):
+        pass

@@ -9,6 +9,7 @@ import pytest
 from maps import Planar, Swirl
 
 import needlejax as nj
+from needlejax._layout import laid_out
 
 KAPPA, SPEED = 0.0468, 10.0
 NEEDLE = nj.spatial.Needle(KAPPA, SPEED)
@@ -360,10 +361,10 @@ def test_reverse_mode_equals_forward_mode():
     [nj.Breathing(1.5, 1.3, 8.0), TwistedBulge(), Rigid(), lambda p, t: p + 0.2 * jnp.sin(p[::-1] + t)],
     ids=["breathing", "twisted_bulge", "rigid", "function"],
 )
-def test_the_propagation_rate_is_the_rate(psi):
-    """`propagation_rate` (the planner's layout: one nested derivative, one stacked grid) gives
-    `rate`'s numbers, spin and duty included, alone and vmapped over states; `position_rate`
-    its first three, in a pause too."""
+def test_every_layout_of_the_rate_gives_its_numbers(psi):
+    """The rate laid out for a few states (the planner's: one nested derivative, one stacked
+    grid) and plain (no barriers) gives the default layout's numbers, spin and duty included,
+    alone and vmapped over states; `position_rate` its first three, in a pause too."""
     rng = np.random.default_rng(3)
     states = []
     for _ in range(5):
@@ -381,11 +382,13 @@ def test_the_propagation_rate_is_the_rate(psi):
         )
         for t in (0.0, 0.7):
             rate = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.rate(psi, c, q, t)))(states)
-            fused = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.propagation_rate(psi, c, q, t)))(states)
-            np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(rate[0]), rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(rate[1]), rtol=1e-12, atol=1e-14)
-            one = NEEDLE.propagation_rate(psi, control, states[0], t)[0]
-            np.testing.assert_allclose(np.asarray(one), np.asarray(rate[0][0]), rtol=1e-12, atol=1e-12)
+            for kind in ("few", "plain"):
+                with laid_out(kind):
+                    fused = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.rate(psi, c, q, t)))(states)
+                    one = NEEDLE.rate(psi, control, states[0], t)[0]
+                np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(rate[0]), rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(rate[1]), rtol=1e-12, atol=1e-14)
+                np.testing.assert_allclose(np.asarray(one), np.asarray(rate[0][0]), rtol=1e-12, atol=1e-12)
             # The position's rate alone (the trajectory's jets, from J only) is the rate's first three.
             position = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.position_rate(psi, c, q, t)))(states)
             np.testing.assert_allclose(np.asarray(position), np.asarray(rate[0][:, :3]), rtol=1e-14, atol=1e-14)
@@ -393,16 +396,20 @@ def test_the_propagation_rate_is_the_rate(psi):
     np.testing.assert_array_equal(np.asarray(NEEDLE.position_rate(psi, pause, states[0], 0.3)), np.zeros(3))
 
 
-def test_the_planar_needle_propagates_with_its_rate():
-    """The planar model's `propagation_rate` (the heading's cosine and sine left to XLA, not
-    given a kernel of their own) gives `rate`'s numbers, alone and jitted over states."""
+def test_the_planar_needle_s_rate_is_the_same_in_every_layout():
+    """The planar rate laid out for a few states (the heading's cosine and sine left to XLA,
+    not given a kernel of their own) or plain gives the default's numbers, alone and jitted
+    over states."""
     needle, psi = nj.Needle(KAPPA, SPEED), nj.PeriodicStretch(0.2, 0.5)
     control = nj.Controls(jnp.asarray(-1.0), jnp.asarray(2.0))
     q = jnp.array([1.0, 2.0, 0.4])
-    for a, b in zip(needle.propagation_rate(psi, control, q, 0.3), needle.rate(psi, control, q, 0.3), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     states = jnp.stack([q, q + jnp.array([0.5, -1.0, 2.0]), -q])
     rate = jax.jit(jax.vmap(lambda q_: needle.rate(psi, control, q_, 0.3)))(states)
-    propagation = jax.jit(jax.vmap(lambda q_: needle.propagation_rate(psi, control, q_, 0.3)))(states)
-    for a, b in zip(propagation, rate, strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-15)
+    for kind in ("few", "plain"):
+        with laid_out(kind):
+            one = needle.rate(psi, control, q, 0.3)
+            laid = jax.jit(jax.vmap(lambda q_: needle.rate(psi, control, q_, 0.3)))(states)
+        for a, b in zip(one, needle.rate(psi, control, q, 0.3), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(laid, rate, strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-15)

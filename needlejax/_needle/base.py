@@ -76,7 +76,10 @@ class AbstractNeedle(eqx.Module):
 
     @abc.abstractmethod
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        """The canonical rate and the map's `det J` at the tip.
+        """The canonical rate and the map's `det J` at the tip: the model's equations. Values
+        worth computing once are marked with `_layout.barrier` and `materialized`, and a model
+        may lay its maths out otherwise for a few states a step (`_layout.layout() == "few"`,
+        which the rollout layer sets while it traces `propagate`): the same numbers either way.
 
         Args:
             psi: the tissue map.
@@ -87,22 +90,6 @@ class AbstractNeedle(eqx.Module):
         Returns:
             `(dq/dt, det J)`: the rollouts stop where `det J` falls to their threshold.
         """
-
-    def propagation_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        """`rate` as `propagate` (the planner's propagator) takes it: a handful of states at
-        a time, where each kernel's launch costs more than its arithmetic. The same numbers;
-        a model may lay them out for that case (the 3D needle does). Defaults to `rate`.
-
-        Args:
-            psi: the tissue map.
-            control: one segment's control (scalar leaves).
-            q: canonical state.
-            t: time, s.
-
-        Returns:
-            `(dq/dt, det J)`, as `rate`.
-        """
-        return self.rate(psi, control, q, t)
 
     def position_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> Point:
         """The tip position's canonical rate, `position` of `rate`: what the insertion length

@@ -22,6 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Configuration, Point, Scalar, ScalarLike, TissueMap
 from .._errors import InputError, as_numbers, concrete
+from .._layout import barrier, layout
 from .._materialize import materialized
 from .._results import Endpoint, TipPath
 from .._tissue import jacobian, jacobian_rate
@@ -113,30 +114,9 @@ class Needle(AbstractNeedle):
             raise InputError(f"{where}: controls.bevel", "bevels of -1, 0 (a pause) or +1", bevel)
 
     def rate(self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike) -> tuple[Configuration, Scalar]:
-        return self._rate(psi, control, q, t, heading_once=True)
-
-    def propagation_rate(
-        self, psi: TissueMap, control: Any, q: Configuration, t: ScalarLike
-    ) -> tuple[Configuration, Scalar]:
-        """`rate` for the planner's few states a step: the heading's cosine and sine are not
-        given a kernel of their own, whose launch costs more than computing them again there
-        (a plan 1.1-1.6x slower with it, `benchmarks/plan.py`).
-
-        Args:
-            psi: the tissue map.
-            control: one segment's `Controls`.
-            q: canonical configuration `(x_c, y_c, θ_c)`.
-            t: time, s.
-
-        Returns:
-            `(dq_c/dt, det J)`.
-        """
-        return self._rate(psi, control, q, t, heading_once=False)
-
-    def _rate(self, psi, control, q, t, *, heading_once):
         # Duty cycling scales the curvature: thetadot's κ·v·s term with s·(1 − duty).
         bevel = control.bevel * curvature_scale(control)
-        rate, det = _rate_and_determinant(psi, self, bevel, q, t, heading_once=heading_once)
+        rate, det = _rate_and_determinant(psi, self, bevel, q, t)
         # Bevel 0 is a pause (thesis 5.2): not inserted, the tip holds its canonical state.
         return rate * jnp.abs(control.bevel), det
 
@@ -227,21 +207,23 @@ def canonical_rate_and_determinant(
     Returns:
         `(dq_c/dt, det J)`.
     """
-    return _rate_and_determinant(psi, needle, bevel, q, t, heading_once=True)
+    return _rate_and_determinant(psi, needle, bevel, q, t)
 
 
-def _rate_and_determinant(psi, needle, bevel, q, t, *, heading_once):
+def _rate_and_determinant(psi, needle, bevel, q, t):
     p = q[:2]
     cos, sin = jnp.cos(q[2]), jnp.sin(q[2])
-    if heading_once:
+    if layout() == "many":
         # XLA-CPU otherwise computes them again in each kernel that reads them: ten times a
-        # stage in a gradient's backward pass (benchmarks/check.py).
+        # stage in a gradient's backward pass (benchmarks/check.py). For a few states a
+        # step, a kernel of their own costs more than computing them again (a plan 1.1-1.6x
+        # slower with it, `benchmarks/plan.py`).
         cos, sin = materialized(cos, sin)
     # D_pJ is linear in its direction and ṗ_c = step·w_c: one jvp gives J and D_pJ[w_c].
     J, along = jax.jvp(lambda p_: jacobian(psi, p_, t), (p,), (jnp.stack([cos, sin]),))
     # Materialised once: every entry below reads J, and without the barrier XLA's CPU
     # fusion recomputes the map (its sin, exp, ...) inside each consumer's kernel.
-    J, along = jax.lax.optimization_barrier((J, along))
+    J, along = barrier((J, along))
     wr_x, wr_y = _apply(J, cos, sin)
     norm2 = wr_x * wr_x + wr_y * wr_y
     step = needle.speed / jnp.sqrt(norm2)

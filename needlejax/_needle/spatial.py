@@ -24,6 +24,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, as_numbers, concrete, finite
+from .._layout import barrier, layout
 from .._results import Endpoint, TipPath
 from .._tissue import components
 from ._bevel_tip import check_needle, perturbed_durations, refuse_noise, with_curvature_noise
@@ -200,24 +201,6 @@ class Needle(AbstractNeedle):
             )
 
     def rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        return self._rate(psi, control, q, t, grid=False)
-
-    def propagation_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> tuple[State, Scalar]:
-        """`rate`, its nine components computed in one kernel (`_state`): the planner's few
-        children a step.
-
-        Args:
-            psi: the tissue map.
-            control: one segment's `Controls`.
-            q: canonical state `(p_c, t_c, b_c)`.
-            t: time, s.
-
-        Returns:
-            `(dq/dt, det J)`.
-        """
-        return self._rate(psi, control, q, t, grid=True)
-
-    def _rate(self, psi, control, q, t, *, grid):
         # The state as nine scalars, and the map evaluated at a fresh stack of the position's
         # coordinates each time: reverse mode then sums cotangents scalar by scalar, where
         # slices of one (9,) state summed padded (9,)- and (3,)-vectors in kernels that read
@@ -232,20 +215,23 @@ class Needle(AbstractNeedle):
 
             return components(jax.jvp(first, (jnp.stack(p),), (t_c,))[1])
 
+        # For a few states a step (`_layout.py`): the derivatives in one nested jvp over a grid
+        # of directions, the frame and the state each in one kernel.
+        grid = layout() == "few"
         if grid:
             derivatives = _jet(psi, jnp.stack(p), t, t_c, b_c)
         else:
             derivatives = (_columns(psi, p, t), second(t_c), second(b_c))
         # Materialised once: XLA-CPU would otherwise copy the map's derivatives (an exp, a sin)
         # into every consumer's fusion, 2x the time (benchmarks/rollout.py, 3D table).
-        columns, bend_t, bend_b = jax.lax.optimization_barrier(derivatives)
+        columns, bend_t, bend_b = barrier(derivatives)
         inverse, det = _inverse(columns)
         if grid:  # the frame's eight numbers in one kernel, not six (87 kernels an RK4 step, not 95)
             frame = jax.tree.leaves(_frame(columns, tangent, bevel))
-            packed = components(jax.lax.optimization_barrier(jnp.stack(frame)))
+            packed = components(barrier(jnp.stack(frame)))
             length, t_r, width, n_r = packed[0], packed[1:4], packed[4], packed[5:8]
         else:
-            length, t_r, width, n_r = jax.lax.optimization_barrier(_frame(columns, tangent, bevel))
+            length, t_r, width, n_r = barrier(_frame(columns, tangent, bevel))
         kv = self.curvature * self.speed * curvature_scale(control)  # duty cycling: κ·(1 − duty)
         step = self.speed / length
         a = inverse(_sub(_scale(length * kv, n_r), _scale(step, _perpendicular(t_r, bend_t))))
@@ -256,7 +242,7 @@ class Needle(AbstractNeedle):
         # as one array: its nine components share the frame and J⁻¹, which XLA-CPU otherwise
         # recomputes in each component's fusion when a fixed-step method reads them one by one
         # (2.3x the hand-fused kernel's time at N = 10⁵, against 1.2x; benchmarks/rollout.py).
-        return jax.lax.optimization_barrier(_state(_scale(step, tangent), tdot, bdot, grid=grid) * control.insert), det
+        return barrier(_state(_scale(step, tangent), tdot, bdot, grid=grid) * control.insert), det
 
     def position_rate(self, psi: TissueMap, control: Any, q: State, t: ScalarLike) -> Point:
         """`ṗ_c = v t_c/|J t_c|` while inserting (0 in a pause): the rate's first three

@@ -40,8 +40,8 @@ class AbstractSolver(eqx.Module):
         """Integrate one segment of `control` from canonical `q` at time `t`.
 
         Args:
-            needle: the motion model (`AbstractNeedle`): its `rate` (and `propagation_rate`,
-                `determinant`) is all a solver needs.
+            needle: the motion model (`AbstractNeedle`): its `rate` (and `determinant`) is
+                all a solver needs, traced in a layout the solver may choose (`_layout.py`).
             psi: the tissue map.
             control: the segment's control, scalar leaves (`control.duration`, s).
             q: canonical state at the segment's start (after `needle.start_segment`).

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ScalarLike, State
 from .._errors import InputError, positive_integer
+from .._layout import laid_out
 from .._materialize import tangents_materialized
 from .._results import Status
 from .._tissue import as_map, components
@@ -143,8 +144,8 @@ class FixedStep(AbstractSolver):
     Args:
         steps: steps per segment.
         method: the fixed-step method (`RK4()`).
-        stacked: carry the state as one array and take the model's `propagation_rate`,
-            laid out for a few states at a time (as `propagate` does), not component by
+        stacked: carry the state as one array and trace the model's rate in the layout
+            for a few states at a time (`_layout.py`) (as `propagate` does), not component by
             component (the default, the fast layout for thousands). For the command's
             optimizer, 16 starts, the 3D aim's program is a third smaller, compiles about
             1 s faster and runs as fast; at 64 starts the solve runs 1.4-1.6x slower
@@ -257,7 +258,8 @@ def fixed_step(
         if isinstance(y, _Components):
             k, det = _rate_by_parts(needle, tissue, control, y.parts, s)
             return _Components(k), det
-        return needle.propagation_rate(psi, control, y, s)
+        with laid_out("few"):  # a handful of states a step (`_layout.py`)
+            return needle.rate(psi, control, y, s)
 
     def advance(y, s, status, i):
         # `y`: a tuple of components (the batch rollouts) or one array (`propagate`, whose

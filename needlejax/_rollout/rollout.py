@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, finite
+from .._layout import barrier
 from .._memory_maps import check_memory_maps
 from .._needle.base import AbstractNeedle
 from .._results import Endpoint, Status, TipPath
@@ -276,7 +277,7 @@ def propagate(
     """One segment of the motion model from canonical `q` at time `t`: OMPL's state
     propagator, built from the rollout as `ODESolver::getStatePropagator` is from an ODE.
     It equals `simulate_path` with `FixedStep(steps, method)` on this one segment, to rounding:
-    it evaluates the model's `propagation_rate`, laid out for a few states at a time.
+    it traces the model's rate in the layout for a few states at a time (`_layout.py`).
 
     Args:
         psi: the tissue map.
@@ -340,5 +341,5 @@ def propagate(
     for k in range(n - 2, -1, -1):
         canonical = jnp.where(which == k, columns[k][:, None], canonical)
     points = jax.tree.map(lambda c: jnp.full(steps + 1, c), control)
-    position = jax.lax.optimization_barrier(jax.vmap(needle.position)(canonical))
+    position = barrier(jax.vmap(needle.position)(canonical))
     return TipPath(times, canonical, position, points, valid, status)
