@@ -8,6 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._errors import finite, positive_integer
+from .._layout import laid_out
 from .._lazy import lazy
 from .._results import Status
 from .base import AbstractSolver, check_mode, determinant_margin
@@ -78,7 +79,13 @@ class Adaptive(AbstractSolver):
         fractions = jnp.arange(1, self.saves + 1, dtype=q.dtype) / self.saves
         # The last save is t_end itself, bit for bit: diffrax checks ts ≤ t1.
         ts = jnp.clip(t + duration * fractions, t, t_end).at[-1].set(t_end)
-        term = diffrax.ODETerm(lambda s, y, args: needle.rate(psi, args, y, s)[0])
+        def vector_field(s, y, args):
+            # One state a step: the layout for few states (`_layout.py`), which compiled a 3D
+            # solve ~20 % faster and ran it 1.3-1.5x faster than the batch layout.
+            with laid_out("few"):
+                return needle.rate(psi, args, y, s)[0]
+
+        term = diffrax.ODETerm(vector_field)
         margin = determinant_margin(needle, psi, min_determinant)
         sol = diffrax.diffeqsolve(
             term, diffrax.Tsit5(), t, t_end, None, q, args=control,
