@@ -79,6 +79,7 @@ class Adaptive(AbstractSolver):
         fractions = jnp.arange(1, self.saves + 1, dtype=q.dtype) / self.saves
         # The last save is t_end itself, bit for bit: diffrax checks ts ≤ t1.
         ts = jnp.clip(t + duration * fractions, t, t_end).at[-1].set(t_end)
+
         def vector_field(s, y, args):
             # One state a step: the layout for few states (`_layout.py`), which compiled a 3D
             # solve ~20 % faster and ran it 1.3-1.5x faster than the batch layout.
