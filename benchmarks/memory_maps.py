@@ -33,7 +33,8 @@ _compiled.CLEAR_AT = clear_at
 def bump(x, k):
     return x * 2.0 + k
 
-rows, warned, start = [], None, time.perf_counter()
+# Each row is printed as it comes (a process that dies at the limit keeps what it printed).
+warned, start = None, time.perf_counter()
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always", MemoryMapsWarning)
     for i in range(1, count + 1):
@@ -46,9 +47,9 @@ with warnings.catch_warnings(record=True) as caught:
             check_memory_maps()
         if warned is None and caught:
             warned = i
+            print(json.dumps({"warned": i}), flush=True)
         if i % max(count // 10, 1) == 0:
-            rows.append((i, memory_maps(), time.perf_counter() - start))
-print(json.dumps({"rows": rows, "warned": warned}))
+            print(json.dumps({"row": (i, memory_maps(), time.perf_counter() - start)}), flush=True)
 """
 
 
@@ -56,9 +57,14 @@ def run(count: int, mode: str, clear_at: int) -> dict:
     result = subprocess.run(
         [sys.executable, "-c", CHILD, str(count), mode, str(clear_at)], capture_output=True, text=True, timeout=7200
     )
-    if result.returncode != 0:
-        return {"rows": [], "warned": None, "error": result.stderr.strip().splitlines()[-1:]}
-    return json.loads(result.stdout)
+    lines = [json.loads(line) for line in result.stdout.splitlines() if line.startswith("{")]
+    outcome = {
+        "rows": [line["row"] for line in lines if "row" in line],
+        "warned": next((line["warned"] for line in lines if "warned" in line), None),
+    }
+    if result.returncode != 0:  # killed at the limit (or before): the rows it printed stay
+        outcome["error"] = (result.stderr.strip().splitlines() or [f"exit status {result.returncode}"])[-1:]
+    return outcome
 
 
 def main() -> None:

@@ -7,6 +7,7 @@ their modes, the penalties an `Objective` adds up, the multistart result, and th
     value, gradient = optimize.value_and_gradient(loss, z, mode="forward")
 """
 
+from ._optimize import OPTIMIZE_SOLVER as OPTIMIZE_SOLVER
 from ._optimize import Descent as Descent
 from ._optimize import Optimized as Optimized
 from ._optimize import descend as descend
@@ -26,6 +27,7 @@ from ._planned_insertion import check_insertions as check_insertions
 from ._planned_insertion import plan_insertions as plan_insertions
 
 __all__ = [
+    "OPTIMIZE_SOLVER",
     "Candidates",
     "Descent",
     "Optimized",

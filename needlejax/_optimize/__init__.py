@@ -33,6 +33,7 @@ from .multistart import Optimized as Optimized
 from .multistart import aim as aim
 from .multistart import descend_insertion as descend_insertion
 from .multistart import optimize_insertion as optimize_insertion
+from .objective import OPTIMIZE_SOLVER as OPTIMIZE_SOLVER
 from .objective import UNBOUNDED as UNBOUNDED
 from .objective import Objective as Objective
 from .objective import insertion_loss as insertion_loss

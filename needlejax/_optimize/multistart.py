@@ -17,12 +17,12 @@ from .._errors import InputError, as_numbers, finite, fits_in_memory, positive_i
 from .._lazy import lazy
 from .._needle.base import AbstractNeedle
 from .._results import TipPath
-from .._rollout import AbstractSolver, FixedStep, simulate_path
+from .._rollout import AbstractSolver, simulate_path
 from .descent import GRADIENT_OPTIMIZERS, Descent, descend, named_optimizer
 from .freedom import Freedom, Insertion
 from .gradients import resolve_mode
 from .least_squares import LEAST_SQUARES, STARTS_AXIS, least_squares
-from .objective import Objective
+from .objective import OPTIMIZE_SOLVER, Objective
 
 optax, optx = lazy("optax"), lazy("optimistix")  # used as an optimizer is made or traced
 
@@ -115,7 +115,7 @@ def optimize_insertion(
     steps: int = 200,
     optimizer: "str | optax.GradientTransformation | optx.AbstractGaussNewton | None" = None,
     learning_rate: float | None = None,
-    solver: AbstractSolver = FixedStep(64),
+    solver: AbstractSolver = OPTIMIZE_SOLVER,
     mode: str = "auto",
     until: str = "all",
 ) -> Optimized:
@@ -143,7 +143,8 @@ def optimize_insertion(
             `"levenberg_marquardt"` for an objective with residuals, else `"adam"`.
         learning_rate: a named gradient optimizer's step size (default 0.01; `lbfgs`: its
             line search); a number, so a new value reuses the compiled code.
-        solver: the rollout's solver (the fast path by default); an `Adaptive` solver is
+        solver: the rollout's solver (default `OPTIMIZE_SOLVER`: the fast path, RK4's stages in
+            a loop); an `Adaptive` solver is
             given the adjoint the mode needs (`Adaptive.for_mode`).
         mode: the derivatives' mode (`value_and_gradient`; a least-squares solver's
             Jacobian: `"auto"` is forward mode).
@@ -193,7 +194,7 @@ def descend_insertion(
     steps: int,
     optimizer: Any,
     learning_rate: Any = None,
-    solver: AbstractSolver = FixedStep(64),
+    solver: AbstractSolver = OPTIMIZE_SOLVER,
     mode: str = "auto",
     stop_with: str | None = None,
 ) -> Descent:
@@ -211,7 +212,7 @@ def descend_insertion(
         optimizer: a name in `OPTIMIZERS`, an optax transformation or an optimistix
             Gauss–Newton-type solver.
         learning_rate: a named gradient optimizer's step size, or `None`.
-        solver: the rollout's solver.
+        solver: the rollout's solver (default `OPTIMIZE_SOLVER`).
         mode: the derivatives' mode; `"auto"` is forward mode for least squares.
         stop_with: for least squares, `least_squares`' `stop_with` (a vmap axis name).
 

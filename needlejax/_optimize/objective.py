@@ -14,7 +14,7 @@ from .._geometry import FAR, AbstractWorkspace, Polygons, SpatialObstacles
 from .._needle.base import AbstractNeedle
 from .._outcomes import bounds_penalty, bounds_residuals, clearance_penalty, clearance_residuals, final_distance_squared
 from .._results import TipPath
-from .._rollout import AbstractSolver, FixedStep, simulate_path
+from .._rollout import RK4, AbstractSolver, FixedStep, simulate_path
 from .freedom import Insertion
 
 UNBOUNDED = (-FAR, -FAR, FAR, FAR)
@@ -103,13 +103,20 @@ class Objective(eqx.Module):
         return jnp.concatenate(parts)
 
 
+OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
+"""The rollout an optimizer differentiates by default: RK4, 64 steps a segment (the fast
+path), its stages in a loop over one rate. An optimization compiles its solve as often as
+it runs it: the loop halves the program (a 3D aim's, 16 starts: 17,625 -> 9,454 HLO
+instructions, its first call 19.8 -> 9.9 s) and runs as fast (`benchmarks/first_call.py`)."""
+
+
 def insertion_loss(
     psi: TissueMap,
     needle: AbstractNeedle,
     insertion: Insertion,
     objective: Callable[[TipPath], Scalar],
     *,
-    solver: AbstractSolver = FixedStep(64),
+    solver: AbstractSolver = OPTIMIZE_SOLVER,
 ) -> Scalar:
     """The objective of one insertion's rolled-out path.
 
@@ -118,7 +125,7 @@ def insertion_loss(
         needle: the motion model and its parameters.
         insertion: the `Insertion`.
         objective: `objective(path) -> loss`, e.g. an `Objective`.
-        solver: the rollout's solver.
+        solver: the rollout's solver (default `OPTIMIZE_SOLVER`).
 
     Returns:
         The loss.

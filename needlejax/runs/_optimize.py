@@ -30,6 +30,7 @@ from .._needle._controls import duty_of
 from .._needle.planar import Controls
 from .._optimize import (
     LEAST_SQUARES,
+    OPTIMIZE_SOLVER,
     UNBOUNDED,
     Freedom,
     Insertion,
@@ -41,15 +42,12 @@ from .._planning import Plan, PlannerConfig, PlanningProblem
 from .._planning.replay import edge_paths
 from .._results import Status, TipPath
 from .._robust_entry import robust_insertion
-from .._rollout import RK4, FixedStep, simulate_path
+from .._rollout import FixedStep, simulate_path
 from ..scenario import IgnoredKeyWarning, Scenario, ignored_optimize_keys
 from ._compiled import CompiledCalls, compiled_aside
 from ._io import compiled, floats, frame, ready, save_result
 from ._plan import final_real
 
-OPTIMIZE_SOLVER = FixedStep(64, RK4(loop=True))
-"""The rollout the optimizer differentiates: RK4, 64 steps a segment (the fast path), its
-stages in a loop: the command compiles its solve more often than the solve runs."""
 STACKED_STARTS = 16
 """Up to this many starts the optimizer carries each state stacked (`FixedStep(stacked=True)`).
 For 16 starts of the 3D aim, its program is a third smaller: it compiles about 1 s faster,
