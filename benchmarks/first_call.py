@@ -170,8 +170,8 @@ def child_code(row: tuple) -> str:
 def run_child(code: str, dump: str | None = None, cache: str | None = None) -> tuple[float, float]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     env["JAX_PLATFORMS"] = "cpu"
-    if cache is not None:
-        env["FIRST_CALL_CACHE"] = cache
+    if cache is not None:  # as notebook 01 opts in: equinox's checks as NaNs, which JAX can cache
+        env["FIRST_CALL_CACHE"], env["EQX_ON_ERROR"] = cache, "nan"
     if dump is not None:
         env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_dump_to={dump}".strip()
         env["FIRST_CALL_DUMP"] = dump
