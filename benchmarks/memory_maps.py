@@ -1,9 +1,10 @@
 """A long session's memory maps: compile many different executables in one process and count
 the maps (`/proc/self/maps`) as they go, twice, each in a fresh process:
 
-- as a library user would, every executable kept alive by JAX's caches: the count climbs
-  about three maps an executable towards Linux's 65,530 (`needlejax/_memory_maps.py` warns
-  once past 40,000);
+- as a library user would, every executable kept alive by JAX's caches (a new function each
+  time, all kept, as a long notebook keeps what its cells define): the count climbs about
+  three maps an executable towards Linux's 65,530 (`needlejax/_memory_maps.py` warns once
+  past 40,000);
 - through the command's `runs.compiled`, which keeps at most `KEPT` executables and clears
   JAX's caches past `CLEAR_AT` maps: the count stays bounded, and the table shows what the
   bound costs per compilation.
@@ -29,16 +30,26 @@ from needlejax.runs import _compiled
 count, bounded, clear_at = int(sys.argv[1]), sys.argv[2] == "bounded", int(sys.argv[3])
 _compiled.CLEAR_AT = clear_at
 
-@eqx.filter_jit
-def bump(x, k):
-    return x * 2.0 + k
+def new_function():
+    # A new function each time, kept, as a long notebook keeps what its cells define: JAX
+    # bounds the executables it keeps per function (one function over 30,000 shapes levels
+    # off near 25,000 maps), not over a session's functions.
+    @eqx.filter_jit
+    def bump(x, k):
+        return x * 2.0 + k
+
+    return bump
+
+functions = []
 
 # Each row is printed as it comes (a process that dies at the limit keeps what it printed).
 warned, start = None, time.perf_counter()
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always", MemoryMapsWarning)
     for i in range(1, count + 1):
-        x = np.ones(i, np.float32)  # a new shape: a new executable (NumPy's: no JAX program)
+        x = np.ones(i, np.float32)  # a new shape too (NumPy's: no JAX program)
+        bump = new_function()
+        functions.append(bump)
         if bounded:
             executable, _ = _compiled.compiled(bump, x, 1.0)
             executable(x, 1.0)
