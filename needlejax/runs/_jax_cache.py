@@ -25,6 +25,8 @@ import warnings
 import zlib
 from pathlib import Path
 
+from ._files import write_atomically
+
 _JOURNALS = ".needlejax-runs"  # a subfolder: journals come and go without touching the folder's time
 _JOURNAL = "run-"
 VERIFIED = "needlejax-verified.json"
@@ -77,9 +79,7 @@ def _verify(directory: Path) -> list[str]:
                 removed.append(path.name)
         except OSError:  # gone meanwhile (another process's eviction)
             continue
-    partial = directory / f"{VERIFIED}.{os.getpid()}.partial"
-    partial.write_text(json.dumps(verified))
-    os.replace(partial, directory / VERIFIED)
+    write_atomically(directory / VERIFIED, lambda path: path.write_text(json.dumps(verified)))
     with open(stamp, "a+") as file:  # in place: the folder's time stays what was checked
         file.seek(0)
         file.truncate()
