@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._custom_types import ScalarLike, State, TissueMap
@@ -221,11 +222,14 @@ def wilson_interval(successes: ScalarLike, samples: ScalarLike, z: float = WILSO
         z: the normal quantile of the interval's level.
 
     Returns:
-        `(lo, hi)`, both in [0, 1].
+        `(lo, hi)`, both in [0, 1]: JAX arrays for traced counts, NumPy's for known ones
+        (each jnp operation on a known value would compile a program of its own on its
+        first call, some 40 ms each).
     """
-    n = jnp.asarray(samples, float)
-    p = jnp.asarray(successes, float) / n
+    xp = jnp if any(isinstance(v, jax.core.Tracer) for v in (successes, samples)) else np
+    n = xp.asarray(samples, float)
+    p = xp.asarray(successes, float) / n
     scale = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / scale
-    half = z * jnp.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / scale
-    return jnp.maximum(centre - half, 0.0), jnp.minimum(centre + half, 1.0)
+    half = z * xp.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / scale
+    return xp.maximum(centre - half, 0.0), xp.minimum(centre + half, 1.0)

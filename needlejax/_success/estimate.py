@@ -429,8 +429,12 @@ def _problem(
         jnp.asarray(min_determinant, dtype),
         jax.tree.map(jnp.asarray, polyline_schedule(needle, controls) if schedule is None else schedule),
     )  # fmt: skip
-    draws = sample_draws(problem.key, 0, dimension=workspace.dimension, **_sampling(problem))
-    perturb(noise, draws, psi, needle, controls, entry, entry_time)
+
+    def sample():  # traced, not run: what `perturb` refuses it refuses while tracing
+        draws = sample_draws(problem.key, 0, dimension=workspace.dimension, **_sampling(problem))
+        perturb(noise, draws, psi, needle, controls, entry, entry_time)
+
+    jax.eval_shape(sample)  # (run eagerly, each of its ~40 operations compiled apart: ~2 s)
     return problem
 
 

@@ -360,7 +360,9 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     history = np.asarray(starts.history[best])[:iterations]
     robust, robust_compile = None, 0.0
     if settings["objective"] == "robust":
-        robust, check, robust_compile = _robust(scenario, settings, psi, needle, insertion, freedom, space, phase)
+        robust, check, robust_compile = _robust(
+            scenario, settings, psi, needle, insertion, freedom, space, phase, verified
+        )
         insertion, history = robust.insertion, np.asarray(robust.history)
     seconds = _with_robust((compile_seconds, time.perf_counter() - start), robust_compile)
     result = _result(
@@ -375,10 +377,12 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     return OptimizeRun(scenario, insertion, history, freedom, objective, space, result)
 
 
-def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
+def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase, verified=None):
     """`objective = "robust"`: from the nominal optimum, the most probable insertion near it
-    (`robust_insertion`, whose `insertion` it is), its accurate re-simulation (`check_plan`), and
-    the seconds its compilations took."""
+    (`robust_insertion`, whose `insertion` it is), its accurate re-simulation (`check_plan`),
+    and the seconds its compilations took. `verified`, aim's executable of `check_insertions`
+    for its starts, re-simulates it as one of them: one for a single insertion would compile
+    again (1-2 s)."""
     phase("robust")
     uncertainty = scenario.uncertainty_settings()
     # Goal "end" whatever [planner] says: the insertion optimize returns is pushed to its end,
@@ -393,7 +397,13 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase):
         psi, needle, nominal, freedom, space, scenario.noise(), goal="end", fresh_samples=uncertainty["samples"],
         seed=uncertainty["seed"], temperature=uncertainty["temperature"], call=calls, **given,
     )  # fmt: skip
-    check = _take(check_insertions(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space), 0)
+    if verified is None:
+        check = check_insertions(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space)
+    else:
+        starts = settings["starts"]
+        batch = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (starts, *np.shape(leaf))), robust.insertion)
+        check = jax.device_get(verified(psi, needle, batch, space))
+    check = _take(check, 0)
     return robust, check, calls.compile_seconds
 
 
