@@ -38,6 +38,7 @@ def test_the_test_targets_have_one_answer_well_inside_the_range():
         assert not ANGLES[0] <= major <= ANGLES[1], target
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("optimizer", [None, "gauss_newton"])
 def test_closed_form_aims_in_2d_are_hit_to_a_micrometre_on_the_defaults(optimizer):
     needle = nj.Needle(CURVATURE, 1.0)
@@ -59,6 +60,7 @@ def test_closed_form_aims_in_2d_are_hit_to_a_micrometre_on_the_defaults(optimize
         assert float(jnp.linalg.norm(end.canonical[:2] - jnp.asarray(target))) < 1e-6, target
 
 
+@pytest.mark.slow
 def test_levenberg_marquardt_s_damping_falls_faster_than_optimistix_s_default():
     # The named solver lowers its damping after any step that achieves half the predicted
     # reduction (optimistix's own: 99 %), and reaches each target in fewer iterations.
@@ -94,6 +96,7 @@ def test_least_squares_reports_its_iterations_and_stops_at_convergence():
     np.testing.assert_allclose(reverse.history, result.history, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_until_first_ends_every_start_with_the_first_on_the_target():
     needle = nj.Needle(CURVATURE, 1.0)
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
@@ -190,6 +193,7 @@ def test_3d_residual_jacobians_agree_in_forward_and_reverse_mode_and_with_differ
         np.testing.assert_allclose(forward[:, i], central, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_3d_free_values_stay_in_their_ranges_and_come_back():
     _, needle, base, freedom = breathing_aim()
     z = freedom.draw(jax.random.key(0), base, 64)
@@ -258,6 +262,7 @@ def test_optimizer_names_and_their_settings_are_checked():
         nj.optimize_insertion(*args, objective, freedom, optimizer="adam", until="first")
 
 
+@pytest.mark.slow
 def test_an_objective_s_residuals_square_to_its_loss():
     space = nj.workspace([0, 0, 16, 5], [[[6.0, 3.0], [9.0, 3.0], [9.0, 6.0], [6.0, 6.0]]], [[13, 3], [15, 3], [15, 5]])
     bounds = jnp.array([-1.0, -1.0, 12.0, 5.0])  # the path leaves these

@@ -22,6 +22,7 @@ def traces(function):
     return eqx.debug.get_num_traces(function)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "public, compiled",
     [
@@ -101,6 +102,7 @@ def planner_traces():
     return {name: traces(getattr(rrt, name)) for name in PLANNER_PIECES}
 
 
+@pytest.mark.slow
 def test_the_command_plans_a_shipped_scenario_at_one_capacity():
     """Every node of the budget fits one array: one executable, and a second run of the same
     shapes with another seed compiles nothing."""

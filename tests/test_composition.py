@@ -36,6 +36,7 @@ def test_jit_of_vmap_of_simulate_endpoint_is_each_call():
         np.testing.assert_allclose(batched[i], one, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_jit_of_vmap_of_the_per_sample_judge_is_p_success():
     estimate = nj.p_success(PSI, NEEDLE, CONTROLS, ENTRY, 0.0, SPACE, NOISE, samples=300, seed=4)
     assert 0 < estimate.p_success < 1  # a mixed case: the outcomes can disagree
@@ -45,6 +46,7 @@ def test_jit_of_vmap_of_the_per_sample_judge_is_p_success():
     np.testing.assert_allclose(np.asarray(distance), estimate.final_distance, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_jit_of_vmap_of_plan_runs_at_a_fixed_capacity():
     """Under the user's `jit` the tree cannot grow: a capacity too small for the budget ends
     the plan with `Stop.capacity`, as the docs say; one large enough plans what a Python
@@ -66,6 +68,7 @@ def test_jit_of_vmap_of_plan_runs_at_a_fixed_capacity():
     assert int(stopped.tree.stop) == nj.Stop.capacity
 
 
+@pytest.mark.slow
 def test_a_library_call_leaves_the_process_alone():
     before = (threading.active_count(), signal.getsignal(signal.SIGINT), gc.isenabled())
     estimate = nj.p_success(PSI, NEEDLE, CONTROLS, ENTRY, 0.0, SPACE, NOISE, samples=64)

@@ -37,26 +37,9 @@ def imported(folder: str) -> set[str]:
                 names.add(node.module.split(".")[0])
             elif _lazily_imported(node):  # needlejax._lazy.lazy("diffrax"): imported where used
                 names.add(node.args[0].value.split(".")[0])
-    return (
-        names
-        - set(sys.stdlib_module_names)
-        - {
-            "needlejax",
-            "maps",
-            "thesis",
-            "baselines",
-            "command",
-            "planners",
-            "spatial_planners",
-            "plan",
-            "spatial_plan",
-            "duty",
-            "robust",
-            "scaling",
-            "test_success",
-            "rollout",
-        }
-    )  # ours
+    # ours: the package, and the tests' and benchmarks' own modules (imported by their names)
+    local = {"needlejax"} | {path.stem for where in ("tests", "benchmarks") for path in (ROOT / where).glob("*.py")}
+    return names - set(sys.stdlib_module_names) - local
 
 
 def _lazily_imported(node: ast.AST) -> bool:

@@ -182,6 +182,7 @@ def test_the_planner_refuses_a_3d_needle_in_a_planar_workspace():
         planning.samples(problem, 16)
 
 
+@pytest.mark.slow
 def test_the_sampler_draws_in_the_workspace_dimension():
     problem = nj.PlanningProblem(tissue=nj.Identity(), needle=nj.Needle(0.05, 1.0), entry=jnp.zeros(3), workspace=SPACE)
     points = np.asarray(planning.samples(problem, 40))

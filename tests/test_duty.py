@@ -61,6 +61,7 @@ def _central(f, x, h=1e-5):
     return (f(x + h) - f(x - h)) / (2 * h)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dimension", [2, pytest.param(3, marks=pytest.mark.slow)])  # 3D: 10 s of compiling
 def test_the_gradient_with_respect_to_a_duty_matches_central_differences(dimension):
     """Two segments in moving tissue, the second's duty varied: reverse and forward mode

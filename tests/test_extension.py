@@ -138,6 +138,7 @@ def test_a_new_workspace_kind_judges_sampled_needles_between_its_polygons(disk_p
     assert 0.1 < disks.mean() < 1.0  # the noise moves some needles out of the target, or into the disk
 
 
+@pytest.mark.slow
 def test_a_new_workspace_kind_gives_clearance_gradients():
     needle = nj.Needle(0.0468, 1.0)
     controls = nj.controls([(1, 10.0), (-1, 18.0)])
@@ -170,6 +171,7 @@ def test_a_new_workspace_kind_is_drawn_from_its_signed_distance(disk_plan, tmp_p
     assert (tmp_path / "tree.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_3d_workspace_kind_is_drawn_from_its_signed_distance(tmp_path):
     class BallWorkspace(nj.AbstractWorkspace):
         bounds: jax.Array
@@ -243,6 +245,7 @@ class Midpoint(nj.AbstractSolver):
         return q, t, status.astype(jnp.int32), saved if save else None
 
 
+@pytest.mark.slow
 def test_a_new_solver_rolls_out_to_second_order():
     """On an arc in still tissue (radius 1/κ about a known centre) the error falls four times
     as the steps double: a second-order method, run by the library's rollouts."""
@@ -332,6 +335,7 @@ STILL = nj.Identity()
 SPACE = nj.workspace(BOUNDS, [[[6.0, 14.0], [20.0, 14.0], [20.0, 20.0], [6.0, 20.0]]], nj.rectangle([20, 32], [2, 2]))
 
 
+@pytest.mark.slow
 def test_a_new_needle_simulates_as_the_thesis_needle_in_still_tissue():
     unicycle, thesis = Unicycle(0.0468, 1.0), nj.Needle(0.0468, 1.0)
     real = nj.simulate(STILL, unicycle, Turn(jnp.array([1.0, -1.0]), jnp.array([12.0, 28.0])), ENTRY)

@@ -85,6 +85,7 @@ def test_rollout_figures_show_the_rollout(trajectory):
     plt.close("all")
 
 
+@pytest.mark.slow
 def test_the_3d_tip_trace_draws_the_workspace_where_the_tissue_has_moved_it():
     space = nj.spatial_workspace(
         [-10.0, -6.0, -6.0, 8.0, 6.0, 8.0], [{"center": [0.0, 3.0, 4.0], "radius": 1.0}],
@@ -144,6 +145,7 @@ def test_3d_figures_show_the_3d_rollout(tmp_path):
         assert np.any(np.asarray(gif.convert("RGB")) != first)  # the tissue and needle move
 
 
+@pytest.mark.slow
 def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
     path = nj.planning.plan_path(planned.plan, planned.problem, config=planned.config)
     reach = float(planned.plan.reach_time)
@@ -169,6 +171,7 @@ def test_snapshots_fill_their_panels_and_move_with_the_tissue(planned):
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_tree_and_optimizer_figures(planned):
     fig = plotting.tree_figure(planned.plan, planned.problem, planned.edges())
     ax = fig.axes[0]
@@ -205,6 +208,7 @@ def _frames(path):
         return np.stack(frames)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dimension", [2, 3])
 def test_an_animation_drawn_once_shows_the_frames_of_a_full_draw(trajectory, dimension, tmp_path):
     """`write_gif` draws the still parts once when `update` returns what it moves: each frame

@@ -62,6 +62,7 @@ def test_inside_and_signed_distance_match_shapely():
     np.testing.assert_allclose(signed, expected_signed, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_smooth_signed_distance_is_a_smooth_lower_bound():
     packed = g.polygons([g.rectangle([0, 0], [2, 1]), [[3, 3], [4, 3], [3.5, 4]]], count=2)
     points = jnp.asarray(np.random.default_rng(0).uniform(-5, 5, (500, 2)))
@@ -78,6 +79,7 @@ def test_smooth_signed_distance_is_a_smooth_lower_bound():
     assert np.all(np.isfinite(np.asarray(grads)))
 
 
+@pytest.mark.slow
 def test_bounds_are_closed_and_padding_is_inert():
     bounds = jnp.array([0.0, -10.0, 40.0, 40.0])
     assert bool(g.in_bounds(jnp.array([0.0, 0.0]), bounds)) and not bool(g.in_bounds(jnp.array([-1e-9, 0.0]), bounds))

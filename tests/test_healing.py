@@ -37,6 +37,7 @@ DAMAGES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", DAMAGES)
 def test_a_damaged_executable_is_said_deleted_and_compiled_again(damage, tmp_path, monkeypatch, capsys):
     args = _arguments()

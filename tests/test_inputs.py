@@ -167,6 +167,7 @@ def test_the_command_refuses_what_the_api_refuses(path, change, key):
     assert result.returncode == 2 and key in output["error"] and "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_setting_segment_times_replaces_segment_time():
     """`--set planner.segment_times=[...]` on a file that sets `segment_time`."""
     path = ROOT / "scenarios" / "plan_single_obstacle.toml"

@@ -20,6 +20,7 @@ def random_states(n=400, seed=0):
     return jnp.asarray(q), jnp.asarray(rng.uniform(0, 8, n)), jnp.asarray(rng.choice([-1.0, 1.0], n))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(ALL))
 def test_relative_speed_is_v(name):
     """Invariant 1: |J ṗ_c| = v at every state."""
@@ -29,6 +30,7 @@ def test_relative_speed_is_v(name):
     np.testing.assert_allclose(speed, NEEDLE.speed, rtol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(ALL))
 def test_relative_turn_rate_is_kappa_v(name):
     """Invariant 2: θ̇_r − g·(∂J/∂t w_c) = κ v s, with θ̇_r the true derivative of ψ̄."""
@@ -86,6 +88,7 @@ def numpy_rate(q, t, kappa, v, bevel):
     return np.array([p_dot[0], p_dot[1], (kappa * v * bevel - k12) / k3])
 
 
+@pytest.mark.slow
 def test_canonical_rate_matches_numpy():
     psi = breathing_bulge()
     q, t, s = random_states(n=200, seed=4)

@@ -31,6 +31,7 @@ def test_materialized_values_are_computed_once():
     assert once == 1
 
 
+@pytest.mark.slow
 def test_materialized_is_the_identity_in_value_and_derivatives():
     def f(m):
         return lambda x: sum(jnp.sum(v) for v in _readers(x, m))
@@ -52,6 +53,7 @@ def _through_split(m):
     return f
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("x", [jnp.array([0.4, 1.3]), jnp.array([-1.1, 0.2])])
 def test_tangents_materialized_is_the_identity_in_every_mode(x):
     plain, marked = _through_split(lambda s: s), _through_split(tangents_materialized)

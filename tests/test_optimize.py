@@ -81,6 +81,7 @@ def test_every_penalty_is_active_at_the_test_point(derivatives):
     assert value[2] > 0 and value[3] > 0  # inside the obstacle's margin, outside the bounds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", list(PARAMETERS))
 def test_gradients_match_central_differences(derivatives, key):
     _, reverse, tangent, central = derivatives
@@ -155,6 +156,7 @@ def test_lbfgs_finds_the_known_optimum(target):
     assert bool(jnp.all(result.finite))
 
 
+@pytest.mark.slow
 def test_ranges_are_kept_without_clipping():
     freedom = nj.Freedom(entry_angle=True, entry_time=True, durations=True, angle_range=(-0.5, 0.25), time_range=(2, 3))
     base = nj.Insertion(jnp.zeros(3), jnp.asarray(2.5), nj.controls([(1, 4.0), (0, 2.0), (-1, 3.0)]))

@@ -25,6 +25,7 @@ def _setup():
     return problem, config, objective
 
 
+@pytest.mark.slow
 def test_the_accepted_insertion_verifies_and_is_no_farther_than_its_plan():
     problem, config, objective = _setup()
     draw = nj.Freedom(entry_angle=True, angle_range=(0.8, 1.3))
@@ -55,6 +56,7 @@ def test_the_accepted_insertion_verifies_and_is_no_farther_than_its_plan():
     np.testing.assert_array_equal(found.plans.tree.parent[0, :count], alone.tree.parent[:count])
 
 
+@pytest.mark.slow
 def test_with_no_candidate_verified_nothing_is_accepted():
     problem, config, objective = _setup()
     # A target the budget cannot reach: every tree stops short; the closest is reported.

@@ -57,6 +57,7 @@ def test_replayed_edges_end_at_the_tree_nodes(mode):
                 assert np.min(np.abs(points - np.asarray(tree.canonical)[node]).max(axis=1)) < 1e-12
 
 
+@pytest.mark.slow
 def test_a_truncating_goal_cuts_segments_at_their_hits():
     """With goal "along" and several segment times some goal nodes are made before their
     segment's end, at a step end of it; the others from the path's last point."""
@@ -99,6 +100,7 @@ def near_centre(path, problem):
     return jnp.any(close), jnp.where(jnp.any(close), jnp.argmax(close), last).astype(jnp.int32)
 
 
+@pytest.mark.slow
 def test_a_custom_propagator_and_goal_test_with_several_segment_times():
     CALLS.clear()
     problem = from_random(3, goal="along", segment_times=[2.0, 4.0, 8.0])
@@ -125,6 +127,7 @@ def recording_propagate(psi, needle, control, q, t, *, steps, count):
     return nj.propagate(psi, needle, control, q, t, steps=steps, count=count)
 
 
+@pytest.mark.slow
 def test_one_segment_time_passes_count_as_the_step_count():
     CALLS.clear()
     problem = from_random(4)
@@ -146,6 +149,7 @@ def test_a_goal_test_that_does_not_say_whether_it_cuts_is_refused():
     assert nj.planning.goal_along.truncates is True and nj.planning.goal_at_end.truncates is False
 
 
+@pytest.mark.slow
 def test_the_planner_reads_the_goal_tests_attribute_not_its_identity():
     """The built-in "along" test copied outside the package: marked as cutting, it grows the
     built-in's tree; marked as keeping the whole segment, another tree."""
@@ -189,6 +193,7 @@ class SlowTurner(nj.Needle):
         return jnp.asarray(0.75)
 
 
+@pytest.mark.slow
 def test_the_planner_takes_the_pause_from_the_needle():
     problem = from_random(6)
     planning_problem = problem.problem(needle=SlowTurner(0.0468, 1.0))

@@ -110,6 +110,7 @@ def _static_rollout(psi, angle):
     return nj.simulate(psi, NEEDLE, ctrl, jnp.stack([0.0, 0.0, angle]), solver=nj.FixedStep(32))
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow], phases=PHASES)
 @given(psi=diffeomorphisms(static=True), angle=st.floats(-np.pi, np.pi))
 def test_any_static_diffeomorphism_gives_a_real_circle_of_curvature_kappa(psi, angle):
@@ -173,6 +174,7 @@ def test_feasibility_on_random_polygons_agrees_with_shapely(outlines, seed, clea
 # --- plans on random workspaces ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow], phases=PHASES)
 @given(seed=st.integers(1_000, 10**6))
 def test_plans_on_random_workspaces_re_simulate_as_feasible(seed):

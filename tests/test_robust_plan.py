@@ -72,6 +72,7 @@ def test_without_noise_every_candidate_succeeds_and_the_earliest_is_kept(grazing
     assert choice.plan.segments() == planned.segments()
 
 
+@pytest.mark.slow
 def test_robust_plan_refuses_what_it_cannot_choose_from():
     case = scenario.load(ROOT / "scenarios" / "plan_two_obstacles_blocked.toml")
     problem = case.planning_problem()

@@ -28,6 +28,7 @@ def thesis_identity():
     return nj.simulate(nj.Identity(), THESIS, nj.controls([(1, 30.0)]), jnp.zeros(3))
 
 
+@pytest.mark.slow
 def test_identity_path_is_circle_of_radius_one_over_kappa():
     trajectory = thesis_identity()
     assert trajectory.status == nj.Status.ok
@@ -36,6 +37,7 @@ def test_identity_path_is_circle_of_radius_one_over_kappa():
     np.testing.assert_allclose(trajectory.canonical, trajectory.real, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sx", [2.0, 0.5])
 def test_scaled_tissue_gives_identity_real_path(sx):
     """Invariant 3: from (0, 0, 0), a ×2 or ×0.5 scaling in x gives the identity's real path."""
@@ -44,6 +46,7 @@ def test_scaled_tissue_gives_identity_real_path(sx):
     assert not np.allclose(trajectory.canonical[:, 0], trajectory.real[:, 0])  # the canonical path is squashed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(STATIC))
 @pytest.mark.parametrize("entry", [(0.0, 0.0, 0.3), (5.0, -7.0, 2.0)])
 def test_static_map_real_path_is_circle(name, entry):
@@ -55,6 +58,7 @@ def test_static_map_real_path_is_circle(name, entry):
     np.testing.assert_allclose(trajectory.real_curvature, -KAPPA, rtol=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["linear_stretch", "periodic_stretch"])
 def test_rigid_needle_in_linear_map_has_straight_body(name):
     """Invariant 5: κ = 0 and a linear map: θ_c constant, the body in real space straight —
@@ -71,6 +75,7 @@ def test_rigid_needle_in_linear_map_has_straight_body(name):
     assert np.max(np.abs(trajectory.real_curvature)) > 1e-3
 
 
+@pytest.mark.slow
 def test_insertion_length():
     """L(t) = v t in a static tissue; for κ = 0 in a periodic stretch the body is the segment
     from the entry to the tip, so L(t) = |psi(p_tip(t), t)|."""
@@ -83,6 +88,7 @@ def test_insertion_length():
     assert np.ptp(compensation) > 1.0  # the driver pushes and pulls as the tissue breathes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(MOVING))
 def test_body_curvature_at_tip_is_needle_curvature(name):
     """Where it was just inserted, the body is bent at κ in the tissue of the final time."""
@@ -93,6 +99,7 @@ def test_body_curvature_at_tip_is_needle_curvature(name):
     np.testing.assert_allclose(trajectory.body_curvature[-1], -KAPPA, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_double_bend_flips_curvature_and_needle_body_at_any_time():
     ctrl = nj.controls([(1, 15.0), (-1, 15.0)])
     trajectory = jax.jit(lambda: nj.simulate(nj.Identity(), THESIS, ctrl, jnp.zeros(3)))()
@@ -244,6 +251,7 @@ class Heun(nj.AbstractFixedMethod):
         return y + h / 2 * (k1 + k2), jnp.minimum(d1, d2)
 
 
+@pytest.mark.slow
 def test_a_fixed_step_method_plugs_in():
     """`FixedStep(method=...)` takes a user's method; Heun's converges at second order."""
     psi = nj.PeriodicStretch(amplitude=0.2, omega=2.0)
@@ -271,6 +279,7 @@ LAYOUTS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["loop", pytest.param("stacked", marks=pytest.mark.slow), "loop, stacked"])
 @pytest.mark.parametrize("dimension", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_rk4_in_a_loop_or_on_a_stacked_state_is_rk4(dimension, variant):
@@ -352,6 +361,7 @@ def collapsing(p, t):
     return jnp.stack([(1 - t / 2) * p[0], p[1]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", [nj.FixedStep(64), nj.Adaptive()], ids=["fixed", "adaptive"])
 def test_singular_map_is_a_status_with_time_and_place(solver):
     ctrl = nj.controls([(1, 3.0), (1, 2.0)])
@@ -386,6 +396,7 @@ def test_max_steps_is_a_status():
     assert nj.Status(int(end.status)).name == "max_steps"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("psi", [nj.PeriodicStretch(0.2, 2.0), collapsing], ids=["periodic", "collapsing"])
 def test_propagate_is_one_segment_of_simulate_path(psi):
     """The planner's propagator has its own loop (an (n,) carry, cheaper for a handful of
@@ -408,6 +419,7 @@ def test_propagate_is_one_segment_of_simulate_path(psi):
     assert (psi is collapsing) == (int(ours.status) == nj.Status.singular_map)  # collapsing folds at t = 2 s
 
 
+@pytest.mark.slow
 def test_a_bevel_zero_segment_is_a_pause():
     """Bevel 0: not inserted (speed 0); the canonical tip holds while time, and the tissue, go
     on; curvatures there are 0, never NaN; the insertion length follows the tissue."""

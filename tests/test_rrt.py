@@ -227,6 +227,7 @@ def test_planner_config_rejects_unknown_settings(change, message):
         planning.PlannerConfig(**change)
 
 
+@pytest.mark.slow
 def test_samples_follow_goal_bias_and_avoid_obstacles():
     problem = from_random(5)
     samples = np.asarray(planning.samples(problem.problem(goal_bias=0.25), 4000))
@@ -325,6 +326,7 @@ def test_a_motion_model_with_another_state_plugs_into_rollouts_and_the_planner()
 # --- budgets that scale --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_huge_budget_costs_the_tree_not_the_budget():
     """n = 10⁶ on a workspace whose tree is exhausted after a few hundred samples: the same
     tree as n = 400, in node arrays sized by the tree (1,024 rows, not 2·10⁶ + 1), samples

@@ -109,6 +109,7 @@ def test_identity_tissue_gives_a_circle_without_spin():
     np.testing.assert_allclose(trajectory.real_torsion, 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "psi", [TwistedBulge(amplitude=0.0, twist=0.0), TwistedBulge()], ids=["identity", "twisted_bulge"]
 )
@@ -134,6 +135,7 @@ def test_a_spinning_needle_traces_a_helix_of_curvature_kappa_and_torsion_omega_o
 # --- 4. rigid motion -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_rigid_motion_of_the_tissue_leaves_the_canonical_path_unchanged():
     entry = nj.spatial.entry_state(jnp.array([0.5, 0.2, -0.4]), jnp.array([0.2, 1.0, 0.3]), jnp.array([1.0, 0.0, 0.0]))
     ctrl = nj.spatial.controls([(0.0, 0.1, 2.0), (1.0, -0.2, 2.0)])
@@ -161,6 +163,7 @@ def _end(psi, direction_y, roll, t0):
     return nj.simulate_endpoint(psi, nj.spatial.Needle(KAPPA, 1.0), ctrl, entry, t0, solver=nj.FixedStep(128))
 
 
+@pytest.mark.slow
 def test_batched_equals_looped():
     psi = nj.Breathing(1.5, jnp.pi / 2, 10.0)
     ys, rolls = jnp.linspace(-0.3, 0.3, 5), jnp.linspace(0.0, 2.0, 5)
@@ -208,6 +211,7 @@ class Folding(eqx.Module):
         return jnp.stack([p[0], p[1], (1 - 0.5 * t) * p[2]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", [nj.Adaptive(), nj.FixedStep(64)], ids=["adaptive", "fixed"])
 def test_a_folding_map_stops_with_singular_map_at_its_time_and_place(solver):
     entry = nj.spatial.entry_state(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
@@ -227,6 +231,7 @@ def test_a_folding_map_stops_with_singular_map_at_its_time_and_place(solver):
 # --- the pause a roll takes ------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_roll_with_rotation_time_pauses_the_needle_in_moving_tissue():
     needle = nj.spatial.Needle(KAPPA, 1.0, rotation_time=0.5)
     ctrl = needle.with_pauses(nj.spatial.controls([(0.0, 0.0, 3.0), (jnp.pi / 2, 0.0, 2.0)]), where=[False, True])
@@ -321,6 +326,7 @@ def test_breathing_is_a_shear_with_unit_determinant():
     np.testing.assert_allclose(psi(jnp.array([0.0, 0.0, 0.0]), 2.0), [0.0, 0.0, 1.5], atol=1e-14)
 
 
+@pytest.mark.slow
 def test_insertion_length_across_pauses_is_what_was_pushed():
     """Still tissue: L is v times the time spent inserting, pauses excluded, to rounding (the
     trapezoid rule is exact when each piece's two ends move under its own segment)."""
@@ -356,6 +362,7 @@ def test_reverse_mode_equals_forward_mode():
     assert abs(float(reverse[1])) > 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "psi",
     [nj.Breathing(1.5, 1.3, 8.0), TwistedBulge(), Rigid(), lambda p, t: p + 0.2 * jnp.sin(p[::-1] + t)],

@@ -35,6 +35,7 @@ def _agree(exact, sampled, tolerance=2e-5):
     return (math.isinf(exact) and math.isinf(sampled)) or abs(exact - sampled) <= tolerance
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_planar_crossings_are_the_first_sampled_ones(seed):
     rng = np.random.default_rng(seed)
@@ -59,6 +60,7 @@ def test_planar_crossings_are_the_first_sampled_ones(seed):
         assert _agree(got.target, _first_sampled(a, b, lambda p: in_box(p, target.min(0), target.max(0))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_3d_crossings_are_the_first_sampled_ones(seed):
     rng = np.random.default_rng(100 + seed)
@@ -96,6 +98,7 @@ def _outcome(points, goal="along", singular=None, space=PLANE):
     return int(nj.path_outcome(jnp.asarray(points, float), space, goal=goal, singular=singular))
 
 
+@pytest.mark.slow
 def test_the_first_event_along_the_polyline_decides():
     assert _outcome([[0.5, 2.0], [8.0, 2.0], [8.0, 0.5]]) == SUCCESS  # round the obstacle, into the target
     assert _outcome([[0.5, 0.0], [9.0, 0.0]]) == OBSTACLE  # one chord: the obstacle (x = 3) before the target
@@ -238,6 +241,7 @@ def numpy_outcomes(points, goal, bounds, target):
     return outcome
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("goal", ["along", "end"])
 def test_p_success_agrees_with_an_independent_monte_carlo(goal):
     bounds, target = CASES[goal]
@@ -270,6 +274,7 @@ def _centre_half(box):
     return [(x0 + x1) / 2, (y0 + y1) / 2], [(x1 - x0) / 2, (y1 - y0) / 2]
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::needlejax.uncertainty.NoiselessWarning")  # zero noise on purpose
 def test_the_independent_rollout_is_the_library_s_without_noise():
     """The closed form the Monte-Carlo rests on, against the library's own polyline."""
@@ -292,6 +297,7 @@ def _case(noise, samples=2048, **kwargs):
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_source_that_cannot_matter_changes_nothing():
     """The entry time on static tissue, and `sz` (no planar point has a z), leave every
     sample's outcome as it was: each source only scales its own draws."""
@@ -302,6 +308,7 @@ def test_a_source_that_cannot_matter_changes_nothing():
     assert 0.2 < base.p_success < 0.9
 
 
+@pytest.mark.slow
 def test_samples_are_the_same_in_any_chunks_and_any_count(monkeypatch):
     noise = nj.Noise(curvature_sd=0.1, angle_sd=0.04, entry_sd=0.2)
     whole = _case(noise, samples=3000, paths=5)

@@ -20,6 +20,7 @@ def _planar(goal):
     return nj.Scale(sx=SX, sy=SY), nj.Needle(CURVATURE, 1.0), nj.controls(SEGMENTS), case_space(goal)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("goal", ["along", "end"])
 def test_as_the_temperature_falls_the_surrogate_is_p_hat_away_from_grazing(goal):
     psi, needle, controls, space = _planar(goal)

@@ -62,6 +62,7 @@ def test_good_and_traced_values_pass():
     jax.jit(nj.spatial.entry_state)(jnp.zeros(3), jnp.zeros(3), jnp.zeros(3))  # traced: a status later, not here
 
 
+@pytest.mark.slow
 def test_noise_that_cannot_change_an_outcome_is_said():
     args = (nj.Identity(), nj.Needle(0.05, 1.0), nj.controls([(1, 4.0)]), jnp.zeros(3), 0.0, PLANAR_SPACE)
     with pytest.warns(nj.uncertainty.NoiselessWarning, match="zero throughout"):
@@ -71,6 +72,7 @@ def test_noise_that_cannot_change_an_outcome_is_said():
         nj.p_success(*args, nj.Noise(angle_sd=0.01), samples=8)
 
 
+@pytest.mark.slow
 def test_the_command_says_zero_noise_in_one_line(tmp_path):
     text = (ROOT / "scenarios" / "robust_single_obstacle.toml").read_text()
     lines = [line for line in text.splitlines() if not line.strip().endswith("_sd") and "_sd =" not in line]

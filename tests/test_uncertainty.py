@@ -55,6 +55,7 @@ def test_no_noise_is_the_nominal_insertion_exactly(make, dimension):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 def test_draws_are_a_pure_function_of_the_key_and_each_source_its_own():
     key = jax.random.key(7)
     one = nj.uncertainty.draw_noise(key, 100, segments=3, dimension=2, tissue=("amplitude",))
