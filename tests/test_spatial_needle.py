@@ -379,6 +379,17 @@ def test_every_layout_of_the_rate_gives_its_numbers(psi):
         bevel = _unit(np.cross(tangent, rng.normal(size=3)))
         states.append(np.concatenate([rng.normal(size=3) * 2, tangent, bevel]))
     states = jnp.asarray(np.array(states))
+
+    def rates():  # new functions for each layout (traced under it): jit's cache does not know it
+        def rate(c, q, t):
+            return NEEDLE.rate(psi, c, q, t)
+
+        return jax.jit(jax.vmap(rate, in_axes=(None, 0, None))), jax.jit(rate)
+
+    # The control and time as arguments: one compilation for each layout and kind of control
+    # (with a duty or without), not one for each value.
+    (rate, _), (few, few_one), (plain, plain_one) = rates(), rates(), rates()
+    position = jax.jit(jax.vmap(lambda c, q, t: NEEDLE.position_rate(psi, c, q, t), in_axes=(None, 0, None)))
     for spin, duty in ((0.0, None), (0.4, None), (0.0, 0.3)):
         control = nj.spatial.Controls(
             jnp.asarray(0.0),
@@ -387,18 +398,18 @@ def test_every_layout_of_the_rate_gives_its_numbers(psi):
             jnp.asarray(1.0),
             None if duty is None else jnp.asarray(duty),
         )
-        for t in (0.0, 0.7):
-            rate = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.rate(psi, c, q, t)))(states)
-            for kind in ("few", "plain"):
+        for t in (jnp.asarray(0.0), jnp.asarray(0.7)):
+            expected = rate(control, states, t)
+            for kind, batched, alone in (("few", few, few_one), ("plain", plain, plain_one)):
                 with laid_out(kind):
-                    fused = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.rate(psi, c, q, t)))(states)
-                    one = NEEDLE.rate(psi, control, states[0], t)[0]
-                np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(rate[0]), rtol=1e-12, atol=1e-12)
-                np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(rate[1]), rtol=1e-12, atol=1e-14)
-                np.testing.assert_allclose(np.asarray(one), np.asarray(rate[0][0]), rtol=1e-12, atol=1e-12)
+                    fused, one = batched(control, states, t), alone(control, states[0], t)[0]
+                np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(expected[0]), rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(np.asarray(fused[1]), np.asarray(expected[1]), rtol=1e-12, atol=1e-14)
+                np.testing.assert_allclose(np.asarray(one), np.asarray(expected[0][0]), rtol=1e-12, atol=1e-12)
             # The position's rate alone (the trajectory's jets, from J only) is the rate's first three.
-            position = jax.jit(jax.vmap(lambda q, c=control, t=t: NEEDLE.position_rate(psi, c, q, t)))(states)
-            np.testing.assert_allclose(np.asarray(position), np.asarray(rate[0][:, :3]), rtol=1e-14, atol=1e-14)
+            np.testing.assert_allclose(
+                np.asarray(position(control, states, t)), np.asarray(expected[0][:, :3]), rtol=1e-14, atol=1e-14
+            )
     pause = nj.spatial.Controls(*(jnp.asarray(v) for v in (0.0, 0.0, 2.0, 0.0)))
     np.testing.assert_array_equal(np.asarray(NEEDLE.position_rate(psi, pause, states[0], 0.3)), np.zeros(3))
 
