@@ -17,10 +17,17 @@ bug to find.
 - the command: `needlejax plan --json`'s `plan_seconds` (a fresh process) against the
   library's `nj.plan` on the same scenario; target <= 1.2x or within 5 ms;
 - Ctrl-C (the full run only): seconds from SIGINT to the exit of a plan of millions of
-  samples, signalled once it has worked 5 s of CPU; target <= 3 s, exit 130.
+  samples, signalled once it has worked 5 s of CPU; target <= 3 s, exit 130;
+- first calls (`first_call.py`), each in a fresh process with no persistent cache: 2D
+  `simulate` against the anchor, diffrax's own solve of the same vector field, target <=
+  1.5x; 3D `simulate`, target <= 5 s.
+
+The ratios are of warm programs, so this process keeps its compilations in JAX's persistent
+cache (`runs.use_compilation_cache`; `--no-cache` compiles everything): a second run
+compiles little. The first-call rows never read it.
 
     python benchmarks/check.py            # ~4 minutes on two cores
-    python benchmarks/check.py --quick    # ~95 s: N = 10⁴, few rounds, two scenarios
+    python benchmarks/check.py --quick    # N = 10⁴, few rounds, two scenarios
 """
 
 import argparse
@@ -34,19 +41,25 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+# As the command runs (and before equinox is imported): equinox's runtime checks as NaNs, so
+# that the programs holding them can be cached; the rollouts report failures as statuses.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import first_call  # noqa: E402
 import plan  # noqa: E402
 import robust  # noqa: E402
 import rollout  # noqa: E402
 import spatial_plan  # noqa: E402
 
 import needlejax as nj  # noqa: E402
+from needlejax import runs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 ROWS: list[tuple[str, float, str, bool]] = []
@@ -152,11 +165,31 @@ def interrupt() -> None:
     )
 
 
+def first_calls() -> None:
+    rows = {row[0]: row for row in first_call.ROWS}
+    given = os.environ.pop("EQX_ON_ERROR")  # a new user's process: equinox's checks as they come
+    try:
+        anchor, planar, spatial = (
+            first_call.run_child(first_call.child_code(rows[name]))[0]
+            for name in ("anchor solve", "simulate 2D", "simulate 3D")
+        )
+    finally:
+        os.environ["EQX_ON_ERROR"] = given
+    report(
+        f"first call, simulate 2D ({planar:.1f} s) / diffrax's solve ({anchor:.1f} s)",
+        planar / anchor, "<= 1.5", planar / anchor <= 1.5,
+    )  # fmt: skip
+    report("first call, simulate 3D", spatial, "<= 5 s", spatial <= 5, unit="s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios (~95 s)")
+    parser.add_argument("--quick", action="store_true", help="small N, few rounds, two scenarios")
+    parser.add_argument("--no-cache", action="store_true", help="compile everything (no persistent cache)")
     args = parser.parse_args()
     start = time.perf_counter()
+    if not args.no_cache:
+        runs.use_compilation_cache()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64{' (quick)' if args.quick else ''}")
     print(f"{'ratio':<70} {'measured':>9}   {'target':<16} result")
     if args.quick:
@@ -169,6 +202,7 @@ def main() -> None:
         gradients(10_000, 3)
         success(10_240, 3)
         command(1, scenarios)
+        first_calls()
     else:
         rollouts([10_000, 100_000], 5)
         planner(7)
@@ -177,6 +211,7 @@ def main() -> None:
         success(10_240, 5)
         command(3, None)
         interrupt()
+        first_calls()
     failed = [name for name, _, _, passes in ROWS if not passes]
     print(f"{len(ROWS) - len(failed)}/{len(ROWS)} pass in {time.perf_counter() - start:.0f} s")
     if failed:
