@@ -32,6 +32,7 @@ nav:
       - Under uncertainty: notebooks/06_uncertainty.ipynb
   - Gallery: gallery.md
   - Benchmarks: benchmarks.md
+  - Changelog: changelog.md
   - API reference: api.md
 
 markdown_extensions:
