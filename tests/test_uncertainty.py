@@ -23,6 +23,16 @@ def test_the_wilson_interval_is_scipys(successes, samples):
     np.testing.assert_allclose([float(lo), float(hi)], [expected.low, expected.high], rtol=1e-9, atol=1e-12)
 
 
+def test_the_wilson_interval_of_traced_counts_is_the_same():
+    """Known counts are computed in NumPy, traced ones in JAX (under `jit`, `vmap`): the same
+    interval either way."""
+    successes, samples = np.array([0, 3, 10, 512, 9999]), np.array([10, 10, 10, 1000, 10000])
+    traced = jax.jit(jax.vmap(nj.uncertainty.wilson_interval))(jnp.asarray(successes), jnp.asarray(samples))
+    known = [nj.uncertainty.wilson_interval(int(k), int(n)) for k, n in zip(successes, samples, strict=True)]
+    assert all(isinstance(lo, np.floating) for lo, _ in known)
+    np.testing.assert_allclose(np.stack(traced, axis=1), np.array(known, dtype=float), rtol=1e-12, atol=1e-15)
+
+
 def _planar():
     controls = nj.controls([(1.0, 5.0), (0.0, 1.0), (-1.0, 6.0)])  # a pause between two segments
     return (
