@@ -2,15 +2,17 @@
 the maps (`/proc/self/maps`) as they go, twice, each in a fresh process:
 
 - as a library user would, every executable kept alive by JAX's caches (a new function each
-  time, all kept, as a long notebook keeps what its cells define): the count climbs about
-  three maps an executable towards Linux's 65,530 (`needlejax/_memory_maps.py` warns once
-  past 40,000);
+  time, all kept, as a long notebook keeps what its cells define): the count climbs three
+  maps an executable (`--program tiny`, which JAX's own bound levels off) or eight
+  (`--program solver`, which it does not) towards Linux's 65,530
+  (`needlejax/_memory_maps.py` warns once past 40,000);
 - through the command's `runs.compiled`, which keeps at most `KEPT` executables and clears
   JAX's caches past `CLEAR_AT` maps: the count stays bounded, and the table shows what the
   bound costs per compilation.
 
     python benchmarks/memory_maps.py                  # 30,000 executables each (minutes)
     python benchmarks/memory_maps.py --count 3000 --clear-at 4000   # quicker, the bound reached
+    python benchmarks/memory_maps.py --program solver --count 9000   # diffrax-shaped programs (~40 min each)
 """
 
 import argparse
@@ -28,15 +30,27 @@ from needlejax._memory_maps import memory_maps, check_memory_maps, MemoryMapsWar
 from needlejax.runs import _compiled
 
 count, bounded, clear_at = int(sys.argv[1]), sys.argv[2] == "bounded", int(sys.argv[3])
+program = sys.argv[4]
 _compiled.CLEAR_AT = clear_at
 
 def new_function():
     # A new function each time, kept, as a long notebook keeps what its cells define: JAX
     # bounds the executables it keeps per function (one function over 30,000 shapes levels
     # off near 25,000 maps), not over a session's functions.
-    @eqx.filter_jit
-    def bump(x, k):
-        return x * 2.0 + k
+    if program == "tiny":
+        @eqx.filter_jit
+        def bump(x, k):
+            return x * 2.0 + k
+    else:
+        # A solver's shape: a while loop with a runtime check (a host callback), as diffrax's
+        # solves are: XLA maps some nine regions for each, against three for a tiny program.
+        @eqx.filter_jit
+        def bump(x, k):
+            def step(carry):
+                y, n = carry
+                return eqx.error_if(jax.numpy.sin(y) * k, n > 1_000, "diverged"), n + 1
+
+            return jax.lax.while_loop(lambda carry: carry[1] < 10, step, (x, 0))[0]
 
     return bump
 
@@ -64,17 +78,20 @@ with warnings.catch_warnings(record=True) as caught:
 """
 
 
-def run(count: int, mode: str, clear_at: int) -> dict:
+def run(count: int, mode: str, clear_at: int, program: str) -> dict:
     result = subprocess.run(
-        [sys.executable, "-c", CHILD, str(count), mode, str(clear_at)], capture_output=True, text=True, timeout=7200
-    )
+        [sys.executable, "-c", CHILD, str(count), mode, str(clear_at), program],
+        capture_output=True, text=True, timeout=4 * 3600,
+    )  # fmt: skip
     lines = [json.loads(line) for line in result.stdout.splitlines() if line.startswith("{")]
     outcome = {
         "rows": [line["row"] for line in lines if "row" in line],
         "warned": next((line["warned"] for line in lines if "warned" in line), None),
     }
     if result.returncode != 0:  # killed at the limit (or before): the rows it printed stay
-        outcome["error"] = (result.stderr.strip().splitlines() or [f"exit status {result.returncode}"])[-1:]
+        lines = [line for line in result.stderr.strip().splitlines() if "JAX_TRACEBACK_FILTERING" not in line]
+        errors = [line for line in lines if "Error" in line or "error" in line]
+        outcome["error"] = (errors or lines or [f"exit status {result.returncode}"])[-1]
     return outcome
 
 
@@ -82,12 +99,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--count", type=int, default=30_000, help="executables to compile (default 30,000)")
     parser.add_argument("--clear-at", type=int, default=30_000, help="the command's CLEAR_AT (default 30,000)")
+    parser.add_argument(
+        "--program", choices=("tiny", "solver"), default="tiny",
+        help="tiny: one multiply-add; solver: a while loop with a runtime check, as a diffrax solve (default tiny)",
+    )  # fmt: skip
+    parser.add_argument("--mode", choices=("unbounded", "bounded"), help="only this child (default both)")
     args = parser.parse_args()
     count = args.count
-    print(f"{count:,} different executables in one process (float32, CPU); the bound clears at {args.clear_at:,} maps")
-    for mode in ("unbounded", "bounded"):
+    print(
+        f"{count:,} different {args.program} executables in one process (float32, CPU); "
+        f"the bound clears at {args.clear_at:,} maps"
+    )
+    for mode in (args.mode,) if args.mode else ("unbounded", "bounded"):
         start = time.perf_counter()
-        outcome = run(count, mode, args.clear_at)
+        outcome = run(count, mode, args.clear_at, args.program)
         label = "kept by JAX (a library session)" if mode == "unbounded" else "runs.compiled (the command's bound)"
         print(f"\n{label}: {time.perf_counter() - start:.0f} s in all; warned at executable {outcome['warned']}")
         if "error" in outcome:

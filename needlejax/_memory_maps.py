@@ -1,8 +1,9 @@
 """A warning, once, when the process nears Linux's limit on memory maps. XLA's CPU runtime
-maps about three regions for each executable it keeps alive, and Linux allows 65,530 per
-process (`vm.max_map_count`): a long session that compiles tens of thousands of shapes
-would die in a compilation, with no message. The library does not free anything itself
-(that is the caller's choice); it says what to do."""
+maps three to eight regions for each executable it keeps alive (eight for a solver's loop
+with a runtime check), and Linux allows 65,530 per process (`vm.max_map_count`): a long
+session that compiles thousands of shapes would die in a compilation, with no message
+(`benchmarks/memory_maps.py`: near 8,100 solver-shaped executables). The library does not
+free anything itself (that is the caller's choice); it says what to do."""
 
 import warnings
 from pathlib import Path
@@ -47,7 +48,7 @@ def check_memory_maps() -> None:
         _warned = True
         warnings.warn(
             f"this process holds {count:,} memory maps, and Linux allows {MAPS_LIMIT:,}: each compiled executable "
-            "keeps about three, so compiling many more shapes will fail. Call jax.clear_caches() to release "
+            "keeps three to eight, so compiling many more shapes will fail. Call jax.clear_caches() to release "
             "the executables no longer used (they compile again when next called).",
             MemoryMapsWarning, stacklevel=3,
         )  # fmt: skip

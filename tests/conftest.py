@@ -33,7 +33,7 @@ def pytest_collection_modifyitems(items):
     items.sort(key=lambda item: not str(item.path).endswith(LONGEST_FIRST))  # stable: otherwise in order
 
 
-# XLA's CPU runtime maps about three memory regions for each executable alive, and Linux
+# XLA's CPU runtime maps three to eight memory regions for each executable alive, and Linux
 # allows a process 65,530 (`vm.max_map_count`): past that an mmap inside XLA fails and the
 # worker dies of a segmentation fault, in a compilation or while serialising one for the
 # persistent cache. A test worker keeps thousands of executables alive (JAX's caches and

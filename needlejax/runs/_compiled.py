@@ -35,7 +35,7 @@ KEPT = 512
 """Executables `compiled` keeps alive at most, the least recently used dropped first."""
 CLEAR_AT = 30_000
 """Memory maps past which `compiled` drops every executable, ours and JAX's
-(`jax.clear_caches`), before compiling another: XLA maps about three regions for each live
+(`jax.clear_caches`), before compiling another: XLA maps three to eight regions for each live
 executable and Linux allows 65,530 (`needlejax/_memory_maps.py`); the library warns at
 40,000."""
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
