@@ -43,7 +43,7 @@ def new_function():
             return x * 2.0 + k
     else:
         # A solver's shape: a while loop with a runtime check (a host callback), as diffrax's
-        # solves are: XLA maps some nine regions for each, against three for a tiny program.
+        # solves are: XLA maps about eight regions for each, against three for a tiny program.
         @eqx.filter_jit
         def bump(x, k):
             def step(carry):

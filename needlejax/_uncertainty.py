@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._custom_types import ScalarLike, State, TissueMap
-from ._errors import InputError, as_numbers, finite
+from ._errors import InputError, as_numbers, concrete, finite
 from ._needle.base import AbstractNeedle
 
 WILSON_Z = 1.959963984540054
@@ -226,7 +226,7 @@ def wilson_interval(successes: ScalarLike, samples: ScalarLike, z: float = WILSO
         (each jnp operation on a known value would compile a program of its own on its
         first call, some 40 ms each).
     """
-    xp = jnp if any(isinstance(v, jax.core.Tracer) for v in (successes, samples)) else np
+    xp = np if all(concrete(v) is not None for v in (successes, samples)) else jnp
     n = xp.asarray(samples, float)
     p = xp.asarray(successes, float) / n
     scale = 1 + z * z / n

@@ -216,6 +216,12 @@ def _freedom(settings, names) -> Freedom:
 _optimize = eqx.filter_jit(optimize_insertion)
 
 
+def _as_starts(tree, starts: int):
+    """`tree` repeated along a leading axis of `starts`, as a batch of starts (NumPy views: no
+    eager JAX operation, which would compile a program of its own)."""
+    return jax.tree.map(lambda leaf: np.broadcast_to(leaf, (starts, *np.shape(leaf))), tree)
+
+
 def _take(tree, index):
     return jax.tree.map(lambda leaf: leaf[index], tree)
 
@@ -335,7 +341,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     # Each start's insertion has the base's shapes. The verification is traced first, then
     # compiles while the solver is traced and compiled (XLA compiles each on one core): 2 s of
     # a cold 2D aim's 12. Traced at once, the two would share Python's lock.
-    shaped = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (settings["starts"], *np.shape(leaf))), base)
+    shaped = _as_starts(base, settings["starts"])
     start = time.perf_counter()
     verifying = compiled_aside(check_insertions, psi, needle, shaped, space)
     solver = optimize_solver(settings["starts"])
@@ -400,9 +406,7 @@ def _robust(scenario, settings, psi, needle, nominal, freedom, space, phase, ver
     if verified is None:
         check = check_insertions(psi, needle, jax.tree.map(lambda leaf: leaf[None], robust.insertion), space)
     else:
-        starts = settings["starts"]
-        batch = jax.tree.map(lambda leaf: np.broadcast_to(leaf, (starts, *np.shape(leaf))), robust.insertion)
-        check = jax.device_get(verified(psi, needle, batch, space))
+        check = jax.device_get(verified(psi, needle, _as_starts(robust.insertion, settings["starts"]), space))
     check = _take(check, 0)
     return robust, check, calls.compile_seconds
 
