@@ -20,8 +20,11 @@ ROOT = Path(__file__).resolve().parent.parent
 COMMAND = [shutil.which("needlejax")] if shutil.which("needlejax") else [sys.executable, "-m", "needlejax"]
 
 
-# One persistent compilation cache for every command these tests run (and none in ~/.cache).
-CACHE = Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
+# One persistent compilation cache for every command these tests run (and none in ~/.cache):
+# the folder conftest.py gave JAX, so that a run given its own (a cold run's) is cold here too.
+CACHE = Path(
+    os.environ.get("JAX_COMPILATION_CACHE_DIR") or Path(tempfile.gettempdir()) / f"needlejax-test-cache-{os.getuid()}"
+)
 
 
 def run(*args, cwd=None):
