@@ -89,9 +89,9 @@ def run(count: int, mode: str, clear_at: int, program: str) -> dict:
         "warned": next((line["warned"] for line in lines if "warned" in line), None),
     }
     if result.returncode != 0:  # killed at the limit (or before): the rows it printed stay
-        lines = [line for line in result.stderr.strip().splitlines() if "JAX_TRACEBACK_FILTERING" not in line]
-        errors = [line for line in lines if "Error" in line or "error" in line]
-        outcome["error"] = (errors or lines or [f"exit status {result.returncode}"])[-1]
+        stderr = [line for line in result.stderr.strip().splitlines() if "JAX_TRACEBACK_FILTERING" not in line]
+        errors = [line for line in stderr if "Error" in line or "error" in line]
+        outcome["error"] = (errors or stderr or [f"exit status {result.returncode}"])[-1]
     return outcome
 
 
