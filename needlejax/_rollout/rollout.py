@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ScalarLike, State, TissueMap
 from .._errors import InputError, finite
+from .._first_call import first_call_jit
 from .._layout import barrier
 from .._memory_maps import check_memory_maps
 from .._needle.base import AbstractNeedle
@@ -129,7 +130,7 @@ def _rollout(psi, needle, controls, entry, t0, solver, min_determinant, save):
 # trace counters let the tests assert exactly that.
 
 
-@eqx.filter_jit
+@first_call_jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _endpoint(psi, needle, controls, entry, t0, solver, min_determinant):
     q, t, status, _ = _rollout(psi, needle, controls, entry, t0, solver, min_determinant, False)
@@ -148,10 +149,10 @@ def _path(psi, needle, controls, entry, t0, solver, min_determinant):
     return TipPath(t, canonical, jax.vmap(needle.position)(canonical), control, valid, status)
 
 
-_compiled_path = eqx.filter_jit(eqx.debug.assert_max_traces(_path, max_traces=None))
+_compiled_path = first_call_jit(eqx.debug.assert_max_traces(_path, max_traces=None))
 
 
-@eqx.filter_jit
+@first_call_jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _trajectory(psi, needle, controls, entry, t0, solver, min_determinant):
     return needle.trajectory(psi, _path(psi, needle, controls, entry, t0, solver, min_determinant))

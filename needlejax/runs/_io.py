@@ -58,19 +58,20 @@ def frame(state, canonical: bool = False) -> dict[str, list[float]]:
     return {"position": floats(position), "tangent": floats(tangent), "bevel": floats(bevel)}
 
 
-def timed_compile(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
+def timed_compile(function: Callable, *args, compiler_options: dict | None = None, **kwargs) -> tuple[Callable, float]:
     """Compile `function` for these arguments, every time (nothing is kept).
 
     Args:
         function: a function of arrays, not yet jitted.
         *args: its arguments.
+        compiler_options: XLA's options for this program (`None`: XLA's default).
         **kwargs: its keyword arguments.
 
     Returns:
         `(executable, compile_seconds)`.
     """
     start = time.perf_counter()
-    compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile)
+    compiled = interruptible(eqx.filter_jit(function).lower(*args, **kwargs).compile, compiler_options)
     return compiled, time.perf_counter() - start
 
 

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import spatial
+from .._first_call import compiler_options
 from .._needle._body import insertion_length
 from .._needle.planar import Trajectory
 from .._results import Endpoint, Status
@@ -98,7 +99,8 @@ def simulate_scenario(scenario: Scenario, *, grad: Sequence[str] = ()) -> Simula
     def run(values):
         return _end_and_length(*scenario.problem(values), solver)
 
-    compiled, compile_seconds = timed_compile(run, base)
+    # One needle: compiled as the library compiles a top-level `simulate` (`_first_call.py`).
+    compiled, compile_seconds = timed_compile(run, base, compiler_options=compiler_options())
     end, length = ready(compiled(base))
     status = Status(int(end.status)).name
     t_end = float(end.t)
