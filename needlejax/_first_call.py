@@ -5,12 +5,11 @@ solver's program in about half the time: a cold 3D `simulate` compiled in 4.8 s 
 10.6 s (`docs/benchmarks.md`, "Compile options"). For one needle they also run as fast
 (12.6 ms against 13.3 ms). Over thousands of needles they run 1.3-2.3x slower.
 
-So a program of a few needles called at the top level on a CPU is compiled with the
-elemental emitters: one needle's rollout (`simulate` in a notebook), and the optimizer's
-starts (`aim`, up to `FEW` of them). Anything else keeps XLA's default:
+So a rollout of one needle called at the top level on a CPU (`simulate` in a notebook) is
+compiled with the elemental emitters. Anything else keeps XLA's default:
 - a call under the user's `jit`, `grad` or `vmap` (JAX takes compiler options only on a
   top-level `jit`, and that program is the user's);
-- the batch rollouts, the planner, P(success), more than `FEW` starts.
+- the batch rollouts, the planner, P(success).
 
 This is a per-program compiler option, not a JAX setting: importing or calling needlejax
 changes none.
@@ -26,24 +25,15 @@ import jax
 COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """XLA's options for a program `first_call_jit` compiles at the top level on a CPU."""
 
-FEW = 64
-"""The most needles at a time for which a program takes `COMPILER_OPTIONS`. A 2D `aim` ran as
-fast or faster with them at 8 and 64 starts (7-10 ms against 15-16 ms, 51-54 ms against
-55-61 ms), and 1.2x slower at 512 (`docs/benchmarks.md`, "Compile options")."""
 
-
-def compiler_options(needles: int = 1) -> dict | None:
-    """`COMPILER_OPTIONS` on a CPU for a program of at most `FEW` needles at a time, else
-    `None` (XLA's default): for such a program compiled ahead of time
-    (`jax.stages.Lowered.compile`), as the command compiles its own.
-
-    Args:
-        needles: how many needles the program runs at a time (an optimizer's starts).
+def compiler_options() -> dict | None:
+    """`COMPILER_OPTIONS` on a CPU, else `None` (XLA's default): for a program of one needle
+    compiled ahead of time (`jax.stages.Lowered.compile`), as the command compiles its own.
 
     Returns:
         The options to compile with.
     """
-    return COMPILER_OPTIONS if jax.default_backend() == "cpu" and needles <= FEW else None
+    return COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
 
 def at_top_level(args: Any) -> bool:
@@ -77,7 +67,7 @@ def first_call_jit(function: Callable) -> Callable:
     keeps its own executables, so neither recompiles the other's.
 
     Args:
-        function: a program of at most `FEW` needles at a time, positional arguments only.
+        function: the program of one needle's rollout, positional arguments only.
 
     Returns:
         The jitted function. `.plain` is the `eqx.filter_jit` path, which takes every call

@@ -9,7 +9,6 @@ import pytest
 
 import needlejax as nj
 from needlejax import _first_call
-from needlejax._optimize import multistart
 from needlejax._rollout import rollout as _rollout
 
 SOLVER = nj.FixedStep(8)
@@ -70,20 +69,3 @@ def test_no_compiler_option_off_a_cpu(monkeypatch):
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert _first_call.compiler_options() is None
     assert not _first_call.at_top_level((jnp.ones(3),))
-
-
-@pytest.mark.slow
-def test_an_aim_of_few_starts_and_one_of_many_agree(monkeypatch):
-    """`aim` compiles its starts with the elemental emitters up to `FEW` of them, with XLA's
-    default past that: the same insertions either way."""
-    base = nj.Insertion(jnp.zeros(3), jnp.asarray(0.0), nj.controls([(1, 10.0)]))
-    freedom = nj.Freedom(entry_angle=True, durations=True, angle_range=(-1.0, 0.5))
-
-    def aim():
-        return nj.aim(nj.Identity(), nj.Needle(0.05, 1.0), base, jnp.array([10.0, 5.0]), freedom, starts=2)
-
-    few = aim()
-    monkeypatch.setattr(multistart, "FEW", 1)  # two starts are now many
-    many = aim()
-    for a, b in zip(jax.tree.leaves(few), jax.tree.leaves(many), strict=True):
-        assert jnp.allclose(a, b, rtol=0, atol=1e-12, equal_nan=True)  # the history pads with NaN

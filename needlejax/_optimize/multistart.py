@@ -14,7 +14,6 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Scalar, TissueMap
 from .._errors import InputError, as_numbers, finite, fits_in_memory, positive_integer
-from .._first_call import FEW, first_call_jit
 from .._lazy import lazy
 from .._needle.base import AbstractNeedle
 from .._results import TipPath
@@ -178,8 +177,7 @@ def optimize_insertion(
     # A least-squares solver's Jacobian has one column a free value: forward mode, unless asked.
     auto_forward = mode == "auto" and _is_least_squares(optimizer)
     mode = "forward" if auto_forward else resolve_mode(mode, freedom.unconstrained(base))
-    optimize = _optimize_insertion if starts <= FEW else _optimize_insertion.plain
-    return optimize(
+    return _optimize_insertion(
         psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver.for_mode(mode), mode,
         until,
     )  # fmt: skip
@@ -241,7 +239,7 @@ def _is_least_squares(optimizer) -> bool:
     return optimizer in LEAST_SQUARES if isinstance(optimizer, str) else isinstance(optimizer, optx.AbstractGaussNewton)
 
 
-@first_call_jit
+@eqx.filter_jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _optimize_insertion(
     psi, needle, base, objective, freedom, key, starts, steps, optimizer, learning_rate, solver, mode, until

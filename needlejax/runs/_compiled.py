@@ -41,7 +41,7 @@ executable and Linux allows 65,530 (`needlejax/_memory_maps.py`); the library wa
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
 
 
-def compiled(function: Callable, *args, compiler_options: dict | None = None, **kwargs) -> tuple[Callable, float]:
+def compiled(function: Callable, *args, **kwargs) -> tuple[Callable, float]:
     """`function` (an `eqx.filter_jit` function) compiled for these arguments' shapes, and the
     seconds it took; kept, so that a second call with arguments of the same shapes and static
     values reuses it (0 s), as a jitted call would, while the first is timed apart.
@@ -50,14 +50,12 @@ def compiled(function: Callable, *args, compiler_options: dict | None = None, **
         function: an `eqx.filter_jit`-wrapped function, defined once (its identity is part of
             the key).
         *args: its arguments.
-        compiler_options: XLA's options for this program (`None`: XLA's default); they
-            must follow from the arguments, which alone key what is kept.
         **kwargs: its keyword arguments.
 
     Returns:
         `(executable, compile_seconds)`; call the executable with the same arguments.
     """
-    return _compiled(function, args, kwargs, None, compiler_options)
+    return _compiled(function, args, kwargs, None)
 
 
 def compiled_aside(function: Callable, *args, **kwargs) -> Future:
@@ -118,7 +116,7 @@ class CompiledCalls:
         return value
 
 
-def _compiled(function, args, kwargs, traced: threading.Event | None, compiler_options: dict | None = None):
+def _compiled(function, args, kwargs, traced: threading.Event | None):
     """`compiled`; `traced` is set once the function is lowered, before XLA compiles it."""
     # The keywords as sorted pairs: a dict, even an empty one, cannot be hashed into the key.
     dynamic, static = eqx.partition((args, tuple(sorted(kwargs.items()))), eqx.is_array)
@@ -141,7 +139,7 @@ def _compiled(function, args, kwargs, traced: threading.Event | None, compiler_o
     def compile_lowered(lowered: jax.stages.Lowered, options: dict | None = None) -> jax.stages.Compiled:
         if traced is not None:
             traced.set()
-        return interruptible(lowered.compile, {**(compiler_options or {}), **(options or {})} or None)
+        return interruptible(lowered.compile, options)
 
     start = time.perf_counter()
     # From the disk when the command keeps executables there (`_executables`), else compiled.

@@ -24,7 +24,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._first_call import compiler_options
 from .._geometry import FAR, SpatialWorkspace, Workspace, spatial_workspace, workspace
 from .._needle import spatial
 from .._needle._controls import duty_of
@@ -346,8 +345,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     start = time.perf_counter()
     verifying = compiled_aside(check_insertions, psi, needle, shaped, space)
     solver = optimize_solver(settings["starts"])
-    few = compiler_options(settings["starts"])  # as the library compiles `aim` (`_first_call.py`)
-    executable, _ = compiled(_optimize, *arguments, key=key, solver=solver, compiler_options=few, **options)
+    executable, _ = compiled(_optimize, *arguments, key=key, solver=solver, **options)
     verified = verifying.result()[0]
     compile_seconds = time.perf_counter() - start
     phase("optimize")
