@@ -81,6 +81,7 @@ def first_call_jit(function: Callable) -> Callable:
         arrays, rest = eqx.partition(out, eqx.is_array)
         return arrays, _Static(rest)  # what is not an array leaves in the output's structure
 
+    run.__name__ = run.__qualname__ = getattr(function, "__name__", "rollout")  # the module's name in JAX's log
     quick = jax.jit(run, static_argnums=0, compiler_options=COMPILER_OPTIONS)
 
     def call(*args):
