@@ -40,13 +40,19 @@ def test_only_a_call_outside_every_transformation_is_at_the_top_level():
 
 
 @pytest.mark.parametrize(
-    "problem", [pytest.param(PLANAR, id="2D"), pytest.param(SPATIAL, id="3D", marks=pytest.mark.slow)]
+    "problem, solver",
+    [
+        pytest.param(PLANAR, SOLVER, id="2D"),
+        pytest.param(SPATIAL, SOLVER, id="3D", marks=pytest.mark.slow),
+        pytest.param(PLANAR, nj.Adaptive(), id="2D-adaptive", marks=pytest.mark.slow),
+    ],
 )
-def test_the_top_level_program_gives_the_numbers_of_xlas_default(problem):
-    public = [nj.simulate, nj.simulate_path, nj.simulate_endpoint]
+def test_the_top_level_program_gives_the_numbers_of_xlas_default(problem, solver):
+    # The adaptive solver's steps follow its error estimates: rounding could move one.
+    public = [nj.simulate] if isinstance(solver, nj.Adaptive) else [nj.simulate, nj.simulate_path, nj.simulate_endpoint]
     for simulate in public:
-        quick = simulate(*problem, solver=SOLVER)
-        default = jax.jit(lambda s=simulate: s(*problem, solver=SOLVER))()  # the `eqx.filter_jit` path
+        quick = simulate(*problem, solver=solver)
+        default = jax.jit(lambda s=simulate: s(*problem, solver=solver))()  # the `eqx.filter_jit` path
         for a, b in zip(jax.tree.leaves(quick), jax.tree.leaves(default), strict=True):
             assert jnp.asarray(a).shape == jnp.asarray(b).shape
             assert jnp.allclose(a, b, rtol=0, atol=1e-12), simulate.__name__
