@@ -10,7 +10,7 @@ the maps (`/proc/self/maps`) as they go, twice, each in a fresh process:
   JAX's caches past `CLEAR_AT` maps: the count stays bounded, and the table shows what the
   bound costs per compilation.
 
-    python benchmarks/memory_maps.py                  # 30,000 executables each (minutes)
+    python benchmarks/memory_maps.py                  # 30,000 executables each (about 1.5 h each)
     python benchmarks/memory_maps.py --count 3000 --clear-at 4000   # quicker, the bound reached
     python benchmarks/memory_maps.py --program solver --count 9000   # diffrax-shaped programs (~40 min each)
 """
