@@ -1,15 +1,16 @@
 """One needle's rollout, compiled for its first call.
 
 XLA-CPU compiles with its fusion emitters by default. Its elemental emitters compile a
-solver's program in about half the time: a cold 3D `simulate` compiled in 4.8 s against
-10.6 s (`docs/benchmarks.md`, "Compile options"). For one needle they also run as fast
-(12.6 ms against 13.3 ms). Over thousands of needles they run 1.3-2.3x slower.
+solver's program faster: the 3D `simulate` program in 3.95 s against 6.08 s, the 2D one in
+1.76 s against 2.38 s, and for one needle they run as fast (8.7 ms against 9.5 ms in 3D).
+Over many needles they run 1.2-2.3x slower, an optimizer's starts included
+(`docs/benchmarks.md`, "Compile options").
 
-So a rollout of one needle called at the top level on a CPU (`simulate` in a notebook) is
+So one needle's rollout called at the top level on a CPU (`simulate` in a notebook) is
 compiled with the elemental emitters. Anything else keeps XLA's default:
 - a call under the user's `jit`, `grad` or `vmap` (JAX takes compiler options only on a
   top-level `jit`, and that program is the user's);
-- the batch rollouts, the planner, P(success).
+- the batch rollouts, the planner, P(success), the optimizer.
 
 This is a per-program compiler option, not a JAX setting: importing or calling needlejax
 changes none.
