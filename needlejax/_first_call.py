@@ -23,6 +23,8 @@ from typing import Any
 import equinox as eqx
 import jax
 
+from ._tracing import traced
+
 COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """XLA's options for a program `first_call_jit` compiles at the top level on a CPU."""
 
@@ -48,12 +50,7 @@ def at_top_level(args: Any) -> bool:
     Returns:
         Whether `first_call_jit` may compile the call with `COMPILER_OPTIONS`.
     """
-    if compiler_options() is None:
-        return False
-    # At the top level `stop_gradient` hands a Python float back; under a `jit` it gives a tracer.
-    if isinstance(jax.lax.stop_gradient(0.0), jax.core.Tracer):
-        return False
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(args))
+    return compiler_options() is not None and not traced(args)
 
 
 class _Static(eqx.Module):

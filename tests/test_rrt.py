@@ -20,6 +20,7 @@ from thesis import CHAPTER_4
 
 import needlejax as nj
 from needlejax import _planning as planning
+from needlejax import scenario
 from needlejax._planning import rrt
 
 
@@ -354,3 +355,20 @@ def test_capacity_grows_and_continues_to_the_same_tree():
     for name, a, b in zip(grown.tree._fields, grown.tree, fixed.tree):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     assert bool(grown.found) and float(grown.reach_time) == float(fixed.reach_time)
+
+
+@pytest.mark.slow
+def test_a_jit_that_closes_over_the_problem_plans_at_fixed_shapes(monkeypatch):
+    """Under a `jit` that closes over a concrete problem, no argument is a tracer, yet every
+    value is: the planner takes its fixed-shape path, not the growing one (whose Python loop
+    would read a traced stop reason), and grows the same tree."""
+    from needlejax._planning import config as planner_config
+
+    monkeypatch.setattr(planner_config, "INITIAL_CAPACITY", 16)  # a budget that outgrows the first capacity
+    case = scenario.load(ROOT / "scenarios" / "plan_single_obstacle.toml", ["planner.iterations=40"])
+    problem, config = case.planning_problem(), case.planner_config()
+    direct = nj.plan(problem, config=config)
+    closed = jax.jit(lambda: nj.plan(problem, config=config))()
+    count = int(direct.tree.count)
+    assert int(closed.tree.count) == count
+    np.testing.assert_array_equal(np.asarray(closed.tree.canonical[:count]), np.asarray(direct.tree.canonical[:count]))

@@ -23,6 +23,7 @@ import jax
 from .._calls import Call, call_directly
 from .._memory_maps import check_memory_maps
 from .._rollout import propagate as propagate_segment
+from .._tracing import traced
 from .config import PlannerConfig, Stop, with_max_steps
 from .growth import _advance, _begin, _finish, _fits, _widen
 from .pieces import GoalTest, Pieces, Propagator, Validity, segment_valid
@@ -130,10 +131,6 @@ _advance_jit = eqx.filter_jit(eqx.debug.assert_max_traces(_advance, max_traces=N
 _finish_jit = eqx.filter_jit(eqx.debug.assert_max_traces(_finish, max_traces=None))
 
 
-def _traced(tree) -> bool:
-    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(tree))
-
-
 def plan(
     problem: PlanningProblem,
     *,
@@ -181,7 +178,7 @@ def plan(
     pieces = Pieces(propagate=propagate, valid=valid, goal=goal, on_step=on_step, sample=sample).resolved(config)
     config = with_max_steps(config, problem.segment_times)
     check_memory_maps()
-    if _traced(problem):  # inside jit or vmap: fixed shapes
+    if traced(problem):  # inside jit or vmap, or a jit closing over the problem: fixed shapes
         return grow(problem, config=config, capacity=config.nodes(*expansion(problem, config)), **pieces._asdict())
     return growing(problem, config, pieces)
 
