@@ -22,6 +22,7 @@ nav:
   - The planner: planner.md
   - The optimizer: optimizer.md
   - Under uncertainty: uncertainty.md
+  - Tissue from images: images.md
   - Extending needlejax: extending.md
   - Notebooks:
       - The model: notebooks/01_model_tour.ipynb

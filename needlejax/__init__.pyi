@@ -1,6 +1,7 @@
 # The one list of needlejax's public names: `__init__.py` reads it to load each name on
 # first use, and type checkers and the docs read it as the package's interface.
 from . import geometry as geometry
+from . import images as images
 from . import optimize as optimize
 from . import planning as planning
 from . import uncertainty as uncertainty
@@ -38,6 +39,8 @@ from ._planning import plan as plan
 from ._planning.replay import check_plan as check_plan
 from ._planning.robust import RobustPlan as RobustPlan
 from ._planning.robust import robust_plan as robust_plan
+from ._registered.load import registered_map as registered_map
+from ._registered.map import RegisteredMap as RegisteredMap
 from ._results import Endpoint as Endpoint
 from ._results import Status as Status
 from ._results import TipPath as TipPath

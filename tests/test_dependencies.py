@@ -62,7 +62,9 @@ def test_dependencies_are_the_imports():
     core = declared(project["dependencies"])
     extras = {name: declared(reqs) for name, reqs in project["optional-dependencies"].items()}
     package = imported("needlejax") - IF_PRESENT
-    assert package <= core, f"imported by needlejax but not declared: {package - core}"
+    # the `images` extra is imported only where used (`_registered/itk.py`), as its own tests check
+    assert package <= core | extras["images"], f"imported by needlejax but not declared: {package - core}"
+    assert extras["images"] <= package, f"declared for images but not imported: {extras['images'] - package}"
     assert core - CONSTRAINED <= package, f"declared but not imported by needlejax: {core - CONSTRAINED - package}"
     tests = imported("tests")
     assert tests <= core | extras["test"], tests - core - extras["test"]

@@ -384,7 +384,7 @@ def test_the_api_reference_lists_every_export_once():
         assert len(inside) == len(set(inside)) and set(inside) == set(getattr(nj, name).__all__), name
 
 
-SUBMODULES = ("geometry", "optimize", "planning", "uncertainty")
+SUBMODULES = ("geometry", "images", "optimize", "planning", "uncertainty")
 
 
 def test_a_user_holds_the_api_in_mind():

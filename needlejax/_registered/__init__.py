@@ -1,0 +1,1 @@
+"""The registered map: the tissue's motion from image registration (`docs/images.md`)."""
