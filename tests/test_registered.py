@@ -269,7 +269,7 @@ def test_the_checks_at_load_name_the_phase_and_the_point():
     transforms = [_bspline(2, seed=k) for k in range(2)]
     inside = np.array([[-0.5, 6.0], [1.0, 7.0]])
     nj.registered_map(transforms, period=2.0, bounds=inside)  # passes
-    with pytest.raises(nj.InputError, match=r"transforms: expected bounds inside the field's domain"):
+    with pytest.raises(nj.InputError, match=r"transforms\[0\]: expected bounds inside the field.s domain"):
         nj.registered_map(transforms, period=2.0, bounds=inside * 3)
     folding = [_bspline(2, amplitude=30.0, seed=k) for k in range(2)]
     with pytest.raises(nj.InputError, match=r"det J = -?[\d.]+(e-?\d+)? at (phase \d|t = [\d.]+ s), point \["):

@@ -136,10 +136,12 @@ def field_from_image(image, unit: float) -> SplineField:
         )
     samples = _array(image).astype(float)
     coefficients = np.stack([ndimage.spline_filter(samples[..., a], order=3, mode="mirror") for a in range(d)], axis=-1)
-    # Mirrored past each edge, as map_coordinates extends them: nodes −2 … n + 1.
+    # Mirrored past each edge, as map_coordinates extends them: nodes −2 … n + 1. The field
+    # is defined from the first sample to the last, give or take rounding (the mirrored
+    # nodes reach a node further).
     coefficients = np.pad(coefficients, [(2, 2)] * d + [(0, 0)], mode="reflect")
     size = np.asarray(image.GetSize(), dtype=float)
-    return _field(image, coefficients * unit, unit, lower=np.full(d, 2.0), upper=size + 1.0 + 1e-9, shift=2.0)
+    return _field(image, coefficients * unit, unit, lower=np.full(d, 2.0 - 1e-6), upper=size + 1.0 + 1e-6, shift=2.0)
 
 
 def _array(image) -> np.ndarray:

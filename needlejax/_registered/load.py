@@ -95,9 +95,16 @@ def registered_map(
     except ValueError as error:
         raise InputError("registered_map: transforms", str(error).removeprefix("expected ")) from None
     if bounds is not None:
-        if bounds.shape != (psi.dimension, 2):
-            raise InputError("registered_map: bounds", f"({psi.dimension}, 2) numbers, cm", bounds.tolist())
-        names = ["registered_map: transforms"] if psi.blended is not None else _field_names(chains)
+        if bounds.ndim != 2 or bounds.shape[1] != 2 or bounds.shape[0] not in (2, 3):
+            raise InputError("registered_map: bounds", "(d, 2) numbers, cm: each axis's low and high", bounds.tolist())
+        if bounds.shape[0] != psi.dimension:
+            raise InputError(
+                "registered_map: transforms",
+                f"{bounds.shape[0]}D transforms, as the bounds are",
+                f"{psi.dimension}D ones",
+            )
+        # Blended phases share one grid: phase 0's file stands for them all.
+        names = ["registered_map: transforms[0]"] if psi.blended is not None else _field_names(chains)
         check_inside(psi, bounds, names)
         check_folding(psi, bounds, min_determinant, cm)
     return psi
@@ -175,3 +182,6 @@ def _field_names(chains):
         for piece in chain
         if isinstance(piece, SplineField)
     ]
+
+
+registered_map.smooth_parameters = ("scale",)  # what gradients and sweeps of a scenario reach

@@ -123,7 +123,8 @@ class RegisteredMap(AbstractMap):
             )
             rows = table.reshape(-1, 4, table.shape[-1])
             base = i * int(np.prod(field.grid))
-            return value(rows, base, powers.astype(rows.dtype), field.continuous_index(p), field.grid)
+            x = field.continuous_index(p)
+            return field.guard(x, value(rows, base, powers.astype(rows.dtype), x, field.grid))
         weights = self.phases.weights(t)
         return sum(weights[k] * (apply(chain, p) - p) for k, chain in enumerate(self.chains))
 

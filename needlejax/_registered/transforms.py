@@ -85,7 +85,24 @@ class SplineField(eqx.Module):
         """
         rows = self.coefficients[0].reshape(-1, 1, self.coefficients.shape[-1])
         one = jnp.ones((1,), self.coefficients.dtype)
-        return value(rows, jnp.zeros((), jnp.int32), one, self.continuous_index(p), self.grid)
+        x = self.continuous_index(p)
+        return self.guard(x, value(rows, jnp.zeros((), jnp.int32), one, x, self.grid))
+
+    def guard(self, x: Point, displacement: Point) -> Point:
+        """`displacement`, or NaN where `x` lies outside the domain: there the sum would read
+        nodes past the grid, and a rollout that gets there ends `nonfinite`.
+
+        Args:
+            x: a continuous index, in nodes.
+            displacement: the sum at `x`, cm.
+
+        Returns:
+            `displacement`, or NaNs.
+        """
+        inside = jnp.all((x >= jnp.asarray(self.lower)) & (x < jnp.asarray(self.upper)))
+        # A factor, not a `where`: its NaN reaches every derivative too (a `where` would
+        # leave J = I outside, and the rollout would go on as if the tissue were still).
+        return displacement * jnp.where(inside, 1.0, jnp.nan)
 
     def __call__(self, p: Point) -> Point:
         """`T(p) = p + u(p)`.

@@ -12,6 +12,7 @@ from typing import Any
 import equinox as eqx
 
 from .._custom_types import TissueMap
+from .._registered.load import registered_map
 from .._tissue import Breathing, Identity, LinearStretch, PeriodicStretch, Scale
 
 BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
@@ -23,6 +24,7 @@ BUILTIN_MAPS: dict[str, Callable[..., TissueMap]] = {
     "scale3": Scale,
     "periodic_stretch3": PeriodicStretch,
     "breathing": Breathing,
+    "registered": registered_map,
 }
 """The scenario files' map names and the classes they build. The maps are generic in the
 dimension; the `3` names stay because scenario files use them."""
@@ -100,7 +102,9 @@ def map_parameters(factory: Callable[..., TissueMap]) -> dict[str, Any]:
 
 def static_parameters(factory: Callable[..., TissueMap]) -> set[str]:
     """The parameters of a map class that are static fields (`eqx.field(static=True)`, such
-    as `PeriodicStretch.axis`): settings, not values that gradients or sweeps reach.
+    as `PeriodicStretch.axis`): settings, not values that gradients or sweeps reach. A
+    factory function may name its values instead, as `factory.smooth_parameters`
+    (`registered_map`: only `scale`).
 
     Args:
         factory: a map class or factory.
@@ -108,6 +112,9 @@ def static_parameters(factory: Callable[..., TissueMap]) -> set[str]:
     Returns:
         Their names (none for a factory that is not a Module class).
     """
+    smooth = getattr(factory, "smooth_parameters", None)
+    if smooth is not None:  # a factory that names its values: the rest are settings
+        return set(map_parameters(factory)) - set(smooth)
     if not (isinstance(factory, type) and issubclass(factory, eqx.Module)):
         return set()
     return {field.name for field in dataclasses.fields(factory) if field.metadata.get("static", False)}

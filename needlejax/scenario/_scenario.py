@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import equinox as eqx
 import jax.numpy as jnp
 
 from .. import spatial
@@ -16,7 +17,8 @@ from .._planning import PlannerConfig, PlanningProblem
 from .._rollout import AbstractSolver, Adaptive, FixedStep
 from .._tissue import TissueMap
 from .._uncertainty import NOISE_SOURCES, Noise
-from ._maps import resolve_map, static_parameters
+from . import _registered
+from ._maps import map_parameters, resolve_map, static_parameters
 from ._schema import _SCHEMA, _SEGMENT_3D, _SPATIAL, ScenarioError, _is_number, _max_steps
 
 
@@ -71,7 +73,10 @@ class Scenario:
                 elif (section, key) != ("needle", "rotation_time"):  # the planner's, not a rollout's
                     values[f"{section}.{key}"] = float(value)
         tissue = self.data.get("tissue", {})
-        static = static_parameters(resolve_map(tissue["map"], near=Path(self.source).parent)) if tissue else set()
+        factory = resolve_map(tissue["map"], near=Path(self.source).parent) if tissue else None
+        static = static_parameters(factory) if tissue else set()
+        for key in getattr(factory, "smooth_parameters", ()):  # a factory's values, given or not
+            values[f"tissue.{key}"] = float(tissue.get(key, map_parameters(factory)[key]))
         for key, value in tissue.items():
             if key != "map" and key not in static and _is_number(value):
                 values[f"tissue.{key}"] = float(value)
@@ -119,6 +124,11 @@ class Scenario:
         """
         values = values or {}
         table = dict(self.data["tissue"])
+        if table["map"] == _registered.NAME:
+            psi = _registered.build(table, self.source, self.data.get("workspace", {}).get("bounds"))
+            if "tissue.scale" in values:
+                psi = eqx.tree_at(lambda m: m.scale, psi, jnp.asarray(values["tissue.scale"], dtype=float))
+            return psi
         factory = resolve_map(table.pop("map"), near=Path(self.source).parent)
         kwargs = {key: values.get(f"tissue.{key}", value) for key, value in table.items()}
         return factory(**kwargs)

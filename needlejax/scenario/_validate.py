@@ -21,6 +21,7 @@ from .._geometry import check_spatial_workspace, check_workspace
 from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES, UNTIL
 from .._planning import GOAL_TESTS, STOP_RULES, PlannerConfig
 from .._uncertainty import NOISE_SOURCES
+from . import _registered
 from ._maps import map_parameters, resolve_map, static_parameters
 from ._scenario import Scenario
 from ._schema import (
@@ -224,6 +225,9 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
             raise fail("[uncertainty]", 'optimize.objective = "robust" needs the noise it is robust to')
     if "uncertainty" in data:
         _validate_uncertainty(data, fail, source, 3 if three else 2)
+    if data.get("tissue", {}).get("map") == _registered.NAME:  # read once the bounds are known good
+        bounds = data.get("workspace", {}).get("bounds")
+        _registered.check(data["tissue"], fail, source, bounds, 3 if three else 2)
     return Scenario(data=data, source=source)
 
 
@@ -256,6 +260,8 @@ def _validate_tissue(table, fail, source, dimension):
         raise fail("tissue.map", "a value (this key is required)")
     if not isinstance(table["map"], str):
         raise fail("tissue.map", "a map name or 'module:factory'", table["map"])
+    if table["map"] == _registered.NAME:  # files and settings, checked once the workspace is
+        return
     try:
         factory = resolve_map(table["map"], near=Path(source).parent)
     except ValueError as error:
