@@ -7,6 +7,7 @@ from . import planning as planning
 from . import uncertainty as uncertainty
 from ._errors import InputError as InputError
 from ._geometry import AbstractWorkspace as AbstractWorkspace
+from ._geometry import LabelWorkspace as LabelWorkspace
 from ._geometry import SpatialWorkspace as SpatialWorkspace
 from ._geometry import Workspace as Workspace
 from ._geometry import rectangle as rectangle
@@ -39,6 +40,7 @@ from ._planning import plan as plan
 from ._planning.replay import check_plan as check_plan
 from ._planning.robust import RobustPlan as RobustPlan
 from ._planning.robust import robust_plan as robust_plan
+from ._registered.labels import label_workspace as label_workspace
 from ._registered.load import registered_map as registered_map
 from ._registered.map import RegisteredMap as RegisteredMap
 from ._results import Endpoint as Endpoint

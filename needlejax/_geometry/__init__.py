@@ -1,11 +1,14 @@
 """Canonical-space geometry: `base.py` (`AbstractWorkspace`, `Crossings`), `vectors.py`
 (points and boxes in any dimension), `polygons.py` and `planar.py` (the planar workspace),
-`solids.py` and `spatial.py` (the 3D workspace)."""
+`solids.py` and `spatial.py` (the 3D workspace), `labels.py` (obstacles and a target from
+a label image, in either)."""
 
 from .base import FAR as FAR
 from .base import AbstractWorkspace as AbstractWorkspace
 from .base import Crossings as Crossings
 from .base import check_workspace_kind as check_workspace_kind
+from .labels import DistanceField as DistanceField
+from .labels import LabelWorkspace as LabelWorkspace
 from .planar import Workspace as Workspace
 from .planar import check_workspace as check_workspace
 from .planar import path_feasible as path_feasible

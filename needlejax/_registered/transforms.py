@@ -83,10 +83,21 @@ class SplineField(eqx.Module):
         Returns:
             The displacement, cm.
         """
+        x = self.continuous_index(p)
+        return self.guard(x, self.sum(x))
+
+    def sum(self, x: Point) -> Point:
+        """The B-spline sum at a continuous index (the first grid's), unguarded.
+
+        Args:
+            x: a continuous index inside `[lower, upper]`, in nodes (nothing is clamped).
+
+        Returns:
+            The sum, in the coefficients' unit.
+        """
         rows = self.coefficients[0].reshape(-1, 1, self.coefficients.shape[-1])
         one = jnp.ones((1,), self.coefficients.dtype)
-        x = self.continuous_index(p)
-        return self.guard(x, value(rows, jnp.zeros((), jnp.int32), one, x, self.grid))
+        return value(rows, jnp.zeros((), jnp.int32), one, x, self.grid)
 
     def guard(self, x: Point, displacement: Point) -> Point:
         """`displacement`, or NaN where `x` lies outside the domain: there the sum would read
