@@ -83,10 +83,8 @@ def label_workspace(
         (target,) = _values([target], "target")
         if target in obstacles:
             raise InputError("label_workspace: target", "a label that is not also an obstacle", target)
-    size = np.asarray(image.GetSize())
+    _, origin, to_physical, size = _geometry(image, cm)
     spacing = np.asarray(image.GetSpacing(), dtype=float) * cm
-    to_physical = np.asarray(image.GetDirection(), dtype=float).reshape(d, d) * spacing  # cm per voxel
-    origin = np.asarray(image.GetOrigin(), dtype=float) * cm
     box = _bounds(bounds, workspace, d, origin, to_physical, size)
 
     # Read the voxels over the bounds and the margin, and `PAD` more: the interpolating
@@ -128,6 +126,34 @@ def label_workspace(
         target_point=target_point,
         analytic=analytic,
     )
+
+
+def image_bounds(labels: Any, unit: str = "mm") -> list[float]:
+    """The bounds `label_workspace` takes by default: the image's extent less one voxel.
+
+    Args:
+        labels: a label image file, or a `SimpleITK.Image` (only its header is read).
+        unit: the image's unit of length, `"mm"` or `"cm"`.
+
+    Returns:
+        `d` lower limits then `d` upper, cm.
+
+    Raises:
+        InputError: naming `labels` (missing, unreadable) or `bounds` (an image whose axes
+            are not the coordinate axes: its box would not be the image's).
+    """
+    if unit not in UNITS:
+        raise InputError("label_workspace: unit", f"one of {sorted(UNITS)}", unit)
+    image, _ = _open(simpleitk(), labels)
+    return _bounds(None, None, *_geometry(image, UNITS[unit])).tolist()
+
+
+def _geometry(image, cm):
+    """An image's dimension, origin (cm), cm per voxel along each index, and size."""
+    d = image.GetDimension()
+    spacing = np.asarray(image.GetSpacing(), dtype=float) * cm
+    to_physical = np.asarray(image.GetDirection(), dtype=float).reshape(d, d) * spacing  # cm per voxel
+    return d, np.asarray(image.GetOrigin(), dtype=float) * cm, to_physical, np.asarray(image.GetSize())
 
 
 def _open(sitk, labels):
@@ -234,10 +260,8 @@ def _lipschitz(coefficients, spacing) -> float:
 
 def _physical(image, cm, index):
     """Points of an image's continuous index (rows), cm."""
-    d = image.GetDimension()
-    spacing = np.asarray(image.GetSpacing(), dtype=float) * cm
-    to_physical = np.asarray(image.GetDirection(), dtype=float).reshape(d, d) * spacing
-    return np.asarray(image.GetOrigin(), dtype=float) * cm + np.asarray(index, dtype=float) @ to_physical.T
+    _, origin, to_physical, _ = _geometry(image, cm)
+    return origin + np.asarray(index, dtype=float) @ to_physical.T
 
 
 def _target_geometry(mask, crop, cm, box):

@@ -311,6 +311,12 @@ def _result(scenario, insertion, check, space, objective, mode, starts, found, h
     }
 
 
+def _obstacles(space):
+    """What the objective keeps the path clear of: a built-in workspace's obstacles (their
+    own smooth distance), or any other workspace itself (its `smooth_clearance`)."""
+    return space.obstacles if isinstance(space, Workspace | SpatialWorkspace) else space
+
+
 def _aim(scenario, settings, phase) -> OptimizeRun:
     scenario.require("needle", "tissue", "entry", "insertion", "target")
     three = scenario.dimension == 3
@@ -322,7 +328,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
     if three:
         if "workspace" in scenario.data:
             space = scenario.workspace()
-            objective = Objective(center=center, obstacles=space.obstacles, bounds=space.bounds)
+            objective = Objective(center=center, obstacles=_obstacles(space), bounds=space.bounds)
         else:  # the target ball alone
             space = spatial_workspace([-FAR] * 3 + [FAR] * 3, target=scenario.data["target"])
             objective = Objective(center=center)
@@ -331,7 +337,7 @@ def _aim(scenario, settings, phase) -> OptimizeRun:
             space = scenario.workspace()
         else:
             space = workspace([UNBOUNDED[0], UNBOUNDED[1], UNBOUNDED[2], UNBOUNDED[3]], [], scenario.target_outline())
-        objective = Objective(center=center, obstacles=space.obstacles, bounds=space.bounds)
+        objective = Objective(center=center, obstacles=_obstacles(space), bounds=space.bounds)
     freedom = _freedom(settings, settings["free"])
     key = jax.random.key(settings["seed"])
     options = {"starts": settings["starts"], "steps": settings["steps"], "until": _until(settings)}
@@ -464,7 +470,7 @@ def _plan_mode(scenario, settings, phase) -> OptimizeRun:
     # Twice the planner's clearance: the refined path, whose penalty lets it graze that
     # margin, still keeps the clearance itself.
     objective = Objective(
-        center=scenario.target_center(), obstacles=space.obstacles, bounds=space.bounds, margin=2 * problem.clearance
+        center=scenario.target_center(), obstacles=_obstacles(space), bounds=space.bounds, margin=2 * problem.clearance
     )
     entry_names = [name for name in settings["free"] if name in ENTRY_VALUES]
     count = settings["starts"]

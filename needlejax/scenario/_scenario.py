@@ -11,13 +11,13 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .. import spatial
-from .._geometry import SpatialWorkspace, Workspace, rectangle, spatial_workspace, workspace
+from .._geometry import AbstractWorkspace, rectangle, spatial_workspace, workspace
 from .._needle.planar import Controls, Needle
 from .._planning import PlannerConfig, PlanningProblem
 from .._rollout import AbstractSolver, Adaptive, FixedStep
 from .._tissue import TissueMap
 from .._uncertainty import NOISE_SOURCES, Noise
-from . import _registered
+from . import _labels, _registered
 from ._maps import map_parameters, resolve_map, static_parameters
 from ._schema import _SCHEMA, _SEGMENT_3D, _SPATIAL, ScenarioError, _is_number, _max_steps
 
@@ -217,11 +217,14 @@ class Scenario:
         target = self.data["target"]
         return target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
 
-    def workspace(self) -> Workspace | SpatialWorkspace:
+    def workspace(self) -> AbstractWorkspace:
         """The `[workspace]` and `[target]` sections as a `Workspace` (a `SpatialWorkspace`
-        of spheres, capsules and a target ball in a 3D scenario)."""
+        of spheres, capsules and a target ball in a 3D scenario; a `LabelWorkspace` of a
+        label image in either)."""
         self.require("workspace", "target")
         table = self.data["workspace"]
+        if _labels.labelled(self.data):
+            return _labels.build(self.data, self.source)
         if self.dimension == 3:
             return spatial_workspace(table["bounds"], table["spheres"], table["capsules"], self.data["target"])
         return workspace(table["bounds"], table["obstacles"], self.target_outline())
@@ -299,6 +302,8 @@ class Scenario:
         """The `[target]`'s centre, cm: `center` (a 3D ball's too), or a polygon's centroid."""
         self.require("target")
         target = self.data["target"]
+        if "label" in target:  # its deepest voxel
+            return [float(c) for c in self.workspace().target_center()]
         if "polygon" not in target:
             return [float(c) for c in target["center"]]
         import shapely

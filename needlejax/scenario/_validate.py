@@ -21,7 +21,7 @@ from .._geometry import check_spatial_workspace, check_workspace
 from .._optimize import FREE_VALUES, LEAST_SQUARES, PLANAR_VALUES, SPATIAL_VALUES, UNTIL
 from .._planning import GOAL_TESTS, STOP_RULES, PlannerConfig
 from .._uncertainty import NOISE_SOURCES
-from . import _registered
+from . import _labels, _registered
 from ._maps import map_parameters, resolve_map, static_parameters
 from ._scenario import Scenario
 from ._schema import (
@@ -183,8 +183,13 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
             data["entry"]["z"],
         )
     schemas = _SCHEMA | _SPATIAL if three else _SCHEMA
+    labelled = _labels.labelled(data)  # its [workspace], and a target label, checked by _labels
+    if "label" in data.get("target", {}) and not labelled:
+        raise fail("workspace.labels", "a label image: target.label is a label of it")
     for section, schema in schemas.items():
         if section not in data:
+            continue
+        if labelled and (section == "workspace" or (section == "target" and "label" in data[section])):
             continue
         table = data[section]
         for key in table:
@@ -207,7 +212,7 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         raise fail("needle.rotation_time", "a non-negative time (s)", data["needle"]["rotation_time"])
     if three:
         _validate_spatial_entry(data["entry"], fail)
-        if "target" in data:
+        if "target" in data and "label" not in data["target"]:
             _validate_spatial_target(data["target"], fail)
     if "tissue" in data:
         _validate_tissue(data["tissue"], fail, source, 3 if three else 2)
@@ -217,7 +222,11 @@ def validate(raw: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
         _validate_solver(data["solver"], fail)
     if "planner" in data:
         _validate_planner(data["planner"], fail, 3 if three else 2)
-    if "workspace" in data:
+    if labelled:
+        if not three and "target" in data and "label" not in data["target"]:
+            _target_vertices(data["target"], fail)
+        _labels.check(data, fail, source, 3 if three else 2)
+    elif "workspace" in data:
         (_validate_spatial_workspace if three else _validate_workspace)(data, fail)
     if "optimize" in data:
         _validate_optimize(data["optimize"], fail, 3 if three else 2)
@@ -572,23 +581,27 @@ def _validate_workspace(data, fail):
                 raise fail("entry", f"an entry outside obstacle workspace.obstacles.{i}")
     if "target" in data:
         target = data["target"]
-        if "polygon" in target:
-            if "center" in target or "half_size" in target:
-                raise fail("target", "either polygon or center and half_size, not both")
-            vertices = _points(target["polygon"], "target.polygon", fail, "a polygon: a list of [x, y] vertices")
-        else:
-            for key in ("center", "half_size"):
-                if key not in target:
-                    raise fail(f"target.{key}", "a value (or give target.polygon)")
-            (cx, cy), (hx, hy) = (
-                _points([target[k]], f"target.{k}", fail, "[x, y] numbers")[0] for k in ("center", "half_size")
-            )
-            if hx <= 0 or hy <= 0:
-                raise fail("target.half_size", "positive half sizes", target["half_size"])
-            vertices = [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
+        vertices = _target_vertices(target, fail)
         _check_workspace(
             bounds, workspace["obstacles"], vertices, fail, "target.polygon" if "polygon" in target else "target"
         )
+
+
+def _target_vertices(target, fail):
+    """A planar `[target]`'s outline: its polygon, or the box of `center` and `half_size`."""
+    if "polygon" in target:
+        if "center" in target or "half_size" in target:
+            raise fail("target", "either polygon or center and half_size, not both")
+        return _points(target["polygon"], "target.polygon", fail, "a polygon: a list of [x, y] vertices")
+    for key in ("center", "half_size"):
+        if key not in target:
+            raise fail(f"target.{key}", "a value (or give target.polygon)")
+    (cx, cy), (hx, hy) = (
+        _points([target[k]], f"target.{k}", fail, "[x, y] numbers")[0] for k in ("center", "half_size")
+    )
+    if hx <= 0 or hy <= 0:
+        raise fail("target.half_size", "positive half sizes", target["half_size"])
+    return [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
 
 
 def _check_workspace(bounds, obstacles, target, fail, target_key="target"):
