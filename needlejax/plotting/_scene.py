@@ -10,9 +10,34 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import needle_body, rectangle
-from .._geometry import FAR
+from .._geometry import FAR, Workspace
 from ..geometry import real_outline
-from ._common import below_axes, write_gif
+from ._common import below_axes, sampled_field, write_gif
+
+VERTICES = 200
+"""The most vertices a contour outline keeps (`_outlines`): each is mapped at 8 points per
+edge in every frame."""
+
+
+def _outlines(space) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The canonical outlines of a planar workspace's target and obstacles: a `Workspace`'s
+    polygons; for any other kind, the zero contours of its `signed_distance` and its
+    `target_depth` on a grid over the bounds (the target's longest), at most `VERTICES`
+    each."""
+    if isinstance(space, Workspace):
+        real = [v for v in np.asarray(space.obstacles.vertices) if np.all(np.abs(v) < FAR)]
+        return np.asarray(space.target.vertices[0])[:-1], [v[:-1] for v in real]
+    import contourpy  # matplotlib's own contouring
+
+    def contours(field):
+        (x, y), values = sampled_field(space, field)
+        lines = contourpy.contour_generator(x, y, values.T).lines(0.0)
+        return [line[:: max(1, -(-len(line) // VERTICES))] for line in lines if len(line) > 2]
+
+    target = contours(jax.vmap(space.target_depth))
+    center = np.asarray(space.target_center(), dtype=float)
+    ring = max(target, key=len) if target else center[None]
+    return ring, contours(space.signed_distance)
 
 
 class Scene:
@@ -53,9 +78,9 @@ class Scene:
         ]
         self.obstacles = 0
         if space is not None:
-            real = [v for v in np.asarray(space.obstacles.vertices) if np.all(np.abs(v) < FAR)]
-            self.obstacles = len(real)
-            rings += [np.asarray(space.target.vertices[0])[:-1], *(v[:-1] for v in real)]
+            target, obstacles = _outlines(space)
+            self.obstacles = len(obstacles)
+            rings += [target, *obstacles]
         width = max(len(r) for r in rings)
         packed = np.stack([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r in rings])
 
