@@ -74,21 +74,31 @@ def _tube_grid(a, b, radius, count: int = 16) -> np.ndarray:
     return a + s[..., None] * (b - a) + ring
 
 
-def _level_set(space, field, slices: int = 9) -> list[np.ndarray]:
-    """The zero level set of a field over a workspace, as its contour lines in `slices`
-    planes of constant z spread through the bounds, each line a one-row grid `(1, m, 3)`."""
-    (x, y, z), values = sampled_field(space, field, count=49)
+def _level_set(space, field, slices: int = 5) -> list[np.ndarray]:
+    """The zero level set of a field over a workspace, as its contour lines in planes of
+    constant x, of constant y and of constant z: `slices` spread through the bounds (a tube
+    along one axis shows in the planes across it) and the three through the target's
+    centre; each line a one-row grid `(1, m, 3)`."""
+    axes, values = sampled_field(space, field, count=49)
+    center = np.asarray(space.target_center(), dtype=float)
     lines = []
-    for k in np.linspace(0, len(z) - 1, slices + 2).round().astype(int)[1:-1]:
-        for line in contourpy.contour_generator(x, y, values[:, :, k].T).lines(0.0):
-            lines.append(np.column_stack([line, np.full(len(line), z[k])])[None])
+    for normal in range(3):
+        u, v = [a for a in range(3) if a != normal]
+        spread = np.linspace(0, len(axes[normal]) - 1, slices + 2).round().astype(int)[1:-1]
+        through = np.argmin(np.abs(axes[normal] - center[normal]))
+        for k in sorted({*spread.tolist(), int(through)}):
+            plane = np.take(values, k, axis=normal)  # indexed (u, v)
+            for line in contourpy.contour_generator(axes[u], axes[v], plane.T).lines(0.0):
+                points = np.empty((len(line), 3))
+                points[:, u], points[:, v], points[:, normal] = line[:, 0], line[:, 1], axes[normal][k]
+                lines.append(points[None])
     return lines
 
 
 def _scene(space) -> list[tuple[np.ndarray, str, str]]:
     """`(grid, colour, label)` for the target ball and every obstacle (padding left out); for
     a workspace kind the figures do not know, the zero contours of its `target_depth` and
-    `signed_distance` in a few z-sections."""
+    `signed_distance` in a few sections across each axis."""
     if not isinstance(space, SpatialWorkspace):
         items = [(line, "C2", "target") for line in _level_set(space, jax.vmap(space.target_depth))]
         return items + [(line, "0.35", "obstacle") for line in _level_set(space, space.signed_distance)]

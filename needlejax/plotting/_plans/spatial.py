@@ -71,7 +71,10 @@ def _draw_scene(ax, scene, grids, box=None) -> list:
     for (_, colour, label), grid in zip(scene, grids, strict=True):
         name = None if label in labelled else label
         labelled.add(label)
-        artists.append(ax.plot_wireframe(*np.moveaxis(grid, -1, 0), color=colour, linewidth=0.4, alpha=0.6, label=name))
+        width = 1.0 if grid.shape[0] == 1 else 0.4  # a contour line (one row) heavier than a mesh
+        artists.append(
+            ax.plot_wireframe(*np.moveaxis(grid, -1, 0), color=colour, linewidth=width, alpha=0.6, label=name)
+        )
     if box is not None:
         for k, edge in enumerate(box):
             artists += ax.plot(*edge.T, color="0.6", linewidth=0.6, label="bounds" if k == 0 else None)
