@@ -80,3 +80,12 @@ def run_json(*args, in_subprocess: bool = False):
     """`run` (or `run_subprocess`) with `--json`, and the one JSON object it printed."""
     result = (run_subprocess if in_subprocess else run)(*args, "--json")
     return result, json.loads(result.stdout)  # exactly one JSON object on stdout
+
+
+def refused(result, key: str) -> str:
+    """The command failed cleanly on a bad input: exit status 2 and one line on standard
+    error naming `key`, no traceback; the line, for more checks."""
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr and len(lines) == 1 and key in lines[0], result.stderr
+    return lines[0]

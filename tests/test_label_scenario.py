@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from command import run
+from command import refused, run
 
 import needlejax as nj
 from needlejax import scenario
@@ -86,13 +86,6 @@ def spatial(tmp_path_factory):
     labels[np.linalg.norm(p - [4.0, 1.5, 2.0], axis=-1) < 0.75] = 2
     _write(folder / "anatomy3d.nrrd", labels, lower)
     return _scenario(folder, "plan3d_lung.toml", ['labels = "anatomy3d.nrrd"', "obstacles = [1]"], ["label = 2"])
-
-
-def refused(result, key):
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert result.returncode == 2, result.stderr
-    assert "Traceback" not in result.stderr and len(lines) == 1 and key in lines[0], result.stderr
-    return lines[0]
 
 
 def test_the_workspace_is_the_image_beside_the_scenario(planar, spatial):

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from command import run
+from command import refused, run
 
 import needlejax as nj
 from needlejax import scenario
@@ -68,13 +68,6 @@ def spatial(tmp_path_factory):
     folder = tmp_path_factory.mktemp("registered3d")
     names = _write_phases(folder, 3)
     return _scenario(folder, "3d_breathing.toml", names, 4.0, {})
-
-
-def refused(result, key):
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert result.returncode == 2, result.stderr
-    assert "Traceback" not in result.stderr and len(lines) == 1 and key in lines[0], result.stderr
-    return lines[0]
 
 
 def test_the_map_is_the_files_over_the_workspace(planar):
