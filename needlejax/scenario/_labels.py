@@ -205,15 +205,16 @@ def _check_analytic(data, dimension):
     """The analytic shapes' own checks, under the file's keys."""
     table, target = data["workspace"], data.get("target", {})
     if dimension == 3:
-        analytic = None if "label" in target or not target else target
+        analytic = None if "label" in target else target
         check_spatial_workspace(table["bounds"], table["spheres"], table["capsules"], analytic)
         return
     polygons = [v for v in table["obstacles"] if not _label(v)]
-    check_workspace(table["bounds"], polygons, None if "label" in target or not target else _outline(target, None))
+    check_workspace(table["bounds"], polygons, None if "label" in target else _outline(target, None))
 
 
 def _outline(target, bounds):
-    if "label" in target or not target:
+    """A planar target's outline; the bounds' box for a label target (a placeholder)."""
+    if "label" in target:
         xmin, ymin, xmax, ymax = bounds
         return [[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]
     return target["polygon"] if "polygon" in target else rectangle(target["center"], target["half_size"])
