@@ -2,11 +2,12 @@
 
 The registered map evaluates displacement fields, and the motion model differentiates them
 twice in space and once in time (J, ∂J/∂p, ∂J/∂t). Autodiff of a gather differentiates the
-gather; here every derivative in the continuous index `x` is the same 4^d-neighbourhood sum
-with the cubic basis's own derivative in that axis (`jax.custom_jvp`, recursively to the
-third; the fourth is zero). The sum is linear in the coefficients and in the terms'
-weights (the powers of the time), so their tangents (the gradient with respect to the
-registration, the rate in time) are the same sum again.
+gather; here the 4^d nodes that reach a point are gathered and their terms blended (by the
+weights, the powers of the time) in plain JAX, which has no derivative in the point, and
+every derivative in the continuous index `x` is the same contraction of those nodes with
+the cubic basis's own derivative in that axis (`jax.custom_jvp`, recursively to the third;
+the fourth is zero). The contraction is linear in the nodes, so their tangents (the
+gradient with respect to the registration, the rate in time) are the same sum again.
 """
 
 import functools
@@ -67,23 +68,56 @@ def _gathered(rows: Array, base: Array, grid: tuple[int, ...], x: Float[Array, "
     return flat[first + offsets].reshape(len(offsets), *rows.shape[1:]), x - floor
 
 
-def _sum(rows, base, weights, x, grid, derivatives):
-    nodes, u = _gathered(rows, base, grid, x)
-    # The terms blended first, (4^d, c); written out, as XLA-CPU runs a batched dot of this
-    # size 6x slower.
-    value = sum(weights[m] * nodes[:, m] for m in range(nodes.shape[1]))
-    value = value.reshape((ORDER + 1,) * x.shape[0] + value.shape[-1:])
-    for axis in reversed(range(x.shape[0])):
-        value = jnp.tensordot(basis(u[axis], derivatives[axis]), value, axes=([0], [axis]))
-    return value
+def _contracted(nodes: Array, u: Array, derivatives: tuple[int, ...]) -> Array:
+    for axis in reversed(range(u.shape[0])):
+        nodes = jnp.tensordot(basis(u[axis], derivatives[axis]), nodes, axes=([0], [axis]))
+    return nodes
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def contracted(nodes: Array, u: Array, derivatives: tuple[int, ...]) -> Array:
+    """`Σ_j B(u − j + 1) nodes[j]` over a `4^d` neighbourhood, differentiated
+    `derivatives[a]` times in `u_a`.
+
+    Args:
+        nodes: `(4,)*d + (c,)`, the coefficients of the nodes `floor(x) − 1 … floor(x) + 2`.
+        u: `(d,)`, `x − floor(x)`, in nodes.
+        derivatives: one derivative order per axis.
+
+    Returns:
+        `(c,)`, in the nodes' unit per node^(Σ derivatives).
+    """
+    return _contracted(nodes, u, derivatives)
+
+
+def _contracted_jvp(derivatives, primals, tangents):
+    nodes, u = primals
+    dnodes, du = tangents
+    value = contracted(nodes, u, derivatives)
+    tangent = jnp.zeros_like(value)
+    if not isinstance(dnodes, SymbolicZero):
+        tangent = tangent + contracted(dnodes, u, derivatives)
+    if not isinstance(du, SymbolicZero):
+        for axis in range(u.shape[0]):
+            higher = tuple(order + (a == axis) for a, order in enumerate(derivatives))
+            if higher[axis] <= ORDER:
+                tangent = tangent + contracted(nodes, u, higher) * du[axis]
+    return value, tangent
+
+
+contracted.defjvp(_contracted_jvp, symbolic_zeros=True)
+
+
 def spline(
     rows: Array, base: Array, weights: Array, x: Array, grid: tuple[int, ...], derivatives: tuple[int, ...]
 ) -> Array:
     """`Σ_j B(x − j) Σ_m weights_m rows[base + id(j), m]`, differentiated `derivatives[a]`
     times along index axis `a`.
+
+    The terms are blended first, by plain JAX: the blend is linear in the rows and the
+    weights, and its nodes, picked by `floor(x)`, do not vary with `x`, so every derivative
+    in `x` of one evaluation reads one blend (a 3D motion model's stage reads ~14 derivatives,
+    each of which blended again when the blend sat inside the custom derivative).
 
     Args:
         rows: `(R, T, c)`: a grid's nodes flattened in C order (node `j` at row
@@ -98,27 +132,10 @@ def spline(
     Returns:
         `(c,)`: the value, in the rows' unit per node^(Σ derivatives).
     """
-    return _sum(rows, base, weights, x, grid, derivatives)
-
-
-def _spline_jvp(grid, derivatives, primals, tangents):
-    rows, base, weights, x = primals
-    drows, _, dweights, dx = tangents
-    value = spline(rows, base, weights, x, grid, derivatives)
-    tangent = jnp.zeros_like(value)
-    if not isinstance(drows, SymbolicZero):
-        tangent = tangent + spline(drows, base, weights, x, grid, derivatives)
-    if not isinstance(dweights, SymbolicZero):
-        tangent = tangent + spline(rows, base, dweights, x, grid, derivatives)
-    if not isinstance(dx, SymbolicZero):
-        for axis in range(x.shape[0]):
-            higher = tuple(order + (a == axis) for a, order in enumerate(derivatives))
-            if higher[axis] <= ORDER:
-                tangent = tangent + spline(rows, base, weights, x, grid, higher) * dx[axis]
-    return value, tangent
-
-
-spline.defjvp(_spline_jvp, symbolic_zeros=True)
+    nodes, u = _gathered(rows, base, grid, x)
+    # (4^d, c), written out: XLA-CPU runs a batched dot of this size 6x slower.
+    blended = sum(weights[m] * nodes[:, m] for m in range(nodes.shape[1]))
+    return contracted(blended.reshape((ORDER + 1,) * x.shape[0] + blended.shape[-1:]), u, derivatives)
 
 
 def value(rows: Array, base: Array, weights: Array, x: Array, grid: tuple[int, ...]) -> Array:
