@@ -60,6 +60,24 @@ def laid_out(kind: str) -> Iterator[None]:
         _LAYOUT.reset(token)
 
 
+def one_evaluation(psi) -> bool:
+    """Whether a model should take all the derivatives of `psi` it needs at a point from one
+    nested evaluation (vmapped over the directions), rather than one evaluation per
+    derivative: in the `"few"` layout, and in `"many"` for a map marked `costly`. XLA does
+    not merge the repeated evaluations inside a loop's body; for a map of a few sines that
+    costs less than the kernels it saves (3D rollouts 1.5x faster with one per derivative),
+    for a registered map's gather and blend it costs 3x (`benchmarks/registered.py`).
+
+    Args:
+        psi: the tissue map.
+
+    Returns:
+        True for one evaluation.
+    """
+    kind = layout()
+    return kind == "few" or (kind == "many" and getattr(psi, "costly", False))
+
+
 def barrier(values):
     """`values` (a pytree), unchanged, computed before anything that reads them: an
     `optimization_barrier`, except in the `"plain"` layout.

@@ -9,7 +9,7 @@ JAX function `psi(p, t)` is a map too.
 
 import abc
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -24,6 +24,12 @@ from ._errors import as_numbers
 class AbstractMap(eqx.Module):
     """A tissue map as a Module: its fields are its parameters. Subclassing it is optional (any
     `equinox.Module` or plain function `psi(p, t)` is a map); it documents the contract."""
+
+    costly: ClassVar[bool] = False
+    """True for a map whose one evaluation costs more than a model's arithmetic around it (a
+    table read and blended, as `RegisteredMap`): the motion models then take every
+    derivative they need at a point from one nested evaluation (`_layout.one_evaluation`).
+    A layout hint only; the numbers are the same either way."""
 
     @abc.abstractmethod
     def __call__(self, p: Point, t: ScalarLike) -> Point:

@@ -189,6 +189,32 @@ def test_the_analytic_derivatives_are_autodiffs_of_the_plain_sum(d):
         assert np.max(np.abs(b)) > 1e-3
 
 
+def test_a_3d_needle_takes_a_costly_maps_derivatives_from_one_evaluation():
+    """A registered map is `costly`: the 3D needle's rate under a batch takes J and D²psi
+    from one nested evaluation, and gets the numbers of one evaluation per derivative (the
+    plain layout's) to 1e-12, at states inside the domain."""
+    from needlejax._layout import laid_out, one_evaluation
+
+    psi = nj.registered_map([_bspline(3, 2.0, seed=k) for k in range(3)], period=3.0)
+    assert psi.costly and one_evaluation(psi) and not one_evaluation(nj.Breathing())
+    points = jnp.asarray(_inside_domain(_bspline(3), 4, 0.3, 0.7) / 10)
+    frames = [np.linalg.qr(RNG.normal(size=(3, 3)))[0] for _ in points]
+    states = jnp.asarray([np.concatenate([p, f[:, 0], f[:, 1]]) for p, f in zip(np.asarray(points), frames)])
+    control = nj.spatial.Controls(*(jnp.asarray(v) for v in (0.0, 0.4, 2.0, 1.0)))
+    needle = nj.spatial.Needle(0.0468, 1.0)
+
+    def rates():  # traced anew under each layout
+        return jax.jit(jax.vmap(lambda q: needle.rate(psi, control, q, 1.3)))(states)
+
+    one = rates()
+    with laid_out("plain"):
+        assert not one_evaluation(psi)
+        each = rates()
+    for a, b in zip(one, each, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(np.asarray(one[0][:, 3:]))) > 1e-3  # the map bends the frame
+
+
 def _registered_stretch(amplitude, phases=8, mesh=6):
     """`PeriodicStretch` sampled as registered phases on an ITK-shaped grid over the plane."""
     stretch = nj.PeriodicStretch(amplitude=amplitude, omega=2 * np.pi / 4.0)

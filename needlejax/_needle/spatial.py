@@ -24,7 +24,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._custom_types import Point, Scalar, ScalarLike, State, TissueMap
 from .._errors import InputError, as_numbers, concrete, finite
-from .._layout import barrier, layout
+from .._layout import barrier, layout, one_evaluation
 from .._results import Endpoint, TipPath
 from .._tissue import components
 from ._bevel_tip import check_needle, perturbed_durations, refuse_noise, with_curvature_noise
@@ -216,9 +216,9 @@ class Needle(AbstractNeedle):
             return components(jax.jvp(first, (jnp.stack(p),), (t_c,))[1])
 
         # For a few states a step (`_layout.py`): the derivatives in one nested jvp over a grid
-        # of directions, the frame and the state each in one kernel.
+        # of directions (so too for a costly map), the frame and the state each in one kernel.
         grid = layout() == "few"
-        if grid:
+        if one_evaluation(psi):
             derivatives = _jet(psi, jnp.stack(p), t, t_c, b_c)
         else:
             derivatives = (_columns(psi, p, t), second(t_c), second(b_c))

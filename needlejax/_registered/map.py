@@ -51,6 +51,8 @@ class RegisteredMap(AbstractMap):
     parameters: `jax.grad` of an outcome reaches them.
     """
 
+    costly = True  # a gather and a blend per evaluation: one for all of a point's derivatives
+
     phases: PhaseSpline
     """When each phase is, and the spline through them in time."""
     blended: SplineField | None
