@@ -166,16 +166,14 @@ def test_a_target_label_needs_a_label_image():
 @pytest.mark.slow
 def test_plan_robust_and_optimize_through_labels(planar, tmp_path):
     """The planner finds and verifies a plan among the labels; `robust` estimates
-    P(success) (near the analytic workspace's); `optimize` refines an entry; the figures
-    are written."""
+    P(success); `optimize` refines an entry; the figures are written."""
     result = run("plan", planar, "--json")
     assert result.returncode == 0, result.stderr
     plan = json.loads(result.stdout)
     assert plan["status"] == "found" and plan["verified"]
-    samples = ("--set", "uncertainty.samples=1000", "--json")
-    labels = json.loads(run("robust", planar, *samples).stdout)
-    shapes = json.loads(run("robust", ROOT / "scenarios" / "robust_single_obstacle.toml", *samples).stdout)
-    assert abs(labels["p_success"] - shapes["p_success"]) < 0.05, (labels, shapes)
+    # P(success) against the analytic shapes' on the same draws: tests/test_labels.py.
+    labels = json.loads(run("robust", planar, "--set", "uncertainty.samples=1000", "--json").stdout)
+    assert 0.2 < labels["p_success"] < 0.8, labels
     result = run("optimize", planar, "--set", "optimize.starts=4", "--json")
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["status"] == "found"
