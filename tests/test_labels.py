@@ -7,6 +7,7 @@ in 2D and 3D."""
 import math
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,7 +73,7 @@ def test_distance_at_the_voxel_centres_is_its_definition(shape, spacing, origin,
     space = nj.label_workspace(_image(labels, spacing, origin, direction), obstacles=[7], target=3, bounds=bounds)
     assert space.dimension == d
     inside = np.all((centres >= bounds[:d]) & (centres <= bounds[d:]), axis=-1)
-    got = jax.vmap(space.point_clearance)(jnp.asarray(centres[inside]))
+    got = _each(space, "point_clearance", jnp.asarray(centres[inside]))
     np.testing.assert_allclose(np.asarray(got), _brute_force(mask, centres, spacing)[inside], atol=1e-9)
 
 
@@ -94,8 +95,8 @@ def test_zero_set_is_within_one_voxel_of_the_shape_drawn(d, spacing):
     space, obstacle, target = _disc_workspace(d, spacing)
     np.testing.assert_allclose(np.asarray(space.bounds), [spacing / 10] * d + [6 - spacing / 10] * d)
     points = jnp.asarray(np.random.default_rng(d).uniform(0.2, 5.8, (3000, d)))
-    clearance = jax.vmap(space.point_clearance)(points)
-    depth = jax.vmap(space.target_depth)(points)
+    clearance = _each(space, "point_clearance", points)
+    depth = _each(space, "target_depth", points)
     h = spacing / 10
     assert np.max(np.abs(clearance - (np.linalg.norm(points - obstacle, axis=1) - 1.0))) <= h
     assert np.max(np.abs(depth - (0.5 - np.linalg.norm(points - target, axis=1)))) <= h
@@ -108,6 +109,19 @@ def test_zero_set_is_within_one_voxel_of_the_shape_drawn(d, spacing):
 @jax.jit
 def _along(field, points):
     return jax.vmap(field)(points)
+
+
+@eqx.filter_jit
+def _each(space, method: str, points):
+    """`space.method` at each point, as one program (eagerly, `vmap` runs and compiles each
+    operation alone)."""
+    return jax.vmap(getattr(space, method))(points)
+
+
+@eqx.filter_jit
+def _at(space, method: str, *args):
+    """`space.method(*args)` as one program."""
+    return getattr(space, method)(*args)
 
 
 def _first_sampled(field, a, b, inclusive, count=100_001):
@@ -150,7 +164,7 @@ def test_polyline_clearance_is_a_lower_bound_within_its_slack(d):
     field = space.obstacles
     for _ in range(4):
         points = np.cumsum(rng.normal(0.0, 0.6, (6, d)), axis=0) + obstacle - 1.5
-        bound = float(space.clearance(jnp.asarray(points)))
+        bound = float(_at(space, "clearance", jnp.asarray(points)))
         f = np.linspace(0, 1, 2001)[:, None, None]
         dense = (points[:-1] + f * (points[1:] - points[:-1])).reshape(-1, d)
         least = float(jnp.min(_along(field, jnp.asarray(dense))))
@@ -174,7 +188,7 @@ def test_a_file_read_over_the_bounds_is_the_whole_image_read(tmp_path):
     part = nj.label_workspace(path, obstacles=[9], target=4, bounds=bounds, margin=0.5)
     whole = nj.label_workspace(image, obstacles=[9], target=4, bounds=bounds, margin=10.0)
     points = jnp.asarray(rng.uniform(bounds[:3], bounds[3:], (2000, 3)))
-    near, far = jax.vmap(part.point_clearance)(points), jax.vmap(whole.point_clearance)(points)
+    near, far = _each(part, "point_clearance", points), _each(whole, "point_clearance", points)
     close = np.abs(np.asarray(far)) < 0.5 - 0.3
     assert close.sum() > 500
     np.testing.assert_allclose(np.asarray(near)[close], np.asarray(far)[close], atol=1e-6)
@@ -193,13 +207,13 @@ def test_analytic_obstacles_and_target_beside_the_labels():
     labels = _image(array, (0.5, 0.5), (0.0, 0.0))
     both = nj.label_workspace(labels, obstacles=[1], workspace=analytic)
     np.testing.assert_array_equal(np.asarray(both.bounds), np.asarray(analytic.bounds))
-    for p in ([1.0, 1.0], [3.0, 3.0], [4.0, 1.0]):
-        p = jnp.asarray(p)
-        expected = min(float(analytic.point_clearance(p)), float(space.point_clearance(p)))
-        assert float(both.point_clearance(p)) == pytest.approx(expected, abs=1e-12)
-    for p in ([5.0, 5.0], [5.3, 4.7], [3.0, 3.0]):
-        p = jnp.asarray(p)
-        assert bool(both.target_contains(p)) == bool(analytic.target_contains(p))
+    points = jnp.asarray([[1.0, 1.0], [3.0, 3.0], [4.0, 1.0]])
+    expected = np.minimum(_each(analytic, "point_clearance", points), _each(space, "point_clearance", points))
+    np.testing.assert_allclose(_each(both, "point_clearance", points), expected, atol=1e-12)
+    points = jnp.asarray([[5.0, 5.0], [5.3, 4.7], [3.0, 3.0]])
+    inside = _each(both, "target_contains", points)
+    np.testing.assert_array_equal(inside, _each(analytic, "target_contains", points))
+    assert bool(inside[0]) and not bool(inside[2])
     np.testing.assert_array_equal(np.asarray(both.target_center()), np.asarray(analytic.target_center()))
     chord = both.crossings(jnp.asarray([0.2, 0.2]), jnp.asarray([5.0, 5.0]))
     assert float(chord.obstacle) == pytest.approx(
@@ -265,8 +279,8 @@ def _drawn(space, spacing_mm, origin_cm, count):
     centres = _centres(count, (spacing_mm,) * d, np.asarray(origin_cm) * 10)
     points = jnp.asarray(centres.reshape(-1, d))
     labels = np.zeros(len(points), np.uint8)
-    labels[np.asarray(jax.vmap(space.point_clearance)(points)) < 0] = 1
-    labels[np.asarray(jax.vmap(space.target_contains)(points))] = 2
+    labels[np.asarray(_each(space, "point_clearance", points)) < 0] = 1
+    labels[np.asarray(_each(space, "target_contains", points))] = 2
     return _image(labels.reshape(count), (spacing_mm,) * d, np.asarray(origin_cm) * 10)
 
 
@@ -305,7 +319,6 @@ def test_a_plan_among_labels_is_feasible_among_the_shapes_drawn(name, spacing):
     """A shipped planning scenario's obstacles and target drawn as labels (1 mm voxels): the
     planner finds a plan, and the accurate rollout of it stays clear of the analytic
     obstacles and ends in the analytic target."""
-    import equinox as eqx
 
     from needlejax.scenario import load
 

@@ -6,6 +6,7 @@ load; and gradients of an outcome with respect to the registration's coefficient
 import itertools
 import sys
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -43,7 +44,13 @@ def _inside_domain(transform, n: int, low: float = 0.001, high: float = 0.999) -
 
 
 def _at(psi, points_cm: np.ndarray, t: float) -> np.ndarray:
-    return np.asarray(jax.vmap(lambda p: psi(p, t))(jnp.asarray(points_cm)))
+    return np.asarray(_mapped(psi, jnp.asarray(points_cm), jnp.asarray(t)))
+
+
+@eqx.filter_jit
+def _mapped(psi, points, t):
+    """`psi(·, t)` at each point, as one program (eagerly, `vmap` compiles each operation)."""
+    return jax.vmap(lambda p: psi(p, t))(points)
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -121,14 +128,19 @@ def test_the_weights_in_time_are_scipys_cubic_spline(period):
     values = RNG.normal(size=times.size)
     spline = images.phase_spline(times, period)
     ts = np.linspace(-6.0, 12.0, 241)
-    weights = np.asarray(jax.vmap(spline.weights)(jnp.asarray(ts)))
+    weights = np.asarray(_weights(spline, jnp.asarray(ts)))
     if period is None:
         expected = CubicSpline(times, values, bc_type="clamped")(np.clip(ts, times[0], times[-1]))
     else:
         knots = np.append(times, times[0] + period)
         expected = CubicSpline(knots, np.append(values, values[0]), bc_type="periodic")(np.mod(ts, period))
     np.testing.assert_allclose(weights @ values, expected, atol=1e-13)
-    np.testing.assert_allclose(jax.vmap(spline.weights)(jnp.asarray(times)), np.eye(times.size), atol=1e-13)
+    np.testing.assert_allclose(_weights(spline, jnp.asarray(times)), np.eye(times.size), atol=1e-13)
+
+
+@eqx.filter_jit
+def _weights(spline, ts):
+    return jax.vmap(spline.weights)(ts)
 
 
 def test_psi_is_twice_differentiable_in_time_across_the_phases():
@@ -286,7 +298,7 @@ def test_phase_to_reference_is_inverted_at_load():
     points = RNG.uniform(bounds[:, 0] + 0.5, bounds[:, 1] - 0.5, (50, 2))
     for k in range(2):
         there = _at(forward, points, float(k))
-        back = np.asarray(jax.vmap(lambda p, k=k: inverse(p, float(k)))(jnp.asarray(there)))
+        back = _at(inverse, there, float(k))
         assert np.max(np.abs(back - points)) * 10 < 0.05
 
 
