@@ -68,12 +68,6 @@ def _gathered(rows: Array, base: Array, grid: tuple[int, ...], x: Float[Array, "
     return flat[first + offsets].reshape(len(offsets), *rows.shape[1:]), x - floor
 
 
-def _contracted(nodes: Array, u: Array, derivatives: tuple[int, ...]) -> Array:
-    for axis in reversed(range(u.shape[0])):
-        nodes = jnp.tensordot(basis(u[axis], derivatives[axis]), nodes, axes=([0], [axis]))
-    return nodes
-
-
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
 def contracted(nodes: Array, u: Array, derivatives: tuple[int, ...]) -> Array:
     """`Σ_j B(u − j + 1) nodes[j]` over a `4^d` neighbourhood, differentiated
@@ -87,7 +81,9 @@ def contracted(nodes: Array, u: Array, derivatives: tuple[int, ...]) -> Array:
     Returns:
         `(c,)`, in the nodes' unit per node^(Σ derivatives).
     """
-    return _contracted(nodes, u, derivatives)
+    for axis in reversed(range(u.shape[0])):
+        nodes = jnp.tensordot(basis(u[axis], derivatives[axis]), nodes, axes=([0], [axis]))
+    return nodes
 
 
 def _contracted_jvp(derivatives, primals, tangents):
