@@ -63,7 +63,8 @@ def check(data: dict[str, Any], fail, source: str, dimension: int) -> None:
         if key not in KEYS[dimension]:
             raise fail(f"workspace.{key}", f"a key of a labelled [workspace] ({', '.join(KEYS[dimension])})")
     name = table["labels"]
-    if not isinstance(name, str) or not (Path(source).parent / name).is_file():
+    path = Path(source).parent / str(name)
+    if not isinstance(name, str) or not path.is_file():
         raise fail("workspace.labels", "an existing label image file (relative to the scenario)", name)
     unit = table.setdefault("unit", "mm")
     if unit not in ("mm", "cm"):
@@ -72,8 +73,8 @@ def check(data: dict[str, Any], fail, source: str, dimension: int) -> None:
     if not isinstance(obstacles, list) or not all(_label(v) or (dimension == 2 and _polygon(v)) for v in obstacles):
         shapes = "label values (integers), and polygons [[x, y], …]" if dimension == 2 else "label values (integers)"
         raise fail("workspace.obstacles", shapes, obstacles)
-    for key in ("spheres", "capsules"):
-        if dimension == 3:
+    if dimension == 3:
+        for key in ("spheres", "capsules"):
             table.setdefault(key, [])
     target = data.get("target", {})
     if "label" in target:
@@ -87,7 +88,6 @@ def check(data: dict[str, Any], fail, source: str, dimension: int) -> None:
                 raise fail(f"target.{key}", f"a key of [target] (label, {', '.join(TARGET_KEYS[dimension])})")
     if not target:
         raise fail("[target]", "a target beside workspace.labels: label = L, or an analytic one")
-    path = Path(source).parent / name
     try:
         extent = image_bounds(str(path), unit)
         if len(extent) != 2 * dimension:
@@ -153,6 +153,11 @@ def obstacle_labels(table) -> tuple[int, ...]:
     return tuple(v for v in table["obstacles"] if _label(v))
 
 
+def _polygons(table) -> list:
+    """The analytic polygons among a planar labelled `[workspace]`'s `obstacles`."""
+    return [v for v in table["obstacles"] if not _label(v)]
+
+
 def build(data: dict[str, Any], source: str) -> LabelWorkspace:
     """The workspace of a checked labelled scenario, read once per process for the same file.
 
@@ -195,7 +200,7 @@ def _analytic(data, dimension):
         if not (table["spheres"] or table["capsules"] or target.keys() - {"label"}):
             return None
         return spatial_workspace(bounds, table["spheres"], table["capsules"], None if "label" in target else target)
-    polygons = [v for v in table["obstacles"] if not _label(v)]
+    polygons = _polygons(table)
     if not polygons and "label" in target:
         return None
     return workspace(bounds, polygons, _outline(target, bounds))
@@ -208,7 +213,7 @@ def _check_analytic(data, dimension):
         analytic = None if "label" in target else target
         check_spatial_workspace(table["bounds"], table["spheres"], table["capsules"], analytic)
         return
-    polygons = [v for v in table["obstacles"] if not _label(v)]
+    polygons = _polygons(table)
     check_workspace(table["bounds"], polygons, None if "label" in target else _outline(target, None))
 
 
